@@ -1,0 +1,20 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>rgiwm_sim</name>
+  <version>0.1.0</version>
+  <description>Plant simulator of the two rear RG-IWMs (two-inertia system with deadzone backlash), the half-car and the magic-formula tyre, as a lockstep or real-time ROS 2 node.</description>
+  <maintainer email="rgiwm@vehicle-motion-lab.org">rgiwm developers</maintainer>
+  <license>Apache-2.0</license>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>rgiwm_interfaces</exec_depend>
+  <exec_depend>rgiwm_bags</exec_depend>
+  <test_depend>python3-pytest</test_depend>
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
