@@ -1,0 +1,614 @@
+"""Physics core: two-inertia RG-IWMs with deadzone backlash on one vehicle body, magic-formula tyres.
+
+Equations (paper sec. II-C/D, eq. (1)-(9)); per wheel w:
+
+    Jm dwm/dt = Tm - Ts                                   (1)
+    Jl dwl/dt = g Ts - r Fd                               (2)
+    Ts = K bl(thm - g thl) [+ c dw in contact]            (3)-(6)
+    Fd = mu(lambda) N,  lambda = (r wl - V) / max(|r wl|, |V|, eps)     (8)
+    mu = D sin(C atan(B((1-E) lambda + E/B atan(B lambda))))            (9)
+
+and one body for all wheels: (sum of M_w) dV/dt = sum of (Fd_w - Fr_w)   (7)
+
+With identical wheels and identical inputs this is the paper's half-car bit for bit.
+
+Integrator (docs/model.md explains it and its error): each control period is split into
+``substeps`` steps of h = T/substeps; a step is a velocity-Verlet (Stormer) step for the
+conservative drivetrain (motor, spring with backlash, wheel) with the tyre/vehicle force solved
+by backward Euler in the middle of it:
+
+    half kick      wm += h/2 (Tm - Ts)/Jm,   wl* = wl + h/2 g Ts/Jl
+    implicit tyre  solve F_w, V':  wl'_w = wl*_w - h r F_w/Jl,  V' = V + h sum(F_w - Fr_w)/sum(M_w),
+                   F_w = N mu(lambda(wl'_w, V'))        (safeguarded Newton, see _solve_tyres)
+    drift          thm += h wm,   thl += h wl'
+    half kick      wm += h/2 (Tm - Ts')/Jm,  wl = wl' + h/2 g Ts'/Jl
+
+The tyre part is L-stable (backward Euler), so the near-standstill stiffness of eq. (8) (a time
+constant of about 1e-9 s at V = 0) needs no tiny step and nothing is clipped; with the tyre removed
+the scheme is exactly velocity Verlet (symplectic, energy error O((w h)^2)).
+
+The kernel is compiled with numba and vectorised over ``n_sets`` independent parameter sets (for
+batch sweeps) of ``n_wheels`` wheels each. No ROS import.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from numba import njit
+
+from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
+
+__all__ = [
+    'WheelParams', 'PlantParams', 'Plant', 'load_plant_params', 'magic_formula', 'slip_ratio',
+    'deadzone', 'encoder_quantise', 'WHEEL_NAMES',
+]
+
+WHEEL_NAMES = ('rear_left', 'rear_right')
+
+
+@dataclass(frozen=True)
+class WheelParams:
+    """One rear RG-IWM, its tyre and its share of the vehicle. Defaults: paper Table III."""
+
+    motor_inertia_kgm2: float = field(default=0.3, metadata={'gt': 0.0})
+    load_inertia_kgm2: float = field(default=1.13, metadata={'gt': 0.0})
+    joint_stiffness_nm_per_rad: float = field(default=600.0, metadata={'gt': 0.0})
+    backlash_width_rad: float = field(default=0.0366, metadata={'min': 0.0})
+    gear_ratio: float = field(default=4.1739, metadata={'gt': 0.0})
+    #: Contact damping c [N m s/rad] of the Modelica ElastoBacklash kind; 0 = the paper's model.
+    #: Limited so that the contact never pulls: Ts keeps the sign of bl(dtheta).
+    contact_damping_nms_per_rad: float = field(default=0.0, metadata={'min': 0.0})
+    tire_radius_m: float = field(default=0.3, metadata={'gt': 0.0})
+    #: N: half of the vehicle normal force, on this wheel.
+    normal_force_n: float = field(default=6370.0, metadata={'min': 0.0})
+    #: M: half of the vehicle mass, carried by this wheel.
+    vehicle_mass_share_kg: float = field(default=650.0, metadata={'gt': 0.0})
+    magic_b: float = 11.43
+    magic_c: float = 1.314
+    #: D: peak friction coefficient (1.0 dry asphalt, about 0.5 wet, 0.2 snow).
+    magic_d: float = field(default=1.0, metadata={'min': 0.0})
+    magic_e: float = -0.225
+    #: False removes the tyre (the wheel turns freely): for analytic tests of the drivetrain.
+    tire_enabled: bool = True
+    #: Driving resistance Fr = crr N + c_aero V|V| on this wheel's share (paper: neglected, 0).
+    rolling_resistance_coefficient: float = field(default=0.0, metadata={'min': 0.0})
+    aero_drag_n_per_mps2: float = field(default=0.0, metadata={'min': 0.0})
+    #: Initial position in the gap as a fraction of L/2: -1 = coast flank (paper sec. IV-B), 0 =
+    #: middle, +1 = driving flank. The torsion angle starts at initial_gap_position * L/2.
+    initial_gap_position: float = field(default=-1.0, metadata={'min': -1.0, 'max': 1.0})
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """The simulated car: its wheels, the tyre model's epsilon, the time step and the encoders."""
+
+    wheels: tuple[WheelParams, ...] = (WheelParams(), WheelParams())
+    wheel_names: tuple[str, ...] = WHEEL_NAMES
+    #: epsilon of eq. (8) [m/s]: the smallest denominator of the slip ratio.
+    slip_epsilon_mps: float = field(default=1e-5, metadata={'gt': 0.0})
+    #: Control period T [s]: motor torque is held over it (zero-order hold).
+    control_period_s: float = field(default=1e-3, metadata={'gt': 0.0})
+    #: Integrator steps per control period (h = T/substeps).
+    substeps: int = field(default=10, metadata={'min': 1})
+    #: Encoder resolution [bit per revolution], both sides (paper: 20).
+    encoder_resolution_bits: int = field(default=20, metadata={'min': 1, 'max': 62})
+
+    def __post_init__(self) -> None:
+        if len(self.wheels) != len(self.wheel_names) or not self.wheels:
+            raise ParameterError(
+                f'wheel_names: {len(self.wheel_names)} names for {len(self.wheels)} wheels')
+
+    @classmethod
+    def table3(cls) -> 'PlantParams':
+        """The paper's simulation parameters (Table III) for both rear wheels."""
+        return cls()
+
+    @property
+    def step_s(self) -> float:
+        """The integrator step h [s]."""
+        return self.control_period_s / self.substeps
+
+    @property
+    def vehicle_mass_kg(self) -> float:
+        """Mass of the body that all wheels share [kg]."""
+        return math.fsum(w.vehicle_mass_share_kg for w in self.wheels)
+
+    def wheel(self, name: str) -> WheelParams:
+        """Parameters of the wheel called ``name``."""
+        return self.wheels[self.wheel_names.index(name)]
+
+
+_TOP_FIELDS = {f.name for f in dataclasses.fields(PlantParams)} - {'wheels'}
+
+
+def plant_params_from_mapping(params: Mapping[str, Any], where: str = '') -> PlantParams:
+    """Build PlantParams from a ``ros__parameters`` mapping.
+
+    Layout: top-level fields of PlantParams, a ``wheel`` namespace with the WheelParams shared by
+    every wheel, and one optional namespace per wheel name with that wheel's overrides.
+    """
+    params = dict(params)
+    names = params.get('wheel_names', list(WHEEL_NAMES))
+    top = {k: v for k, v in params.items() if k in _TOP_FIELDS}
+    shared = params.pop('wheel', {}) or {}
+    if not isinstance(shared, dict):
+        raise ParameterError(f'{where}wheel: must be a mapping of wheel parameters')
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise ParameterError(f'{where}wheel_names: expected a list of strings, got {names!r}')
+    wheels = []
+    for name in names:
+        override = params.get(name, {}) or {}
+        if not isinstance(override, dict):
+            raise ParameterError(f'{where}{name}: must be a mapping of wheel parameters')
+        values = {**flatten(shared), **flatten(override)}
+        # Report the namespace where the bad key was written.
+        for key in values:
+            ns = name if key in flatten(override) else 'wheel'
+            build_dataclass(WheelParams, {key: values[key]}, where=f'{where}{ns}.')
+        wheels.append(build_dataclass(WheelParams, values, where=f'{where}{name}.'))
+    unknown = set(params) - _TOP_FIELDS - set(names)
+    if unknown:
+        key = sorted(unknown)[0]
+        raise ParameterError(f'{where}{key}: unknown parameter (known: '
+                             f'{", ".join(sorted(_TOP_FIELDS | {"wheel", *names}))})')
+    kwargs = {k: v for k, v in top.items() if k != 'wheel_names'}
+    base = build_dataclass(_PlantTop, kwargs, where=where)
+    return PlantParams(wheels=tuple(wheels), wheel_names=tuple(names),
+                       **dataclasses.asdict(base))
+
+
+@dataclass(frozen=True)
+class _PlantTop:
+    slip_epsilon_mps: float = field(default=1e-5, metadata={'gt': 0.0})
+    control_period_s: float = field(default=1e-3, metadata={'gt': 0.0})
+    substeps: int = field(default=10, metadata={'min': 1})
+    encoder_resolution_bits: int = field(default=20, metadata={'min': 1, 'max': 62})
+
+
+def load_plant_params(path: str | Path, node_name: str = 'rgiwm_sim') -> PlantParams:
+    """Read the plant parameters of ``node_name`` from a ROS-convention YAML file.
+
+    Only the ``plant`` namespace of the node's parameters is read (the node keeps its own
+    scheduling parameters beside it). Raises ParameterError naming the file and the field.
+    """
+    params = read_ros_parameters(path, node_name)
+    plant = params.get('plant')
+    if not isinstance(plant, dict):
+        raise ParameterError(f'{path}: plant: missing the "plant" parameter namespace')
+    return plant_params_from_mapping(plant, where=f'{path}: plant.')
+
+
+# --------------------------------------------------------------------------------------------
+# Elementary functions, usable from numba and from numpy.
+
+
+@njit(cache=True, inline='always')
+def deadzone(dtheta: float, half_gap: float) -> float:
+    """bl(dtheta) of eq. (6) [rad]: zero inside [-L/2, L/2], shifted identity outside."""
+    if dtheta > half_gap:
+        return dtheta - half_gap
+    if dtheta < -half_gap:
+        return dtheta + half_gap
+    return 0.0
+
+
+@njit(cache=True, inline='always')
+def magic_formula(slip: float, b: float, c: float, d: float, e: float) -> float:
+    """mu(lambda) of eq. (9) [1]."""
+    phi = b * (1.0 - e) * slip + e * math.atan(b * slip)
+    return d * math.sin(c * math.atan(phi))
+
+
+@njit(cache=True, inline='always')
+def _magic_formula_slope(slip: float, b: float, c: float, d: float, e: float) -> float:
+    """d mu / d lambda of eq. (9)."""
+    bs = b * slip
+    phi = b * (1.0 - e) * slip + e * math.atan(bs)
+    dphi = b * (1.0 - e) + e * b / (1.0 + bs * bs)
+    return d * math.cos(c * math.atan(phi)) * c / (1.0 + phi * phi) * dphi
+
+
+@njit(cache=True, inline='always')
+def slip_ratio(wheel_speed_mps: float, vehicle_speed_mps: float, eps_mps: float) -> float:
+    """lambda of eq. (8) with |.| in the denominator so that reversing is handled too."""
+    den = max(abs(wheel_speed_mps), abs(vehicle_speed_mps), eps_mps)
+    return (wheel_speed_mps - vehicle_speed_mps) / den
+
+
+@njit(cache=True, inline='always')
+def _slip_ratio_dwheel(wheel_speed_mps: float, vehicle_speed_mps: float, eps_mps: float) -> float:
+    """d lambda / d (r wl) at fixed V."""
+    aw = abs(wheel_speed_mps)
+    av = abs(vehicle_speed_mps)
+    if aw >= av and aw >= eps_mps:
+        # lambda = (vw - V)/|vw| = sign(vw) - V/|vw|
+        return vehicle_speed_mps * (1.0 if wheel_speed_mps > 0 else -1.0) / (aw * aw)
+    return 1.0 / max(av, eps_mps)
+
+
+# Index of each per-wheel parameter in the packed parameter array (n_sets, n_wheels, N_PARAM).
+(P_JM, P_JL, P_K, P_HALF_GAP, P_G, P_DAMP, P_R, P_N, P_MASS, P_B, P_C, P_D, P_E, P_TIRE,
+ P_CRR, P_AERO) = range(16)
+N_PARAM = 16
+# Index of each per-wheel state variable in (n_sets, n_wheels, N_STATE).
+(S_THM, S_WM, S_THL, S_WL, S_TS, S_SLIP, S_MU, S_FD, S_TM) = range(9)
+N_STATE = 9
+# Body state (n_sets, N_BODY): speed [m/s], distance [m].
+(B_V, B_X) = range(2)
+N_BODY = 2
+
+
+@njit(cache=True, inline='always')
+def _joint_torque(p, thm, wm, thl, wl) -> float:
+    """Ts = K bl(dtheta) + c dw in contact, never pulling."""
+    dth = thm - p[P_G] * thl
+    spring = p[P_K] * deadzone(dth, p[P_HALF_GAP])
+    if spring == 0.0 or p[P_DAMP] == 0.0:
+        return spring
+    ts = spring + p[P_DAMP] * (wm - p[P_G] * wl)
+    if ts * spring < 0.0:
+        return 0.0
+    return ts
+
+
+@njit(cache=True)
+def _solve_wheel_force(p, wl_star, v_new, h, eps, f_guess):
+    """Backward-Euler tyre force F [N] of one wheel at a given new vehicle speed V'.
+
+    Solves R(F) = F - N mu(lambda(wl* - h r F/Jl, V')) = 0 by Newton's method kept inside the
+    bracket [-|D| N, |D| N] (R is negative at its lower and positive at its upper end, since
+    |mu| <= |D|), falling back to bisection when a Newton step leaves the bracket.
+    Returns (F, lambda, mu).
+    """
+    n = p[P_N]
+    r = p[P_R]
+    k = h * r / p[P_JL]
+    fmax = abs(p[P_D]) * n
+    lo = -fmax
+    hi = fmax
+    f = min(max(f_guess, lo), hi)
+    tol = 1e-12 * (1.0 + fmax)
+    slip = 0.0
+    mu = 0.0
+    for _ in range(100):
+        vw = r * (wl_star - k * f)
+        slip = slip_ratio(vw, v_new, eps)
+        mu = magic_formula(slip, p[P_B], p[P_C], p[P_D], p[P_E])
+        res = f - n * mu
+        if res == 0.0:
+            break
+        if res > 0.0:
+            hi = f
+        else:
+            lo = f
+        dres = 1.0 + n * _magic_formula_slope(slip, p[P_B], p[P_C], p[P_D], p[P_E]) \
+            * _slip_ratio_dwheel(vw, v_new, eps) * r * k
+        f_new = f - res / dres if dres > 0.0 else 0.5 * (lo + hi)
+        if not (lo < f_new < hi):
+            f_new = 0.5 * (lo + hi)
+        if abs(f_new - f) <= tol:
+            f = f_new
+            vw = r * (wl_star - k * f)
+            slip = slip_ratio(vw, v_new, eps)
+            mu = magic_formula(slip, p[P_B], p[P_C], p[P_D], p[P_E])
+            break
+        f = f_new
+    return f, slip, mu
+
+
+@njit(cache=True, inline='always')
+def _slip_ratio_dvehicle(wheel_speed_mps: float, vehicle_speed_mps: float, eps_mps: float) -> float:
+    """d lambda / d V at fixed r wl."""
+    aw = abs(wheel_speed_mps)
+    av = abs(vehicle_speed_mps)
+    if aw >= av and aw >= eps_mps:
+        return -1.0 / aw
+    if av >= eps_mps:
+        return -wheel_speed_mps * (1.0 if vehicle_speed_mps > 0 else -1.0) / (av * av)
+    return -1.0 / eps_mps
+
+
+@njit(cache=True)
+def _solve_tyres(p, eps, wl_star, v0, mass, h, st, force):
+    """Backward-Euler step of the tyres and the body: the forces F_w [N] and V' [m/s].
+
+    Unknowns F_w; V' = V + h (sum F_w - Fr)/M and wl'_w = wl*_w - h r F_w/Jl follow from them.
+    Residuals R_w = F_w - N_w mu_w(lambda(r wl'_w, V')). The Jacobian is diagonal plus a rank-one
+    term (every force moves V'), so each Newton step is solved exactly by the Sherman-Morrison
+    formula in O(n_wheels). Started from the previous forces it converges in two or three
+    iterations. If it has not converged in 20, the robust nested scheme takes over: for a given V'
+    each wheel's force by bracketed Newton (_solve_wheel_force), and V' by fixed-point iteration,
+    which contracts by about Jl/(M r^2) = 0.02 per iteration.
+    Writes F, lambda, mu into ``force`` and st[:, S_FD/S_SLIP/S_MU]; returns V'.
+    """
+    n_wheels = p.shape[0]
+    resist = 0.0
+    sgn = 1.0 if v0 > 0 else (-1.0 if v0 < 0 else 0.0)
+    for w in range(n_wheels):
+        resist += p[w, P_CRR] * p[w, P_N] * sgn + p[w, P_AERO] * v0 * abs(v0)
+        force[w] = st[w, S_FD] if p[w, P_TIRE] > 0.5 else 0.0
+    h_over_m = h / mass
+    res = np.empty(n_wheels)
+    diag = np.empty(n_wheels)
+    cross = np.empty(n_wheels)
+    converged = False
+    v_new = v0
+    for _it in range(20):
+        total = 0.0
+        for w in range(n_wheels):
+            total += force[w]
+        v_new = v0 + h * (total - resist) / mass
+        worst = 0.0
+        for w in range(n_wheels):
+            if p[w, P_TIRE] < 0.5:
+                res[w] = 0.0
+                diag[w] = 1.0
+                cross[w] = 0.0
+                continue
+            k = h * p[w, P_R] / p[w, P_JL]
+            vw = p[w, P_R] * (wl_star[w] - k * force[w])
+            slip = slip_ratio(vw, v_new, eps)
+            mu = magic_formula(slip, p[w, P_B], p[w, P_C], p[w, P_D], p[w, P_E])
+            st[w, S_SLIP] = slip
+            st[w, S_MU] = mu
+            res[w] = force[w] - p[w, P_N] * mu
+            dmu = p[w, P_N] * _magic_formula_slope(slip, p[w, P_B], p[w, P_C], p[w, P_D],
+                                                   p[w, P_E])
+            diag[w] = 1.0 + dmu * _slip_ratio_dwheel(vw, v_new, eps) * p[w, P_R] * k
+            cross[w] = -dmu * _slip_ratio_dvehicle(vw, v_new, eps) * h_over_m
+            worst = max(worst, abs(res[w]) / (1.0 + p[w, P_N]))
+        if worst <= 1e-13:
+            converged = True
+            break
+        sum_r = 0.0
+        sum_b = 0.0
+        ok = True
+        for w in range(n_wheels):
+            if diag[w] <= 0.0:
+                ok = False
+            sum_r += res[w] / diag[w]
+            sum_b += cross[w] / diag[w]
+        if not ok or 1.0 + sum_b <= 0.0:
+            break
+        for w in range(n_wheels):
+            step = (res[w] - cross[w] * sum_r / (1.0 + sum_b)) / diag[w]
+            fmax = abs(p[w, P_D]) * p[w, P_N]
+            force[w] = min(max(force[w] - step, -fmax), fmax)
+    if converged:
+        return v_new
+    # Fallback: nested robust scheme.
+    for _it in range(200):
+        total = 0.0
+        for w in range(n_wheels):
+            total += force[w]
+        v_next = v0 + h * (total - resist) / mass
+        for w in range(n_wheels):
+            if p[w, P_TIRE] > 0.5:
+                f, slip, mu = _solve_wheel_force(p[w], wl_star[w], v_next, h, eps, force[w])
+                force[w] = f
+                st[w, S_SLIP] = slip
+                st[w, S_MU] = mu
+        total = 0.0
+        for w in range(n_wheels):
+            total += force[w]
+        v_new = v0 + h * (total - resist) / mass
+        if abs(v_new - v_next) <= 1e-14 * (1.0 + abs(v_new)):
+            break
+    return v_new
+
+
+@njit(cache=True)
+def _advance(params, eps, wheel, body, torque, n_steps, substeps, h):
+    """Advance every set by ``n_steps`` control periods of ``substeps`` steps of ``h`` seconds.
+
+    params (n_sets, n_wheels, N_PARAM), eps (n_sets,), wheel (n_sets, n_wheels, N_STATE),
+    body (n_sets, N_BODY), torque (n_steps, n_sets, n_wheels) [N m], held over each period.
+    Updates wheel and body in place.
+    """
+    n_sets, n_wheels = wheel.shape[0], wheel.shape[1]
+    wl_star = np.empty(n_wheels)
+    wl_new = np.empty(n_wheels)
+    force = np.empty(n_wheels)
+    for s in range(n_sets):
+        mass = 0.0
+        for w in range(n_wheels):
+            mass += params[s, w, P_MASS]
+        for k in range(n_steps):
+            for w in range(n_wheels):
+                wheel[s, w, S_TM] = torque[k, s, w]
+            for _ in range(substeps):
+                # Half kick with the joint torque at the start of the step.
+                for w in range(n_wheels):
+                    p = params[s, w]
+                    st = wheel[s, w]
+                    ts = _joint_torque(p, st[S_THM], st[S_WM], st[S_THL], st[S_WL])
+                    st[S_WM] += 0.5 * h * (st[S_TM] - ts) / p[P_JM]
+                    wl_star[w] = st[S_WL] + 0.5 * h * p[P_G] * ts / p[P_JL]
+                # Backward-Euler tyres and body, all wheels at once (_solve_tyres).
+                v_new = _solve_tyres(params[s], eps[s], wl_star, body[s, B_V], mass, h,
+                                     wheel[s], force)
+                body[s, B_V] = v_new
+                body[s, B_X] += h * v_new
+                # Drift with the post-tyre wheel speed, then the second half kick.
+                for w in range(n_wheels):
+                    p = params[s, w]
+                    st = wheel[s, w]
+                    st[S_FD] = force[w]
+                    wl_new[w] = wl_star[w] - h * p[P_R] * force[w] / p[P_JL]
+                    st[S_THM] += h * st[S_WM]
+                    st[S_THL] += h * wl_new[w]
+                    ts = _joint_torque(p, st[S_THM], st[S_WM], st[S_THL], wl_new[w])
+                    st[S_TS] = ts
+                    st[S_WM] += 0.5 * h * (st[S_TM] - ts) / p[P_JM]
+                    st[S_WL] = wl_new[w] + 0.5 * h * p[P_G] * ts / p[P_JL]
+
+
+def _pack(wheel: WheelParams) -> list[float]:
+    out = [0.0] * N_PARAM
+    out[P_JM] = wheel.motor_inertia_kgm2
+    out[P_JL] = wheel.load_inertia_kgm2
+    out[P_K] = wheel.joint_stiffness_nm_per_rad
+    out[P_HALF_GAP] = 0.5 * wheel.backlash_width_rad
+    out[P_G] = wheel.gear_ratio
+    out[P_DAMP] = wheel.contact_damping_nms_per_rad
+    out[P_R] = wheel.tire_radius_m
+    out[P_N] = wheel.normal_force_n
+    out[P_MASS] = wheel.vehicle_mass_share_kg
+    out[P_B] = wheel.magic_b
+    out[P_C] = wheel.magic_c
+    out[P_D] = wheel.magic_d
+    out[P_E] = wheel.magic_e
+    out[P_TIRE] = 1.0 if wheel.tire_enabled else 0.0
+    out[P_CRR] = wheel.rolling_resistance_coefficient
+    out[P_AERO] = wheel.aero_drag_n_per_mps2
+    return out
+
+
+def encoder_quantise(angle_rad: np.ndarray, bits: int) -> np.ndarray:
+    """An absolute multi-turn encoder's reading [rad]: the angle truncated to 2 pi / 2^bits."""
+    q = 2.0 * math.pi / float(1 << bits)
+    return np.floor(np.asarray(angle_rad) / q) * q
+
+
+class Plant:
+    """The simulated car, stepped one control period at a time (or many, for open-loop runs).
+
+    ``Plant(params)`` simulates one car; ``Plant(sets)`` with a sequence of PlantParams simulates
+    many independent cars at once (same wheel count, control period and substeps), which is what
+    the batch sweeps use. Arrays are indexed [set, wheel]; the single-car accessors drop the set.
+    """
+
+    def __init__(self, params: PlantParams | Sequence[PlantParams]):
+        sets = [params] if isinstance(params, PlantParams) else list(params)
+        if not sets:
+            raise ValueError('no parameter set')
+        first = sets[0]
+        for other in sets[1:]:
+            if (len(other.wheels), other.control_period_s, other.substeps) != \
+                    (len(first.wheels), first.control_period_s, first.substeps):
+                raise ValueError('all parameter sets need the same wheel count, control period '
+                                 'and substeps')
+        self.params = first
+        self.sets = tuple(sets)
+        self._single = isinstance(params, PlantParams)
+        self._p = np.array([[_pack(w) for w in s.wheels] for s in sets], dtype=np.float64)
+        self._eps = np.array([s.slip_epsilon_mps for s in sets], dtype=np.float64)
+        self._wheel = np.zeros((len(sets), len(first.wheels), N_STATE))
+        self._body = np.zeros((len(sets), N_BODY))
+        self._step_count = 0
+        self._quantum = np.array([2.0 * math.pi / float(1 << s.encoder_resolution_bits)
+                                  for s in sets])
+        self.reset()
+
+    # -- state -------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Everything at rest, the torsion angle at ``initial_gap_position * L/2``, t = 0."""
+        self._wheel[:] = 0.0
+        self._body[:] = 0.0
+        half_gap = self._p[:, :, P_HALF_GAP]
+        start = np.array([[w.initial_gap_position for w in s.wheels] for s in self.sets])
+        self._wheel[:, :, S_THM] = start * half_gap
+        self._step_count = 0
+
+    def set_state(self, *, motor_angle_rad=None, motor_velocity_radps=None, load_angle_rad=None,
+                  load_velocity_radps=None, vehicle_speed_mps=None) -> None:
+        """Overwrite parts of the state (arrays broadcast to [set, wheel], speed to [set])."""
+        for value, index in ((motor_angle_rad, S_THM), (motor_velocity_radps, S_WM),
+                             (load_angle_rad, S_THL), (load_velocity_radps, S_WL)):
+            if value is not None:
+                self._wheel[:, :, index] = value
+        if vehicle_speed_mps is not None:
+            self._body[:, B_V] = vehicle_speed_mps
+        p = self._p
+        for s in range(p.shape[0]):
+            for w in range(p.shape[1]):
+                st = self._wheel[s, w]
+                st[S_TS] = _joint_torque(p[s, w], st[S_THM], st[S_WM], st[S_THL], st[S_WL])
+
+    @property
+    def time_s(self) -> float:
+        """Simulation time [s] (step count times the control period)."""
+        return self._step_count * self.params.control_period_s
+
+    @property
+    def step_count(self) -> int:
+        """Control periods simulated since the last reset."""
+        return self._step_count
+
+    def _view(self, index: int) -> np.ndarray:
+        out = self._wheel[:, :, index].copy()
+        return out[0] if self._single else out
+
+    def motor_angle_rad(self): return self._view(S_THM)  # noqa: D102,E704
+    def motor_velocity_radps(self): return self._view(S_WM)  # noqa: D102,E704
+    def load_angle_rad(self): return self._view(S_THL)  # noqa: D102,E704
+    def load_velocity_radps(self): return self._view(S_WL)  # noqa: D102,E704
+    def joint_torque_nm(self): return self._view(S_TS)  # noqa: D102,E704
+    def slip(self): return self._view(S_SLIP)  # noqa: D102,E704
+    def friction_coefficient(self): return self._view(S_MU)  # noqa: D102,E704
+    def driving_force_n(self): return self._view(S_FD)  # noqa: D102,E704
+    def motor_torque_nm(self): return self._view(S_TM)  # noqa: D102,E704
+
+    def torsion_angle_rad(self) -> np.ndarray:
+        """dtheta = theta_m - g theta_l [rad], origin in the middle of the gap."""
+        out = self._wheel[:, :, S_THM] - self._p[:, :, P_G] * self._wheel[:, :, S_THL]
+        return out[0] if self._single else out
+
+    def torsional_velocity_radps(self) -> np.ndarray:
+        """dw = omega_m - g omega_l [rad/s]."""
+        out = self._wheel[:, :, S_WM] - self._p[:, :, P_G] * self._wheel[:, :, S_WL]
+        return out[0] if self._single else out
+
+    def vehicle_speed_mps(self):
+        """Vehicle speed V [m/s] (a float for one car, an array over sets otherwise)."""
+        return float(self._body[0, B_V]) if self._single else self._body[:, B_V].copy()
+
+    def vehicle_distance_m(self):
+        """Distance travelled [m]."""
+        return float(self._body[0, B_X]) if self._single else self._body[:, B_X].copy()
+
+    def energy_j(self) -> np.ndarray:
+        """Kinetic energy of motors, wheels and body plus the spring energy [J], per set."""
+        p, st = self._p, self._wheel
+        dth = st[:, :, S_THM] - p[:, :, P_G] * st[:, :, S_THL]
+        half = p[:, :, P_HALF_GAP]
+        bl = np.where(dth > half, dth - half, np.where(dth < -half, dth + half, 0.0))
+        e = (0.5 * p[:, :, P_JM] * st[:, :, S_WM] ** 2 + 0.5 * p[:, :, P_JL] * st[:, :, S_WL] ** 2
+             + 0.5 * p[:, :, P_K] * bl ** 2).sum(axis=1)
+        e = e + 0.5 * p[:, :, P_MASS].sum(axis=1) * self._body[:, B_V] ** 2
+        return e[0] if self._single else e
+
+    def encoder_angles_rad(self) -> tuple[np.ndarray, np.ndarray]:
+        """(theta_m, theta_l) as the 20-bit absolute encoders read them [rad]."""
+        q = self._quantum[:, None]
+        m = np.floor(self._wheel[:, :, S_THM] / q) * q
+        l_ = np.floor(self._wheel[:, :, S_THL] / q) * q
+        return (m[0], l_[0]) if self._single else (m, l_)
+
+    # -- stepping ----------------------------------------------------------------------------
+    def step(self, motor_torque_nm) -> None:
+        """Advance one control period with the motor torques held [N m], shape [wheel] or
+        [set, wheel]. Non-finite torques are refused (ValueError): the node decides what to do."""
+        torque = np.asarray(motor_torque_nm, dtype=np.float64)
+        torque = np.broadcast_to(torque, self._wheel.shape[:2])[None]
+        self.run(torque)
+
+    def run(self, motor_torque_nm) -> None:
+        """Advance len(motor_torque_nm) control periods, torque shape [step, wheel] or
+        [step, set, wheel] [N m]."""
+        torque = np.asarray(motor_torque_nm, dtype=np.float64)
+        if torque.ndim == 2 and self._single:
+            torque = torque[:, None, :]
+        torque = np.ascontiguousarray(np.broadcast_to(
+            torque, (torque.shape[0],) + self._wheel.shape[:2]))
+        if not np.isfinite(torque).all():
+            raise ValueError('motor torque must be finite')
+        _advance(self._p, self._eps, self._wheel, self._body, torque, torque.shape[0],
+                 self.params.substeps, self.params.step_s)
+        self._step_count += torque.shape[0]
