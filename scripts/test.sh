@@ -1,0 +1,78 @@
+#!/usr/bin/env bash
+# Run the whole test suite of rgiwm: set up (quick when nothing changed), then pytest over
+# ros_ws/src/*/test and tests/ inside a private network namespace that has only loopback
+# (lo up, multicast on, 224.0.0.0/4 routed to lo for python-can's udp_multicast), so that
+# no test can send a packet off this machine.
+#
+# Usage: scripts/test.sh [pytest arguments...]
+#   scripts/test.sh                         everything
+#   scripts/test.sh -k plant                everything, filtered by pytest's -k
+#   scripts/test.sh tests/test_confinement.py -x
+#                                           only the given paths (any argument that names an
+#                                           existing file or directory replaces the default set)
+# Environment: RGIWM_TEST_SKIP_SETUP=1 skips scripts/setup.sh (you know the build is current).
+# Exit status: pytest's (0 = all passed); 1 also when no test was collected.
+set -euo pipefail
+
+ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+cd "$ROOT"
+
+if [ "${RGIWM_TEST_SKIP_SETUP:-0}" != 1 ]; then
+    bash "$ROOT/scripts/setup.sh" || { echo "scripts/test.sh: set-up failed, no tests run" >&2; exit 1; }
+fi
+
+# A private network namespace: as root directly, otherwise in a user namespace of our own.
+if [ "$(id -u)" = 0 ]; then
+    netns=(unshare --net)
+elif unshare --user --map-root-user --net true 2>/dev/null; then
+    netns=(unshare --user --map-root-user --net)
+else
+    cat >&2 <<'EOF'
+scripts/test.sh: cannot create a private network namespace. The tests start ROS 2 nodes and
+python-can's udp_multicast bus and must not reach any real network, so they run only inside one.
+Needed: root, or unprivileged user namespaces (`unshare -rn true` must work; on Debian:
+sysctl kernel.unprivileged_userns_clone=1, and user.max_user_namespaces > 0), and util-linux's
+unshare and iproute2's ip on PATH.
+EOF
+    exit 1
+fi
+command -v ip >/dev/null 2>&1 || { echo "scripts/test.sh: 'ip' (iproute2) is missing" >&2; exit 1; }
+
+# Test paths: the default set, unless the arguments name some.
+named=0
+for arg in "$@"; do
+    case $arg in -*) continue ;; esac
+    [ -e "${arg%%::*}" ] && named=1
+done
+paths=()
+if [ "$named" = 0 ]; then
+    for dir in "$ROOT"/ros_ws/src/*/test "$ROOT/tests"; do
+        [ -d "$dir" ] && paths+=("${dir#"$ROOT"/}")
+    done
+fi
+
+echo "[test] pytest in a private network namespace: ${paths[*]:-} $*"
+set +e
+"${netns[@]}" bash -c '
+    set -euo pipefail
+    ip link set lo up
+    ip link set lo multicast on
+    ip route add 224.0.0.0/4 dev lo
+    others=$(ip -o link show | awk -F": " "\$2 != \"lo\" {print \$2}")
+    if [ -n "$others" ]; then
+        echo "scripts/test.sh: the namespace has interfaces besides lo ($others): refusing" >&2
+        exit 1
+    fi
+    source scripts/env.sh
+    # importlib: test files of the same name in several packages (test_node.py, ...) do not
+    # collide; -rfE: a line per failure and error in the summary.
+    exec python -m pytest --import-mode=importlib -rfE "$@"
+' test.sh "${paths[@]}" "$@"
+rc=$?
+set -e
+case $rc in
+    0) echo "[test] all tests passed" ;;
+    5) echo "scripts/test.sh: pytest collected no tests (wrong -k or path?): counted as a failure" >&2; rc=1 ;;
+    *) echo "scripts/test.sh: FAILED (pytest exit code $rc)" >&2 ;;
+esac
+exit "$rc"
