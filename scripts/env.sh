@@ -13,6 +13,11 @@
 # Safe under `set -u` and `set -e`. Returns 1 (without exiting the shell) when .venv is missing.
 # RGIWM_ENV_SKIP_WORKSPACE=1 skips ros_ws/install (scripts/setup.sh uses it before building).
 
+if [ "${BASH_SOURCE[0]}" = "${0}" ]; then
+    echo "scripts/env.sh sets variables in the calling shell: source it (source scripts/env.sh)" >&2
+    exit 2
+fi
+
 _rgiwm_env_main() {
     local root venv old_root var entry kept had_u
     local -a parts
@@ -67,6 +72,8 @@ _rgiwm_env_main() {
         # shellcheck disable=SC1091
         source "$root/ros_ws/install/setup.bash"
         if [ "$had_u" = 1 ]; then set -u; fi
+    elif [ "${RGIWM_ENV_SKIP_WORKSPACE:-0}" != 1 ]; then
+        echo "scripts/env.sh: ros_ws is not built yet (no ros_ws/install/setup.bash): run scripts/setup.sh" >&2
     fi
 
     # ROS 2 middleware: Fast DDS, discovery on this machine's loopback only.
