@@ -55,7 +55,7 @@ have=$(cat "$STAMP" 2>/dev/null || true)
 if [ "$want" != "$have" ] || [ "$reinstall" = 1 ]; then
     rm -f "$STAMP"
     progress "installing the pinned set (first time: about 1 min, 1.1 GB; log: ${PIP_LOG#"$ROOT"/})"
-    if ! "$VENV/bin/python" -m pip install --quiet --log "$PIP_LOG" \
+    if ! "$VENV/bin/python" -m pip install --quiet --progress-bar off --log "$PIP_LOG" \
             -r "$ROOT/requirements.txt" -c "$ROOT/constraints.txt" \
             2> >(grep -v 'is ignored: it is neither a file nor a directory' >&2); then
         tail -n 25 "$PIP_LOG" >&2 || true
