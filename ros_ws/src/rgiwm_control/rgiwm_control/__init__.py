@@ -1,0 +1,3 @@
+"""rgiwm_control: joint-torque controller, conventional baseline, torque-reference generator."""
+
+__all__ = ['design', 'law', 'reference']
