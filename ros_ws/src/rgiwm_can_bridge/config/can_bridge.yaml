@@ -1,0 +1,23 @@
+# Parameters of the CAN bridge node (rgiwm_can_bridge/node.py), ROS convention.
+# Read by rgiwm's own validating loader: a typo or a bad value stops the node with the field name.
+# Units are in the names (_s seconds, _nm newton metres, _n counts). See docs/can.md.
+can_bridge:
+  ros__parameters:
+    bus:
+      interface: socketcan      # python-can interface: socketcan (car), udp_multicast (tests), virtual
+      channel: can0             # socketcan: interface name; udp_multicast: multicast group
+      bitrate: 1000000          # bit/s, for interfaces that set it (socketcan: set with `ip link`)
+    dbc_file: ''                # '' = the package's config/rgiwm.dbc
+    wheels: [rear_left, rear_right]
+    max_counter_delta: 1        # alive counter must advance by exactly 1 (E2E strict)
+    safety:
+      command_timeout_s: 0.02   # no valid command for 20 periods -> zero torque, fault latched
+      command_max_age_s: 0.02   # command stamp (= encoder stamp answered) older than this -> fault
+      max_abs_torque_nm: 100.0  # |T_m| beyond this -> zero torque, fault latched (not clamped)
+      recovery_good_commands_n: 10  # consecutive valid commands that clear a latched fault
+      encoder_timeout_s: 0.005  # an encoder sample older than this is never published
+    fault_frame_period_s: 0.01  # zero-torque frames at 100 Hz while a wheel is faulted
+    shutdown_zero_frames_n: 3   # zero-torque frames per wheel on shutdown
+    diagnostics_period_s: 1.0   # /can_bridge/diagnostics
+    idle_bus_s: 1.0             # no encoder frame for this long = idle bus
+    log_throttle_s: 10.0        # the same warning at most once per 10 s

@@ -1,0 +1,18 @@
+# Parameters of the fake car (rgiwm_can_bridge/fake_car.py, not a ROS node), ROS convention.
+# The car side over CAN: inverters with their own watchdog, the plant, encoder frames at 1 kHz.
+fake_car:
+  ros__parameters:
+    bus:
+      interface: udp_multicast  # between processes: ONLY inside a private network namespace
+      channel: 239.74.163.2
+      bitrate: 0
+    dbc_file: ''
+    wheels: [rear_left, rear_right]
+    period_s: 0.001             # control period = encoder frame period
+    inverter_timeout_s: 0.05    # the inverter's own watchdog
+    inverter_max_abs_torque_nm: 150.0
+    status_every_n: 10          # inverter status at 100 Hz
+    max_counter_delta: 1
+    plant_factory: 'rgiwm_can_bridge.fake_car:table3_plant'
+    duration_s: 0.0             # 0 = until SIGINT
+    max_lag_periods_n: 20

@@ -1,0 +1,156 @@
+"""Parameters of the CAN bridge and of the fake car, read from ROS-convention YAML files.
+
+No ROS import. Files look like ``config/can_bridge.yaml``::
+
+    can_bridge:
+      ros__parameters:
+        bus: {interface: socketcan, channel: can0, bitrate: 1000000}
+        safety: {command_timeout_s: 0.02, ...}
+        ...
+
+Nested mappings are parameter namespaces (``bus.channel``). Every value goes through
+``rgiwm_common``'s validating reader: an unknown key, a wrong type or a value out of bounds
+raises ``ParameterError`` naming the file and the dotted field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any, Mapping, TypeVar
+
+from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
+
+from rgiwm_can_bridge.codec import WHEEL_CODES, WHEELS
+from rgiwm_can_bridge.safety import SafetyParams
+
+__all__ = ['BusParams', 'BridgeParams', 'FakeCarParams', 'load_bridge_params',
+           'load_fake_car_params', 'bus_kwargs', 'ParameterError']
+
+T = TypeVar('T')
+
+
+@dataclasses.dataclass(frozen=True)
+class BusParams:
+    """What ``can.Bus(interface=..., channel=..., bitrate=...)`` gets.
+
+    ``socketcan`` on the car (``channel: can0``; the kernel interface's bitrate, set with
+    ``ip link``, is the one in force there), ``udp_multicast`` between processes in a private
+    network namespace (``channel``: a multicast group, e.g. 239.74.163.2), ``virtual`` in one
+    process. ``bitrate`` (bit/s) is passed to interfaces that configure it; 0 = do not pass.
+    """
+
+    interface: str = 'socketcan'
+    channel: str = 'can0'
+    bitrate: int = dataclasses.field(default=1_000_000, metadata={'min': 0, 'max': 1_000_000})
+
+
+@dataclasses.dataclass(frozen=True)
+class BridgeParams:
+    """Everything the bridge node reads from its file (node name ``can_bridge``)."""
+
+    bus: BusParams = BusParams()
+    safety: SafetyParams = SafetyParams()
+    #: DBC file; '' = the package's config/rgiwm.dbc
+    dbc_file: str = ''
+    wheels: tuple[str, ...] = WHEELS
+    #: alive-counter steps accepted (1 = strict: any lost frame rejects the next one)
+    max_counter_delta: int = dataclasses.field(default=1, metadata={'min': 1, 'max': 15})
+    #: while a wheel is faulted, a zero-torque frame goes out at least this often (s)
+    fault_frame_period_s: float = dataclasses.field(default=0.01, metadata={'gt': 0.0})
+    #: zero-torque frames sent per wheel on shutdown
+    shutdown_zero_frames_n: int = dataclasses.field(default=3, metadata={'min': 1})
+    #: period of /can_bridge/diagnostics (s, wall time)
+    diagnostics_period_s: float = dataclasses.field(default=1.0, metadata={'gt': 0.0})
+    #: no encoder frame for this long (s) counts as an idle bus (reported, logged rarely)
+    idle_bus_s: float = dataclasses.field(default=1.0, metadata={'gt': 0.0})
+    #: the same warning is logged at most once per this period (s)
+    log_throttle_s: float = dataclasses.field(default=10.0, metadata={'gt': 0.0})
+
+
+@dataclasses.dataclass(frozen=True)
+class FakeCarParams:
+    """The car side over CAN (node name ``fake_car``): inverters, plant, encoders."""
+
+    bus: BusParams = BusParams(interface='udp_multicast', channel='239.74.163.2', bitrate=0)
+    dbc_file: str = ''
+    wheels: tuple[str, ...] = WHEELS
+    #: control period = encoder frame period (s)
+    period_s: float = dataclasses.field(default=0.001, metadata={'gt': 0.0})
+    #: the inverter's own watchdog: no valid command for this long (s) -> zero torque, FAULT
+    inverter_timeout_s: float = dataclasses.field(default=0.05, metadata={'gt': 0.0})
+    #: |T_m| above this (N m) -> zero torque, FAULT TORQUE_LIMIT
+    inverter_max_abs_torque_nm: float = dataclasses.field(default=150.0, metadata={'gt': 0.0})
+    #: an inverter status frame every this many periods
+    status_every_n: int = dataclasses.field(default=10, metadata={'min': 1})
+    max_counter_delta: int = dataclasses.field(default=1, metadata={'min': 1, 'max': 15})
+    #: "module:callable" building the plant: callable(period_s) -> object with step(),
+    #: encoder_angles_rad() and time_s (see fake_car.PlantLike)
+    plant_factory: str = 'rgiwm_can_bridge.fake_car:table3_plant'
+    #: run for this long (s) and stop; 0 = until SIGINT
+    duration_s: float = dataclasses.field(default=0.0, metadata={'min': 0.0})
+    #: behind by more than this many periods -> resynchronise the schedule (counted)
+    max_lag_periods_n: int = dataclasses.field(default=20, metadata={'min': 1})
+
+
+def _build(cls: type[T], flat: Mapping[str, Any], where: str) -> T:
+    """Build ``cls`` from flat dotted keys; nested dataclass fields take their ``name.`` keys."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    nested = {name for name, f in fields.items()
+              if dataclasses.is_dataclass(f.default) and not isinstance(f.default, type)}
+    top: dict[str, Any] = {}
+    sub: dict[str, dict[str, Any]] = {name: {} for name in nested}
+    for key, value in flat.items():
+        head, dot, rest = key.partition('.')
+        if dot and head in nested:
+            sub[head][rest] = value
+        elif head in nested:
+            raise ParameterError(f'{where}{key}: must be a mapping of parameters')
+        else:
+            top[key] = value
+    kwargs: dict[str, Any] = {}
+    for name in nested:
+        default = fields[name].default
+        values = {f.name: getattr(default, f.name) for f in dataclasses.fields(default)}
+        values.update(sub[name])
+        kwargs[name] = build_dataclass(type(default), values, where=f'{where}{name}.')
+    plain = build_dataclass(cls, top, where=where)
+    return dataclasses.replace(plain, **kwargs)
+
+
+def _check_wheels(wheels: tuple[str, ...], where: str) -> None:
+    if not wheels:
+        raise ParameterError(f'{where}wheels: at least one wheel')
+    for i, wheel in enumerate(wheels):
+        if wheel not in WHEEL_CODES:
+            raise ParameterError(
+                f'{where}wheels[{i}]: unknown wheel {wheel!r} (known: {", ".join(WHEEL_CODES)})')
+    if len(set(wheels)) != len(wheels):
+        raise ParameterError(f'{where}wheels: a wheel is listed twice')
+
+
+def load_bridge_params(path: str | Path, node_name: str = 'can_bridge') -> BridgeParams:
+    """Read and validate the bridge's parameter file. Raises ParameterError."""
+    where = f'{path}: '
+    params = _build(BridgeParams, flatten(read_ros_parameters(path, node_name)), where)
+    _check_wheels(params.wheels, where)
+    return params
+
+
+def load_fake_car_params(path: str | Path, node_name: str = 'fake_car') -> FakeCarParams:
+    """Read and validate the fake car's parameter file. Raises ParameterError."""
+    where = f'{path}: '
+    params = _build(FakeCarParams, flatten(read_ros_parameters(path, node_name)), where)
+    _check_wheels(params.wheels, where)
+    if ':' not in params.plant_factory:
+        raise ParameterError(f'{where}plant_factory: expected "module:callable", '
+                             f'got {params.plant_factory!r}')
+    return params
+
+
+def bus_kwargs(bus: BusParams) -> dict[str, Any]:
+    """Keyword arguments for ``can.Bus`` (bitrate only when non-zero)."""
+    kwargs: dict[str, Any] = {'interface': bus.interface, 'channel': bus.channel}
+    if bus.bitrate:
+        kwargs['bitrate'] = bus.bitrate
+    return kwargs
