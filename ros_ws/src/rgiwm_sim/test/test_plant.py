@@ -233,7 +233,8 @@ def test_energy_conserved_without_tyre(backlash_width_rad):
         energy[k] = plant.energy_j()
         momentum[k] = G * JM * plant.motor_velocity_radps()[0] + JL * plant.load_velocity_radps()[0]
         dth = plant.torsion_angle_rad()[0]
-        flank[k] = 1 if dth > backlash_width_rad / 2 else (-1 if dth < -backlash_width_rad / 2 else 0)
+        half = backlash_width_rad / 2
+        flank[k] = 1 if dth > half else (-1 if dth < -half else 0)
     assert np.all(np.isfinite(energy))
     assert np.max(np.abs(energy - e0)) / e0 < 1e-3
     assert np.max(np.abs(momentum)) < 1e-12
@@ -307,7 +308,8 @@ def test_constant_torque_gives_rigid_body_acceleration_with_small_slip():
     lam = float(np.mean(slip[steady]))
     assert 0.0 < lam < 0.02
     assert np.ptp(slip[steady]) < 1e-5 * lam  # steady
-    # With constant slip, V = r wl (1 - lambda): a = g Tm / (r (M + (Jl + g^2 Jm)/(r^2 (1-lambda)))).
+    # With constant slip, V = r wl (1 - lambda):
+    #   a = g Tm / (r (M + (Jl + g^2 Jm) / (r^2 (1 - lambda)))).
     a_slip = G * tm / (R * (M_HALF + (JL + G ** 2 * JM) / (R ** 2 * (1 - lam))))
     assert accel == pytest.approx(a_slip, rel=1e-5)
     # The tyre carries the half car: N mu(lambda) = M a.
@@ -353,7 +355,8 @@ def test_two_identical_wheels_are_the_half_car_bit_for_bit():
             assert value[:, 0].tobytes() == both[name][:, 0].tobytes(), name
             assert value[:, 0].tobytes() == both[name][:, 1].tobytes(), name
     # ... and the run is not trivial: the teeth collide several times in 1.5 s.
-    assert np.count_nonzero(np.diff((half['torsion_angle_rad'][:, 0] > L / 2).astype(int)) == 1) >= 5
+    contact = (half['torsion_angle_rad'][:, 0] > L / 2).astype(int)
+    assert np.count_nonzero(np.diff(contact) == 1) >= 5
 
 
 def test_asymmetric_backlash_gives_different_wheels():
