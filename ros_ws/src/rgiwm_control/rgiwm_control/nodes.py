@@ -1,0 +1,254 @@
+"""ROS 2 nodes of rgiwm_control: the per-wheel controller and the torque-reference generator.
+
+Thin wrappers: each turns messages into calls of the cores (law, reference) and publishes the
+results. Topics and QoS: docs/topics.md.
+
+Controller (one process per wheel, namespace = wheel name)::
+
+    ros2 run rgiwm_control controller_node --ros-args -r __ns:=/rear_left \
+        -p params_file:=config/controller.yaml -p method:=proposed
+
+It is *armed* once the latched reference trajectory has arrived: only then does it subscribe to
+the encoders, so a lockstep simulator that waits for the encoder subscription never starts
+before every input of step 0 is known (determinism). Every encoder message then gives exactly one
+motor-torque command stamped with the encoder message's stamp, computed and published in the
+same callback, followed by the controller state. Any fault (a malformed or non-finite encoder
+message, a stamp that does not advance) gives a zero-torque command instead and is logged.
+
+Reference generator::
+
+    ros2 run rgiwm_control reference_node --ros-args -p params_file:=config/paper_start.yaml \
+        -p method:=proposed -p use_sim_time:=true
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from builtin_interfaces.msg import Duration as DurationMsg
+from rgiwm_interfaces.msg import WheelControllerState
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from rgiwm_common import ParameterError
+from rgiwm_control.design import ControllerParams, load_controller_params
+from rgiwm_control.law import ControlInputError, make_controller
+from rgiwm_control.reference import Trajectory, load_scenario
+
+__all__ = ['ControllerNode', 'ReferenceNode', 'controller_main', 'reference_main',
+           'STREAM_QOS', 'LATCHED_QOS', 'reference_joint_name']
+
+#: 1 kHz topics: reliable, deep enough that a recorder may fall behind briefly.
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+#: Latched topics (the reference trajectory): late joiners get the last message.
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def reference_joint_name(wheel: str, method: str) -> str:
+    """Joint name of the reference trajectory: what quantity the reference is, per method."""
+    return f'{wheel}_joint_torque' if method == 'proposed' else f'{wheel}_motor_torque'
+
+
+def _stamp_ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+class ControllerNode(Node):
+    """One rear wheel's controller (method from the parameter ``method``)."""
+
+    def __init__(self) -> None:
+        super().__init__('rgiwm_controller')
+        self.declare_parameter('params_file', '')
+        self.declare_parameter('method', '')
+        self.declare_parameter('wheel', '')
+        path = self.get_parameter('params_file').value
+        method = self.get_parameter('method').value
+        wheel = self.get_parameter('wheel').value or self.get_namespace().strip('/')
+        if not wheel or '/' in wheel:
+            raise ParameterError(f'wheel: cannot tell the wheel from namespace '
+                                 f'{self.get_namespace()!r}; run in /rear_left or /rear_right '
+                                 'or set the parameter "wheel"')
+        overrides = {'method': method} if method else {}
+        params = (load_controller_params(path, overrides=overrides) if path
+                  else ControllerParams(**overrides))
+        self.wheel = wheel
+        self.params = params
+        self.law = make_controller(params)
+        self.motor_joint = f'{wheel}_motor'
+        self.load_joint = f'{wheel}_wheel'
+        self.reference_joint = reference_joint_name(wheel, params.method)
+        self._trajectory: Trajectory | None = None
+        self._reference_start_ns = 0
+        self._last_stamp_ns: int | None = None
+        self._index: tuple[int, int] | None = None
+        self._names: list[str] | None = None
+        self.faults = 0
+        self._step = 0
+        self._cmd_pub = self.create_publisher(JointState, 'motor_torque_command', STREAM_QOS)
+        self._state_pub = self.create_publisher(WheelControllerState, 'controller_state',
+                                                STREAM_QOS)
+        self._ref_sub = self.create_subscription(JointTrajectory, 'torque_reference',
+                                                 self._on_reference, LATCHED_QOS)
+        self._enc_sub = None
+        self._cmd = JointState()
+        self._cmd.name = [self.motor_joint]
+        self.get_logger().info(
+            f'{wheel}: {params.method} controller, T = {params.control_period_s * 1e3:g} ms; '
+            f'waiting for {self.resolve_topic_name("torque_reference")} ({self.reference_joint})')
+
+    # -- reference ---------------------------------------------------------------------------
+    def _on_reference(self, msg: JointTrajectory) -> None:
+        if list(msg.joint_names) != [self.reference_joint]:
+            self.get_logger().error(
+                f'reference for {list(msg.joint_names)} ignored: this {self.params.method} '
+                f'controller needs [{self.reference_joint}]')
+            return
+        try:
+            trajectory = Trajectory(
+                [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in msg.points],
+                [p.effort[0] if len(p.effort) == 1 else math.nan for p in msg.points])
+        except ValueError as err:
+            self.get_logger().error(f'reference ignored: {err}')
+            return
+        self._trajectory = trajectory
+        self._reference_start_ns = _stamp_ns(msg.header.stamp)
+        if self._enc_sub is None:
+            self._enc_sub = self.create_subscription(JointState, 'encoders', self._on_encoders,
+                                                     STREAM_QOS)
+            self.get_logger().info(f'armed: {len(trajectory.times_s)} reference points, '
+                                   f'subscribed to {self.resolve_topic_name("encoders")}')
+
+    # -- control step ------------------------------------------------------------------------
+    def _angles(self, msg: JointState) -> tuple[float, float]:
+        names = msg.name
+        if names != self._names:
+            try:
+                self._index = (names.index(self.motor_joint), names.index(self.load_joint))
+            except ValueError:
+                raise ControlInputError(f'encoder message lacks joints {self.motor_joint}, '
+                                        f'{self.load_joint} (has {list(names)})') from None
+            self._names = list(names)
+        i, j = self._index
+        pos = msg.position
+        if len(pos) != len(names):
+            raise ControlInputError(f'encoder message has {len(pos)} positions for '
+                                    f'{len(names)} names')
+        return pos[i], pos[j]
+
+    def _on_encoders(self, msg: JointState) -> None:
+        stamp_ns = _stamp_ns(msg.header.stamp)
+        try:
+            if self._last_stamp_ns is not None and stamp_ns <= self._last_stamp_ns:
+                raise ControlInputError(f'encoder stamp {stamp_ns} ns does not advance past '
+                                        f'{self._last_stamp_ns} ns (stale sample)')
+            theta_m, theta_l = self._angles(msg)
+            reference = self._trajectory((stamp_ns - self._reference_start_ns) * 1e-9)
+            out = self.law.step(theta_m, theta_l, reference)
+        except ControlInputError as err:
+            self.faults += 1
+            self._publish_command(msg.header.stamp, 0.0)
+            self.get_logger().error(f'zero torque commanded: {err}',
+                                    throttle_duration_sec=1.0)
+            return
+        self._last_stamp_ns = stamp_ns
+        self._publish_command(msg.header.stamp, out.motor_torque_command_nm)
+        state = WheelControllerState()
+        state.header.stamp = msg.header.stamp
+        state.header.frame_id = self.wheel
+        state.method = self.params.method
+        state.step = self._step
+        state.reference_nm = out.reference_nm
+        state.joint_torque_reference_filtered_nm = out.joint_torque_reference_filtered_nm
+        state.joint_torque_estimate_nm = out.joint_torque_estimate_nm
+        state.torsional_velocity_feedforward_radps = out.torsional_velocity_feedforward_radps
+        state.torsional_velocity_reference_radps = out.torsional_velocity_reference_radps
+        state.motor_velocity_reference_radps = out.motor_velocity_reference_radps
+        state.motor_velocity_estimate_radps = out.motor_velocity_estimate_radps
+        state.load_velocity_estimate_radps = out.load_velocity_estimate_radps
+        state.motor_torque_unlimited_nm = out.motor_torque_unlimited_nm
+        state.motor_torque_command_nm = out.motor_torque_command_nm
+        state.limited = out.limited
+        self._state_pub.publish(state)
+        self._step += 1
+
+    def _publish_command(self, stamp, torque_nm: float) -> None:
+        cmd = self._cmd
+        cmd.header.stamp = stamp
+        cmd.effort = [torque_nm]
+        self._cmd_pub.publish(cmd)
+
+
+class ReferenceNode(Node):
+    """Publishes each wheel's reference trajectory of the scenario, latched, once."""
+
+    def __init__(self) -> None:
+        super().__init__('rgiwm_reference')
+        self.declare_parameter('params_file', '')
+        self.declare_parameter('method', 'proposed')
+        self.declare_parameter('wheels', ['rear_left', 'rear_right'])
+        path = self.get_parameter('params_file').value
+        method = self.get_parameter('method').value
+        if not path:
+            raise ParameterError('params_file: the scenario file is required')
+        if method not in ('proposed', 'conventional'):
+            raise ParameterError(f'method: must be proposed or conventional, got {method!r}')
+        scenario = load_scenario(path)
+        self.scenario = scenario
+        stamp = self.get_clock().now().to_msg()
+        self._pubs = []
+        for wheel in self.get_parameter('wheels').value:
+            trajectory = scenario.trajectory(method, wheel)
+            msg = JointTrajectory()
+            msg.header.stamp = stamp
+            msg.joint_names = [reference_joint_name(wheel, method)]
+            for t_s, value in zip(trajectory.times_s, trajectory.values_nm):
+                point = JointTrajectoryPoint()
+                sec = int(math.floor(t_s))
+                point.time_from_start = DurationMsg(sec=sec, nanosec=int(round((t_s - sec) * 1e9)))
+                point.effort = [value]
+                msg.points.append(point)
+            pub = self.create_publisher(JointTrajectory, f'/{wheel}/torque_reference',
+                                        LATCHED_QOS)
+            pub.publish(msg)
+            self._pubs.append(pub)
+            self.get_logger().info(f'{wheel}: {method} reference "{scenario.name}" '
+                                   f'({len(msg.points)} points) from t = {stamp.sec}.'
+                                   f'{stamp.nanosec:09d} s')
+
+
+def _run(factory) -> int:
+    rclpy.init(args=sys.argv)
+    node = None
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except ParameterError as err:
+        print(f'error: {err}', file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def controller_main() -> int:
+    """Entry point of controller_node."""
+    return _run(ControllerNode)
+
+
+def reference_main() -> int:
+    """Entry point of reference_node."""
+    return _run(ReferenceNode)

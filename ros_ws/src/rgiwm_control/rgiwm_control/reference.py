@@ -1,0 +1,153 @@
+"""Torque-reference profiles and scenario files. No ROS import.
+
+A profile is turned into breakpoints (time [s] after the trajectory's start, value [N m]) with
+linear interpolation between them and the last value held; that is exactly what the reference
+generator publishes as a latched ``trajectory_msgs/JointTrajectory`` and what the controller
+samples at each encoder stamp, so generator and controller share one definition.
+
+Profiles (all values in N m, times in s, relative to the scenario start):
+- ``ramp``: ``initial_nm`` until ``start_s``, then linear to ``final_nm`` over ``ramp_time_s``,
+  then held (ramp-to-saturation: the paper's 64 N m / 10 s and 70 N m / 10 s);
+- ``step``: ``initial_nm``, then ``final_nm`` from ``start_s`` on;
+- ``trapezoid``: ``initial_nm``, linear to ``final_nm`` over ``ramp_time_s`` from ``start_s``,
+  held for ``hold_s``, back to ``initial_nm`` over ``fall_time_s``;
+- ``sine``: ``initial_nm + amplitude_nm sin(2 pi frequency_hz (t - start_s))`` from ``start_s``
+  for ``duration_s``, sampled every ``sample_period_s`` (default 1 ms).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
+
+from rgiwm_control.design import METHODS
+
+__all__ = ['Profile', 'Scenario', 'Trajectory', 'load_scenario', 'scenario_from_mapping',
+           'PROFILES']
+
+PROFILES = ('ramp', 'step', 'trapezoid', 'sine')
+
+
+@dataclass(frozen=True)
+class Profile:
+    """One wheel's reference profile (see the module doc for the shapes)."""
+
+    profile: str = field(default='ramp', metadata={'choices': PROFILES})
+    start_s: float = field(default=0.0, metadata={'min': 0.0})
+    initial_nm: float = 0.0
+    final_nm: float = 0.0
+    ramp_time_s: float = field(default=10.0, metadata={'gt': 0.0})
+    hold_s: float = field(default=0.0, metadata={'min': 0.0})
+    fall_time_s: float = field(default=1.0, metadata={'gt': 0.0})
+    amplitude_nm: float = 0.0
+    frequency_hz: float = field(default=1.0, metadata={'gt': 0.0})
+    duration_s: float = field(default=10.0, metadata={'gt': 0.0})
+    sample_period_s: float = field(default=1e-3, metadata={'gt': 0.0})
+
+
+class Trajectory:
+    """Breakpoints (t_s, value_nm), linear in between, first/last value held outside."""
+
+    def __init__(self, times_s, values_nm):
+        times = [float(t) for t in times_s]
+        values = [float(v) for v in values_nm]
+        if not times or len(times) != len(values):
+            raise ValueError('a trajectory needs as many values as times, at least one')
+        if any(b < a for a, b in zip(times, times[1:])):
+            raise ValueError('trajectory times must not decrease')
+        if not all(math.isfinite(x) for x in times + values):
+            raise ValueError('trajectory times and values must be finite')
+        self.times_s = times
+        self.values_nm = values
+
+    @classmethod
+    def from_profile(cls, p: Profile) -> 'Trajectory':
+        """The breakpoints of profile ``p``."""
+        t0, a, b = p.start_s, p.initial_nm, p.final_nm
+        if p.profile == 'ramp':
+            return cls([0.0, t0, t0 + p.ramp_time_s], [a, a, b])
+        if p.profile == 'step':
+            # Two points at the same time: the later one wins from t0 on.
+            return cls([0.0, t0, t0], [a, a, b])
+        if p.profile == 'trapezoid':
+            t1 = t0 + p.ramp_time_s
+            t2 = t1 + p.hold_s
+            return cls([0.0, t0, t1, t2, t2 + p.fall_time_s], [a, a, b, b, a])
+        n = max(1, int(round(p.duration_s / p.sample_period_s)))
+        times = [0.0] + [t0 + k * p.sample_period_s for k in range(n + 1)]
+        values = [a] + [a + p.amplitude_nm * math.sin(2.0 * math.pi * p.frequency_hz
+                                                      * k * p.sample_period_s)
+                        for k in range(n + 1)]
+        values[-1] = a
+        return cls(times, values)
+
+    def __call__(self, t_s: float) -> float:
+        """The value [N m] at ``t_s`` seconds after the start."""
+        times, values = self.times_s, self.values_nm
+        i = bisect.bisect_right(times, t_s)
+        if i == 0:
+            return values[0]
+        if i == len(times):
+            return values[-1]
+        t_a, t_b = times[i - 1], times[i]
+        if t_b == t_a:
+            return values[i]
+        w = (t_s - t_a) / (t_b - t_a)
+        return values[i - 1] + w * (values[i] - values[i - 1])
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A named run: its duration and, per method and wheel, the reference profile."""
+
+    name: str
+    duration_s: float
+    #: profiles[method][wheel]: joint torque for "proposed", motor torque for "conventional".
+    profiles: Mapping[str, Mapping[str, Profile]]
+
+    def trajectory(self, method: str, wheel: str) -> Trajectory:
+        """The reference trajectory of ``wheel`` for ``method``."""
+        try:
+            return Trajectory.from_profile(self.profiles[method][wheel])
+        except KeyError as err:
+            raise ParameterError(f'scenario {self.name!r} has no profile for method {method!r}, '
+                                 f'wheel {wheel!r}') from err
+
+
+def scenario_from_mapping(values: Mapping[str, Any], where: str = '') -> Scenario:
+    """Build a Scenario from the ``scenario`` namespace of a parameter file."""
+    values = dict(values)
+    name = values.pop('name', None)
+    if not isinstance(name, str) or not name:
+        raise ParameterError(f'{where}name: a scenario needs a name (a string)')
+    duration = values.pop('duration_s', None)
+    if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not duration > 0:
+        raise ParameterError(f'{where}duration_s: expected a positive number, got {duration!r}')
+    profiles: dict[str, dict[str, Profile]] = {}
+    for method, wheels in values.items():
+        if method not in METHODS:
+            raise ParameterError(f'{where}{method}: unknown key (expected name, duration_s, '
+                                 f'{", ".join(METHODS)})')
+        if not isinstance(wheels, dict) or not wheels:
+            raise ParameterError(f'{where}{method}: expected a mapping of wheel names to profiles')
+        profiles[method] = {}
+        for wheel, prof in wheels.items():
+            if not isinstance(prof, dict):
+                raise ParameterError(f'{where}{method}.{wheel}: expected a profile mapping')
+            profiles[method][wheel] = build_dataclass(Profile, flatten(prof),
+                                                      where=f'{where}{method}.{wheel}.')
+    return Scenario(name=name, duration_s=float(duration), profiles=profiles)
+
+
+def load_scenario(path: str | Path, node_name: str = 'rgiwm_reference') -> Scenario:
+    """Read the ``scenario`` namespace of ``node_name`` from a ROS-convention YAML file."""
+    params = read_ros_parameters(path, node_name)
+    section = params.get('scenario')
+    if not isinstance(section, dict):
+        raise ParameterError(f'{path}: scenario: missing the "scenario" parameter namespace')
+    return scenario_from_mapping(section, where=f'{path}: scenario.')

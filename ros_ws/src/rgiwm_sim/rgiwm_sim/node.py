@@ -1,0 +1,377 @@
+"""ROS 2 node of the plant simulator: the hardware side of the topic contract (docs/topics.md).
+
+    ros2 run rgiwm_sim sim_node --ros-args -p params_file:=config/plant.yaml -p mode:=lockstep
+
+Modes:
+- **lockstep**: publish the encoder samples of step k (stamp k*T), wait until every wheel's
+  command stamped k*T has arrived, advance one control period, repeat. Deterministic and as fast
+  as the graph allows. A missing command past ``lockstep_timeout_s`` (wall time) ends the run
+  with an error naming the wheel and the step. Before step 0 the node waits until every wheel's
+  encoder topic has ``1 + expected_recorders`` subscribers and the other per-step topics
+  ``expected_recorders``, so that nothing is published before a recorder listens.
+- **realtime**: a wall-clock loop at the control period; deadlines are computed from the
+  previous deadline (no drift); each tick applies the newest command stamped with the previous
+  step, or holds the last one and counts a late command.
+In both modes a non-finite command is never applied: it is logged and counted, and that wheel
+gets zero torque. The run ends after ``duration_s`` of simulation time (0: never).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from builtin_interfaces.msg import Time as TimeMsg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import TwistStamped
+from rgiwm_interfaces.msg import GearCollision, WheelGroundTruth
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from rgiwm_bags.metrics import CollisionDetector
+from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
+from rgiwm_sim.plant import Plant, PlantParams, plant_params_from_mapping
+
+__all__ = ['SimSettings', 'SimNode', 'load_sim_config', 'main']
+
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+MODES = ('lockstep', 'realtime')
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """Scheduling of the simulator node (namespace ``sim`` of its parameter file)."""
+
+    mode: str = field(default='lockstep', metadata={'choices': MODES})
+    #: Simulation time after which the node ends the run [s]; 0 runs until stopped.
+    duration_s: float = field(default=10.0, metadata={'min': 0.0})
+    #: Lockstep: wall time to wait for a wheel's command before ending the run [s].
+    lockstep_timeout_s: float = field(default=5.0, metadata={'gt': 0.0})
+    #: Lockstep: wall time to wait for the subscribers before step 0 [s].
+    startup_timeout_s: float = field(default=30.0, metadata={'gt': 0.0})
+    #: Recorders that must be listening before step 0 (0 or 1 in the scripts).
+    expected_recorders: int = field(default=0, metadata={'min': 0})
+    #: Period of /clock in simulation time [s] (a multiple of the control period).
+    clock_period_s: float = field(default=0.01, metadata={'gt': 0.0})
+    #: Print progress every this much simulation time [s]; 0: never.
+    progress_period_s: float = field(default=1.0, metadata={'min': 0.0})
+
+
+def load_sim_config(path: str | Path | None) -> tuple[PlantParams, SimSettings]:
+    """Plant parameters and settings from the node's parameter file (defaults without one)."""
+    if not path:
+        return PlantParams.table3(), SimSettings()
+    params = read_ros_parameters(path, 'rgiwm_sim')
+    plant = params.get('plant')
+    if not isinstance(plant, dict):
+        raise ParameterError(f'{path}: plant: missing the "plant" parameter namespace')
+    unknown = sorted(set(params) - {'plant', 'sim'})
+    if unknown:
+        raise ParameterError(f'{path}: {unknown[0]}: unknown parameter namespace '
+                             '(expected plant, sim)')
+    settings = build_dataclass(SimSettings, flatten(params.get('sim') or {}),
+                               where=f'{path}: sim.')
+    return plant_params_from_mapping(plant, where=f'{path}: plant.'), settings
+
+
+def _time_msg(ns: int) -> TimeMsg:
+    return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+class SimNode(Node):
+    """The simulated car (see the module doc)."""
+
+    def __init__(self) -> None:
+        super().__init__('rgiwm_sim')
+        self.declare_parameter('params_file', '')
+        self.declare_parameter('mode', '')
+        self.declare_parameter('duration_s', -1.0)
+        self.declare_parameter('expected_recorders', -1)
+        plant_params, settings = load_sim_config(self.get_parameter('params_file').value)
+        overrides = {}
+        if self.get_parameter('mode').value:
+            overrides['mode'] = self.get_parameter('mode').value
+        if self.get_parameter('duration_s').value >= 0.0:
+            overrides['duration_s'] = self.get_parameter('duration_s').value
+        if self.get_parameter('expected_recorders').value >= 0:
+            overrides['expected_recorders'] = self.get_parameter('expected_recorders').value
+        if overrides:
+            values = {f: getattr(settings, f) for f in SimSettings.__dataclass_fields__}
+            settings = build_dataclass(SimSettings, {**values, **overrides}, where='parameter ')
+        self.settings = settings
+        self.plant = Plant(plant_params)
+        self.wheels = plant_params.wheel_names
+        self.period_ns = int(round(plant_params.control_period_s * 1e9))
+        self.clock_every = max(1, int(round(settings.clock_period_s / plant_params.control_period_s)))
+        n = len(self.wheels)
+        self._encoder_pubs = [self.create_publisher(JointState, f'/{w}/encoders', STREAM_QOS)
+                              for w in self.wheels]
+        self._truth_pubs = [self.create_publisher(WheelGroundTruth, f'/{w}/ground_truth',
+                                                  STREAM_QOS) for w in self.wheels]
+        self._vehicle_pub = self.create_publisher(TwistStamped, '/vehicle/velocity', STREAM_QOS)
+        self._collision_pub = self.create_publisher(GearCollision, '/gear_collisions', STREAM_QOS)
+        self._clock_pub = self.create_publisher(Clock, '/clock', STREAM_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/sim/diagnostics', 10)
+        for i, w in enumerate(self.wheels):
+            self.create_subscription(JointState, f'/{w}/motor_torque_command',
+                                     lambda msg, i=i: self._on_command(i, msg), STREAM_QOS)
+        self._detectors = [CollisionDetector(wp.backlash_width_rad) for wp in plant_params.wheels]
+        self._backlash = [wp.backlash_width_rad for wp in plant_params.wheels]
+        self._gear = [wp.gear_ratio for wp in plant_params.wheels]
+        # Command bookkeeping: the newest command per wheel and its stamp.
+        self._cmd_nm = [0.0] * n
+        self._cmd_stamp_ns = [-1] * n
+        self.nonfinite = [0] * n
+        self.late = [0] * n
+        self.stale = [0] * n
+        self.collisions = [0] * n
+        self._encoders = []
+        for w in self.wheels:
+            msg = JointState()
+            msg.name = [f'{w}_motor', f'{w}_wheel']
+            self._encoders.append(msg)
+        self.get_logger().info(
+            f'{settings.mode} simulation of {", ".join(self.wheels)}, T = '
+            f'{plant_params.control_period_s * 1e3:g} ms, {plant_params.substeps} substeps, '
+            f'duration {settings.duration_s:g} s')
+
+    # -- inputs ------------------------------------------------------------------------------
+    def _on_command(self, i: int, msg: JointState) -> None:
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if len(msg.effort) != 1:
+            value = math.nan
+        else:
+            value = msg.effort[0]
+        if stamp <= self._cmd_stamp_ns[i]:
+            self.stale[i] += 1
+            return
+        if not math.isfinite(value):
+            self.nonfinite[i] += 1
+            self.get_logger().error(f'{self.wheels[i]}: non-finite motor-torque command '
+                                    f'{value!r} at t = {stamp * 1e-9:.3f} s: zero torque applied',
+                                    throttle_duration_sec=1.0)
+            value = 0.0
+        self._cmd_nm[i] = value
+        self._cmd_stamp_ns[i] = stamp
+
+    # -- outputs -----------------------------------------------------------------------------
+    def _publish_step(self, k: int) -> None:
+        """Encoders of the current state (stamp k T), then ground truth of the same instant."""
+        stamp_ns = k * self.period_ns
+        stamp = _time_msg(stamp_ns)
+        thm_q, thl_q = self.plant.encoder_angles_rad()
+        for i, pub in enumerate(self._encoder_pubs):
+            msg = self._encoders[i]
+            msg.header.stamp = stamp
+            msg.position = [float(thm_q[i]), float(thl_q[i])]
+            pub.publish(msg)
+        p = self.plant
+        thm, thl = p.motor_angle_rad(), p.load_angle_rad()
+        wm, wl = p.motor_velocity_radps(), p.load_velocity_radps()
+        dth, dw = p.torsion_angle_rad(), p.torsional_velocity_radps()
+        ts, tm = p.joint_torque_nm(), p.motor_torque_nm()
+        slip, mu, fd = p.slip(), p.friction_coefficient(), p.driving_force_n()
+        for i, pub in enumerate(self._truth_pubs):
+            half = 0.5 * self._backlash[i]
+            truth = WheelGroundTruth()
+            truth.header.stamp = stamp
+            truth.header.frame_id = self.wheels[i]
+            truth.motor_angle_rad = float(thm[i])
+            truth.load_angle_rad = float(thl[i])
+            truth.motor_velocity_radps = float(wm[i])
+            truth.load_velocity_radps = float(wl[i])
+            truth.torsion_angle_rad = float(dth[i])
+            truth.torsional_velocity_radps = float(dw[i])
+            truth.joint_torque_nm = float(ts[i])
+            truth.motor_torque_nm = float(tm[i])
+            truth.slip_ratio = float(slip[i])
+            truth.friction_coefficient = float(mu[i])
+            truth.driving_force_n = float(fd[i])
+            truth.backlash_width_rad = float(self._backlash[i])
+            truth.contact = (WheelGroundTruth.CONTACT_POSITIVE if dth[i] > half else
+                             WheelGroundTruth.CONTACT_NEGATIVE if dth[i] < -half else
+                             WheelGroundTruth.CONTACT_GAP)
+            pub.publish(truth)
+            hit = self._detectors[i].update(stamp_ns, float(dth[i]), float(dw[i]))
+            if hit is not None:
+                self.collisions[i] += 1
+                event = GearCollision()
+                event.header.stamp = stamp
+                event.header.frame_id = self.wheels[i]
+                event.wheel = self.wheels[i]
+                event.index = hit.index
+                event.flank = hit.flank
+                event.torsional_velocity_radps = hit.torsional_velocity_radps
+                self._collision_pub.publish(event)
+        vel = TwistStamped()
+        vel.header.stamp = stamp
+        vel.header.frame_id = 'base_link'
+        vel.twist.linear.x = float(p.vehicle_speed_mps())
+        self._vehicle_pub.publish(vel)
+        if k % self.clock_every == 0:
+            self._clock_pub.publish(Clock(clock=stamp))
+
+    def publish_diagnostics(self, k: int, wall_s: float) -> None:
+        """Counters on /sim/diagnostics."""
+        arr = DiagnosticArray()
+        arr.header.stamp = _time_msg(k * self.period_ns)
+        for i, w in enumerate(self.wheels):
+            st = DiagnosticStatus()
+            st.name = f'rgiwm_sim/{w}'
+            st.hardware_id = w
+            faults = self.nonfinite[i] + self.late[i]
+            st.level = DiagnosticStatus.WARN if faults else DiagnosticStatus.OK
+            st.message = 'ok' if not faults else 'commands rejected or late'
+            st.values = [KeyValue(key=key, value=str(value)) for key, value in (
+                ('steps', k), ('nonfinite_commands', self.nonfinite[i]),
+                ('late_commands', self.late[i]), ('stale_commands', self.stale[i]),
+                ('gear_collisions', self.collisions[i]), ('wall_time_s', f'{wall_s:.3f}'))]
+            arr.status.append(st)
+        self._diag_pub.publish(arr)
+
+    # -- loops -------------------------------------------------------------------------------
+    def _n_steps(self) -> int:
+        d = self.settings.duration_s
+        return int(round(d * 1e9 / self.period_ns)) if d > 0 else sys.maxsize
+
+    def _progress(self, k: int, t0: float) -> None:
+        per = self.settings.progress_period_s
+        if per > 0 and k % max(1, int(round(per * 1e9 / self.period_ns))) == 0 and k > 0:
+            wall = time.monotonic() - t0
+            t_sim = k * self.period_ns * 1e-9
+            total = self.settings.duration_s
+            print(f'[sim] t = {t_sim:6.2f} s' + (f' / {total:g} s' if total else '')
+                  + f'  real-time factor {t_sim / wall:5.2f}x', file=sys.stderr, flush=True)
+
+    def wait_for_graph(self, executor) -> None:
+        """Lockstep start: block until controllers (and recorders) are listening."""
+        need_enc = 1 + self.settings.expected_recorders
+        need_rec = self.settings.expected_recorders
+        deadline = time.monotonic() + self.settings.startup_timeout_s
+        while True:
+            missing = [f'/{w}/encoders' for w, pub in zip(self.wheels, self._encoder_pubs)
+                       if pub.get_subscription_count() < need_enc]
+            missing += [f'/{w}/motor_torque_command' for w in self.wheels
+                        if self.count_publishers(f'/{w}/motor_torque_command') < 1]
+            if need_rec:
+                missing += [f'/{w}/ground_truth' for w, pub in zip(self.wheels, self._truth_pubs)
+                            if pub.get_subscription_count() < need_rec]
+                if self._vehicle_pub.get_subscription_count() < need_rec:
+                    missing.append('/vehicle/velocity')
+            if not missing:
+                break
+            if time.monotonic() > deadline:
+                raise RuntimeError(f'startup: after {self.settings.startup_timeout_s:g} s still '
+                                   f'waiting for {", ".join(missing)}')
+            executor.spin_once(timeout_sec=0.05)
+        # Let the writers' side of each match settle before the first sample.
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+
+    def run_lockstep(self, executor) -> None:
+        """Lockstep loop (see the module doc)."""
+        self.wait_for_graph(executor)
+        n_steps = self._n_steps()
+        t0 = time.monotonic()
+        k = 0
+        self._publish_step(0)
+        while k < n_steps:
+            stamp_ns = k * self.period_ns
+            deadline = time.monotonic() + self.settings.lockstep_timeout_s
+            while True:
+                waiting = [i for i in range(len(self.wheels))
+                           if self._cmd_stamp_ns[i] < stamp_ns]
+                if not waiting:
+                    break
+                if time.monotonic() > deadline:
+                    names = ', '.join(self.wheels[i] for i in waiting)
+                    raise RuntimeError(
+                        f'lockstep: no motor-torque command from {names} for step {k} '
+                        f'(t = {stamp_ns * 1e-9:.3f} s) within {self.settings.lockstep_timeout_s:g} s')
+                executor.spin_once(timeout_sec=0.01)
+            self.plant.step(np.array(self._cmd_nm))
+            k += 1
+            self._publish_step(k)
+            self._progress(k, t0)
+            if k % 1000 == 0:
+                self.publish_diagnostics(k, time.monotonic() - t0)
+        self.publish_diagnostics(k, time.monotonic() - t0)
+        wall = time.monotonic() - t0
+        self.get_logger().info(
+            f'done: {k} steps, {k * self.period_ns * 1e-9:g} s simulated in {wall:.2f} s wall '
+            f'(real-time factor {k * self.period_ns * 1e-9 / wall:.2f}x); collisions '
+            + ', '.join(f'{w} {c}' for w, c in zip(self.wheels, self.collisions)))
+
+    def run_realtime(self, executor) -> None:
+        """Wall-clock loop at the control period (see the module doc)."""
+        n_steps = self._n_steps()
+        period_s = self.period_ns * 1e-9
+        t0 = time.monotonic()
+        next_deadline = t0
+        k = 0
+        self._publish_step(0)
+        jitter = []
+        while k < n_steps:
+            next_deadline += period_s
+            while True:
+                remaining = next_deadline - time.monotonic()
+                if remaining <= 0:
+                    break
+                executor.spin_once(timeout_sec=min(remaining, 0.0005))
+            jitter.append(time.monotonic() - next_deadline)
+            stamp_ns = k * self.period_ns
+            for i in range(len(self.wheels)):
+                if self._cmd_stamp_ns[i] < stamp_ns:
+                    self.late[i] += 1   # hold the last command
+            self.plant.step(np.array(self._cmd_nm))
+            k += 1
+            self._publish_step(k)
+            self._progress(k, t0)
+            if k % 1000 == 0:
+                self.publish_diagnostics(k, time.monotonic() - t0)
+        if jitter:
+            j = np.array(jitter) * 1e6
+            self.get_logger().info(
+                f'done: {k} steps; tick lateness p50 {np.percentile(j, 50):.0f} us, p99 '
+                f'{np.percentile(j, 99):.0f} us, max {j.max():.0f} us; late commands '
+                + ', '.join(f'{w} {c}' for w, c in zip(self.wheels, self.late)))
+
+
+def main() -> int:
+    """Entry point of sim_node."""
+    rclpy.init(args=sys.argv)
+    node = None
+    code = 0
+    try:
+        node = SimNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        if node.settings.mode == 'lockstep':
+            node.run_lockstep(executor)
+        else:
+            node.run_realtime(executor)
+    except ParameterError as err:
+        print(f'error: {err}', file=sys.stderr)
+        code = 2
+    except RuntimeError as err:
+        print(f'error: {err}', file=sys.stderr)
+        code = 3
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
