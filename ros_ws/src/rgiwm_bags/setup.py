@@ -24,6 +24,7 @@ setup(
             'recorder=rgiwm_bags.recorder:main',
             'report=rgiwm_bags.report:main',
             'rerun_export=rgiwm_bags.rerun_export:main',
+            'bag_reindex=rgiwm_bags.bagindex:main',
         ],
     },
 )

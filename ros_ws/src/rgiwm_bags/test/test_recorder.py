@@ -1,0 +1,167 @@
+"""The recorder node as a real process: nothing lost, clean close on SIGINT/SIGTERM, SIGKILL recovery.
+
+Runs inside scripts/test.sh's private network namespace (rosproc.require_confined checks it).
+"""
+
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import yaml
+from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
+
+from rgiwm_bags.bagindex import bag_is_readable
+from rosproc import require_confined, start_publisher, start_recorder
+
+
+@pytest.fixture(autouse=True)
+def _confined():
+    require_confined()
+
+
+def _read(bag, topic):
+    """[(k, msg)] of a topic; k from the stamp (ms), as publisher_helper.py writes it."""
+    out = []
+    with AnyReader([bag]) as r:
+        conns = [c for c in r.connections if c.topic == topic]
+        for c, _, raw in r.messages(connections=conns):
+            m = r.deserialize(raw, c.msgtype)
+            st = m.clock if c.msgtype == 'rosgraph_msgs/msg/Clock' else m.header.stamp
+            out.append(((st.sec * 1_000_000_000 + st.nanosec) // 1_000_000, m))
+    return out
+
+
+def test_burst_is_recorded_completely_and_closes_on_sigint(tmp_path):
+    """5,000 messages on each of two topics at full speed, plus a latched reference, all in the bag."""
+    latched = start_publisher('--spec', '/rear_left/torque_reference:trajectory:latched',
+                              '--count', 0, '--hold', 60)
+    rec = pub = None
+    try:
+        latched.wait_line('publisher: start')  # published before the recorder exists
+        bag = tmp_path / 'bag'
+        rec = start_recorder('-o', bag, '--scenario', 'burst', '--method', 'proposed')
+        rec.wait_line('recorder: ready')
+        pub = start_publisher('--spec', '/rear_left/encoders:joint_state',
+                              '/rear_left/ground_truth:ground_truth', '--count', 5000)
+        done = pub.wait_line('publisher: done', 60)
+        assert done.endswith('acked True'), done
+        assert pub.stop() == 0
+        assert rec.stop(signal.SIGINT) == 0
+    finally:
+        for p in (pub, rec, latched):
+            if p:
+                p.ensure_dead()
+    assert any(line.startswith('recorder: closed') for line in rec.lines)
+
+    enc = _read(bag, '/rear_left/encoders')
+    gt = _read(bag, '/rear_left/ground_truth')
+    ref = _read(bag, '/rear_left/torque_reference')
+    assert [k for k, _ in enc] == list(range(5000))
+    assert [k for k, _ in gt] == list(range(5000))
+    assert all(list(m.position) == [float(k), -0.5 * k] for k, m in enc)
+    assert all(m.motor_angle_rad == k and m.joint_torque_nm == 0.25 * k and m.contact == k % 3
+               for k, m in gt)
+    assert len(ref) == 1 and [p.effort[0] for p in ref[0][1].points] == [0.0, 64.0]
+
+    run = yaml.safe_load((bag / 'run.yaml').read_text())
+    assert run['closed_cleanly'] is True and run['stop_wall_time']
+    assert run['scenario'] == 'burst' and run['method'] == 'proposed'
+    assert re.fullmatch('[0-9a-f]{40}', run['git']['commit'] or '')
+    assert run['topics']['/rear_left/encoders']['received'] == 5000
+    assert run['topics']['/rear_left/encoders']['written'] == 5000
+    assert (bag / 'metadata.yaml').is_file()
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['message_count'] == 10001 and meta['storage_identifier'] == 'mcap'
+    with open(bag / 'bag.mcap', 'rb') as f:
+        assert make_reader(f).get_summary().statistics.message_count == 10001
+
+
+def test_sigterm_closes_the_bag(tmp_path):
+    bag = tmp_path / 'bag'
+    rec = start_recorder('-o', bag, '--topics', '/rear_right/encoders')
+    pub = None
+    try:
+        rec.wait_line('recorder: ready')
+        pub = start_publisher('--spec', '/rear_right/encoders:joint_state', '--count', 500,
+                              '--rate', 1000)
+        pub.wait_line('publisher: done', 30)
+        assert rec.stop(signal.SIGTERM) == 0
+    finally:
+        for p in (pub, rec):
+            if p:
+                p.ensure_dead()
+    assert bag_is_readable(bag)
+    assert [k for k, _ in _read(bag, '/rear_right/encoders')] == list(range(500))
+
+
+def test_sigkill_loses_at_most_the_last_second(tmp_path):
+    """Killed hard while messages arrive at 1 kHz: after bag_reindex, everything up to 1 s before."""
+    bag = tmp_path / 'bag'
+    rec = start_recorder('-o', bag, '--topics', '/rear_left/encoders', '/rear_left/ground_truth')
+    pub = None
+    try:
+        rec.wait_line('recorder: ready')
+        pub = start_publisher('--spec', '/rear_left/encoders:joint_state',
+                              '/rear_left/ground_truth:ground_truth', '--count', 4000,
+                              '--rate', 1000)
+        pub.wait_line('publisher: start', 30)
+        time.sleep(2.5)
+        kill_ns = time.time_ns()
+        assert rec.stop(signal.SIGKILL) == -signal.SIGKILL
+        pub.wait_line('publisher: done', 30)
+    finally:
+        for p in (pub, rec):
+            if p:
+                p.ensure_dead()
+    assert not bag_is_readable(bag)  # no metadata.yaml, no MCAP summary
+    res = subprocess.run([sys.executable, '-m', 'rgiwm_bags.bagindex', str(bag)],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert 'rebuilt' in res.stdout
+    assert bag_is_readable(bag)
+    for topic in ('/rear_left/encoders', '/rear_left/ground_truth'):
+        got = _read(bag, topic)
+        ks = [k for k, _ in got]
+        assert ks == list(range(len(ks))), 'a gap inside the recovered part'
+        last_pub_ns = int(got[-1][1].header.frame_id)  # wall time of its publication
+        lost_s = (kill_ns - last_pub_ns) / 1e9
+        assert lost_s <= 1.0, f'{topic}: the last {lost_s:.2f} s before the kill are lost'
+        assert len(ks) >= 1000
+    assert yaml.safe_load((bag / 'run.yaml').read_text())['recovered']['by'] == 'bag_reindex'
+    with open(next(bag.glob('*.mcap')), 'rb') as f:
+        assert make_reader(f).get_summary() is not None
+
+
+def test_keeps_up_with_the_main_job_rates(tmp_path):
+    """9 topics at 1 kHz and /clock at 100 Hz for 3 s: no message lost."""
+    bag = tmp_path / 'bag'
+    rec = start_recorder('-o', bag)
+    pubs = []
+    streams = [f'/{w}/{leaf}' for w in ('rear_left', 'rear_right')
+               for leaf in ('encoders:joint_state', 'motor_torque_command:joint_state',
+                            'ground_truth:ground_truth', 'controller_state:controller_state')]
+    streams.append('/vehicle/velocity:twist')
+    try:
+        rec.wait_line('recorder: ready')
+        pubs.append(start_publisher('--spec', *streams, '--count', 3000, '--rate', 1000))
+        pubs.append(start_publisher('--spec', '/clock:clock', '--count', 300, '--rate', 100))
+        for p in pubs:
+            p.wait_line('publisher: start', 30)
+        for p in pubs:
+            p.wait_line('publisher: done', 60)
+            assert p.stop() == 0
+        assert rec.stop() == 0
+    finally:
+        for p in [*pubs, rec]:
+            p.ensure_dead()
+    run = yaml.safe_load((bag / 'run.yaml').read_text())
+    for s in streams:
+        assert run['topics'][s.split(':')[0]]['written'] == 3000, s
+    assert run['topics']['/clock']['written'] == 300
+    # what it cost: 'closed ...: N messages in T s (C s CPU, U us/message)'
+    (stats,) = [line for line in rec.err_lines if 'us/message' in line]
+    print(stats)
