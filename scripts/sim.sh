@@ -63,6 +63,8 @@ mkdir -p "$bags_dir"
 session=$bags_dir/${stamp}_${scenario_name}_comparison
 mkdir -p "$session/logs"
 lib=$root/ros_ws/install
+# ament_python executables live in install/<pkg>/lib/<pkg>/ (no ros2 run among the wheels).
+bin() { echo "$lib/$1/lib/$1/$2"; }
 
 pids=()
 stop_all() {
@@ -78,7 +80,7 @@ run_method() {
     local method=$1 bag=$2 log=$session/logs/$1
     mkdir -p "$log"
     echo "== $method: $scenario_name, ${duration} s ==" >&2
-    recorder --output "$bag" --scenario "$scenario_name" --method "$method" \
+    "$(bin rgiwm_bags recorder)" --output "$bag" --scenario "$scenario_name" --method "$method" \
         --attach "$scenario_file" "$plant_file" "$controller_file" \
         >"$log/recorder.out" 2>"$log/recorder.err" &
     local rec=$!
@@ -90,19 +92,19 @@ run_method() {
             tail -5 "$log/recorder.err" >&2; return 1
         fi
     done
-    "$lib/rgiwm_control/lib/rgiwm_control/reference_node" --ros-args \
+    "$(bin rgiwm_control reference_node)" --ros-args \
         -p params_file:="$scenario_file" -p method:="$method" -p use_sim_time:=true \
         >"$log/reference.log" 2>&1 &
     pids+=($!)
     local wheel
     for wheel in rear_left rear_right; do
-        "$lib/rgiwm_control/lib/rgiwm_control/controller_node" --ros-args -r __ns:=/$wheel \
+        "$(bin rgiwm_control controller_node)" --ros-args -r __ns:=/$wheel \
             -p params_file:="$controller_file" -p method:="$method" \
             >"$log/controller_$wheel.log" 2>&1 &
         pids+=($!)
     done
     local code=0
-    "$lib/rgiwm_sim/lib/rgiwm_sim/sim_node" --ros-args -p params_file:="$plant_file" \
+    "$(bin rgiwm_sim sim_node)" --ros-args -p params_file:="$plant_file" \
         -p mode:=lockstep -p duration_s:="$duration" -p expected_recorders:=1 \
         2> >(tee "$log/sim.err" | sed -u "s/^/[$method] /" | grep --line-buffered '^\[.*\] \[sim\]\|error' >&2) \
         >"$log/sim.out" || code=$?
@@ -125,7 +127,7 @@ for method in $methods; do
 done
 
 echo "== report ==" >&2
-report "${bags[@]}" --png "$session/fig7.png" --rrd "$session/comparison.rrd" \
+"$(bin rgiwm_bags report)" "${bags[@]}" --png "$session/fig7.png" --rrd "$session/comparison.rrd" \
     --json "$session/metrics.json" | tee "$session/report.txt"
 
 echo

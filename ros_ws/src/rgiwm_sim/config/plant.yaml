@@ -38,3 +38,13 @@ rgiwm_sim:
         initial_gap_position: -1.0  # 1, in units of L/2: torsion angle -L/2, on the coast flank, at rest (sec. IV-B)
       rear_right:
         initial_gap_position: -1.0  # 1, in units of L/2: torsion angle -L/2, on the coast flank, at rest (sec. IV-B)
+    # Scheduling of the simulator node (rgiwm_sim.node.SimSettings); -p mode:=..., -p
+    # duration_s:=..., -p expected_recorders:=... on the command line override these.
+    sim:
+      mode: lockstep                # lockstep (deterministic, as fast as the graph) | realtime (wall clock)
+      duration_s: 10.0              # s of simulation time, then the node ends the run; 0 = run until stopped
+      lockstep_timeout_s: 5.0       # s wall time to wait for a wheel's command before ending the run with an error
+      startup_timeout_s: 30.0       # s wall time to wait for controllers (and recorders) before step 0
+      expected_recorders: 0         # recorders that must listen before step 0 (scripts/sim.sh sets 1)
+      clock_period_s: 0.01          # s of simulation time between /clock messages (100 Hz)
+      progress_period_s: 1.0        # s of simulation time between progress lines on stderr; 0 = none

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -96,14 +97,18 @@ class SimNode(Node):
         super().__init__('rgiwm_sim')
         self.declare_parameter('params_file', '')
         self.declare_parameter('mode', '')
-        self.declare_parameter('duration_s', -1.0)
+        # dynamic typing: `-p duration_s:=10` (an integer on the command line) is fine too.
+        self.declare_parameter('duration_s', -1.0, ParameterDescriptor(dynamic_typing=True))
         self.declare_parameter('expected_recorders', -1)
         plant_params, settings = load_sim_config(self.get_parameter('params_file').value)
         overrides = {}
         if self.get_parameter('mode').value:
             overrides['mode'] = self.get_parameter('mode').value
-        if self.get_parameter('duration_s').value >= 0.0:
-            overrides['duration_s'] = self.get_parameter('duration_s').value
+        duration = self.get_parameter('duration_s').value
+        if isinstance(duration, bool) or not isinstance(duration, (int, float)):
+            raise ParameterError(f'parameter duration_s: expected a number, got {duration!r}')
+        if duration >= 0.0:
+            overrides['duration_s'] = float(duration)
         if self.get_parameter('expected_recorders').value >= 0:
             overrides['expected_recorders'] = self.get_parameter('expected_recorders').value
         if overrides:
