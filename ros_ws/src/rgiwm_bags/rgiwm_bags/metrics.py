@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -444,11 +444,19 @@ class RunMetrics:
 
 
 def compute_run_metrics(wheels: Sequence[WheelSeries], vehicle: VehicleSeries | None,
-                        drivetrain: DrivetrainParameters = DrivetrainParameters(),
+                        drivetrain: DrivetrainParameters | Mapping[str, DrivetrainParameters]
+                        = DrivetrainParameters(),
                         end_time_s: float = 10.0, rms_start_s: float = 2.0,
                         window_s: float = 0.1) -> RunMetrics:
-    """Metrics of every wheel and the vehicle speed at ``min(end_time_s, last stamp)``."""
-    per = {w.wheel: compute_wheel_metrics(w, drivetrain, end_time_s, rms_start_s, window_s)
+    """Metrics of every wheel and the vehicle speed at ``min(end_time_s, last stamp)``.
+
+    ``drivetrain``: one DrivetrainParameters for all wheels or one per wheel name.
+    """
+    def params(wheel: str) -> DrivetrainParameters:
+        if isinstance(drivetrain, DrivetrainParameters):
+            return drivetrain
+        return drivetrain.get(wheel, DrivetrainParameters())
+    per = {w.wheel: compute_wheel_metrics(w, params(w.wheel), end_time_s, rms_start_s, window_s)
            for w in wheels}
     methods = {w.method for w in wheels}
     method = methods.pop() if len(methods) == 1 else '+'.join(sorted(methods)) or 'unknown'

@@ -1,0 +1,222 @@
+"""A recorded run as numpy arrays: bag (rosbags) -> :mod:`rgiwm_bags.metrics` inputs. No ROS import.
+
+Messages are decoded with the definitions embedded in the bag (the workspace need not be
+built), sorted by their ``header.stamp`` (integer ns; simulation time in the simulator), which
+is the time axis of every metric, figure and rerun view; the MCAP log time (receive time)
+is not used.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+import yaml
+from rosbags.highlevel import AnyReader
+
+from rgiwm_bags.metrics import Collision, DrivetrainParameters, VehicleSeries, WheelSeries
+
+__all__ = ['BagDataError', 'RunData', 'drivetrain_from_plant_file', 'load_run']
+
+WHEELS = ('rear_left', 'rear_right')
+
+
+class BagDataError(Exception):
+    """A bag cannot be read as an rgiwm run (missing, unreadable, no usable topic)."""
+
+
+@dataclass
+class RunData:
+    """One run read from its bag.
+
+    wheels: per wheel with ground truth; vehicle: /vehicle/velocity (None if absent);
+    sim_collisions: /gear_collisions as published online by the simulator, per wheel;
+    filtered_reference_nm: per wheel (stamps ns, Q_TsOB-filtered Ts* [N m]) from controller_state;
+    references: the latched torque_reference per wheel (joint name, times s, efforts N m);
+    drivetrain: per wheel, for the conventional reference; drivetrain_source says from where.
+    """
+
+    path: Path
+    method: str
+    scenario: str
+    run_info: dict[str, Any]
+    wheels: dict[str, WheelSeries]
+    vehicle: VehicleSeries | None
+    sim_collisions: dict[str, list[Collision]] = field(default_factory=dict)
+    filtered_reference_nm: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    references: dict[str, tuple[str, np.ndarray, np.ndarray]] = field(default_factory=dict)
+    topic_counts: dict[str, int] = field(default_factory=dict)
+    drivetrain: dict[str, DrivetrainParameters] = field(default_factory=dict)
+    drivetrain_source: str = 'Table III defaults'
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def label(self) -> str:
+        """The method, or the bag's name when the method is unknown."""
+        return self.method if self.method not in ('', 'unknown') else self.path.name
+
+
+def _stamp_ns(header: Any) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+_MASS_KEYS = ('vehicle_mass_kg', 'vehicle_mass_share_kg', 'half_vehicle_mass_kg')
+
+
+def drivetrain_from_plant_file(path: str | Path, wheels: Iterable[str] = WHEELS,
+                               node_name: str = 'rgiwm_sim') -> dict[str, DrivetrainParameters]:
+    """Per-wheel DrivetrainParameters from a plant parameter file (rgiwm_sim's layout).
+
+    Reads ``<node>: ros__parameters: plant: {wheel: {...}, <wheel name>: {overrides}}`` (see
+    rgiwm_sim/config/plant.yaml); the half-car mass is ``vehicle_mass_share_kg`` there. Missing
+    fields keep the Table III defaults. Raises rgiwm_common's ParameterError for a file that is
+    not in the ROS convention or has no ``plant`` namespace.
+    """
+    from rgiwm_common import ParameterError, read_ros_parameters
+    params = read_ros_parameters(path, node_name)
+    plant = params.get('plant')
+    if not isinstance(plant, dict):
+        raise ParameterError(f'{path}: no "plant" parameter namespace')
+    out = {}
+    for w in wheels:
+        values: dict[str, Any] = {}
+        for src in (plant.get('wheel') or {}, plant.get(w) or {}):
+            values.update(src)
+        kw: dict[str, float] = {}
+        for name in ('motor_inertia_kgm2', 'load_inertia_kgm2', 'gear_ratio', 'tire_radius_m'):
+            if name in values:
+                kw[name] = float(values[name])
+        for key in _MASS_KEYS:
+            if key in values:
+                kw['vehicle_mass_kg'] = float(values[key])
+        out[w] = DrivetrainParameters(**kw)
+    return out
+
+
+def _find_drivetrain(bag: Path, run_info: dict[str, Any], wheels: Iterable[str]
+                     ) -> tuple[dict[str, DrivetrainParameters], str] | None:
+    for entry in run_info.get('parameter_files') or []:
+        copy = bag / entry.get('copy', '') if isinstance(entry, dict) else None
+        if copy is None or not copy.is_file():
+            continue
+        try:
+            return drivetrain_from_plant_file(copy, wheels), str(copy.relative_to(bag))
+        except Exception:  # noqa: BLE001 - not a plant file: try the next one
+            continue
+    return None
+
+
+def load_run(bag: str | Path, plant_file: str | Path | None = None) -> RunData:
+    """Read a bag directory (or its .mcap) into a RunData.
+
+    ``plant_file`` overrides the plant parameter file attached to the run (run.yaml). Raises
+    BagDataError for a missing or unreadable bag or one without ground truth nor controller
+    state.
+    """
+    bag = Path(bag)
+    if bag.is_file() and bag.suffix == '.mcap':
+        bag = bag.parent
+    if not bag.exists():
+        raise BagDataError(f'{bag}: no such bag')
+    if not (bag / 'metadata.yaml').is_file():
+        raise BagDataError(f'{bag}: no metadata.yaml; if the recorder was killed, run '
+                           f'"bag_reindex {bag}" first')
+    run_info: dict[str, Any] = {}
+    if (bag / 'run.yaml').is_file():
+        run_info = yaml.safe_load((bag / 'run.yaml').read_text(encoding='utf-8')) or {}
+
+    gt: dict[str, list[tuple]] = {}
+    cs: dict[str, list[tuple]] = {}
+    vel: list[tuple[int, float]] = []
+    cols: dict[str, list[tuple]] = {}
+    refs: dict[str, tuple[str, np.ndarray, np.ndarray]] = {}
+    methods: set[str] = set()
+    counts: dict[str, int] = {}
+    try:
+        with AnyReader([bag]) as reader:
+            for c in reader.connections:
+                counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
+            wanted = [c for c in reader.connections if c.topic.rsplit('/', 1)[-1] in (
+                'ground_truth', 'controller_state', 'torque_reference')
+                or c.topic in ('/vehicle/velocity', '/gear_collisions')]
+            for conn, _, raw in reader.messages(connections=wanted):
+                m = reader.deserialize(raw, conn.msgtype)
+                leaf = conn.topic.rsplit('/', 1)[-1]
+                wheel = conn.topic.strip('/').split('/')[0]
+                if leaf == 'ground_truth':
+                    gt.setdefault(wheel, []).append((
+                        _stamp_ns(m.header), m.torsion_angle_rad, m.torsional_velocity_radps,
+                        m.joint_torque_nm, m.motor_torque_nm, m.load_velocity_radps,
+                        m.backlash_width_rad))
+                elif leaf == 'controller_state':
+                    methods.add(m.method)
+                    cs.setdefault(wheel, []).append((
+                        _stamp_ns(m.header), m.reference_nm, m.joint_torque_estimate_nm,
+                        m.joint_torque_reference_filtered_nm))
+                elif leaf == 'torque_reference':
+                    t0 = _stamp_ns(m.header)
+                    times = np.array([(t0 + p.time_from_start.sec * 1_000_000_000
+                                       + p.time_from_start.nanosec) / 1e9 for p in m.points])
+                    eff = np.array([p.effort[0] if len(p.effort) else math.nan for p in m.points])
+                    refs[wheel] = (m.joint_names[0] if len(m.joint_names) else '', times, eff)
+                elif conn.topic == '/vehicle/velocity':
+                    vel.append((_stamp_ns(m.header), m.twist.linear.x))
+                elif conn.topic == '/gear_collisions':
+                    cols.setdefault(m.wheel, []).append((
+                        _stamp_ns(m.header), int(m.index), int(m.flank),
+                        float(m.torsional_velocity_radps)))
+    except Exception as err:  # noqa: BLE001 - rosbags raises several unrelated types
+        raise BagDataError(f'{bag}: cannot read the bag: {err}') from err
+
+    notes: list[str] = []
+    method = str(run_info.get('method') or '')
+    if methods:
+        from_msgs = methods.pop() if len(methods) == 1 else ''
+        if method in ('', 'unknown'):
+            method = from_msgs
+        elif from_msgs and from_msgs != method:
+            notes.append(f'run.yaml says method {method!r}, controller_state says {from_msgs!r}')
+    method = method or 'unknown'
+
+    wheels: dict[str, WheelSeries] = {}
+    filtered: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for wheel in sorted(gt):
+        g = np.array(sorted(gt[wheel]), dtype=np.float64)
+        c = np.array(sorted(cs.get(wheel, [])), dtype=np.float64).reshape(-1, 4)
+        g_st = np.array([row[0] for row in sorted(gt[wheel])], dtype=np.int64)
+        c_st = np.array([row[0] for row in sorted(cs.get(wheel, []))], dtype=np.int64)
+        if np.any(np.diff(g_st) <= 0):
+            notes.append(f'{wheel}: ground-truth stamps not strictly increasing')
+        wheels[wheel] = WheelSeries(
+            wheel=wheel, method=method, gt_stamp_ns=g_st, torsion_angle_rad=g[:, 1],
+            torsional_velocity_radps=g[:, 2], joint_torque_nm=g[:, 3], motor_torque_nm=g[:, 4],
+            load_velocity_radps=g[:, 5], backlash_width_rad=g[:, 6], cs_stamp_ns=c_st,
+            cs_reference_nm=c[:, 1], cs_estimate_nm=c[:, 2])
+        filtered[wheel] = (c_st, c[:, 3])
+        if wheel not in cs:
+            notes.append(f'{wheel}: no controller_state: no reference, no estimate')
+    if not wheels:
+        raise BagDataError(f'{bag}: no <wheel>/ground_truth messages (a simulator run is needed '
+                           'for the metrics)')
+    vehicle = None
+    if vel:
+        v = sorted(vel)
+        vehicle = VehicleSeries(np.array([x[0] for x in v], dtype=np.int64),
+                                np.array([x[1] for x in v], dtype=np.float64))
+    sim_cols = {w: [Collision(s, i, f, dw) for s, i, f, dw in sorted(lst)]
+                for w, lst in cols.items()}
+
+    drivetrain = {w: DrivetrainParameters() for w in wheels}
+    source = 'Table III defaults (no plant file attached to the run)'
+    found = None
+    if plant_file is not None:
+        found = (drivetrain_from_plant_file(plant_file, wheels), str(plant_file))
+    else:
+        found = _find_drivetrain(bag, run_info, wheels)
+    if found:
+        drivetrain, source = found
+    return RunData(bag, method, str(run_info.get('scenario') or ''), run_info, wheels, vehicle,
+                   sim_cols, filtered, refs, counts, drivetrain, source, notes)

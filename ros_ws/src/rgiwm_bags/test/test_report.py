@@ -1,0 +1,202 @@
+"""report and rerun_export on synthetic bags whose collisions and peaks are placed by hand."""
+
+import json
+import subprocess
+import sys
+from collections import Counter
+
+import pytest
+
+import synthbag
+from rgiwm_bags.bagwriter import BagWriter, TopicSpec, make_typestore
+
+# a plant file that differs from Table III, so that using it (not the defaults) is visible
+PLANT = {'motor_inertia_kgm2': 0.4, 'load_inertia_kgm2': 1.0, 'gear_ratio': 5.0,
+         'tire_radius_m': 0.3, 'vehicle_mass_kg': 500.0}
+PLANT_YAML = f"""rgiwm_sim:
+  ros__parameters:
+    plant:
+      control_period_s: 0.001
+      wheel:
+        motor_inertia_kgm2: 0.3
+        load_inertia_kgm2: {PLANT['load_inertia_kgm2']}
+        gear_ratio: {PLANT['gear_ratio']}
+        tire_radius_m: {PLANT['tire_radius_m']}
+        vehicle_mass_share_kg: {PLANT['vehicle_mass_kg']}
+      rear_left:
+        motor_inertia_kgm2: {PLANT['motor_inertia_kgm2']}
+      rear_right:
+        motor_inertia_kgm2: {PLANT['motor_inertia_kgm2']}
+"""
+
+
+@pytest.fixture(scope='module')
+def bags(tmp_path_factory):
+    d = tmp_path_factory.mktemp('bags')
+    plant = d / 'plant.yaml'
+    plant.write_text(PLANT_YAML)
+    return (synthbag.write_run(d / 'conv', 'conventional', plant),
+            synthbag.write_run(d / 'prop', 'proposed', plant))
+
+
+def run(mod, *args):
+    res = subprocess.run([sys.executable, '-m', f'rgiwm_bags.{mod}', *map(str, args)],
+                         capture_output=True, text=True, timeout=120)
+    return res
+
+
+@pytest.fixture(scope='module')
+def report_json(bags, tmp_path_factory):
+    out = tmp_path_factory.mktemp('report') / 'm.json'
+    res = run('report', '--compare', *bags, '--end-time', 3, '--json', out)
+    assert res.returncode == 0, res.stderr
+    return json.loads(out.read_text()), res.stdout
+
+
+def test_collisions_impacts_and_references(report_json):
+    doc, _ = report_json
+    runs = {r['method']: r for r in doc['runs']}
+    assert runs['conventional']['drivetrain_source'] == 'params/plant.yaml'
+    for method, r in runs.items():
+        for wheel in ('rear_left', 'rear_right'):
+            w = r['metrics']['wheels'][wheel]
+            t, _, _, ref, _ = synthbag.signals(method, wheel)
+            want = synthbag.events(method, wheel)
+            assert w['n_collisions'] == len(want)
+            assert [c['flank'] for c in w['collisions']] == [f for _, f, _, _ in want]
+            assert [c['time_s'] for c in w['collisions']] == pytest.approx([e[0] for e in want])
+            for imp, (_, _, tp, pk) in zip(w['impacts'], want):
+                assert imp['peak_time_s'] == pytest.approx(tp)
+                assert imp['peak_joint_torque_nm'] == pytest.approx(pk)
+                k = int(round(tp * 1000))
+                if method == 'proposed':
+                    r_nm = ref[k]  # Ts*
+                else:               # what Tm* transmits, with the attached plant file
+                    r_nm = synthbag.conventional_reference_nm(ref[k], PLANT)
+                assert imp['reference_nm'] == pytest.approx(r_nm)
+                assert imp['overshoot_nm'] == pytest.approx(pk - r_nm)
+            assert w['first_impact_peak_nm'] == pytest.approx(want[0][3])
+            assert w['largest_impact_peak_nm'] == pytest.approx(max((e[3] for e in want), key=abs))
+            assert w['rms_from_s'] == pytest.approx(2.0) and w['rms_to_s'] == pytest.approx(3.0)
+        v = synthbag.SPEED_MPS_PER_S[method] * 3.0
+        assert r['metrics']['vehicle_speed_at_end_mps'] == pytest.approx(v)
+    p = runs['proposed']['metrics']['wheels']['rear_left']
+    assert p['tracking_rms_nm'] == pytest.approx(synthbag.TRACKING_ERROR_NM)
+    assert p['estimate_rms_nm'] == pytest.approx(synthbag.ESTIMATE_ERROR_NM)
+    assert runs['conventional']['metrics']['wheels']['rear_left']['estimate_rms_nm'] is None
+
+
+def test_comparison_reductions(report_json):
+    doc, text = report_json
+    cmp = doc['comparison']
+    for wheel in ('rear_left', 'rear_right'):
+        conv = synthbag.events('conventional', wheel)
+        prop = synthbag.events('proposed', wheel)
+        c = cmp['wheels'][wheel]
+        lc = max(abs(e[3]) for e in conv)
+        lp = max(abs(e[3]) for e in prop)
+        assert c['largest_impact_reduction_pct'] == pytest.approx((lc - lp) / lc * 100)
+        fc, fp = abs(conv[0][3]), abs(prop[0][3])
+        assert c['first_impact_reduction_pct'] == pytest.approx((fc - fp) / fc * 100)
+        assert (c['collisions_conventional'], c['collisions_proposed']) == (len(conv), len(prop))
+    want = (synthbag.SPEED_MPS_PER_S['proposed'] / synthbag.SPEED_MPS_PER_S['conventional'] - 1) * 100
+    assert cmp['speed_difference_pct'] == pytest.approx(want)
+    assert {a['check'].split(':')[0] for a in doc['acceptance']} >= {'rear_left', 'rear_right'}
+    # the printed table: the paper's values next to ours, and the acceptance lines
+    assert '9.5 -> 4.3, 54.7 %' in text
+    assert text.count('[PASS]') + text.count('[FAIL]') == len(doc['acceptance'])
+    assert 'simulator /gear_collisions: 3 (the same)' in text
+
+
+def test_pair_is_found_from_the_runs_in_any_order(bags, tmp_path):
+    out = tmp_path / 'm.json'
+    res = run('report', bags[1], bags[0], '--end-time', 3, '--json', out)
+    assert res.returncode == 0, res.stderr
+    doc = json.loads(out.read_text())
+    c = doc['comparison']['wheels']['rear_left']
+    assert c['largest_impact_conventional_nm'] == pytest.approx(9.5)
+    assert c['largest_impact_proposed_nm'] == pytest.approx(4.3)
+
+
+def test_png_of_the_fig7_panels(bags, tmp_path):
+    import matplotlib.image
+    png = tmp_path / 'fig7.png'
+    res = run('report', *bags, '--end-time', 3, '--png', png)
+    assert res.returncode == 0, res.stderr
+    img = matplotlib.image.imread(png)
+    assert img.shape[0] > 800 and img.shape[1] > 1000
+    assert img[..., :3].std() > 0.05  # not a blank canvas
+
+
+def test_unreadable_bags_are_reported(tmp_path, bags):
+    res = run('report', tmp_path / 'nothing')
+    assert res.returncode == 1 and 'no such bag' in res.stderr
+    killed = tmp_path / 'killed'
+    killed.mkdir()
+    (killed / 'killed.mcap').write_bytes((bags[0] / 'conv.mcap').read_bytes()[:100_000])
+    res = run('report', killed)
+    assert res.returncode == 1 and 'bag_reindex' in res.stderr
+    # a bag without ground truth (e.g. recorded on the car) is not a run the metrics can use
+    store = make_typestore()
+    w = BagWriter(tmp_path / 'enc', [TopicSpec('/rear_left/encoders', 'sensor_msgs/msg/JointState')],
+                  store)
+    w.close()
+    res = run('report', tmp_path / 'enc')
+    assert res.returncode == 1 and 'ground_truth' in res.stderr
+
+
+def _rrd_rows(path):
+    from rerun.chunk import RrdReader
+    reader = RrdReader(path)
+    rows, times = Counter(), {}
+    for chunk in reader.stream().to_chunks():
+        if chunk.is_static:
+            continue
+        rows[chunk.entity_path] += chunk.num_rows
+        batch = chunk.to_record_batch()
+        if 'sim_time' in batch.schema.names:
+            t = batch.column('sim_time').cast('int64').to_numpy()
+            lo, hi = times.get(chunk.entity_path, (t.min(), t.max()))
+            times[chunk.entity_path] = (min(lo, t.min()), max(hi, t.max()))
+    return rows, times, reader
+
+
+def test_rerun_export_has_every_panel_entity(bags, tmp_path):
+    rrd = tmp_path / 'cmp.rrd'
+    res = run('rerun_export', *bags, '-o', rrd)
+    assert res.returncode == 0, res.stderr
+    rows, times, reader = _rrd_rows(rrd)
+    assert reader.blueprints(), 'no blueprint in the recording'
+    n = synthbag.N
+    for root in ('conventional', 'proposed'):
+        assert rows[f'/{root}/vehicle/speed_mps'] == n
+        for wheel in ('rear_left', 'rear_right'):
+            for leaf in ('motor_torque_nm', 'joint_torque/true_nm', 'joint_torque/reference_nm',
+                         'torsion_angle_rad', 'backlash/upper_rad', 'backlash/lower_rad'):
+                assert rows[f'/{root}/{wheel}/{leaf}'] == n, (root, wheel, leaf)
+                assert times[f'/{root}/{wheel}/{leaf}'] == (0, (n - 1) * synthbag.DT_NS)
+            assert rows[f'/{root}/{wheel}/collisions'] == len(synthbag.events(root, wheel))
+        est = f'/{root}/rear_left/joint_torque/estimate_nm'
+        assert rows[est] == (n if root == 'proposed' else 0)
+    res = subprocess.run(['rerun', 'rrd', 'verify', str(rrd)], capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_report_writes_the_rrd_too_and_rerun_reads_our_mcap(bags, tmp_path):
+    rrd = tmp_path / 'r.rrd'
+    res = run('report', *bags, '--end-time', 3, '--rrd', rrd)
+    assert res.returncode == 0, res.stderr
+    assert _rrd_rows(rrd)[0]['/proposed/rear_left/torsion_angle_rad'] == synthbag.N
+    # rerun's own MCAP importer opens a recorded bag, custom messages included
+    conv = tmp_path / 'mcap.rrd'
+    res = subprocess.run(['rerun', 'mcap', 'convert', str(bags[1] / 'prop.mcap'), '-o', str(conv)],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
+    rows, _, _ = _rrd_rows(conv)
+    topics = {p for p in rows if 'ground_truth' in p or 'controller_state' in p}
+    assert any('rear_left/ground_truth' in p for p in topics), sorted(rows)[:20]
+    assert max(rows[p] for p in topics) >= synthbag.N
+    res = subprocess.run(['rerun', 'rrd', 'verify', str(conv)], capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
