@@ -32,6 +32,12 @@ def _run(ctrl, thm, thl, ref):
     return [ctrl.step(float(a), float(b), float(r)) for a, b, r in zip(thm, thl, ref)]
 
 
+def _same(a, b) -> bool:
+    """Two ControlOutputs equal field by field, NaN equal to NaN (a method's absent fields)."""
+    return np.array_equal(np.array(dataclasses.astuple(a), dtype=float),
+                          np.array(dataclasses.astuple(b), dtype=float), equal_nan=True)
+
+
 def _col(outs, name):
     return np.array([getattr(o, name) for o in outs])
 
@@ -141,7 +147,7 @@ def test_non_finite_input_raises_and_leaves_state_untouched(method, bad, positio
         ctrl.step(*args)
     assert ctrl.state_vector() == before
     # and the next good sample gives exactly what the law gives without the bad one
-    assert ctrl.step(0.51, 0.102, 25.0) == twin.step(0.51, 0.102, 25.0)
+    assert _same(ctrl.step(0.51, 0.102, 25.0), twin.step(0.51, 0.102, 25.0))
 
 
 @pytest.mark.parametrize('method', ['proposed', 'conventional'])
@@ -276,7 +282,7 @@ def test_reset_forgets_everything():
     ctrl.reset()
     assert all(v == 0.0 for v in ctrl.state_vector())
     again = [ctrl.step(0.001 * k, 0.0002 * k, 3.0) for k in range(40)]
-    assert first == again
+    assert all(_same(a, b) for a, b in zip(first, again))
 
 
 def test_make_controller_picks_the_method():
