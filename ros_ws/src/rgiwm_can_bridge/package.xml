@@ -10,6 +10,11 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rgiwm_common</exec_depend>
+  <!-- fake_car steps the simulator's plant core -->
+  <exec_depend>rgiwm_sim</exec_depend>
+  <!-- python-can, cantools, crccheck, numpy: pinned in the repository's requirements.txt -->
+  <exec_depend>python3-can</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>

@@ -22,6 +22,7 @@ setup(
     entry_points={
         'console_scripts': [
             'can_bridge_node=rgiwm_can_bridge.node:main',
+            'fake_car=rgiwm_can_bridge.fake_car:main',
         ],
     },
 )

@@ -382,11 +382,14 @@ class FrameReceiver:
         """Return the decoded frame, or None when it was dropped (and counted)."""
         self.counts['rx'] += 1
         aid = message.arbitration_id
+        if self.accept_ids is not None and aid not in self.accept_ids \
+                and self.codec.knows(aid) and not message.is_error_frame:
+            self.counts['ignored'] += 1          # a DBC frame for someone else: not decoded
+            return None
         try:
             frame = self.codec.decode(message)
             if self.accept_ids is not None and aid not in self.accept_ids:
-                self.counts['ignored'] += 1
-                return None
+                raise UnknownFrameError('identifier not received here', aid)
             self.counts['lost_frames'] += self.sequence.check(aid, frame.alive_counter)
         except CodecError as err:
             self.counts[type(err).__name__] += 1

@@ -1,0 +1,333 @@
+"""The car side over CAN, for tests and the lab: inverters, the plant, the encoders.
+
+Not a ROS node (no rclpy): a real-time loop at ``period_s`` (1 kHz) that, every period,
+
+1. takes the torque frames received since the last period (each validated by the codec: format,
+   DLC, CRC, alive counter) and updates each wheel's ``Inverter``: its own watchdog (no valid
+   command for ``inverter_timeout_s`` -> zero torque, FAULT COMMAND_TIMEOUT), its torque limit
+   (FAULT TORQUE_LIMIT), Enable = 0 -> zero torque (and the reset of a latched fault);
+2. steps the plant one control period with the inverters' torques (zero-order hold: a command
+   answering sample k is applied over [k, k+1], as in the simulator's lockstep);
+3. sends the four encoder frames of the new sample (then, every ``status_every_n`` periods, the
+   inverter status frames).
+
+The schedule is absolute: each deadline is the previous deadline plus the period (never "now
+plus the period", which drifts); a period that ends after its deadline is a miss; a lag of more
+than ``max_lag_periods_n`` periods resynchronises the schedule (counted) instead of bursting.
+
+Run: ``fake_car --params-file config/fake_car.yaml [--duration-s 10]``; SIGINT ends it and it
+prints one JSON line of statistics on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import dataclasses
+import importlib
+import json
+import math
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable, Protocol, Sequence
+
+import can
+import numpy as np
+
+from rgiwm_can_bridge.codec import (AliveCounters, EncoderFrame, FrameCodec, FrameKind,
+                                    FrameReceiver, InverterFault, InverterState,
+                                    InverterStatusFrame, Side, TorqueCommandFrame,
+                                    angle_to_counts, split_counts)
+from rgiwm_can_bridge.params import FakeCarParams, bus_kwargs, load_fake_car_params
+
+__all__ = ['PlantLike', 'SimPlantAdapter', 'table3_plant', 'load_plant_factory', 'Inverter',
+           'FakeCar', 'main']
+
+
+class PlantLike(Protocol):
+    """What the fake car needs of a plant (rgiwm_sim.plant.Plant through SimPlantAdapter)."""
+
+    @property
+    def time_s(self) -> float: ...
+
+    def step(self, motor_torque_nm: np.ndarray) -> None:
+        """Advance one control period with these motor torques [N m], one per wheel."""
+
+    def encoder_angles_rad(self) -> tuple[np.ndarray, np.ndarray]:
+        """(theta_m, theta_l) per wheel as the encoders read them [rad]."""
+
+
+class SimPlantAdapter:
+    """The one seam to ``rgiwm_sim.plant``: wheel order and period checked once, here."""
+
+    def __init__(self, plant: Any, plant_wheels: Sequence[str], wheels: Sequence[str]) -> None:
+        self._plant = plant
+        self._index = [list(plant_wheels).index(w) for w in wheels]
+        self._n = len(plant_wheels)
+
+    @property
+    def time_s(self) -> float:
+        return float(self._plant.time_s)
+
+    def step(self, motor_torque_nm: np.ndarray) -> None:
+        torque = np.zeros(self._n)
+        torque[self._index] = motor_torque_nm
+        self._plant.step(torque)
+
+    def encoder_angles_rad(self) -> tuple[np.ndarray, np.ndarray]:
+        theta_m, theta_l = self._plant.encoder_angles_rad()
+        return np.asarray(theta_m)[self._index], np.asarray(theta_l)[self._index]
+
+
+def table3_plant(period_s: float, wheels: Sequence[str]) -> PlantLike:
+    """The simulator's plant with the paper's Table III, stepped at ``period_s``.
+
+    Steps it once and resets it, so that a just-in-time compilation happens before the
+    real-time loop starts.
+    """
+    from rgiwm_sim.plant import Plant, PlantParams   # the plant core of rgiwm_sim
+
+    params = PlantParams.table3()
+    if not math.isclose(params.control_period_s, period_s, rel_tol=1e-12):
+        params = dataclasses.replace(params, control_period_s=period_s)
+    plant = Plant(params)
+    plant.step(np.zeros(len(params.wheels)))
+    plant.reset()
+    return SimPlantAdapter(plant, params.wheel_names, wheels)
+
+
+def load_plant_factory(spec: str) -> Callable[[float, Sequence[str]], PlantLike]:
+    """Import ``"module:callable"``; raises ValueError naming the spec when it fails."""
+    module_name, _, attr = spec.partition(':')
+    try:
+        factory = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as err:
+        raise ValueError(f'plant_factory {spec!r}: {err}') from err
+    if not callable(factory):
+        raise ValueError(f'plant_factory {spec!r} is not callable')
+    return factory
+
+
+class Inverter:
+    """One wheel's inverter as the bridge sees it over CAN (times in ns, one monotonic clock).
+
+    A latched fault (timeout, torque limit) holds zero torque until a valid frame with
+    Enable = 0 arrives, the usual reset-by-disable of a drive.
+    """
+
+    def __init__(self, wheel: str, timeout_s: float, max_abs_torque_nm: float,
+                 now_ns: int) -> None:
+        self.wheel = wheel
+        self._timeout_ns = int(round(timeout_s * 1e9))
+        self._max_nm = max_abs_torque_nm
+        self._last_valid_ns = now_ns
+        self._corrupt_since_valid = False
+        self.state = InverterState.STANDBY
+        self.fault = InverterFault.NONE
+        self.torque_nm = 0.0
+        self.counts: collections.Counter[str] = collections.Counter()
+
+    def command(self, frame: TorqueCommandFrame, now_ns: int) -> None:
+        """A valid torque frame."""
+        self.counts['commands'] += 1
+        self._last_valid_ns = now_ns
+        self._corrupt_since_valid = False
+        if not frame.enable:
+            self.state, self.fault, self.torque_nm = (InverterState.STANDBY, InverterFault.NONE,
+                                                      0.0)
+            self.counts['disabled'] += 1
+            return
+        if self.state is InverterState.FAULT:
+            return
+        if abs(frame.torque_nm) > self._max_nm:
+            self._trip(InverterFault.TORQUE_LIMIT)
+            return
+        self.state, self.torque_nm = InverterState.RUNNING, frame.torque_nm
+
+    def corrupt(self) -> None:
+        """A torque frame of this wheel was dropped by the codec (CRC, DLC, counter)."""
+        self.counts['corrupt'] += 1
+        self._corrupt_since_valid = True
+
+    def tick(self, now_ns: int) -> float:
+        """Apply the watchdog; return the torque to apply over the next period [N m]."""
+        if now_ns - self._last_valid_ns > self._timeout_ns and \
+                self.state is not InverterState.FAULT:
+            self._trip(InverterFault.COMMAND_CORRUPT if self._corrupt_since_valid
+                       else InverterFault.COMMAND_TIMEOUT)
+        return self.torque_nm
+
+    def _trip(self, fault: InverterFault) -> None:
+        self.counts[f'fault_{fault.name}'] += 1
+        self.state, self.fault, self.torque_nm = InverterState.FAULT, fault, 0.0
+
+
+class FakeCar:
+    """The loop's body without the clock: ``step(now_ns)`` does one period (testable as is)."""
+
+    def __init__(self, params: FakeCarParams, bus: can.BusABC, plant: PlantLike,
+                 codec: FrameCodec | None = None, now_ns: int | None = None) -> None:
+        self.params = params
+        self.bus = bus
+        self.plant = plant
+        self.codec = codec or FrameCodec(params.dbc_file or None, params.wheels)
+        self.wheels = params.wheels
+        now_ns = time.monotonic_ns() if now_ns is None else now_ns
+        self.inverters = [Inverter(w, params.inverter_timeout_s,
+                                   params.inverter_max_abs_torque_nm, now_ns)
+                          for w in self.wheels]
+        self._cmd_ids = {self.codec.arbitration_id(FrameKind.TORQUE_COMMAND, w): i
+                         for i, w in enumerate(self.wheels)}
+        self.receiver = FrameReceiver(self.codec, self._cmd_ids, params.max_counter_delta)
+        self._tx = AliveCounters()
+        self.step_count = 0
+        self.counts: collections.Counter[str] = collections.Counter()
+
+    def _drain(self, now_ns: int) -> None:
+        while (msg := self.bus.recv(timeout=0.0)) is not None:
+            errors_before = self.receiver.errors()
+            frame = self.receiver.receive(msg)
+            index = self._cmd_ids.get(msg.arbitration_id)
+            if index is None:
+                continue
+            if isinstance(frame, TorqueCommandFrame):
+                self.inverters[index].command(frame, now_ns)
+            elif self.receiver.errors() > errors_before:
+                self.inverters[index].corrupt()
+
+    def _send(self, frame: Any) -> None:
+        try:
+            self.bus.send(self.codec.encode(frame))
+            self.counts['tx'] += 1
+        except can.CanError:
+            self.counts['tx_errors'] += 1
+
+    def send_encoders(self) -> None:
+        """The four encoder frames of the plant's present sample."""
+        theta_m, theta_l = self.plant.encoder_angles_rad()
+        for i, wheel in enumerate(self.wheels):
+            for side, theta in ((Side.MOTOR, theta_m[i]), (Side.LOAD, theta_l[i])):
+                turns, single = split_counts(angle_to_counts(float(theta)))
+                aid = self.codec.arbitration_id(FrameKind.ENCODER, wheel, side)
+                self._send(EncoderFrame(wheel, side, self._tx.next(aid), single, turns))
+
+    def send_status(self) -> None:
+        for inv in self.inverters:
+            aid = self.codec.arbitration_id(FrameKind.INVERTER_STATUS, inv.wheel)
+            self._send(InverterStatusFrame(inv.wheel, self._tx.next(aid), inv.state, inv.fault,
+                                           inv.torque_nm))
+
+    def step(self, now_ns: int) -> np.ndarray:
+        """One period: commands in, plant step, encoder frames out. Returns the torques [N m]."""
+        self._drain(now_ns)
+        torque = np.array([inv.tick(now_ns) for inv in self.inverters])
+        self.plant.step(torque)
+        self.step_count += 1
+        self.send_encoders()
+        if self.step_count % self.params.status_every_n == 0:
+            self.send_status()
+        return torque
+
+    def stats(self) -> dict[str, Any]:
+        return {
+            'steps': self.step_count,
+            'plant_time_s': self.plant.time_s,
+            'tx_frames': self.counts['tx'], 'tx_errors': self.counts['tx_errors'],
+            'rx': dict(self.receiver.counts),
+            'inverters': {inv.wheel: {'state': inv.state.name, 'fault': inv.fault.name,
+                                      'torque_nm': inv.torque_nm, **inv.counts}
+                          for inv in self.inverters},
+        }
+
+
+def run_realtime(car: FakeCar, stop: threading.Event) -> dict[str, Any]:
+    """Run ``car`` at its period until ``stop`` is set or ``duration_s`` elapsed.
+
+    Returns the statistics, with the loop timing: misses (a period whose work ended after its
+    deadline), resyncs, and the period between the starts of consecutive steps (us).
+    """
+    params = car.params
+    period_ns = int(round(params.period_s * 1e9))
+    max_lag_ns = params.max_lag_periods_n * period_ns
+    n_steps = int(round(params.duration_s / params.period_s)) if params.duration_s > 0 else None
+    misses = resyncs = 0
+    periods_ns: list[int] = []
+    car.send_encoders()                      # sample 0: the plant at rest
+    deadline = time.monotonic_ns() + period_ns
+    last_start = None
+    while not stop.is_set() and (n_steps is None or car.step_count < n_steps):
+        now = time.monotonic_ns()
+        if now < deadline:
+            time.sleep((deadline - now) / 1e9)
+            now = time.monotonic_ns()
+        if last_start is not None:
+            periods_ns.append(now - last_start)
+        last_start = now
+        car.step(now)
+        done = time.monotonic_ns()
+        deadline += period_ns
+        if done > deadline:
+            misses += 1
+            if done - deadline > max_lag_ns:
+                resyncs += 1
+                deadline = done + period_ns
+    stats = car.stats()
+    p = np.asarray(periods_ns, dtype=np.float64) / 1e3
+    stats['timing'] = {
+        'period_us': params.period_s * 1e6, 'misses': misses, 'resyncs': resyncs,
+        'period_p50_us': float(np.percentile(p, 50)) if p.size else None,
+        'period_p99_us': float(np.percentile(p, 99)) if p.size else None,
+        'period_max_us': float(p.max()) if p.size else None,
+    }
+    return stats
+
+
+def _default_params_file() -> Path:
+    here = Path(__file__).resolve()
+    for path in (here.parents[1] / 'config' / 'fake_car.yaml',
+                 here.parents[4] / 'share' / 'rgiwm_can_bridge' / 'config' / 'fake_car.yaml'):
+        if path.is_file():
+            return path
+    raise FileNotFoundError('fake_car.yaml not found; pass --params-file')
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point ``fake_car``."""
+    parser = argparse.ArgumentParser(prog='fake_car', description=__doc__.split('\n')[0])
+    parser.add_argument('--params-file', type=Path, default=None,
+                        help='ROS-convention YAML (section fake_car); default config/fake_car.yaml')
+    parser.add_argument('--duration-s', type=float, default=None,
+                        help='override duration_s (0 = until SIGINT)')
+    args = parser.parse_args(argv)
+    try:
+        params = load_fake_car_params(args.params_file or _default_params_file())
+        if args.duration_s is not None:
+            if not (math.isfinite(args.duration_s) and args.duration_s >= 0):
+                raise ValueError(f'--duration-s must be >= 0, got {args.duration_s}')
+            params = dataclasses.replace(params, duration_s=args.duration_s)
+        plant = load_plant_factory(params.plant_factory)(params.period_s, params.wheels)
+        codec = FrameCodec(params.dbc_file or None, params.wheels)
+    except (ValueError, FileNotFoundError) as err:
+        print(f'fake_car: {err}', file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    # No bus filters: python-can's software filtering makes recv(timeout=0) return None at the
+    # first filtered frame, which would leave commands queued behind our own encoder frames;
+    # the FrameReceiver ignores other frames cheaply instead.
+    with can.Bus(**bus_kwargs(params.bus)) as bus:
+        car = FakeCar(params, bus, plant, codec)
+        print(f'fake_car: {params.bus.interface}:{params.bus.channel}, '
+              f'{len(params.wheels)} wheels, period {params.period_s * 1e3:g} ms', file=sys.stderr,
+              flush=True)
+        stats = run_realtime(car, stop)
+    print(json.dumps(stats), flush=True)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,340 @@
+"""ROS 2 node ``can_bridge``: the hardware side of the topic contract over CAN (docs/topics.md).
+
+Thin wrapper around the pure cores (``codec``, ``safety``, ``params``):
+
+- a receive thread (``bus.recv`` with a short timeout; the kernel socket is the deep queue)
+  validates every frame (codec), pairs motor and load frames into samples (``EncoderAssembler``)
+  and publishes ``<wheel>/encoders`` (sensor_msgs/JointState, position = [theta_m, theta_l] rad,
+  stamp = sample time on the car's clock); it also applies the command timeout and, while a
+  wheel is faulted, sends zero-torque frames every ``fault_frame_period_s``;
+- each ``<wheel>/motor_torque_command`` (JointState, effort = [T_m] N m, stamp = the encoder
+  stamp answered) goes through the wheel's ``CommandWatchdog`` and becomes one torque frame;
+- ``/can_bridge/diagnostics`` (diagnostic_msgs/DiagnosticArray) every ``diagnostics_period_s``
+  with every counter; warnings are logged on state changes and throttled (an idle bus logs once);
+- on shutdown: zero torque with Enable = 0 to every inverter, the thread joined, the bus closed.
+
+Parameters: one ROS parameter, ``params_file`` (default: the package's config/can_bridge.yaml),
+read by rgiwm's validating loader. Run (after ``source scripts/env.sh``, inside the private
+network namespace when the bus is udp_multicast):
+``can_bridge_node --ros-args -p params_file:=my.yaml`` or ``python -m rgiwm_can_bridge.node ...``.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from rgiwm_can_bridge.codec import (EncoderFrame, FrameCodec, FrameKind, FrameReceiver,
+                                    AliveCounters, InverterStatusFrame, Side, TorqueCommandFrame)
+from rgiwm_can_bridge.errors import CodecError
+from rgiwm_can_bridge.params import BridgeParams, ParameterError, bus_kwargs, load_bridge_params
+from rgiwm_can_bridge.safety import (CommandWatchdog, EncoderAssembler, FaultReason,
+                                     TorqueDecision)
+
+__all__ = ['CanBridge', 'main', 'DATA_QOS']
+
+#: The 1 kHz topics: reliable, depth 1000 (docs/topics.md).
+DATA_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                      depth=1000, durability=DurabilityPolicy.VOLATILE)
+#: A bus timestamp further than this from the car's clock is not used as the sample time (ns).
+_STAMP_PLAUSIBLE_NS = 1_000_000_000
+
+
+def _default_params_file() -> Path:
+    from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+    try:
+        return Path(get_package_share_directory('rgiwm_can_bridge')) / 'config' / \
+            'can_bridge.yaml'
+    except PackageNotFoundError:
+        return Path(__file__).resolve().parents[1] / 'config' / 'can_bridge.yaml'
+
+
+def _to_time(ns: int) -> Time:
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+@dataclasses.dataclass
+class _Wheel:
+    name: str
+    cmd_id: int
+    watchdog: CommandWatchdog
+    assembler: EncoderAssembler
+    joint_names: list[str]
+    publisher: object = None
+    subscription: object = None
+    last_tx_ns: int = 0
+    reported_fault: FaultReason | None = FaultReason.NO_COMMAND
+    status: InverterStatusFrame | None = None
+    counts: collections.Counter = dataclasses.field(default_factory=collections.Counter)
+    #: age of each command's stamp on arrival (ns) since the last diagnostics: the loop's round
+    #: trip from the encoder frame's reception to its answer
+    ages_ns: list = dataclasses.field(default_factory=list)
+
+
+class CanBridge(Node):
+    """The bridge node (see the module doc). Raises ParameterError / CodecError / can.CanError
+    from ``__init__`` for a bad file, DBC or bus."""
+
+    def __init__(self) -> None:
+        super().__init__('can_bridge')
+        path = self.declare_parameter('params_file', '').value or str(_default_params_file())
+        self.params: BridgeParams = load_bridge_params(path)
+        p = self.params
+        self.codec = FrameCodec(p.dbc_file or None, p.wheels)
+        now_mono = time.monotonic_ns()
+        self.wheels: list[_Wheel] = [
+            _Wheel(name=w, cmd_id=self.codec.arbitration_id(FrameKind.TORQUE_COMMAND, w),
+                   watchdog=CommandWatchdog(p.safety, now_mono),
+                   assembler=EncoderAssembler(w, p.safety.encoder_timeout_s),
+                   joint_names=[f'{w}_motor', f'{w}_wheel'])
+            for w in p.wheels]
+        self._by_name = {w.name: w for w in self.wheels}
+        rx_ids = [self.codec.arbitration_id(FrameKind.ENCODER, w, s)
+                  for w in p.wheels for s in Side] + \
+            [self.codec.arbitration_id(FrameKind.INVERTER_STATUS, w) for w in p.wheels]
+        self.receiver = FrameReceiver(self.codec, rx_ids, p.max_counter_delta)
+        self.bus = can.Bus(**bus_kwargs(p.bus),
+                           can_filters=[{'can_id': i, 'can_mask': 0x7FF} for i in rx_ids])
+        self._tx = AliveCounters()
+        self._tx_lock = threading.Lock()
+        self._state_lock = threading.Lock()
+        self._counts: collections.Counter[str] = collections.Counter()
+        self._last_encoder_mono_ns: int | None = None
+        self._idle = True
+        self._last_errors = 0
+        for wheel in self.wheels:
+            wheel.publisher = self.create_publisher(JointState, f'{wheel.name}/encoders',
+                                                    DATA_QOS)
+            wheel.subscription = self.create_subscription(
+                JointState, f'{wheel.name}/motor_torque_command',
+                lambda msg, w=wheel: self._on_command(w, msg), DATA_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/can_bridge/diagnostics', 10)
+        self._diag_timer = self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
+        self._stop = threading.Event()
+        self._closed = False
+        self._rx_thread = threading.Thread(target=self._rx_loop, name='can_rx', daemon=True)
+        self._rx_thread.start()
+        self.get_logger().info(
+            f'{p.bus.interface}:{p.bus.channel} ({self.codec.dbc_path.name}), wheels '
+            f'{", ".join(p.wheels)}; command timeout {p.safety.command_timeout_s * 1e3:g} ms, '
+            f'|T_m| <= {p.safety.max_abs_torque_nm:g} N m; zero torque until '
+            f'{p.safety.recovery_good_commands_n} valid commands arrive')
+
+    # -- transmit --------------------------------------------------------------------------
+    def _send_torque(self, wheel: _Wheel, decision: TorqueDecision, now_mono_ns: int) -> None:
+        with self._tx_lock:
+            try:
+                frame = TorqueCommandFrame(wheel.name, self._tx.next(wheel.cmd_id),
+                                           decision.torque_nm, decision.enable)
+                self.bus.send(self.codec.encode(frame), timeout=0.001)
+            except (can.CanError, CodecError) as err:
+                wheel.counts['tx_errors'] += 1
+                self.get_logger().warning(f'{wheel.name}: torque frame not sent: {err}',
+                                          throttle_duration_sec=self.params.log_throttle_s)
+                return
+            wheel.last_tx_ns = now_mono_ns
+            wheel.counts['zero_frames' if not decision.enable else 'torque_frames'] += 1
+
+    def _report_fault(self, wheel: _Wheel) -> None:
+        fault = wheel.watchdog.fault
+        if fault == wheel.reported_fault:
+            return
+        wheel.reported_fault = fault
+        if fault is None:
+            self.get_logger().info(f'{wheel.name}: commands valid again, torque enabled')
+        else:
+            self.get_logger().warning(f'{wheel.name}: {fault.value}: zero torque',
+                                      throttle_duration_sec=self.params.log_throttle_s)
+
+    # -- commands (executor thread) ------------------------------------------------------------
+    def _on_command(self, wheel: _Wheel, msg: JointState) -> None:
+        now_mono = time.monotonic_ns()
+        malformed = len(msg.effort) != 1 or (len(msg.name) > 0
+                                             and list(msg.name) != [f'{wheel.name}_motor'])
+        torque = float(msg.effort[0]) if len(msg.effort) >= 1 else math.nan
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        age_ns = time.time_ns() - stamp_ns
+        wheel.ages_ns.append(age_ns)
+        with self._state_lock:
+            decision = wheel.watchdog.on_command(torque, now_mono, age_ns, malformed)
+        self._send_torque(wheel, decision, now_mono)
+        self._report_fault(wheel)
+
+    # -- receive (own thread) --------------------------------------------------------------
+    def _rx_loop(self) -> None:
+        p = self.params
+        tick_s = min(0.002, p.fault_frame_period_s / 2, p.safety.encoder_timeout_s / 2)
+        fault_period_ns = int(p.fault_frame_period_s * 1e9)
+        last_periodic = 0
+        while not self._stop.is_set():
+            try:
+                msg = self.bus.recv(timeout=tick_s)
+            except can.CanError as err:
+                self._counts['rx_errors'] += 1
+                self.get_logger().warning(f'CAN receive failed: {err}',
+                                          throttle_duration_sec=p.log_throttle_s)
+                time.sleep(tick_s)
+                continue
+            now_mono = time.monotonic_ns()
+            # This thread is also the watchdog's clock: nothing may end it but close().
+            try:
+                if msg is not None:
+                    self._handle(msg, now_mono)
+                if now_mono - last_periodic >= 500_000:
+                    last_periodic = now_mono
+                    self._periodic(now_mono, fault_period_ns)
+            except Exception as err:   # noqa: BLE001 - counted and logged, the loop goes on
+                if not rclpy.ok(context=self.context):
+                    continue           # shutting down: publishers are gone, close() follows
+                self._counts['rx_thread_errors'] += 1
+                self.get_logger().error(f'receive thread: {type(err).__name__}: {err}',
+                                        throttle_duration_sec=p.log_throttle_s)
+
+    def _handle(self, msg: can.Message, now_mono: int) -> None:
+        frame = self.receiver.receive(msg)
+        if frame is None:
+            if self.receiver.errors() > self._last_errors:
+                self._last_errors = self.receiver.errors()
+                self.get_logger().warning(f'dropped frame: {self.receiver.last_error}',
+                                          throttle_duration_sec=self.params.log_throttle_s)
+            return
+        if isinstance(frame, EncoderFrame):
+            self._last_encoder_mono_ns = now_mono
+            now_wall = time.time_ns()
+            stamp_ns = int(round(msg.timestamp * 1e9)) if msg.timestamp else 0
+            if abs(stamp_ns - now_wall) > _STAMP_PLAUSIBLE_NS:
+                self._counts['bus_stamp_unusable'] += 1
+                stamp_ns = now_wall
+            wheel = self._by_name[frame.wheel]
+            sample = wheel.assembler.add(frame, stamp_ns, now_wall)
+            if sample is not None:
+                out = JointState()
+                out.header.stamp = _to_time(sample.stamp_ns)
+                out.name = wheel.joint_names
+                out.position = [sample.theta_m_rad, sample.theta_l_rad]
+                wheel.publisher.publish(out)
+        elif isinstance(frame, InverterStatusFrame):
+            self._by_name[frame.wheel].status = frame
+
+    def _periodic(self, now_mono: int, fault_period_ns: int) -> None:
+        now_wall = time.time_ns()
+        for wheel in self.wheels:
+            with self._state_lock:
+                fault = wheel.watchdog.check(now_mono)
+            wheel.assembler.expire(now_wall)
+            if fault is not None and now_mono - wheel.last_tx_ns >= fault_period_ns:
+                self._send_torque(wheel, TorqueDecision(0.0, False, fault), now_mono)
+            self._report_fault(wheel)
+        idle = self._last_encoder_mono_ns is None or \
+            now_mono - self._last_encoder_mono_ns > self.params.idle_bus_s * 1e9
+        if idle != self._idle:
+            self._idle = idle
+            if idle:
+                self.get_logger().warning(
+                    f'no encoder frames for {self.params.idle_bus_s:g} s (idle bus)',
+                    throttle_duration_sec=self.params.log_throttle_s)
+            else:
+                self.get_logger().info('encoder frames arriving')
+
+    # -- diagnostics -----------------------------------------------------------------------
+    def _publish_diagnostics(self) -> None:
+        p = self.params
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        # dict(counter) copies atomically under the GIL; the receive thread keeps counting.
+        rx = dict(self.receiver.counts)
+        bus = DiagnosticStatus(name='can_bridge: bus', hardware_id=f'{p.bus.interface}:'
+                               f'{p.bus.channel}')
+        errors = self.receiver.errors()
+        bus.level = DiagnosticStatus.WARN if self._idle or errors else DiagnosticStatus.OK
+        bus.message = ('idle: no encoder frames' if self._idle else 'receiving') + \
+            (f', {errors} frames dropped' if errors else '')
+        bus.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(rx.items())] + \
+            [KeyValue(key=k, value=str(v)) for k, v in sorted(dict(self._counts).items())]
+        arr.status.append(bus)
+        for wheel in self.wheels:
+            st = DiagnosticStatus(name=f'can_bridge: {wheel.name}',
+                                  hardware_id=f'{p.bus.interface}:{p.bus.channel}')
+            fault = wheel.watchdog.fault
+            if fault is None:
+                st.level, st.message = DiagnosticStatus.OK, 'commands valid, torque enabled'
+            elif fault is FaultReason.NO_COMMAND:
+                st.level, st.message = DiagnosticStatus.WARN, f'zero torque: {fault.value}'
+            else:
+                st.level, st.message = DiagnosticStatus.ERROR, f'zero torque: {fault.value}'
+            values = {f'encoder_{k}': v for k, v in dict(wheel.assembler.counts).items()}
+            values.update({f'command_{k}': v for k, v in dict(wheel.watchdog.counts).items()})
+            values.update(dict(wheel.counts))
+            values['fault'] = fault.name if fault else 'NONE'
+            ages, wheel.ages_ns = wheel.ages_ns, []
+            if ages:
+                a = np.asarray(ages, dtype=np.float64) / 1e6
+                values['command_age_p50_ms'] = f'{np.percentile(a, 50):.3f}'
+                values['command_age_p99_ms'] = f'{np.percentile(a, 99):.3f}'
+                values['command_age_max_ms'] = f'{a.max():.3f}'
+            if wheel.status is not None:
+                values['inverter_state'] = wheel.status.state.name
+                values['inverter_fault'] = wheel.status.fault.name
+                values['inverter_actual_torque_nm'] = f'{wheel.status.actual_torque_nm:.2f}'
+            st.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(values.items())]
+            arr.status.append(st)
+        self._diag_pub.publish(arr)
+
+    # -- shutdown --------------------------------------------------------------------------
+    def close(self) -> None:
+        """Stop the receive thread, send zero torque to every inverter, close the bus."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        self._rx_thread.join(timeout=2.0)
+        now_mono = time.monotonic_ns()
+        for wheel in self.wheels:
+            with self._state_lock:
+                decision = wheel.watchdog.force(FaultReason.SHUTDOWN)
+            for _ in range(self.params.shutdown_zero_frames_n):
+                self._send_torque(wheel, decision, now_mono)
+        self.bus.shutdown()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point ``can_bridge_node``."""
+    # Two busy threads (receive, executor) share the GIL; at the default 5 ms switch interval a
+    # frame could wait as long as the whole encoder timeout for its thread to run.
+    sys.setswitchinterval(0.0005)
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = CanBridge()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ParameterError, CodecError, can.CanError, OSError, ValueError) as err:
+        print(f'can_bridge: {err}', file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

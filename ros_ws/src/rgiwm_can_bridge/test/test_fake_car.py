@@ -1,0 +1,180 @@
+"""Fake car: torque frames in, plant stepped, encoder frames out; its own inverter watchdog."""
+
+import dataclasses
+import importlib.util
+import math
+import threading
+import time
+
+import can
+import numpy as np
+import pytest
+
+from rgiwm_can_bridge.codec import (RAD_PER_COUNT, AliveCounters, EncoderFrame, FrameCodec,
+                                    FrameKind, InverterFault, InverterState, InverterStatusFrame,
+                                    MultiTurnUnwrapper, Side, TorqueCommandFrame)
+from rgiwm_can_bridge.fake_car import FakeCar, run_realtime, table3_plant
+from rgiwm_can_bridge.params import FakeCarParams
+
+import standin_plant
+
+MS = 1_000_000
+WHEELS = ('rear_left', 'rear_right')
+
+
+class Side_:
+    """The bridge side of a virtual bus: sends commands, collects the car's frames."""
+
+    def __init__(self, channel, codec):
+        self.bus = can.Bus(interface='virtual', channel=channel)
+        self.codec = codec
+        self.tx = AliveCounters()
+        self.unwrap = {(w, s): MultiTurnUnwrapper() for w in WHEELS for s in Side}
+
+    def command(self, wheel, torque_nm, enable=True):
+        aid = self.codec.arbitration_id(FrameKind.TORQUE_COMMAND, wheel)
+        self.bus.send(self.codec.encode(
+            TorqueCommandFrame(wheel, self.tx.next(aid), torque_nm, enable)))
+
+    def frames(self):
+        out = []
+        while (msg := self.bus.recv(timeout=0.0)) is not None:
+            out.append(self.codec.decode(msg))
+        return out
+
+    def angles(self, frames):
+        got = {}
+        for f in frames:
+            if isinstance(f, EncoderFrame):
+                got[(f.wheel, f.side)] = self.unwrap[(f.wheel, f.side)].angle_rad(
+                    f.multi_turn_count, f.single_turn_count)
+        return got
+
+
+@pytest.fixture
+def rig(request):
+    channel = f'fake_car_{request.node.name}'
+    codec = FrameCodec()
+    params = FakeCarParams(bus=FakeCarParams().bus, inverter_timeout_s=0.02,
+                           inverter_max_abs_torque_nm=80.0, status_every_n=1)
+    car_bus = can.Bus(interface='virtual', channel=channel)
+    plant = standin_plant.KinematicPlant(params.period_s, WHEELS)
+    car = FakeCar(params, car_bus, plant, codec, now_ns=0)
+    bridge = Side_(channel, codec)
+    yield car, bridge, plant
+    car_bus.shutdown()
+    bridge.bus.shutdown()
+
+
+def status(frames, wheel):
+    return [f for f in frames if isinstance(f, InverterStatusFrame) and f.wheel == wheel][-1]
+
+
+def test_commanded_torque_drives_the_plant_and_encoders_report_it(rig):
+    car, bridge, plant = rig
+    torque = (3.0, -1.5)
+    n = 200
+    for k in range(n):
+        for wheel, t in zip(WHEELS, torque):
+            bridge.command(wheel, t)
+        car.step(k * MS)
+    frames = bridge.frames()
+    got = bridge.angles(frames)
+    dt = car.params.period_s
+    for wheel, t in zip(WHEELS, torque):
+        theta_m = t / standin_plant.J_KGM2 * dt ** 2 * n * (n + 1) / 2
+        assert got[(wheel, Side.MOTOR)] == pytest.approx(theta_m, abs=RAD_PER_COUNT + 1e-9)
+        assert got[(wheel, Side.LOAD)] == pytest.approx(theta_m / standin_plant.GEAR,
+                                                        abs=RAD_PER_COUNT + 1e-9)
+        st = status(frames, wheel)
+        assert st.state is InverterState.RUNNING and st.actual_torque_nm == pytest.approx(t)
+    # four encoder frames per period, motor and load of a wheel with the same alive counter
+    enc = [f for f in frames if isinstance(f, EncoderFrame)]
+    assert len(enc) == 4 * n
+    for a, b in zip(enc[0::2], enc[1::2]):
+        assert (a.wheel, a.side, b.side) == (b.wheel, Side.MOTOR, Side.LOAD)
+        assert a.alive_counter == b.alive_counter
+    assert car.receiver.errors() == 0 and car.receiver.counts['accepted'] == 2 * n
+
+
+def test_inverter_watchdog_zeroes_torque_when_commands_stop(rig):
+    car, bridge, plant = rig
+    for k in range(10):
+        bridge.command('rear_left', 5.0)
+        bridge.command('rear_right', 5.0)
+        car.step(k * MS)
+    # commands stop; the inverter timeout is 20 ms
+    torques = [car.step((10 + k) * MS)[0] for k in range(40)]
+    assert torques[0] == 5.0
+    first_zero = torques.index(0.0)
+    # last command at 9 ms; the first period more than 20 ms later is the one at 30 ms
+    assert 10 + first_zero == 30
+    assert all(t == 0.0 for t in torques[first_zero:])
+    st = status(bridge.frames(), 'rear_left')
+    assert (st.state, st.fault) == (InverterState.FAULT, InverterFault.COMMAND_TIMEOUT)
+    # latched: an enabled command does not restart it ...
+    bridge.command('rear_left', 5.0)
+    assert car.step(60 * MS)[0] == 0.0
+    # ... a disable resets it, then enabled commands drive again
+    bridge.command('rear_left', 0.0, enable=False)
+    car.step(61 * MS)
+    bridge.command('rear_left', 2.0)
+    assert car.step(62 * MS)[0] == 2.0
+
+
+def test_torque_beyond_inverter_limit_faults(rig):
+    car, bridge, plant = rig
+    bridge.command('rear_left', 81.0)
+    bridge.command('rear_right', 79.0)
+    assert list(car.step(0)) == [0.0, 79.0]
+    st = status(bridge.frames(), 'rear_left')
+    assert st.fault is InverterFault.TORQUE_LIMIT
+
+
+def test_corrupt_command_frames_are_dropped_and_reported(rig):
+    car, bridge, plant = rig
+    bridge.command('rear_left', 5.0)
+    car.step(0)
+    aid = car.codec.arbitration_id(FrameKind.TORQUE_COMMAND, 'rear_left')
+    good = car.codec.encode(TorqueCommandFrame('rear_left', 1, 50.0, True))
+    data = bytearray(good.data)
+    data[2] ^= 0x01
+    for k in range(30):
+        bridge.bus.send(can.Message(arbitration_id=aid, is_extended_id=False, data=data))
+        car.step((1 + k) * MS)
+    assert car.receiver.counts['ChecksumError'] == 30
+    assert car.inverters[0].torque_nm == 0.0
+    st = status(bridge.frames(), 'rear_left')
+    assert st.fault is InverterFault.COMMAND_CORRUPT
+    assert 50.0 not in [t[0] for t in plant.torques]
+
+
+def test_realtime_loop_keeps_an_absolute_schedule(rig):
+    car, bridge, plant = rig
+    car.params = dataclasses.replace(car.params, duration_s=0.3)
+    t0 = time.monotonic()
+    stats = run_realtime(car, threading.Event())
+    elapsed = time.monotonic() - t0
+    assert stats['steps'] == 300
+    # the deadlines are k * period from the start: 300 periods take 0.3 s, not 0.3 s + overhead
+    assert 0.29 <= elapsed <= 0.36
+    assert stats['timing']['period_p50_us'] == pytest.approx(1000.0, abs=150.0)
+
+
+@pytest.mark.skipif(importlib.util.find_spec('rgiwm_sim') is None, reason='rgiwm_sim missing')
+def test_adapter_drives_the_simulator_plant():
+    """The real plant behind the adapter: at rest, zero torque keeps it there; a torque moves
+    the motor in its direction."""
+    plant = table3_plant(0.001, WHEELS)
+    m0, l0 = plant.encoder_angles_rad()
+    for _ in range(5):
+        plant.step(np.array([0.0, 0.0]))
+    m1, l1 = plant.encoder_angles_rad()
+    assert np.array_equal(m0, m1) and np.array_equal(l0, l1)
+    for _ in range(20):
+        plant.step(np.array([10.0, -10.0]))
+    m2, _ = plant.encoder_angles_rad()
+    assert m2[0] > m1[0] and m2[1] < m1[1]
+    assert plant.time_s == pytest.approx(0.025)
+    for theta in np.concatenate(plant.encoder_angles_rad()):
+        assert math.isclose(theta / RAD_PER_COUNT, round(theta / RAD_PER_COUNT), abs_tol=1e-6)
