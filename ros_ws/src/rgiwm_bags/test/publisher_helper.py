@@ -10,7 +10,7 @@ stamp (k ms) and in a field (position[0] = k, motor_angle_rad = k, ...), and fra
 the wall time of its publication in ns, so a test can tell exactly which messages a bag lost.
 Waits until every publisher has a subscriber (at most 10 s), prints ``publisher: start``,
 publishes ``--count`` messages per topic (``--rate`` 0: as fast as possible), prints
-``publisher: done <n>`` and waits until every sample is acknowledged (at most 10 s),
+``publisher: done <n>`` and waits until every sample is acknowledged (at most ``--ack-timeout`` s),
 then stays ``--hold`` s. ``--depth`` is the publishers' history depth (docs/topics.md: 1000).
 """
 
@@ -58,6 +58,7 @@ def main():
     ap.add_argument('--rate', type=float, default=0.0)
     ap.add_argument('--hold', type=float, default=0.5)
     ap.add_argument('--depth', type=int, default=1000, help='history depth of the publishers')
+    ap.add_argument('--ack-timeout', type=float, default=10.0, help='s to wait for acknowledgements')
     args = ap.parse_args()
     rclpy.init()
     node = rclpy.create_node('publisher_helper')
@@ -100,7 +101,7 @@ def main():
                 time.sleep(delay)
     elapsed = time.monotonic() - t0
     # reliable delivery: wait until every subscriber acknowledged every sample still held
-    acked = all(p.wait_for_all_acked(Duration(seconds=10.0)) for _, p, _ in pubs)
+    acked = all(p.wait_for_all_acked(Duration(seconds=args.ack_timeout)) for _, p, _ in pubs)
     print(f'publisher: done {n} in {elapsed:.3f} s, acked {acked}', flush=True)
     try:
         time.sleep(args.hold)

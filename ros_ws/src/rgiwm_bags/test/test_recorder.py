@@ -3,6 +3,7 @@
 Runs inside scripts/test.sh's private network namespace (rosproc.require_confined checks it).
 """
 
+import random
 import re
 import signal
 import subprocess
@@ -107,9 +108,9 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path):
         rec.wait_line('recorder: ready')
         pub = start_publisher('--spec', '/rear_left/encoders:joint_state',
                               '/rear_left/ground_truth:ground_truth', '--count', 4000,
-                              '--rate', 1000)
+                              '--rate', 1000, '--ack-timeout', 0.5)
         pub.wait_line('publisher: start', 30)
-        time.sleep(2.5)
+        time.sleep(2.0 + random.random())  # any phase of the 0.5 s flush period
         kill_ns = time.time_ns()
         assert rec.stop(signal.SIGKILL) == -signal.SIGKILL
         pub.wait_line('publisher: done', 30)
@@ -130,6 +131,7 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path):
         last_pub_ns = int(got[-1][1].header.frame_id)  # wall time of its publication
         lost_s = (kill_ns - last_pub_ns) / 1e9
         assert lost_s <= 1.0, f'{topic}: the last {lost_s:.2f} s before the kill are lost'
+        print(f'{topic}: {len(ks)} messages recovered, the last {lost_s:.3f} s before the kill lost')
         assert len(ks) >= 1000
     assert yaml.safe_load((bag / 'run.yaml').read_text())['recovered']['by'] == 'bag_reindex'
     with open(next(bag.glob('*.mcap')), 'rb') as f:
