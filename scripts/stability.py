@@ -2,6 +2,7 @@
 """Stability analysis and in-process comparison of the rear-wheel controller (docs/control.md).
 
     source scripts/env.sh && python scripts/stability.py [--points 0.5 1 3 6 9 12] [--markdown]
+                                                        [--sensitivity] [--no-closed-loop]
 
 1. Eigen-analysis of the closed loop (plant core + law core, one control period) linearised
    around contact on the paper's joint-torque ramp (64 N m in 10 s), at each operating point
@@ -59,11 +60,12 @@ def joint_ramp_nm(t_s: float) -> float:
 
 # -- 1. linear analysis ------------------------------------------------------------------------
 
-def analyse_reading(reading: str, t_s: float):
+def analyse_reading(reading: str, t_s: float, **changes):
     """(LoopAnalysis, torsion angle [rad], vehicle speed [m/s]) at t_s of the ramp, or None
-    when the plant is not in contact there (the gap: no smooth map to linearise)."""
+    when the plant is not in contact there (the gap: no smooth map to linearise). ``changes``
+    replace ControllerParams fields."""
     base = NO_COMP if reading == 'no-comp' else PAPER
-    params = dataclasses.replace(base, **UNLIMITED)
+    params = dataclasses.replace(base, **UNLIMITED, **changes)
     plant = Plant(PlantParams.table3())
     law = JointTorqueController(params)
     run_to(plant, law, joint_ramp_nm, t_s)
@@ -104,6 +106,47 @@ def stability_table(points, markdown: bool) -> None:
                          f'{dtheta * 1e3:.2f}', f'{speed:.3f}'))
         progress(f'linear analysis: {reading} done')
     print('Closed-loop eigen-analysis around contact (paper ramp, T = 1 ms, limits off)')
+    print_table(head, rows, markdown)
+
+
+SENSITIVITY = (
+    ('Table III', {}),
+    ('Cp = 5', {'motor_velocity_p_gain_nm_per_radps': 5.0}),
+    ('Cp = 20', {'motor_velocity_p_gain_nm_per_radps': 20.0}),
+    ('Cp = 40', {'motor_velocity_p_gain_nm_per_radps': 40.0}),
+    ('Cp = 100', {'motor_velocity_p_gain_nm_per_radps': 100.0}),
+    ('Q_RFOB 100 Hz', {'reaction_force_observer_cutoff_hz': 100.0}),
+    ('Q_wmOB 100 Hz', {'velocity_filter_cutoff_hz': 100.0}),
+    ('Q_wmFF 100 Hz', {'motor_velocity_feedforward_filter_hz': 100.0}),
+    ('PI pole 2 Hz', {'joint_torque_pi_pole_hz': 2.0}),
+    ('PI pole 10 Hz', {'joint_torque_pi_pole_hz': 10.0}),
+)
+
+
+def slow_modes(a, below_hz: float = 30.0) -> str:
+    """Continuous-equivalent modes below ``below_hz`` (one entry per pair): 'f Hz/zeta'."""
+    out = []
+    for z in a.eigenvalues:
+        z = complex(z)
+        if abs(z) == 0.0 or z.imag < 0.0:
+            continue
+        s = np.log(z) / PAPER.control_period_s
+        f = abs(s) / (2.0 * np.pi)
+        if f < below_hz:
+            out.append((f, -s.real / abs(s) if abs(s) > 0 else 1.0))
+    return ', '.join(f'{f:.2f}/{zeta:.2f}' for f, zeta in sorted(out))
+
+
+def sensitivity_table(t_s: float, markdown: bool) -> None:
+    head = ('implemented reading', 'radius', 'dominant z', 'mode [Hz]', 'zeta',
+            'modes < 30 Hz [Hz/zeta]')
+    rows = []
+    for name, changes in SENSITIVITY:
+        a, _, _ = analyse_reading('implemented', t_s, **changes)
+        rows.append((name, f'{a.spectral_radius:.4f}', dominant_z(a), f'{a.dominant_mode_hz:.2f}',
+                     f'{a.dominant_damping:.3f}', slow_modes(a)))
+    progress('sensitivity done')
+    print(f'\nSensitivity of the implemented reading at t = {t_s:g} s (one field changed)')
     print_table(head, rows, markdown)
 
 
@@ -234,10 +277,14 @@ def main(argv=None) -> int:
                     metavar='T_S', help='operating points: times on the paper ramp [s]')
     ap.add_argument('--markdown', action='store_true', help='tables in Markdown')
     ap.add_argument('--no-closed-loop', action='store_true', help='only the linear analysis')
+    ap.add_argument('--sensitivity', action='store_true',
+                    help='also: the implemented reading with one design value changed, at 3 s')
     args = ap.parse_args(argv)
     if any(t <= 0.0 for t in args.points):
         ap.error('--points: times must be > 0 s')
     stability_table(args.points, args.markdown)
+    if args.sensitivity:
+        sensitivity_table(3.0, args.markdown)
     if not args.no_closed_loop:
         comparison_table(args.markdown)
     return 0
