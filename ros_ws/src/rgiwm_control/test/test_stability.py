@@ -156,7 +156,8 @@ def test_naive_reading_hits_the_limit_within_50_ms():
 
 
 def test_implemented_reading_stays_off_the_limits():
-    assert closed_loop_first_limited_s(naive=False) is None
+    """Over the whole 10 s paper scenario, the limits never act on the implemented reading."""
+    assert closed_loop_first_limited_s(naive=False, duration_s=10.0) is None
 
 
 @pytest.mark.xfail(strict=True, reason=(
