@@ -19,7 +19,7 @@ from rosbags.highlevel import AnyReader
 
 from rgiwm_bags.metrics import Collision, DrivetrainParameters, VehicleSeries, WheelSeries
 
-__all__ = ['BagDataError', 'RunData', 'drivetrain_from_plant_file', 'load_run']
+__all__ = ['BagDataError', 'RunData', 'data_checks', 'drivetrain_from_plant_file', 'load_run']
 
 WHEELS = ('rear_left', 'rear_right')
 
@@ -107,6 +107,27 @@ def _find_drivetrain(bag: Path, run_info: dict[str, Any], wheels: Iterable[str]
         except Exception:  # noqa: BLE001 - not a plant file: try the next one
             continue
     return None
+
+
+def data_checks(wheels: dict[str, WheelSeries], counts: dict[str, int]) -> list[str]:
+    """Warnings about missing samples: ground-truth stamp gaps, and 1 kHz topics of a wheel
+    whose message count differs from its ground truth (a lost or an unanswered sample)."""
+    notes = []
+    for wheel, s in wheels.items():
+        n = s.gt_stamp_ns.size
+        d = np.diff(s.gt_stamp_ns)
+        if d.size:
+            period = float(np.median(d))
+            big = d[d > 1.5 * period]
+            if big.size:
+                missing = int(np.sum(np.round(big / period) - 1))
+                notes.append(f'{wheel}/ground_truth: {missing} samples missing in {big.size} gaps')
+        for leaf in ('encoders', 'motor_torque_command', 'controller_state'):
+            topic = f'/{wheel}/{leaf}'
+            if topic in counts and counts[topic] != n:
+                notes.append(f'{topic}: {counts[topic]} messages, {wheel}/ground_truth has {n} '
+                             '(samples lost or not answered)')
+    return notes
 
 
 def load_run(bag: str | Path, plant_file: str | Path | None = None) -> RunData:
@@ -201,6 +222,7 @@ def load_run(bag: str | Path, plant_file: str | Path | None = None) -> RunData:
     if not wheels:
         raise BagDataError(f'{bag}: no <wheel>/ground_truth messages (a simulator run is needed '
                            'for the metrics)')
+    notes += data_checks(wheels, counts)
     vehicle = None
     if vel:
         v = sorted(vel)

@@ -200,3 +200,18 @@ def test_report_writes_the_rrd_too_and_rerun_reads_our_mcap(bags, tmp_path):
     res = subprocess.run(['rerun', 'rrd', 'verify', str(conv)], capture_output=True, text=True,
                          timeout=120)
     assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_data_checks_name_gaps_and_count_mismatches():
+    import numpy as np
+    from rgiwm_bags.bagdata import data_checks
+    from rgiwm_bags.metrics import WheelSeries
+    st = np.delete(np.arange(1000, dtype=np.int64) * 1_000_000, [10, 11, 500])  # 3 lost samples
+    z = np.zeros(st.size)
+    s = WheelSeries('rear_left', 'proposed', st, z, z, z, z, z, z + 0.0366, st, z, z)
+    notes = data_checks({'rear_left': s}, {'/rear_left/encoders': st.size,
+                                           '/rear_left/motor_torque_command': st.size - 1})
+    assert notes == ['rear_left/ground_truth: 3 samples missing in 2 gaps',
+                     f'/rear_left/motor_torque_command: {st.size - 1} messages, rear_left/'
+                     f'ground_truth has {st.size} (samples lost or not answered)']
+    assert data_checks({'rear_left': s}, {'/rear_left/encoders': st.size})[1:] == []
