@@ -68,9 +68,7 @@ def analyse_reading(reading: str, t_s: float, **changes):
     params = dataclasses.replace(base, **UNLIMITED, **changes)
     plant = Plant(PlantParams.table3())
     law = JointTorqueController(params)
-    run_to(plant, law, joint_ramp_nm, t_s)
-    # bring the law in phase: it processes the sample at t_s, its command is for the next period
-    law.step(plant.motor_angle_rad()[0], plant.load_angle_rad()[0], joint_ramp_nm(t_s))
+    run_to(plant, law, joint_ramp_nm, t_s)  # ends in phase: the law has answered the sample at t_s
     dtheta = float(plant.torsion_angle_rad()[0])
     if abs(dtheta) <= 0.5 * plant.params.wheels[0].backlash_width_rad * 1.01:
         return None, dtheta, plant.vehicle_speed_mps()

@@ -57,12 +57,18 @@ def _expand(plant, law, x: np.ndarray, load_angle_rad: float, speed_mps: float) 
 
 def run_to(plant, law, reference_nm_at, t_s: float) -> None:
     """Run the closed loop with exact (unquantised) angles up to time ``t_s``: the operating
-    point. ``reference_nm_at(t_s)`` gives the reference; every wheel gets the same command."""
+    point. ``reference_nm_at(t_s)`` gives the reference; every wheel gets the same command.
+
+    Ends in the loop's own phase: the law has just answered the plant's current state, so
+    ``law.tm_prev`` is the command for the coming period (what closed_loop_jacobian applies).
+    """
     n_wheels = len(plant.params.wheels)
+    out = law.step(plant.motor_angle_rad()[0], plant.load_angle_rad()[0],
+                   reference_nm_at(plant.time_s))
     while plant.time_s < t_s - 1e-12:
+        plant.step(np.full(n_wheels, out.motor_torque_command_nm))
         out = law.step(plant.motor_angle_rad()[0], plant.load_angle_rad()[0],
                        reference_nm_at(plant.time_s))
-        plant.step(np.full(n_wheels, out.motor_torque_command_nm))
 
 
 def closed_loop_jacobian(plant, law, reference_nm: float, rel_step: float = 1e-6):

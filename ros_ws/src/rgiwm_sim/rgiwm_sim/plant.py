@@ -14,14 +14,19 @@ With identical wheels and identical inputs this is the paper's half-car bit for 
 
 Integrator (docs/model.md explains it and its error): each control period is split into
 ``substeps`` steps of h = T/substeps; a step is a velocity-Verlet (Stormer) step for the
-conservative drivetrain (motor, spring with backlash, wheel) with the tyre/vehicle force solved
-by backward Euler in the middle of it:
+conservative drivetrain (motor, spring with backlash, wheel), each of its two half kicks followed
+by a backward-Euler half step of the tyres and the body:
 
-    half kick      wm += h/2 (Tm - Ts)/Jm,   wl* = wl + h/2 g Ts/Jl
-    implicit tyre  solve F_w, V':  wl'_w = wl*_w - h r F_w/Jl,  V' = V + h sum(F_w - Fr_w)/sum(M_w),
+    kick h/2       wm += h/2 (Tm - Ts)/Jm,   wl* = wl + h/2 g Ts/Jl
+    tyres h/2      solve F_w, V':  wl'_w = wl*_w - h/2 r F_w/Jl,  V' = V + h/2 sum(F_w - Fr_w)/sum(M_w),
                    F_w = N mu(lambda(wl'_w, V'))        (safeguarded Newton, see _solve_tyres)
-    drift          thm += h wm,   thl += h wl'
-    half kick      wm += h/2 (Tm - Ts')/Jm,  wl = wl' + h/2 g Ts'/Jl
+    drift h        thm += h wm,   thl += h wl'
+    kick h/2       wm += h/2 (Tm - Ts')/Jm,  wl* = wl' + h/2 g Ts'/Jl
+    tyres h/2      as above, giving wl and V at the end of the step
+
+Putting a tyre solve after each kick keeps the wheel speed that drives the angle (drift) and the
+one at the end of every step consistent with the tyre; the near-standstill tyre ties r wl to V
+within ~1e-9 s, so a half kick left unabsorbed would show as a spurious wheel speed.
 
 The tyre part is L-stable (backward Euler), so the near-standstill stiffness of eq. (8) (a time
 constant of about 1e-9 s at V = 0) needs no tiny step and nothing is clipped; with the tyre removed
@@ -413,8 +418,8 @@ def _advance(params, eps, wheel, body, torque, n_steps, substeps, h):
     """
     n_sets, n_wheels = wheel.shape[0], wheel.shape[1]
     wl_star = np.empty(n_wheels)
-    wl_new = np.empty(n_wheels)
     force = np.empty(n_wheels)
+    half = 0.5 * h
     for s in range(n_sets):
         mass = 0.0
         for w in range(n_wheels):
@@ -423,30 +428,40 @@ def _advance(params, eps, wheel, body, torque, n_steps, substeps, h):
             for w in range(n_wheels):
                 wheel[s, w, S_TM] = torque[k, s, w]
             for _ in range(substeps):
-                # Half kick with the joint torque at the start of the step.
+                # Kick h/2 with the joint torque at the start of the step, tyres h/2.
                 for w in range(n_wheels):
                     p = params[s, w]
                     st = wheel[s, w]
                     ts = _joint_torque(p, st[S_THM], st[S_WM], st[S_THL], st[S_WL])
-                    st[S_WM] += 0.5 * h * (st[S_TM] - ts) / p[P_JM]
-                    wl_star[w] = st[S_WL] + 0.5 * h * p[P_G] * ts / p[P_JL]
-                # Backward-Euler tyres and body, all wheels at once (_solve_tyres).
-                v_new = _solve_tyres(params[s], eps[s], wl_star, body[s, B_V], mass, h,
+                    st[S_WM] += half * (st[S_TM] - ts) / p[P_JM]
+                    wl_star[w] = st[S_WL] + half * p[P_G] * ts / p[P_JL]
+                v_new = _solve_tyres(params[s], eps[s], wl_star, body[s, B_V], mass, half,
                                      wheel[s], force)
+                body[s, B_X] += half * v_new
                 body[s, B_V] = v_new
-                body[s, B_X] += h * v_new
-                # Drift with the post-tyre wheel speed, then the second half kick.
+                # Drift with the tyre-consistent wheel speed.
                 for w in range(n_wheels):
                     p = params[s, w]
                     st = wheel[s, w]
                     st[S_FD] = force[w]
-                    wl_new[w] = wl_star[w] - h * p[P_R] * force[w] / p[P_JL]
+                    wl_new = wl_star[w] - half * p[P_R] * force[w] / p[P_JL]
                     st[S_THM] += h * st[S_WM]
-                    st[S_THL] += h * wl_new[w]
-                    ts = _joint_torque(p, st[S_THM], st[S_WM], st[S_THL], wl_new[w])
+                    st[S_THL] += h * wl_new
+                    # Kick h/2 with the joint torque at the end of the step.
+                    ts = _joint_torque(p, st[S_THM], st[S_WM], st[S_THL], wl_new)
                     st[S_TS] = ts
-                    st[S_WM] += 0.5 * h * (st[S_TM] - ts) / p[P_JM]
-                    st[S_WL] = wl_new[w] + 0.5 * h * p[P_G] * ts / p[P_JL]
+                    st[S_WM] += half * (st[S_TM] - ts) / p[P_JM]
+                    wl_star[w] = wl_new + half * p[P_G] * ts / p[P_JL]
+                # Tyres h/2 again, so that the state at the step's end is tyre-consistent.
+                v_new = _solve_tyres(params[s], eps[s], wl_star, body[s, B_V], mass, half,
+                                     wheel[s], force)
+                body[s, B_X] += half * v_new
+                body[s, B_V] = v_new
+                for w in range(n_wheels):
+                    p = params[s, w]
+                    st = wheel[s, w]
+                    st[S_FD] = force[w]
+                    st[S_WL] = wl_star[w] - half * p[P_R] * force[w] / p[P_JL]
 
 
 def _pack(wheel: WheelParams) -> list[float]:

@@ -146,12 +146,6 @@ def test_error_decreases_with_substeps_at_least_first_order(reference, simulated
     assert speed_errors[SUBSTEPS.index(10)] < 2.5e-5
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the reported load velocity is the Verlet full-step value wl' + h/2 g Ts/Jl; the tyre, "
-    "which ties r wl to V within ~1e-9 s near standstill, absorbs that half kick only in the "
-    "next step's solve, so the reported value is off by about h/2 g Ts/Jl (2.1e-3 rad/s, 2 % "
-    "of wl at 0.7 s) while the post-tyre velocity wl' is within 4.1e-5 rad/s of Radau: "
-    "reported to the lead (issue 3)"))
 def test_reported_load_velocity_matches_radau(reference, simulated):
     run = simulated[10]
     err = np.max(np.abs(run['load_velocity_radps'] - reference['states'][3]))
