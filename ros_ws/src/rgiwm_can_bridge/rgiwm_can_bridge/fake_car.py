@@ -243,11 +243,14 @@ class FakeCar:
         }
 
 
-def run_realtime(car: FakeCar, stop: threading.Event) -> dict[str, Any]:
+def run_realtime(car: FakeCar, stop: threading.Event,
+                 clock_ns: Callable[[], int] = time.monotonic_ns,
+                 sleep_s: Callable[[float], None] = time.sleep) -> dict[str, Any]:
     """Run ``car`` at its period until ``stop`` is set or ``duration_s`` elapsed.
 
     Returns the statistics, with the loop timing: misses (a period whose work ended after its
     deadline), resyncs, and the period between the starts of consecutive steps (us).
+    ``clock_ns``/``sleep_s`` are the monotonic clock and the sleep (injectable for tests).
     """
     params = car.params
     period_ns = int(round(params.period_s * 1e9))
@@ -256,18 +259,18 @@ def run_realtime(car: FakeCar, stop: threading.Event) -> dict[str, Any]:
     misses = resyncs = 0
     periods_ns: list[int] = []
     car.send_encoders()                      # sample 0: the plant at rest
-    deadline = time.monotonic_ns() + period_ns
+    deadline = clock_ns() + period_ns
     last_start = None
     while not stop.is_set() and (n_steps is None or car.step_count < n_steps):
-        now = time.monotonic_ns()
+        now = clock_ns()
         if now < deadline:
-            time.sleep((deadline - now) / 1e9)
-            now = time.monotonic_ns()
+            sleep_s((deadline - now) / 1e9)
+            now = clock_ns()
         if last_start is not None:
             periods_ns.append(now - last_start)
         last_start = now
         car.step(now)
-        done = time.monotonic_ns()
+        done = clock_ns()
         deadline += period_ns
         if done > deadline:
             misses += 1
@@ -298,7 +301,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point ``fake_car``."""
     parser = argparse.ArgumentParser(prog='fake_car', description=__doc__.split('\n')[0])
     parser.add_argument('--params-file', type=Path, default=None,
-                        help='ROS-convention YAML (section fake_car); default config/fake_car.yaml')
+                        help='ROS-convention YAML (section fake_car); '
+                             'default: config/fake_car.yaml')
     parser.add_argument('--duration-s', type=float, default=None,
                         help='override duration_s (0 = until SIGINT)')
     args = parser.parse_args(argv)

@@ -114,8 +114,10 @@ class CanBridge(Node):
         self._tx_lock = threading.Lock()
         self._state_lock = threading.Lock()
         self._counts: collections.Counter[str] = collections.Counter()
-        self._last_encoder_mono_ns: int | None = None
-        self._idle = True
+        # idle = no encoder frame for idle_bus_s; counted from the start, so that a bus without
+        # a car is reported once, idle_bus_s after start-up
+        self._last_encoder_mono_ns = now_mono
+        self._idle = False
         self._last_errors = 0
         for wheel in self.wheels:
             wheel.publisher = self.create_publisher(JointState, f'{wheel.name}/encoders',
@@ -240,8 +242,7 @@ class CanBridge(Node):
             if fault is not None and now_mono - wheel.last_tx_ns >= fault_period_ns:
                 self._send_torque(wheel, TorqueDecision(0.0, False, fault), now_mono)
             self._report_fault(wheel)
-        idle = self._last_encoder_mono_ns is None or \
-            now_mono - self._last_encoder_mono_ns > self.params.idle_bus_s * 1e9
+        idle = now_mono - self._last_encoder_mono_ns > self.params.idle_bus_s * 1e9
         if idle != self._idle:
             self._idle = idle
             if idle:

@@ -2,13 +2,16 @@
 
 Subscribes ``<wheel>/encoders`` and answers every message with a constant motor torque on
 ``<wheel>/motor_torque_command`` (stamp = the encoder stamp answered, as the contract says).
-Prints JSON lines on stdout: the first encoder message of each wheel (``event: encoder``),
-every diagnostics array of the bridge (``event: diagnostics``), and counts every 0.5 s.
+SIGUSR1 toggles a broken controller that answers NaN instead. Prints JSON lines on stdout: the
+first encoder message of each wheel (``event: encoder``), every diagnostics array of the bridge
+(``event: diagnostics``), and counts every 0.5 s.
 Run with the project's environment, inside the private network namespace.
 """
 
 import argparse
 import json
+import math
+import signal
 import sys
 
 import rclpy
@@ -30,6 +33,8 @@ class CommandPublisher(Node):
     def __init__(self, wheels, torque_nm):
         super().__init__('can_command_publisher')
         self.torque_nm = torque_nm
+        self.nan = False
+        signal.signal(signal.SIGUSR1, self.toggle_nan)
         self.counts = {w: 0 for w in wheels}
         self.pubs = {w: self.create_publisher(JointState, f'{w}/motor_torque_command', QOS)
                      for w in wheels}
@@ -39,6 +44,10 @@ class CommandPublisher(Node):
         self.diag = self.create_subscription(DiagnosticArray, '/can_bridge/diagnostics',
                                              self.on_diagnostics, 10)
         self.timer = self.create_timer(0.5, lambda: emit(event='counts', counts=self.counts))
+
+    def toggle_nan(self, *_):
+        self.nan = not self.nan
+        emit(event='nan', on=self.nan)
 
     def on_encoder(self, wheel, msg):
         if self.counts[wheel] == 0:
@@ -50,7 +59,7 @@ class CommandPublisher(Node):
         out = JointState()
         out.header.stamp = msg.header.stamp
         out.name = [f'{wheel}_motor']
-        out.effort = [self.torque_nm]
+        out.effort = [math.nan if self.nan else self.torque_nm]
         self.pubs[wheel].publish(out)
 
     def on_diagnostics(self, msg):

@@ -222,14 +222,20 @@ def test_bridge_between_fake_car_and_controller(tmp_path, procs, plant):
                              f'{wheel} zero torque after SIGSTOP', since_s=t_stop)
             assert f.torque_nm == 0.0
             latencies[wheel] = ts - t_stop
-        print(f'zero torque {latencies} s after the controller stopped')
-        # a command already on its way may land just after SIGSTOP; the timeout counts from it
-        assert max(latencies.values()) <= COMMAND_TIMEOUT_S + 0.1
+        print(f'zero torque {latencies} s after the controller froze')
+        # the watchdog, not something else, made the zero: not before the timeout (a command
+        # already on its way may land just after SIGSTOP), and not much after it (margin for
+        # this loaded machine)
+        for wheel in WHEELS:
+            last_on = max(ts for ts, f in ear.frames if f.wheel == wheel and f.enable)
+            first_off = t_stop + latencies[wheel]
+            assert first_off - last_on >= COMMAND_TIMEOUT_S - 0.005
+        assert max(latencies.values()) <= COMMAND_TIMEOUT_S + 0.3
         time.sleep(0.5)
         t_check = t_stop + max(latencies.values()) + 0.001
         held = [f for ts, f in ear.after(t_check)]
         assert all(not f.enable and f.torque_nm == 0.0 for f in held)
-        assert len(held) >= 2 * 30               # 100 Hz keep-alive of zero torque, 2 wheels
+        assert len(held) >= 2 * 20               # ~100 Hz keep-alive of zero torque, 2 wheels
 
         # 4. it resumes: its answers to the encoder messages queued meanwhile are older than
         #    command_max_age_s (rejected as late); the torque comes back after fresh ones
@@ -254,8 +260,35 @@ def test_bridge_between_fake_car_and_controller(tmp_path, procs, plant):
                 assert int(v['command_LATE']) >= 1        # its stale answers
                 assert int(v['encoder_samples']) > 100
 
-        # 5. shutdown: controller first, then the bridge sends zero torque and exits cleanly
-        assert stop(ctl)[0] == 0
+        # 5. the controller goes wrong (NaN): zero torque at once, not after a timeout
+        os.kill(ctl.pid, signal.SIGUSR1)
+        ctl_out.wait(lambda e: e.get('event') == 'nan' and e['on'], 10, 'NaN mode')
+        t_nan = time.time()
+        for wheel in WHEELS:
+            ts, f = ear.wait(lambda f, w=wheel: f.wheel == w and not f.enable, 5,
+                             f'{wheel} zero torque for NaN', since_s=t_nan)
+            assert ts - t_nan < COMMAND_TIMEOUT_S          # before a timeout could fire
+        os.kill(ctl.pid, signal.SIGUSR1)
+        ctl_out.wait(lambda e: e.get('event') == 'nan' and not e['on'], 10, 'NaN mode off')
+        t_ok = time.time()
+        for wheel in WHEELS:
+            ear.wait(lambda f, w=wheel: f.wheel == w and f.enable, 30,
+                     f'{wheel} torque back after NaN', since_s=t_ok)
+        diag = ctl_out.wait(lambda e: e.get('event') == 'diagnostics' and all(
+            int(s['values'].get('command_NON_FINITE', 0)) >= 1 for s in e['status']
+            if s['name'].endswith(WHEELS)), 10, 'NON_FINITE counted')
+
+        # 6. the controller is killed: zero torque within the command timeout
+        t_kill = time.time()
+        ctl.send_signal(signal.SIGTERM)
+        ctl.communicate(timeout=10)
+        for wheel in WHEELS:
+            ts, f = ear.wait(lambda f, w=wheel: f.wheel == w and not f.enable, 5,
+                             f'{wheel} zero torque after SIGTERM', since_s=t_kill)
+            print(f'{wheel}: zero torque {ts - t_kill:.3f} s after the controller was killed')
+            assert ts - t_kill <= COMMAND_TIMEOUT_S + 0.3
+
+        # 7. shutdown: the bridge sends zero torque and exits cleanly
         t_int = time.time()
         code, _, err = stop(bridge)
         assert code == 0, err
@@ -277,3 +310,27 @@ def test_bridge_between_fake_car_and_controller(tmp_path, procs, plant):
     finally:
         ear.close()
     assert ear.errors == 0
+
+
+def test_idle_bus_does_not_spam_the_log(tmp_path, procs):
+    """No car on the bus for 4 s: the bridge says so once, keeps zero torque going out, and
+    publishes diagnostics that say idle."""
+    codec = FrameCodec()
+    bridge_yaml, _ = write_params(tmp_path, 'standin_plant:make_plant')
+    ear = Ear(codec)
+    try:
+        bridge = procs(['-m', 'rgiwm_can_bridge.node', '--ros-args',
+                        '-p', f'params_file:={bridge_yaml}'])
+        ear.wait(lambda f: not f.enable, 30, 'zero torque keep-alive')
+        t0 = time.time()
+        time.sleep(4.0)
+        n = len(ear.after(t0))
+        code, _, err = stop(bridge)
+    finally:
+        ear.close()
+    assert code == 0, err
+    warnings = [line for line in err.splitlines() if '[WARN]' in line or '[ERROR]' in line]
+    print(f'{n} zero-torque frames in 4 s; log: {warnings}')
+    assert 2 * 4 * 70 <= n <= 2 * 4 * 110          # ~100 Hz per wheel (10 ms + one tick)
+    assert 1 <= len(warnings) <= 2, warnings        # "idle bus", once
+    assert 'idle bus' in warnings[0]

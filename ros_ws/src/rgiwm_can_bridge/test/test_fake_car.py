@@ -4,7 +4,6 @@ import dataclasses
 import importlib.util
 import math
 import threading
-import time
 
 import can
 import numpy as np
@@ -149,16 +148,65 @@ def test_corrupt_command_frames_are_dropped_and_reported(rig):
     assert 50.0 not in [t[0] for t in plant.torques]
 
 
-def test_realtime_loop_keeps_an_absolute_schedule(rig):
-    car, bridge, plant = rig
-    car.params = dataclasses.replace(car.params, duration_s=0.3)
-    t0 = time.monotonic()
-    stats = run_realtime(car, threading.Event())
-    elapsed = time.monotonic() - t0
-    assert stats['steps'] == 300
-    # the deadlines are k * period from the start: 300 periods take 0.3 s, not 0.3 s + overhead
-    assert 0.29 <= elapsed <= 0.36
-    assert stats['timing']['period_p50_us'] == pytest.approx(1000.0, abs=150.0)
+class FakeClock:
+    """Monotonic clock and sleep for run_realtime; a step's work costs what the plant says."""
+
+    def __init__(self):
+        self.t_ns = 10**12
+
+    def now(self):
+        return self.t_ns
+
+    def sleep(self, seconds):
+        assert seconds > 0
+        self.t_ns += int(round(seconds * 1e9))
+
+
+class TimedPlant(standin_plant.KinematicPlant):
+    """Records when each step starts and advances the fake clock by the step's cost."""
+
+    def __init__(self, clock, costs_ns, default_ns=100_000):
+        super().__init__(0.001, WHEELS)
+        self.clock, self.costs_ns, self.default_ns = clock, costs_ns, default_ns
+        self.starts_ns = []
+
+    def step(self, torque):
+        self.starts_ns.append(self.clock.t_ns)
+        super().step(torque)
+        self.clock.t_ns += self.costs_ns.get(len(self.starts_ns) - 1, self.default_ns)
+
+
+def run_scheduled(rig, costs_ns, n_steps):
+    car, _, _ = rig
+    clock = FakeClock()
+    car.plant = TimedPlant(clock, costs_ns)
+    car.params = dataclasses.replace(car.params, duration_s=n_steps * car.params.period_s)
+    t0 = clock.now()
+    stats = run_realtime(car, threading.Event(), clock_ns=clock.now, sleep_s=clock.sleep)
+    return t0, car.plant.starts_ns, stats
+
+
+def test_schedule_is_absolute(rig):
+    t0, starts, stats = run_scheduled(rig, {}, 50)
+    assert starts == [t0 + (k + 1) * MS for k in range(50)]
+    assert stats['timing']['misses'] == 0 and stats['steps'] == 50
+
+
+def test_schedule_catches_up_after_an_overrun_without_drift(rig):
+    # step 10 takes 3.5 periods: steps 10, 11, 12 end late (misses), step 13 is on time again,
+    # and every later step starts exactly on its original deadline (no drift)
+    t0, starts, stats = run_scheduled(rig, {10: 3_500_000}, 40)
+    assert stats['timing']['misses'] == 3 and stats['timing']['resyncs'] == 0
+    assert starts[11] == starts[10] + 3_500_000            # no sleep while behind
+    assert all(starts[k] == t0 + (k + 1) * MS for k in range(14, 40))
+
+
+def test_schedule_resynchronises_after_a_long_stall(rig):
+    # 30 periods late (> max_lag_periods_n = 20): no burst of 30 steps, a new schedule
+    t0, starts, stats = run_scheduled(rig, {5: 30 * MS}, 20)
+    assert stats['timing']['resyncs'] == 1 and stats['timing']['misses'] == 1
+    done = starts[5] + 30 * MS
+    assert all(starts[k] == done + (k - 5) * MS for k in range(6, 20))
 
 
 @pytest.mark.skipif(importlib.util.find_spec('rgiwm_sim') is None, reason='rgiwm_sim missing')
