@@ -1,0 +1,115 @@
+"""Shared pieces of the node-level process tests (sim node, controller nodes, closed loop).
+
+Imported by ros_ws/src/rgiwm_sim/test/test_sim_node.py, ros_ws/src/rgiwm_control/test/
+test_nodes.py and tests/test_graph_closed_loop.py (they put this directory on sys.path). No ROS
+import: every process that initialises rclpy is started through scripts/env.sh by
+rgiwm_testproc.start, inside the private network namespace of scripts/test.sh.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from rgiwm_testproc import HELPERS, ROOT, Finished, interface_names, start, stop
+
+__all__ = ['ROOT', 'HELPERS', 'PLANT_FILE', 'CONTROLLER_FILE', 'SCENARIO_FILE', 'executable',
+           'require_confined', 'Processes', 'edited_params', 'wait_for_file', 'wait_exit',
+           'read_json']
+
+PLANT_FILE: Path = ROOT / 'ros_ws/src/rgiwm_sim/config/plant.yaml'
+CONTROLLER_FILE: Path = ROOT / 'ros_ws/src/rgiwm_control/config/controller.yaml'
+SCENARIO_FILE: Path = ROOT / 'ros_ws/src/rgiwm_control/config/paper_start.yaml'
+
+
+def executable(package: str, name: str) -> str:
+    """Path of an ament_python executable in the workspace's install space (as scripts/sim.sh)."""
+    path = ROOT / 'ros_ws' / 'install' / package / 'lib' / package / name
+    if not path.exists():
+        pytest.fail(f'{path} is missing: build the workspace (scripts/setup.sh)')
+    return str(path)
+
+
+def require_confined() -> None:
+    """pytest.fail unless this process is in a loopback-only namespace with DDS on localhost."""
+    import os
+    names = interface_names()
+    if names != ['lo']:
+        pytest.fail(f'node tests must run inside the private network namespace of '
+                    f'scripts/test.sh (this one has {names})')
+    if os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') != 'LOCALHOST':
+        pytest.fail('ROS_AUTOMATIC_DISCOVERY_RANGE is not LOCALHOST: run scripts/test.sh')
+
+
+class Processes:
+    """Processes started through scripts/env.sh; :meth:`stop_all` SIGINTs whatever still runs."""
+
+    def __init__(self) -> None:
+        self._running: list[subprocess.Popen[str]] = []
+
+    def start(self, argv: Sequence[str | Path]) -> subprocess.Popen[str]:
+        """Start ``argv`` in the project's environment (stdout/stderr captured)."""
+        proc = start([str(a) for a in argv])
+        self._running.append(proc)
+        return proc
+
+    def stop(self, proc: subprocess.Popen[str], timeout_s: float = 10.0) -> Finished:
+        """SIGINT (if still running), wait up to ``timeout_s`` [s], SIGKILL if needed."""
+        end = stop(proc, timeout_s)
+        if proc in self._running:
+            self._running.remove(proc)
+        return end
+
+    def stop_all(self) -> None:
+        for proc in list(self._running):
+            self.stop(proc)
+
+
+def wait_exit(procs: Processes, proc: subprocess.Popen[str], timeout_s: float,
+              what: str) -> Finished:
+    """Wait for ``proc`` to end by itself within ``timeout_s`` [s]; pytest.fail otherwise
+    (after stopping it, with its stderr in the message)."""
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        end = procs.stop(proc)
+        pytest.fail(f'{what} did not end within {timeout_s} s; stderr:\n{end.stderr[-3000:]}')
+    return procs.stop(proc)
+
+
+def wait_for_file(path: Path, procs: Sequence[subprocess.Popen[str]], timeout_s: float,
+                  what: str) -> None:
+    """Wait until ``path`` exists; pytest.fail after ``timeout_s`` [s] or if a process died."""
+    end = time.monotonic() + timeout_s
+    while not path.exists():
+        dead = [p for p in procs if p.poll() is not None]
+        if dead:
+            pytest.fail(f'{what}: a process ended early (rc {dead[0].returncode}): '
+                        f'{dead[0].stderr.read()[-3000:] if dead[0].stderr else ""}')
+        if time.monotonic() > end:
+            pytest.fail(f'{what}: {path.name} not there within {timeout_s} s')
+        time.sleep(0.02)
+
+
+def edited_params(source: Path, target: Path, node_name: str,
+                  edit: Callable[[dict[str, Any]], None]) -> Path:
+    """Copy the ROS parameter file ``source`` to ``target`` with ``edit`` applied in place to
+    the ``ros__parameters`` mapping of ``node_name``; returns ``target``."""
+    doc = yaml.safe_load(source.read_text(encoding='utf-8'))
+    edit(doc[node_name]['ros__parameters'])
+    target.write_text(yaml.safe_dump(doc, sort_keys=False), encoding='utf-8')
+    return target
+
+
+def read_json(path: Path, what: str) -> dict[str, Any]:
+    """The JSON a probe wrote; pytest.fail if it is missing."""
+    if not path.exists():
+        pytest.fail(f'{what} wrote no {path.name}')
+    return json.loads(path.read_text(encoding='utf-8'))

@@ -1,0 +1,212 @@
+"""Stand-in controller and recorder for node tests of the simulator (rgiwm_sim sim_node).
+
+Usage: python rgiwm_sim_probe.py --out FILE [--respond ramp|none] [--slope-nm-per-s 7]
+                                 [--stop-at WHEEL:STEP] [--nan-at WHEEL:STEP]
+                                 [--until-steps N] [--max-wall-s 60] [--ready-file F]
+                                 [--record truth,commands,vehicle,encoders,clock,collisions]
+
+Recorder: subscribes, before anything else, to /sim/diagnostics and (``--record``, default
+all) /gear_collisions, /clock, /vehicle/velocity and per wheel <wheel>/ground_truth,
+<wheel>/motor_torque_command and <wheel>/encoders (one subscription each, so a simulator
+started with ``expected_recorders:=1`` waits for it).
+
+Responder (``--respond ramp``): a second subscription per wheel on <wheel>/encoders answers
+every encoder message with a <wheel>/motor_torque_command JointState, ``name`` =
+[<wheel>_motor], ``effort`` = [slope * t] with t the encoder stamp [s] (the conventional ramp,
+7 t N m), stamped with the encoder stamp. ``--stop-at rear_right:40`` stops answering that
+wheel from step 40 on (step = stamp / 1 ms); ``--nan-at rear_left:100`` sends NaN once, at
+that step. Both may be repeated.
+
+Prints ``probe: ready`` on stdout (and creates ``--ready-file``) once every endpoint exists.
+Ends on SIGINT, after ``--max-wall-s``, or (``--until-steps N``, needs ``truth`` recorded) once a
+/sim/diagnostics message reports N steps and every wheel's ground truth of step N has arrived,
+then 0.3 s more to drain. On the way out it writes everything it saw as JSON to FILE (stamps in
+ns, arrival times in monotonic s) and prints ``probe: wrote FILE``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import TwistStamped
+from rgiwm_interfaces.msg import GearCollision, WheelGroundTruth
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+#: docs/topics.md: reliable, depth 1000 on the 1 kHz topics.
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+WHEELS = ('rear_left', 'rear_right')
+PERIOD_NS = 1_000_000
+
+
+def _ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def _wheel_steps(items: list[str], what: str) -> dict[str, set[int]]:
+    out: dict[str, set[int]] = {w: set() for w in WHEELS}
+    for item in items:
+        wheel, _, step = item.partition(':')
+        if wheel not in out or not step.isdigit():
+            raise SystemExit(f'{what}: expected WHEEL:STEP with WHEEL in {WHEELS}, got {item!r}')
+        out[wheel].add(int(step))
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--out', required=True, help='JSON file written on exit')
+    parser.add_argument('--respond', choices=['ramp', 'none'], default='ramp')
+    parser.add_argument('--slope-nm-per-s', type=float, default=7.0)
+    parser.add_argument('--stop-at', action='append', default=[], metavar='WHEEL:STEP')
+    parser.add_argument('--nan-at', action='append', default=[], metavar='WHEEL:STEP')
+    parser.add_argument('--until-steps', type=int, default=0)
+    parser.add_argument('--max-wall-s', type=float, default=60.0)
+    parser.add_argument('--record', default='all',
+                        help='comma-separated subset of truth,commands,vehicle,encoders,clock,'
+                             'collisions (diagnostics always): fewer callbacks on a busy machine')
+    parser.add_argument('--ready-file', help='created (empty) once every endpoint exists')
+    args = parser.parse_args()
+    stop_at = {w: min(s) if s else None for w, s in _wheel_steps(args.stop_at, '--stop-at').items()}
+    nan_at = _wheel_steps(args.nan_at, '--nan-at')
+
+    groups = {'truth', 'commands', 'vehicle', 'encoders', 'clock', 'collisions'}
+    record = groups if args.record == 'all' else set(args.record.split(','))
+    if not record <= groups:
+        raise SystemExit(f'--record: unknown group(s) {sorted(record - groups)}')
+
+    rclpy.init()
+    node = rclpy.create_node('rgiwm_sim_probe')
+    rec: dict = {
+        'collisions': [], 'clock_ns': [], 'diagnostics': [],
+        'vehicle': {'stamp_ns': [], 'speed_mps': []},
+        'truth': {w: {k: [] for k in ('stamp_ns', 'contact', 'motor_torque_nm', 'joint_torque_nm',
+                                      'torsion_angle_rad', 'backlash_width_rad',
+                                      'motor_angle_rad', 'load_angle_rad')} for w in WHEELS},
+        'encoders': {w: {'stamp_ns': [], 'name': None, 'position': [], 'arrival_s': [],
+                         'velocity_len': 0, 'effort_len': 0} for w in WHEELS},
+        'commands': {w: {'stamp_ns': [], 'effort': []} for w in WHEELS},
+        'sent': {w: 0 for w in WHEELS},
+    }
+    done = {'diag': False}
+
+    def on_collision(msg: GearCollision) -> None:
+        rec['collisions'].append({'wheel': msg.wheel, 'frame_id': msg.header.frame_id,
+                                  'stamp_ns': _ns(msg.header.stamp), 'index': msg.index,
+                                  'flank': msg.flank,
+                                  'torsional_velocity_radps': msg.torsional_velocity_radps})
+
+    def on_diag(msg: DiagnosticArray) -> None:
+        entry = {st.name: {kv.key: kv.value for kv in st.values} for st in msg.status}
+        rec['diagnostics'].append(entry)
+        if args.until_steps and all(int(v.get('steps', -1)) >= args.until_steps
+                                    for v in entry.values()):
+            done['diag'] = True
+
+    if 'collisions' in record:
+        node.create_subscription(GearCollision, '/gear_collisions', on_collision, STREAM_QOS)
+    if 'clock' in record:
+        node.create_subscription(Clock, '/clock', lambda m: rec['clock_ns'].append(_ns(m.clock)),
+                                 STREAM_QOS)
+    node.create_subscription(DiagnosticArray, '/sim/diagnostics', on_diag, 10)
+
+    def on_vehicle(msg: TwistStamped) -> None:
+        rec['vehicle']['stamp_ns'].append(_ns(msg.header.stamp))
+        rec['vehicle']['speed_mps'].append(msg.twist.linear.x)
+
+    if 'vehicle' in record:
+        node.create_subscription(TwistStamped, '/vehicle/velocity', on_vehicle, STREAM_QOS)
+
+    for wheel in WHEELS:
+        truth, enc, cmds = rec['truth'][wheel], rec['encoders'][wheel], rec['commands'][wheel]
+
+        def on_truth(msg: WheelGroundTruth, truth=truth) -> None:
+            truth['stamp_ns'].append(_ns(msg.header.stamp))
+            truth['contact'].append(msg.contact)
+            truth['motor_torque_nm'].append(msg.motor_torque_nm)
+            truth['joint_torque_nm'].append(msg.joint_torque_nm)
+            truth['torsion_angle_rad'].append(msg.torsion_angle_rad)
+            truth['backlash_width_rad'].append(msg.backlash_width_rad)
+            truth['motor_angle_rad'].append(msg.motor_angle_rad)
+            truth['load_angle_rad'].append(msg.load_angle_rad)
+
+        def on_command(msg: JointState, cmds=cmds) -> None:
+            cmds['stamp_ns'].append(_ns(msg.header.stamp))
+            cmds['effort'].append(list(msg.effort))
+
+        def on_encoders(msg: JointState, enc=enc) -> None:
+            enc['arrival_s'].append(time.monotonic())
+            enc['stamp_ns'].append(_ns(msg.header.stamp))
+            enc['name'] = list(msg.name)
+            enc['position'].append(list(msg.position))
+            enc['velocity_len'] = max(enc['velocity_len'], len(msg.velocity))
+            enc['effort_len'] = max(enc['effort_len'], len(msg.effort))
+
+        if 'truth' in record:
+            node.create_subscription(WheelGroundTruth, f'/{wheel}/ground_truth', on_truth,
+                                     STREAM_QOS)
+        if 'commands' in record:
+            node.create_subscription(JointState, f'/{wheel}/motor_torque_command', on_command,
+                                     STREAM_QOS)
+        if 'encoders' in record:
+            node.create_subscription(JointState, f'/{wheel}/encoders', on_encoders, STREAM_QOS)
+
+    if args.respond == 'ramp':
+        for wheel in WHEELS:
+            pub = node.create_publisher(JointState, f'/{wheel}/motor_torque_command', STREAM_QOS)
+
+            def respond(msg: JointState, wheel=wheel, pub=pub) -> None:
+                stamp_ns = _ns(msg.header.stamp)
+                step = stamp_ns // PERIOD_NS
+                if stop_at[wheel] is not None and step >= stop_at[wheel]:
+                    return
+                cmd = JointState()
+                cmd.header.stamp = msg.header.stamp
+                cmd.name = [f'{wheel}_motor']
+                cmd.effort = [math.nan if step in nan_at[wheel]
+                              else args.slope_nm_per_s * stamp_ns * 1e-9]
+                pub.publish(cmd)
+                rec['sent'][wheel] += 1
+
+            node.create_subscription(JointState, f'/{wheel}/encoders', respond, STREAM_QOS)
+
+    print('probe: ready', flush=True)
+    if args.ready_file:
+        open(args.ready_file, 'w', encoding='utf-8').close()
+    deadline = time.monotonic() + args.max_wall_s
+    want_ns = args.until_steps * PERIOD_NS
+    try:
+        while time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
+            if done['diag'] and all(rec['truth'][w]['stamp_ns'] and
+                                    rec['truth'][w]['stamp_ns'][-1] >= want_ns for w in WHEELS):
+                end = time.monotonic() + 0.3
+                while time.monotonic() < end:
+                    rclpy.spin_once(node, timeout_sec=0.05)
+                break
+        else:
+            rec['timed_out'] = True
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        with open(args.out, 'w', encoding='utf-8') as f:
+            json.dump(rec, f)
+        print(f'probe: wrote {args.out}', flush=True)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
