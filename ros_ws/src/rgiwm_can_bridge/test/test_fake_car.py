@@ -3,7 +3,9 @@
 import dataclasses
 import importlib.util
 import math
+import sys
 import threading
+from pathlib import Path
 
 import can
 import numpy as np
@@ -15,7 +17,8 @@ from rgiwm_can_bridge.codec import (RAD_PER_COUNT, AliveCounters, EncoderFrame, 
 from rgiwm_can_bridge.fake_car import FakeCar, run_realtime, table3_plant
 from rgiwm_can_bridge.params import FakeCarParams
 
-import standin_plant
+sys.path.insert(0, str(Path(__file__).resolve().parent))   # the stand-in lives next to us
+import standin_plant  # noqa: E402
 
 MS = 1_000_000
 WHEELS = ('rear_left', 'rear_right')
