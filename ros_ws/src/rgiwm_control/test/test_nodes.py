@@ -1,0 +1,145 @@
+"""The controller node as a real process (issue 4, "Nodes"; topics: docs/topics.md).
+
+Each test starts controller_node from the install space in the namespace /rear_left and a
+stand-in simulator and reference generator (tests/helpers/rgiwm_controller_probe.py) through
+scripts/env.sh, inside the private network namespace of scripts/test.sh, with a time-out on
+every wait, and ends them with SIGINT.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[4] / 'tests' / 'helpers'))
+
+from rgiwm_nodetest import (CONTROLLER_FILE, HELPERS, Processes, edited_params,  # noqa: E402
+                            executable, read_json, require_confined, wait_exit)
+
+from rgiwm_control.design import load_controller_params  # noqa: E402
+from rgiwm_control.law import make_controller  # noqa: E402
+from rgiwm_control.reference import Trajectory  # noqa: E402
+
+WHEEL = 'rear_left'
+T_NS = 1_000_000
+
+
+@pytest.fixture(autouse=True, scope='module')
+def _confined() -> None:
+    require_confined()
+
+
+@pytest.fixture
+def procs():
+    p = Processes()
+    try:
+        yield p
+    finally:
+        p.stop_all()
+
+
+def run_controller(tmp_path: Path, procs: Processes, method: str, probe_args=(),
+                   timeout_s: float = 40.0):
+    """controller_node (/rear_left, ``method``) against the probe; (controller end, data)."""
+    out = tmp_path / 'probe.json'
+    ctrl = procs.start([executable('rgiwm_control', 'controller_node'), '--ros-args',
+                        '-r', f'__ns:=/{WHEEL}', '-p', f'params_file:={CONTROLLER_FILE}',
+                        '-p', f'method:={method}'])
+    probe = procs.start(['python', HELPERS / 'rgiwm_controller_probe.py', '--out', out,
+                         '--wheel', WHEEL, *probe_args])
+    wait_exit(procs, probe, timeout_s, 'rgiwm_controller_probe')
+    end = procs.stop(ctrl)
+    assert end.returncode == 0 and not end.killed, f'controller did not end cleanly:\n{end.stderr}'
+    return end, read_json(out, 'rgiwm_controller_probe')
+
+
+def by_stamp(items: list[dict]) -> dict[int, list[dict]]:
+    out: dict[int, list[dict]] = {}
+    for item in items:
+        out.setdefault(item['stamp_ns'], []).append(item)
+    return out
+
+
+def test_proposed_one_command_per_encoder_message_and_zero_for_nan(tmp_path, procs):
+    steps, nan_at = 200, 120
+    ctrl, data = run_controller(tmp_path, procs, 'proposed', [
+        '--joint', f'{WHEEL}_joint_torque', '--points', '0:0', '10:64',
+        '--steps', str(steps), '--nan-at', str(nan_at)])
+    assert data['attempts'][-1]['armed'], data['attempts']
+    assert data['missing_answer'] is None, f'no command for stamp {data["missing_answer"]} ns'
+    sent = data['sent']['stamp_ns']
+    assert sent == [k * T_NS for k in range(steps)]
+    # exactly one command per encoder message, stamped with its stamp, in order
+    assert [c['stamp_ns'] for c in data['commands']] == sent
+    assert all(c['name'] == [f'{WHEEL}_motor'] and len(c['effort']) == 1
+               for c in data['commands'])
+    effort = {c['stamp_ns']: c['effort'][0] for c in data['commands']}
+    assert all(math.isfinite(v) for v in effort.values())
+    # NaN in an encoder message: zero torque, and no controller state for it
+    assert effort[nan_at * T_NS] == 0.0
+    assert 'zero torque commanded' in ctrl.stderr
+    states = data['states']
+    assert [s['stamp_ns'] for s in states] == [t for t in sent if t != nan_at * T_NS]
+    assert [s['step'] for s in states] == list(range(steps - 1))
+    assert all(s['method'] == 'proposed' and s['frame_id'] == WHEEL for s in states)
+    for s in states:
+        assert s['motor_torque_command_nm'] == effort[s['stamp_ns']]
+        assert s['reference_nm'] == pytest.approx(6.4 * s['stamp_ns'] * 1e-9, abs=1e-12)
+    # the commands are the core law's on the same inputs (NaN sample skipped, state untouched)
+    law = make_controller(load_controller_params(CONTROLLER_FILE,
+                                                 overrides={'method': 'proposed'}))
+    reference = Trajectory([0.0, 10.0], [0.0, 64.0])
+    for t_ns, (thm, thl) in zip(sent, data['sent']['position']):
+        if t_ns == nan_at * T_NS:
+            continue
+        out = law.step(thm, thl, reference(t_ns * 1e-9))
+        assert effort[t_ns] == out.motor_torque_command_nm, t_ns
+    assert any(v != 0.0 for t, v in effort.items() if t > nan_at * T_NS)
+
+
+def test_conventional_passes_the_ramp_through(tmp_path, procs):
+    steps = 300
+    _, data = run_controller(tmp_path, procs, 'conventional', [
+        '--joint', f'{WHEEL}_motor_torque', '--points', '0:0', '10:70', '--steps', str(steps)])
+    assert data['attempts'][-1]['armed'], data['attempts']
+    assert [c['stamp_ns'] for c in data['commands']] == [k * T_NS for k in range(steps)]
+    for c in data['commands']:
+        assert c['effort'][0] == pytest.approx(7.0 * c['stamp_ns'] * 1e-9, rel=0, abs=1e-12)
+    states = by_stamp(data['states'])
+    assert all(len(v) == 1 and v[0]['method'] == 'conventional' for v in states.values())
+    assert all(v[0]['reference_nm'] == v[0]['motor_torque_command_nm'] for v in states.values())
+
+
+def test_reference_for_the_wrong_quantity_leaves_it_unarmed(tmp_path, procs):
+    # A motor-torque reference to a joint-torque controller is ignored: no encoder subscription.
+    # Then the right one arms it (so the first wait could have seen a subscription).
+    ctrl, data = run_controller(tmp_path, procs, 'proposed', [
+        '--joint', f'{WHEEL}_motor_torque', '--joint', f'{WHEEL}_joint_torque',
+        '--arm-timeout-s', '2', '--steps', '20'])
+    wrong, right = data['attempts']
+    assert wrong['joint'] == f'{WHEEL}_motor_torque' and not wrong['armed'], data['attempts']
+    assert wrong['waited_s'] >= 2.0
+    assert right['joint'] == f'{WHEEL}_joint_torque' and right['armed'], data['attempts']
+    assert 'ignored' in ctrl.stderr and f'{WHEEL}_joint_torque' in ctrl.stderr
+    assert [c['stamp_ns'] for c in data['commands']] == [k * T_NS for k in range(20)]
+
+
+@pytest.mark.parametrize('edit, field, why', [
+    (lambda d: d['controller'].update(p_gain_nm_per_radps=10.0),
+     'controller.p_gain_nm_per_radps', 'unknown parameter'),
+    (lambda d: d['controller'].update(nominal_motor_inertia_kgm2=-0.3),
+     'controller.nominal_motor_inertia_kgm2', '> 0'),
+], ids=['unknown key', 'negative inertia'])
+def test_bad_controller_file_stops_the_node_naming_the_field(tmp_path, procs, edit, field, why):
+    params = edited_params(CONTROLLER_FILE, tmp_path / 'controller.yaml', 'rgiwm_controller',
+                           edit)
+    ctrl = procs.start([executable('rgiwm_control', 'controller_node'), '--ros-args',
+                        '-r', f'__ns:=/{WHEEL}', '-p', f'params_file:={params}'])
+    end = wait_exit(procs, ctrl, 20.0, 'controller_node with a bad parameter file')
+    assert end.returncode == 2, end.stderr
+    line = next((x for x in end.stderr.splitlines() if x.startswith('error:')), '')
+    assert f'{field}:' in line and why in line, end.stderr
+    assert 'Traceback' not in end.stderr

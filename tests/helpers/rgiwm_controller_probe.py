@@ -1,0 +1,174 @@
+"""Stand-in simulator and reference generator for node tests of one controller_node process.
+
+Usage: python rgiwm_controller_probe.py --out FILE [--wheel rear_left]
+           [--joint NAME [--joint NAME ...]] [--points T:V [T:V ...]] [--steps 200]
+           [--nan-at STEP] [--arm-timeout-s 5] [--answer-timeout-s 5]
+           [--discovery-timeout-s 20]
+
+1. Waits up to --discovery-timeout-s for the controller's subscription on
+   /<wheel>/torque_reference, then publishes, latched (transient local, depth 1), the
+   reference trajectory on
+   /<wheel>/torque_reference: ``joint_names`` = [first --joint], header.stamp 0, one point per
+   --points entry (``time_from_start`` T [s], ``effort`` [V] N m; default 0:0 10:70, the
+   conventional ramp 7 t).
+2. Waits up to --arm-timeout-s for a subscriber on /<wheel>/encoders (the controller subscribes
+   only once armed). If none comes and another --joint is given, publishes the reference again
+   with that joint name and waits again; and so on.
+3. Once armed: sends --steps encoder messages (JointState, names [<wheel>_motor,
+   <wheel>_wheel], stamp k * 1 ms, positions of a motor that turns at 2 rad/s and a wheel at
+   0.4 rad/s, quantised to 20 bit), each only after the command for the previous one has arrived
+   (lockstep, --answer-timeout-s each); step --nan-at carries NaN as the motor angle. Then
+   listens 0.5 s more for late or duplicate messages.
+4. Writes JSON to FILE: ``reference_matched`` (bool) and ``reference_matched_after_s``,
+   ``attempts`` (per joint name: armed or not, seconds waited), ``sent``
+   (stamps [ns], positions and seconds until the answer came), ``commands`` (stamp, name, effort of every
+   motor_torque_command), ``states`` (stamp, step, method, reference_nm,
+   motor_torque_command_nm of every controller_state), ``missing_answer`` (first stamp that got
+   no command in time, or null). Prints ``probe: wrote FILE``. SIGINT ends it early (JSON still
+   written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from builtin_interfaces.msg import Duration, Time
+from rgiwm_interfaces.msg import WheelControllerState
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+PERIOD_NS = 1_000_000
+QUANTUM_RAD = 2.0 * math.pi / 2 ** 20
+
+
+def _ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def _point(item: str) -> tuple[float, float]:
+    t, _, v = item.partition(':')
+    return float(t), float(v)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--out', required=True)
+    parser.add_argument('--wheel', default='rear_left')
+    parser.add_argument('--joint', action='append', default=[])
+    parser.add_argument('--points', nargs='+', type=_point, default=[(0.0, 0.0), (10.0, 70.0)])
+    parser.add_argument('--steps', type=int, default=200)
+    parser.add_argument('--nan-at', type=int, default=-1)
+    parser.add_argument('--arm-timeout-s', type=float, default=5.0)
+    parser.add_argument('--answer-timeout-s', type=float, default=5.0)
+    parser.add_argument('--discovery-timeout-s', type=float, default=20.0)
+    args = parser.parse_args()
+    wheel = args.wheel
+    joints = args.joint or [f'{wheel}_motor_torque']
+
+    rclpy.init()
+    node = rclpy.create_node('rgiwm_controller_probe')
+    rec: dict = {'attempts': [], 'sent': {'stamp_ns': [], 'position': [], 'answer_s': []}, 'commands': [],
+                 'states': [], 'missing_answer': None}
+
+    def on_command(msg: JointState) -> None:
+        rec['commands'].append({'stamp_ns': _ns(msg.header.stamp), 'name': list(msg.name),
+                                'effort': list(msg.effort)})
+
+    def on_state(msg: WheelControllerState) -> None:
+        rec['states'].append({'stamp_ns': _ns(msg.header.stamp), 'step': msg.step,
+                              'method': msg.method, 'frame_id': msg.header.frame_id,
+                              'reference_nm': msg.reference_nm,
+                              'motor_torque_command_nm': msg.motor_torque_command_nm})
+
+    node.create_subscription(JointState, f'/{wheel}/motor_torque_command', on_command, STREAM_QOS)
+    node.create_subscription(WheelControllerState, f'/{wheel}/controller_state', on_state,
+                             STREAM_QOS)
+    ref_pub = node.create_publisher(JointTrajectory, f'/{wheel}/torque_reference', LATCHED_QOS)
+    enc_pub = node.create_publisher(JointState, f'/{wheel}/encoders', STREAM_QOS)
+
+    def spin_until(condition, timeout_s: float) -> bool:
+        end = time.monotonic() + timeout_s
+        while not condition():
+            if time.monotonic() > end:
+                return False
+            rclpy.spin_once(node, timeout_sec=0.01)
+        return True
+
+    try:
+        # The controller's reference subscription first: otherwise a reference replaced before
+        # the controller matched would never be seen by it (latched depth 1 keeps the last).
+        t0 = time.monotonic()
+        rec['reference_matched'] = spin_until(lambda: ref_pub.get_subscription_count() > 0,
+                                              args.discovery_timeout_s)
+        rec['reference_matched_after_s'] = time.monotonic() - t0
+        armed = False
+        for joint in (joints if rec['reference_matched'] else []):
+            ref = JointTrajectory()
+            ref.header.stamp = Time(sec=0, nanosec=0)
+            ref.joint_names = [joint]
+            for t_s, value in args.points:
+                sec = int(math.floor(t_s))
+                ref.points.append(JointTrajectoryPoint(
+                    time_from_start=Duration(sec=sec, nanosec=int(round((t_s - sec) * 1e9))),
+                    effort=[value]))
+            ref_pub.publish(ref)
+            t0 = time.monotonic()
+            armed = spin_until(lambda: enc_pub.get_subscription_count() > 0, args.arm_timeout_s)
+            rec['attempts'].append({'joint': joint, 'armed': armed,
+                                    'waited_s': time.monotonic() - t0})
+            if armed:
+                break
+        if armed:
+            # Our writer has matched the controller's reader; give the reader side a moment
+            # (a sample that reaches a reader before it matched us waits for the writer's next
+            # heartbeat, up to 3 s in Fast DDS's defaults).
+            spin_until(lambda: False, 0.5)
+            for k in range(args.steps):
+                t_s = k * PERIOD_NS * 1e-9
+                thm = QUANTUM_RAD * math.floor(2.0 * t_s / QUANTUM_RAD)
+                thl = QUANTUM_RAD * math.floor(0.4 * t_s / QUANTUM_RAD)
+                if k == args.nan_at:
+                    thm = math.nan
+                msg = JointState()
+                msg.header.stamp = Time(sec=0, nanosec=k * PERIOD_NS)
+                msg.name = [f'{wheel}_motor', f'{wheel}_wheel']
+                msg.position = [thm, thl]
+                enc_pub.publish(msg)
+                rec['sent']['stamp_ns'].append(k * PERIOD_NS)
+                rec['sent']['position'].append([thm, thl])
+                stamp_ns = k * PERIOD_NS
+                t_sent = time.monotonic()
+                if not spin_until(lambda: any(c['stamp_ns'] == stamp_ns
+                                              for c in rec['commands'][-3:]),
+                                  args.answer_timeout_s):
+                    rec['missing_answer'] = stamp_ns
+                    break
+                rec['sent']['answer_s'].append(time.monotonic() - t_sent)
+            spin_until(lambda: False, 0.5)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        with open(args.out, 'w', encoding='utf-8') as f:
+            json.dump(rec, f)
+        print(f'probe: wrote {args.out}', flush=True)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
