@@ -15,8 +15,8 @@ The schedule is absolute: each deadline is the previous deadline plus the period
 plus the period", which drifts); a period that ends after its deadline is a miss; a lag of more
 than ``max_lag_periods_n`` periods resynchronises the schedule (counted) instead of bursting.
 
-Run: ``fake_car --params-file config/fake_car.yaml [--duration-s 10]``; SIGINT ends it and it
-prints one JSON line of statistics on stdout.
+Run: ``python -m rgiwm_can_bridge.fake_car --params-file config/fake_car.yaml [--duration-s 10]``
+(entry point ``fake_car``); SIGINT ends it and it prints one JSON line of statistics on stdout.
 """
 
 from __future__ import annotations

@@ -16,7 +16,8 @@ Thin wrapper around the pure cores (``codec``, ``safety``, ``params``):
 Parameters: one ROS parameter, ``params_file`` (default: the package's config/can_bridge.yaml),
 read by rgiwm's validating loader. Run (after ``source scripts/env.sh``, inside the private
 network namespace when the bus is udp_multicast):
-``can_bridge_node --ros-args -p params_file:=my.yaml`` or ``python -m rgiwm_can_bridge.node ...``.
+``python -m rgiwm_can_bridge.node --ros-args -p params_file:=my.yaml`` (or the entry point
+``can_bridge_node`` in ``install/rgiwm_can_bridge/lib/rgiwm_can_bridge/``).
 """
 
 from __future__ import annotations
