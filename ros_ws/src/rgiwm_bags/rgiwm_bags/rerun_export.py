@@ -9,7 +9,8 @@ the messages' header stamps (a duration; simulation time in the simulator). Enti
     /<run>/<wheel>/motor_torque_nm                         (b) motor torque Tm (applied)
     /<run>/<wheel>/joint_torque/{true,reference,estimate}_nm   (c) Ts, its reference, the estimate
     /<run>/<wheel>/torsion_angle_rad                       (d) dtheta
-    /<run>/<wheel>/backlash/{upper,lower}_rad              (d) the borders +-L/2
+    /<run>/<wheel>/backlash_rad                            (d) the borders +L/2 and -L/2 (two
+                                                           series; once per wheel if L is common)
     /<run>/<wheel>/collisions                              (d) collision events (points at dtheta)
 
 Scalars are sent with ``send_columns`` (one call per series, not per sample). The default
@@ -62,18 +63,20 @@ def entity_roots(runs: Sequence[RunData]) -> list[str]:
 def blueprint(roots: Sequence[str], wheels: Sequence[str]):  # -> rrb.Blueprint
     """One column per wheel, views (a)-(d) each showing every run."""
     import rerun.blueprint as rrb
+    # the curves rise to the right (start-up): the legend goes where they are not
+    legend = rrb.Corner2D.LeftTop
     columns = []
     for w in wheels:
         views = [
-            rrb.TimeSeriesView(name=f'{PANELS["a"][0]} [{PANELS["a"][1]}], {w}', origin='/',
+            rrb.TimeSeriesView(name=f'{PANELS["a"][0]} [{PANELS["a"][1]}], {w}', origin='/', plot_legend=legend,
                                contents=[f'/{r}/vehicle/speed_mps' for r in roots]),
-            rrb.TimeSeriesView(name=f'{PANELS["b"][0]} [{PANELS["b"][1]}], {w}', origin='/',
+            rrb.TimeSeriesView(name=f'{PANELS["b"][0]} [{PANELS["b"][1]}], {w}', origin='/', plot_legend=legend,
                                contents=[f'/{r}/{w}/motor_torque_nm' for r in roots]),
-            rrb.TimeSeriesView(name=f'{PANELS["c"][0]} [{PANELS["c"][1]}], {w}', origin='/',
+            rrb.TimeSeriesView(name=f'{PANELS["c"][0]} [{PANELS["c"][1]}], {w}', origin='/', plot_legend=legend,
                                contents=[f'/{r}/{w}/joint_torque/**' for r in roots]),
-            rrb.TimeSeriesView(name=f'{PANELS["d"][0]} [{PANELS["d"][1]}], {w}', origin='/',
+            rrb.TimeSeriesView(name=f'{PANELS["d"][0]} [{PANELS["d"][1]}], {w}', origin='/', plot_legend=legend,
                                contents=[e for r in roots for e in (
-                                   f'/{r}/{w}/torsion_angle_rad', f'/{r}/{w}/backlash/**',
+                                   f'/{r}/{w}/torsion_angle_rad', f'/{r}/{w}/backlash_rad',
                                    f'/{r}/{w}/collisions')]),
         ]
         columns.append(rrb.Vertical(*views, name=w))
@@ -84,7 +87,7 @@ def _series(rec, path: str, stamps_ns: np.ndarray, values: np.ndarray) -> None:
     import rerun as rr
     stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
     values = np.asarray(values, dtype=np.float64)
-    keep = np.isfinite(values)
+    keep = np.all(np.isfinite(values.reshape(values.shape[0], -1)), axis=1)
     rr.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=stamps_ns[keep].astype('timedelta64[ns]'))],
                     columns=rr.Scalars.columns(scalars=values[keep]), recording=rec)
 
@@ -99,6 +102,7 @@ def export(runs: Sequence[RunData], metrics: Sequence[RunMetrics], path: str | P
     rec = rr.RecordingStream(application_id, recording_id=f'rgiwm-{"-".join(roots)}')
     rec.save(str(path), default_blueprint=blueprint(roots, wheels))
     fallback = iter(_FALLBACK)
+    drawn_borders: dict[str, list[np.ndarray]] = {}
     for run, m, root in zip(runs, metrics, roots):
         rgb = RUN_COLORS.get(run.method) or next(fallback, (90, 90, 90))
         color = list(rgb) + [255]
@@ -126,13 +130,15 @@ def export(runs: Sequence[RunData], metrics: Sequence[RunMetrics], path: str | P
                 rec.log(f'{base}/{leaf}', rr.SeriesLines(colors=[c], names=[f'{root}: {name}']),
                         static=True)
                 _series(rec, f'{base}/{leaf}', st, val)
-            # backlash borders: L/2 per sample (constant in the paper's model)
+            # backlash borders +-L/2 per sample, one entity with two series; drawn once per
+            # wheel when the runs share the same L (the paper's case), else per run
             half = 0.5 * s.backlash_width_rad
-            for leaf, sign in (('upper_rad', 1.0), ('lower_rad', -1.0)):
-                rec.log(f'{base}/backlash/{leaf}', rr.SeriesLines(
-                    colors=[[0, 0, 0, 255]], widths=[1.0],
-                    names=[f'{root}: {"+" if sign > 0 else "-"}L/2 [rad]']), static=True)
-                _series(rec, f'{base}/backlash/{leaf}', s.gt_stamp_ns, sign * half)
+            if not any(np.array_equal(half, h) for h in drawn_borders.setdefault(wheel, [])):
+                drawn_borders[wheel].append(half)
+                rec.log(f'{base}/backlash_rad', rr.SeriesLines(
+                    colors=[[0, 0, 0, 255]] * 2, widths=[1.0] * 2,
+                    names=[f'{root}: +L/2 [rad]', f'{root}: -L/2 [rad]']), static=True)
+                _series(rec, f'{base}/backlash_rad', s.gt_stamp_ns, np.column_stack([half, -half]))
             cols = m.wheels[wheel].collisions
             rec.log(f'{base}/collisions', rr.SeriesPoints(
                 colors=[dark], markers=['cross'], marker_sizes=[6.0],

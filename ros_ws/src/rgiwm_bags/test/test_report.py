@@ -172,10 +172,12 @@ def test_rerun_export_has_every_panel_entity(bags, tmp_path):
         assert rows[f'/{root}/vehicle/speed_mps'] == n
         for wheel in ('rear_left', 'rear_right'):
             for leaf in ('motor_torque_nm', 'joint_torque/true_nm', 'joint_torque/reference_nm',
-                         'torsion_angle_rad', 'backlash/upper_rad', 'backlash/lower_rad'):
+                         'torsion_angle_rad'):
                 assert rows[f'/{root}/{wheel}/{leaf}'] == n, (root, wheel, leaf)
                 assert times[f'/{root}/{wheel}/{leaf}'] == (0, (n - 1) * synthbag.DT_NS)
             assert rows[f'/{root}/{wheel}/collisions'] == len(synthbag.events(root, wheel))
+            # the borders once per wheel: both runs have the same L
+            assert rows[f'/{root}/{wheel}/backlash_rad'] == (n if root == 'conventional' else 0)
         est = f'/{root}/rear_left/joint_torque/estimate_nm'
         assert rows[est] == (n if root == 'proposed' else 0)
     res = subprocess.run(['rerun', 'rrd', 'verify', str(rrd)], capture_output=True, text=True,
