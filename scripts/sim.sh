@@ -38,7 +38,7 @@ for f in "$scenario_file" "$plant_file" "$controller_file"; do
 done
 
 if [ -z "${RGIWM_IN_NETNS:-}" ]; then
-    bash "$root/scripts/setup.sh"
+    bash "$root/scripts/setup.sh" >&2
     args=(--duration "$duration" --scenario "$scenario_file" --plant "$plant_file"
           --controller "$controller_file" --methods "$methods" --bags-dir "$bags_dir")
     if [ "$(id -u)" = 0 ]; then
@@ -99,7 +99,7 @@ run_method() {
     local wheel
     for wheel in rear_left rear_right; do
         "$(bin rgiwm_control controller_node)" --ros-args -r __ns:=/$wheel \
-            -p params_file:="$controller_file" -p method:="$method" \
+            -p params_file:="$controller_file" -p method:="$method" -p expected_recorders:=1 \
             >"$log/controller_$wheel.log" 2>&1 &
         pids+=($!)
     done

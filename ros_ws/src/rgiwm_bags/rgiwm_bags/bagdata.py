@@ -124,7 +124,9 @@ def data_checks(wheels: dict[str, WheelSeries], counts: dict[str, int]) -> list[
                 notes.append(f'{wheel}/ground_truth: {missing} samples missing in {big.size} gaps')
         for leaf in ('encoders', 'motor_torque_command', 'controller_state'):
             topic = f'/{wheel}/{leaf}'
-            if topic in counts and counts[topic] != n:
+            # A controller that stops sends one last zero-torque command after its last answer.
+            allowed = (n, n + 1) if leaf == 'motor_torque_command' else (n,)
+            if topic in counts and counts[topic] not in allowed:
                 notes.append(f'{topic}: {counts[topic]} messages, {wheel}/ground_truth has {n} '
                              '(samples lost or not answered)')
     return notes

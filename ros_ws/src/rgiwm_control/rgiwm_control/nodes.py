@@ -8,9 +8,11 @@ Controller (one process per wheel, namespace = wheel name)::
     ros2 run rgiwm_control controller_node --ros-args -r __ns:=/rear_left \
         -p params_file:=config/controller.yaml -p method:=proposed
 
-It is *armed* once the latched reference trajectory has arrived: only then does it subscribe to
-the encoders, so a lockstep simulator that waits for the encoder subscription never starts
-before every input of step 0 is known (determinism). Every encoder message then gives exactly one
+It is *armed* once the latched reference trajectory has arrived and its outputs are connected
+(the hardware side and ``expected_recorders`` recorders): only then does it subscribe to the
+encoders, so a lockstep simulator that waits for the encoder subscription never starts before
+every input of step 0 is known (determinism) and a recorder sees even the first command. On
+SIGINT/SIGTERM it sends a last zero-torque command, drains its publishers and exits. Every encoder message then gives exactly one
 motor-torque command stamped with the encoder message's stamp, computed and published in the
 same callback, followed by the controller state. Any fault (a malformed or non-finite encoder
 message, a stamp that does not advance) gives a zero-torque command instead and is logged.
@@ -24,10 +26,7 @@ Reference generator::
 from __future__ import annotations
 
 import math
-import sys
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -37,6 +36,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from rgiwm_common import ParameterError
+from rgiwm_common.noderun import run_node
 from rgiwm_control.design import ControllerParams, load_controller_params
 from rgiwm_control.law import ControlInputError, make_controller
 from rgiwm_control.reference import Trajectory, load_scenario
@@ -71,6 +71,10 @@ class ControllerNode(Node):
         self.declare_parameter('params_file', '')
         self.declare_parameter('method', '')
         self.declare_parameter('wheel', '')
+        # Recorders that must be connected to the command and state topics before the
+        # controller arms (so that even the first sample of a run is recorded).
+        self.declare_parameter('expected_recorders', 0)
+        self._expected_recorders = int(self.get_parameter('expected_recorders').value)
         path = self.get_parameter('params_file').value
         method = self.get_parameter('method').value
         wheel = self.get_parameter('wheel').value or self.get_namespace().strip('/')
@@ -100,6 +104,7 @@ class ControllerNode(Node):
         self._ref_sub = self.create_subscription(JointTrajectory, 'torque_reference',
                                                  self._on_reference, LATCHED_QOS)
         self._enc_sub = None
+        self._arm_timer = None
         self._cmd = JointState()
         self._cmd.name = [self.motor_joint]
         self.get_logger().info(
@@ -122,11 +127,30 @@ class ControllerNode(Node):
             return
         self._trajectory = trajectory
         self._reference_start_ns = _stamp_ns(msg.header.stamp)
-        if self._enc_sub is None:
-            self._enc_sub = self.create_subscription(JointState, 'encoders', self._on_encoders,
-                                                     STREAM_QOS)
-            self.get_logger().info(f'armed: {len(trajectory.times_s)} reference points, '
-                                   f'subscribed to {self.resolve_topic_name("encoders")}')
+        if self._enc_sub is None and self._arm_timer is None:
+            self._arm_timer = self.create_timer(0.01, self._try_arm)
+
+    def _try_arm(self) -> None:
+        """Subscribe to the encoders once the reference is in and the outputs are connected:
+        the hardware side (1) and every expected recorder on the command topic, the recorders on
+        the state topic."""
+        rec = self._expected_recorders
+        if (self._cmd_pub.get_subscription_count() < 1 + rec
+                or self._state_pub.get_subscription_count() < rec):
+            return
+        self.destroy_timer(self._arm_timer)
+        self._arm_timer = None
+        self._enc_sub = self.create_subscription(JointState, 'encoders', self._on_encoders,
+                                                 STREAM_QOS)
+        self.get_logger().info(f'armed: {len(self._trajectory.times_s)} reference points, '
+                               f'subscribed to {self.resolve_topic_name("encoders")}')
+
+    def command_zero(self) -> None:
+        """On the way out: a last zero-torque command stamped after the last one."""
+        if self._last_stamp_ns is not None:
+            from builtin_interfaces.msg import Time
+            ns = self._last_stamp_ns + 1
+            self._publish_command(Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), 0.0)
 
     # -- control step ------------------------------------------------------------------------
     def _angles(self, msg: JointState) -> tuple[float, float]:
@@ -226,29 +250,11 @@ class ReferenceNode(Node):
                                    f'{stamp.nanosec:09d} s')
 
 
-def _run(factory) -> int:
-    rclpy.init(args=sys.argv)
-    node = None
-    try:
-        node = factory()
-        rclpy.spin(node)
-    except ParameterError as err:
-        print(f'error: {err}', file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
-
-
 def controller_main() -> int:
     """Entry point of controller_node."""
-    return _run(ControllerNode)
+    return run_node(ControllerNode, on_stop=ControllerNode.command_zero)
 
 
 def reference_main() -> int:
     """Entry point of reference_node."""
-    return _run(ReferenceNode)
+    return run_node(ReferenceNode)

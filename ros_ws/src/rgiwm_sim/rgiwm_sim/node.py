@@ -25,8 +25,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -40,6 +38,7 @@ from sensor_msgs.msg import JointState
 
 from rgiwm_bags.metrics import CollisionDetector
 from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
+from rgiwm_common.noderun import run_node
 from rgiwm_sim.plant import Plant, PlantParams, plant_params_from_mapping
 
 __all__ = ['SimSettings', 'SimNode', 'load_sim_config', 'main']
@@ -259,7 +258,7 @@ class SimNode(Node):
             print(f'[sim] t = {t_sim:6.2f} s' + (f' / {total:g} s' if total else '')
                   + f'  real-time factor {t_sim / wall:5.2f}x', file=sys.stderr, flush=True)
 
-    def wait_for_graph(self, executor) -> None:
+    def wait_for_graph(self, executor, stop) -> None:
         """Lockstep start: block until controllers (and recorders) are listening."""
         need_enc = 1 + self.settings.expected_recorders
         need_rec = self.settings.expected_recorders
@@ -274,7 +273,7 @@ class SimNode(Node):
                             if pub.get_subscription_count() < need_rec]
                 if self._vehicle_pub.get_subscription_count() < need_rec:
                     missing.append('/vehicle/velocity')
-            if not missing:
+            if not missing or stop:
                 break
             if time.monotonic() > deadline:
                 raise RuntimeError(f'startup: after {self.settings.startup_timeout_s:g} s still '
@@ -285,20 +284,20 @@ class SimNode(Node):
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
 
-    def run_lockstep(self, executor) -> None:
-        """Lockstep loop (see the module doc)."""
-        self.wait_for_graph(executor)
+    def run_lockstep(self, executor, stop) -> None:
+        """Lockstep loop (see the module doc); returns early when ``stop`` is set."""
+        self.wait_for_graph(executor, stop)
         n_steps = self._n_steps()
         t0 = time.monotonic()
         k = 0
         self._publish_step(0)
-        while k < n_steps:
+        while k < n_steps and not stop:
             stamp_ns = k * self.period_ns
             deadline = time.monotonic() + self.settings.lockstep_timeout_s
             while True:
                 waiting = [i for i in range(len(self.wheels))
                            if self._cmd_stamp_ns[i] < stamp_ns]
-                if not waiting:
+                if not waiting or stop:
                     break
                 if time.monotonic() > deadline:
                     names = ', '.join(self.wheels[i] for i in waiting)
@@ -306,6 +305,8 @@ class SimNode(Node):
                         f'lockstep: no motor-torque command from {names} for step {k} '
                         f'(t = {stamp_ns * 1e-9:.3f} s) within {self.settings.lockstep_timeout_s:g} s')
                 executor.spin_once(timeout_sec=0.01)
+            if stop:
+                break
             self.plant.step(np.array(self._cmd_nm))
             k += 1
             self._publish_step(k)
@@ -319,7 +320,7 @@ class SimNode(Node):
             f'(real-time factor {k * self.period_ns * 1e-9 / wall:.2f}x); collisions '
             + ', '.join(f'{w} {c}' for w, c in zip(self.wheels, self.collisions)))
 
-    def run_realtime(self, executor) -> None:
+    def run_realtime(self, executor, stop) -> None:
         """Wall-clock loop at the control period (see the module doc)."""
         n_steps = self._n_steps()
         period_s = self.period_ns * 1e-9
@@ -328,7 +329,7 @@ class SimNode(Node):
         k = 0
         self._publish_step(0)
         jitter = []
-        while k < n_steps:
+        while k < n_steps and not stop:
             next_deadline += period_s
             while True:
                 remaining = next_deadline - time.monotonic()
@@ -354,29 +355,18 @@ class SimNode(Node):
                 + ', '.join(f'{w} {c}' for w, c in zip(self.wheels, self.late)))
 
 
-def main() -> int:
-    """Entry point of sim_node."""
-    rclpy.init(args=sys.argv)
-    node = None
-    code = 0
+def _drive(node: SimNode, executor, stop) -> int:
     try:
-        node = SimNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
         if node.settings.mode == 'lockstep':
-            node.run_lockstep(executor)
+            node.run_lockstep(executor, stop)
         else:
-            node.run_realtime(executor)
-    except ParameterError as err:
-        print(f'error: {err}', file=sys.stderr)
-        code = 2
+            node.run_realtime(executor, stop)
     except RuntimeError as err:
         print(f'error: {err}', file=sys.stderr)
-        code = 3
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+        return 3
+    return 0
+
+
+def main() -> int:
+    """Entry point of sim_node."""
+    return run_node(SimNode, main=_drive)

@@ -1,0 +1,103 @@
+"""How every rgiwm node process starts and stops (imports rclpy: for nodes only, not for cores).
+
+rclpy's default SIGINT handling raises KeyboardInterrupt wherever the main thread happens to
+be, possibly inside a subscription callback; on Jazzy a node interrupted that way can then hang
+in ``destroy_node`` (busy-waiting in ``destroy_when_not_in_use``, seen here with a controller
+stopped in the middle of its 1 kHz callback). So rgiwm's nodes take SIGINT and SIGTERM
+themselves: the handler only sets a flag, the spin loop checks it between callbacks, and the
+node is then torn down in order: the ``on_stop`` hook (zero torque on the car path), every
+reliable publisher drained (``wait_for_all_acked``, so that a recorder still gets the last
+samples), node destroyed, context shut down.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from typing import Callable
+
+import rclpy
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+
+from rgiwm_common.params import ParameterError
+
+__all__ = ['StopFlag', 'run_node', 'drain_publishers']
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM; a second signal while stopping exits at once."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.signal_name = ''
+
+    def install(self) -> None:
+        """Take over SIGINT and SIGTERM for this process."""
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handle)
+
+    def _handle(self, signum, _frame) -> None:
+        if self.event.is_set():
+            sys.exit(128 + signum)
+        self.signal_name = signal.Signals(signum).name
+        self.event.set()
+
+    def __bool__(self) -> bool:
+        return self.event.is_set()
+
+
+def drain_publishers(node, timeout_s: float = 2.0) -> None:
+    """Wait until every subscriber has acknowledged what ``node`` published (reliable QoS)."""
+    timeout = Duration(seconds=timeout_s)
+    for pub in list(node.publishers):
+        try:
+            pub.wait_for_all_acked(timeout)
+        except Exception:  # noqa: BLE001 - a publisher that can't tell must not block shutdown
+            pass
+
+
+def run_node(factory: Callable[[], object], main: Callable | None = None,
+             on_stop: Callable | None = None) -> int:
+    """Create the node with ``factory()`` and run it until SIGINT/SIGTERM (or ``main`` returns).
+
+    ``main(node, executor, stop)``, if given, runs instead of plain spinning (the lockstep
+    simulator drives its own loop) and returns the exit code. ``on_stop(node)`` runs before the
+    teardown. A ParameterError at start-up prints ``error: ...`` and returns 2.
+    """
+    stop = StopFlag()
+    stop.install()
+    rclpy.init(args=sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    node = None
+    executor = None
+    code = 0
+    try:
+        node = factory()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        if main is not None:
+            code = main(node, executor, stop) or 0
+        else:
+            while not stop and rclpy.ok():
+                executor.spin_once(timeout_sec=0.1)
+    except ParameterError as err:
+        print(f'error: {err}', file=sys.stderr)
+        code = 2
+    except ExternalShutdownException:
+        pass
+    finally:
+        if node is not None:
+            if on_stop is not None:
+                try:
+                    on_stop(node)
+                except Exception as err:  # noqa: BLE001 - teardown goes on
+                    print(f'error while stopping: {err}', file=sys.stderr)
+            drain_publishers(node)
+            if executor is not None:
+                executor.remove_node(node)
+                executor.shutdown(timeout_sec=1.0)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
