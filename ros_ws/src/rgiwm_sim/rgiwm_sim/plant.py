@@ -220,6 +220,16 @@ def _magic_formula_slope(slip: float, b: float, c: float, d: float, e: float) ->
 
 
 @njit(cache=True, inline='always')
+def _magic_formula_and_slope(slip, b, c, d, e):
+    """(mu, d mu/d lambda) of eq. (9) with each arctangent evaluated once."""
+    bs = b * slip
+    phi = b * (1.0 - e) * slip + e * math.atan(bs)
+    dphi = b * (1.0 - e) + e * b / (1.0 + bs * bs)
+    ca = c * math.atan(phi)
+    return d * math.sin(ca), d * math.cos(ca) * c / (1.0 + phi * phi) * dphi
+
+
+@njit(cache=True, inline='always')
 def slip_ratio(wheel_speed_mps: float, vehicle_speed_mps: float, eps_mps: float) -> float:
     """lambda of eq. (8) with |.| in the denominator so that reversing is handled too."""
     den = max(abs(wheel_speed_mps), abs(vehicle_speed_mps), eps_mps)
@@ -320,7 +330,7 @@ def _slip_ratio_dvehicle(wheel_speed_mps: float, vehicle_speed_mps: float, eps_m
 
 
 @njit(cache=True)
-def _solve_tyres(p, eps, wl_star, v0, mass, h, st, force):
+def _solve_tyres(p, eps, wl_star, v0, mass, h, st, force, res, diag, cross):
     """Backward-Euler step of the tyres and the body: the forces F_w [N] and V' [m/s].
 
     Unknowns F_w; V' = V + h (sum F_w - Fr)/M and wl'_w = wl*_w - h r F_w/Jl follow from them.
@@ -330,7 +340,8 @@ def _solve_tyres(p, eps, wl_star, v0, mass, h, st, force):
     iterations. If it has not converged in 20, the robust nested scheme takes over: for a given V'
     each wheel's force by bracketed Newton (_solve_wheel_force), and V' by fixed-point iteration,
     which contracts by about Jl/(M r^2) = 0.02 per iteration.
-    Writes F, lambda, mu into ``force`` and st[:, S_FD/S_SLIP/S_MU]; returns V'.
+    Writes F, lambda, mu into ``force`` and st[:, S_FD/S_SLIP/S_MU]; returns V'. ``res``,
+    ``diag`` and ``cross`` are scratch arrays of n_wheels (no allocation in the hot loop).
     """
     n_wheels = p.shape[0]
     resist = 0.0
@@ -339,9 +350,6 @@ def _solve_tyres(p, eps, wl_star, v0, mass, h, st, force):
         resist += p[w, P_CRR] * p[w, P_N] * sgn + p[w, P_AERO] * v0 * abs(v0)
         force[w] = st[w, S_FD] if p[w, P_TIRE] > 0.5 else 0.0
     h_over_m = h / mass
-    res = np.empty(n_wheels)
-    diag = np.empty(n_wheels)
-    cross = np.empty(n_wheels)
     converged = False
     v_new = v0
     for _it in range(20):
@@ -359,12 +367,12 @@ def _solve_tyres(p, eps, wl_star, v0, mass, h, st, force):
             k = h * p[w, P_R] / p[w, P_JL]
             vw = p[w, P_R] * (wl_star[w] - k * force[w])
             slip = slip_ratio(vw, v_new, eps)
-            mu = magic_formula(slip, p[w, P_B], p[w, P_C], p[w, P_D], p[w, P_E])
+            mu, slope = _magic_formula_and_slope(slip, p[w, P_B], p[w, P_C], p[w, P_D],
+                                                 p[w, P_E])
             st[w, S_SLIP] = slip
             st[w, S_MU] = mu
             res[w] = force[w] - p[w, P_N] * mu
-            dmu = p[w, P_N] * _magic_formula_slope(slip, p[w, P_B], p[w, P_C], p[w, P_D],
-                                                   p[w, P_E])
+            dmu = p[w, P_N] * slope
             diag[w] = 1.0 + dmu * _slip_ratio_dwheel(vw, v_new, eps) * p[w, P_R] * k
             cross[w] = -dmu * _slip_ratio_dvehicle(vw, v_new, eps) * h_over_m
             worst = max(worst, abs(res[w]) / (1.0 + p[w, P_N]))
@@ -419,6 +427,9 @@ def _advance(params, eps, wheel, body, torque, n_steps, substeps, h):
     n_sets, n_wheels = wheel.shape[0], wheel.shape[1]
     wl_star = np.empty(n_wheels)
     force = np.empty(n_wheels)
+    res = np.empty(n_wheels)
+    diag = np.empty(n_wheels)
+    cross = np.empty(n_wheels)
     half = 0.5 * h
     for s in range(n_sets):
         mass = 0.0
@@ -436,7 +447,7 @@ def _advance(params, eps, wheel, body, torque, n_steps, substeps, h):
                     st[S_WM] += half * (st[S_TM] - ts) / p[P_JM]
                     wl_star[w] = st[S_WL] + half * p[P_G] * ts / p[P_JL]
                 v_new = _solve_tyres(params[s], eps[s], wl_star, body[s, B_V], mass, half,
-                                     wheel[s], force)
+                                     wheel[s], force, res, diag, cross)
                 body[s, B_X] += half * v_new
                 body[s, B_V] = v_new
                 # Drift with the tyre-consistent wheel speed.
@@ -454,7 +465,7 @@ def _advance(params, eps, wheel, body, torque, n_steps, substeps, h):
                     wl_star[w] = wl_new + half * p[P_G] * ts / p[P_JL]
                 # Tyres h/2 again, so that the state at the step's end is tyre-consistent.
                 v_new = _solve_tyres(params[s], eps[s], wl_star, body[s, B_V], mass, half,
-                                     wheel[s], force)
+                                     wheel[s], force, res, diag, cross)
                 body[s, B_X] += half * v_new
                 body[s, B_V] = v_new
                 for w in range(n_wheels):
