@@ -4,14 +4,20 @@ run of the whole graph as processes").
 reference_node, one controller_node per rear wheel (proposed method), sim_node in lockstep for
 0.5 s of simulation time, and a recorder probe (tests/helpers/rgiwm_sim_probe.py --respond none)
 that the simulator waits for (expected_recorders:=1). The graph is run twice, concurrently on two
-ROS domains: lockstep makes the two runs bit-identical.
+ROS domains: lockstep makes the two runs bit-identical. Last, the main job scripts/sim.sh end to
+end, shortened to 0.5 s.
 """
 
 from __future__ import annotations
 
+import json
+import subprocess
+from pathlib import Path
+
 import pytest
-from rgiwm_nodetest import (CONTROLLER_FILE, HELPERS, PLANT_FILE, SCENARIO_FILE, Processes,
-                            executable, read_json, wait_exit, wait_for_file)
+from rgiwm_sim.plant import load_plant_params
+from rgiwm_nodetest import (CONTROLLER_FILE, HELPERS, PLANT_FILE, ROOT, SCENARIO_FILE,
+                            Processes, executable, read_json, wait_exit, wait_for_file)
 
 WHEELS = ('rear_left', 'rear_right')
 DURATION_S = 0.5
@@ -118,3 +124,62 @@ def test_two_runs_are_bit_identical(runs):
                 == second['commands'][wheel]['effort'][:STEPS]), wheel
     assert first['vehicle']['speed_mps'] == second['vehicle']['speed_mps']
     assert max(abs(x) for x in first['truth']['rear_left']['joint_torque_nm']) > 0.0
+
+
+def _session_logs(bags: Path) -> str:
+    """The last lines of every node log of a sim.sh session (for failure messages)."""
+    parts = []
+    for log in sorted(bags.glob('*/logs/*/*')):
+        lines = log.read_text(encoding='utf-8', errors='replace').splitlines()[-4:]
+        parts.append(f'--- {log.relative_to(bags)}\n' + '\n'.join(lines))
+    return '\n'.join(parts)
+
+
+def test_main_job_end_to_end(tmp_path):
+    # scripts/sim.sh, shortened to 0.5 s: both methods through the whole graph, recorded, then
+    # the report. We are already inside test.sh's private namespace, set up and built:
+    # RGIWM_IN_NETNS=1 skips sim.sh's own setup.sh and namespace.
+    procs = Processes()
+    bags = tmp_path / 'bags'
+    try:
+        job = procs.start(['env', 'RGIWM_IN_NETNS=1', 'RGIWM_SIM_DOMAIN_ID=44', 'bash',
+                           ROOT / 'scripts' / 'sim.sh', '--duration', str(DURATION_S),
+                           '--bags-dir', bags])
+        try:
+            job.wait(timeout=120.0)
+        except subprocess.TimeoutExpired:
+            tree = subprocess.run(['ps', '-eo', 'pid,ppid,etime,stat,args'], capture_output=True,
+                                  text=True).stdout
+            end = procs.stop(job, timeout_s=30.0)
+            pytest.fail(f'scripts/sim.sh did not end within 120 s\nstderr:\n{end.stderr[-2000:]}'
+                        f'\nlogs:\n{_session_logs(bags)}\nprocesses:\n{tree}')
+        end = procs.stop(job)
+    finally:
+        procs.stop_all()
+    assert end.returncode == 0 and not end.killed, (end.stderr[-3000:], _session_logs(bags))
+    for method in ('conventional', 'proposed'):
+        assert f'== {method}: paper_start, {DURATION_S:g} s ==' in end.stderr
+    paths = dict(line.split(':', 1) for line in end.stdout.splitlines()[-5:])
+    table = Path(paths['table'].split('(')[0].strip())
+    assert table.is_file() and table.is_relative_to(bags)
+    assert 'comparison' in table.read_text(encoding='utf-8')
+    assert Path(paths['figure'].strip()).is_file()
+    bag_dirs = [Path(p) for p in paths['bags'].split()]
+    assert [p.name.rsplit('_', 1)[1] for p in bag_dirs] == ['conventional', 'proposed']
+    for bag in bag_dirs:
+        assert list(bag.glob('*.mcap')), f'no MCAP file in {bag}'
+    metrics = json.loads((table.parent / 'metrics.json').read_text(encoding='utf-8'))
+    runs = {run['method']: run['metrics']['wheels'] for run in metrics['runs']}
+    plant = load_plant_params(PLANT_FILE)
+    for wheel in WHEELS:
+        conventional, proposed = runs['conventional'][wheel], runs['proposed'][wheel]
+        # the free-flight contact of the 7 t ramp (issue 3): (6 Jm L / 7)^(1/3) = 0.2111 s,
+        # within one control period
+        wp = plant.wheel(wheel)
+        t_contact_s = (6.0 * wp.motor_inertia_kgm2 * wp.backlash_width_rad / 7.0) ** (1 / 3)
+        assert conventional['collisions'][0]['time_s'] == pytest.approx(
+            t_contact_s, abs=plant.control_period_s)
+        assert conventional['n_collisions'] >= 2          # Fig. 7(d): it hits again
+        assert proposed['n_collisions'] == 1
+        largest = max(i['peak_joint_torque_nm'] for i in conventional['impacts'])
+        assert max(i['peak_joint_torque_nm'] for i in proposed['impacts']) < largest

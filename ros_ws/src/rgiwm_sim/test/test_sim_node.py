@@ -229,11 +229,12 @@ def test_malformed_parameter_file_stops_the_node_naming_the_field(tmp_path, proc
 
 # -- real-time mode ---------------------------------------------------------------------------
 
-#: Real-time run length [s]. Real-time mode does not wait for subscribers, and on this busy
-#: machine discovery has taken over 1 s: a 1 s run could end before the probe saw it. The
-#: figures are judged over the last second.
-REALTIME_S = 2.0
+#: Real-time run length [s]. Real-time mode does not wait for subscribers, and here discovery
+#: is bimodal: at once, or (about 1 run in 6) only after the ~3 s periodic announcement; a 1 s
+#: run could end before the probe has seen it. The encoder rate is judged over the last 0.5 s.
+REALTIME_S = 4.0
 REALTIME_STEPS = int(round(REALTIME_S / T_S))
+WINDOW_STEPS = 500
 
 
 @pytest.fixture(scope='module')
@@ -297,9 +298,9 @@ def test_realtime_runs_for_its_duration_of_wall_time(realtime_run):
         assert REALTIME_S - 0.01 <= float(values['wall_time_s']) <= REALTIME_S + 0.05, values
 
 
-def _last_second(enc: dict) -> tuple[np.ndarray, np.ndarray]:
+def _window(enc: dict) -> tuple[np.ndarray, np.ndarray]:
     stamps, arrival = np.array(enc['stamp_ns']), np.array(enc['arrival_s'])
-    keep = stamps > (REALTIME_STEPS - 1000) * T_NS
+    keep = stamps > (REALTIME_STEPS - WINDOW_STEPS) * T_NS
     return stamps[keep], arrival[keep]
 
 
@@ -307,8 +308,8 @@ def test_realtime_publishes_encoders_at_one_kilohertz(realtime_run):
     sim, data = realtime_run
     _skip_if_loop_starved(sim)
     for wheel in WHEELS:
-        stamps, arrival = _last_second(data['encoders'][wheel])
-        assert len(stamps) == 1000, f'{wheel}: {len(stamps)} encoder messages in the last second'
+        stamps, arrival = _window(data['encoders'][wheel])
+        assert len(stamps) == WINDOW_STEPS, f'{wheel}: {len(stamps)} encoder messages at the end'
         assert np.all(np.diff(stamps) == T_NS)        # consecutive steps, none lost
         rate_hz = (len(arrival) - 1) / (arrival[-1] - arrival[0])
         assert rate_hz == pytest.approx(1000.0, rel=0.1), rate_hz
