@@ -12,6 +12,7 @@ samples), node destroyed, context shut down.
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -59,6 +60,15 @@ def drain_publishers(node, timeout_s: float = 2.0) -> None:
             pass
 
 
+def make_executor():
+    """The executor of rgiwm's nodes: ``RGIWM_EXECUTOR=events`` takes rclpy's experimental
+    EventsExecutor (C++), anything else the SingleThreadedExecutor."""
+    if os.environ.get('RGIWM_EXECUTOR', 'single') == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
 def run_node(factory: Callable[[], object], main: Callable | None = None,
              on_stop: Callable | None = None) -> int:
     """Create the node with ``factory()`` and run it until SIGINT/SIGTERM (or ``main`` returns).
@@ -75,7 +85,7 @@ def run_node(factory: Callable[[], object], main: Callable | None = None,
     code = 0
     try:
         node = factory()
-        executor = SingleThreadedExecutor()
+        executor = make_executor()
         executor.add_node(node)
         if main is not None:
             code = main(node, executor, stop) or 0

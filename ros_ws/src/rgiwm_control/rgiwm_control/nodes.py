@@ -105,6 +105,7 @@ class ControllerNode(Node):
                                                  self._on_reference, LATCHED_QOS)
         self._enc_sub = None
         self._arm_timer = None
+        self._warned_clock = False
         self._cmd = JointState()
         self._cmd.name = [self.motor_joint]
         self.get_logger().info(
@@ -176,7 +177,14 @@ class ControllerNode(Node):
                 raise ControlInputError(f'encoder stamp {stamp_ns} ns does not advance past '
                                         f'{self._last_stamp_ns} ns (stale sample)')
             theta_m, theta_l = self._angles(msg)
-            reference = self._trajectory((stamp_ns - self._reference_start_ns) * 1e-9)
+            t_ref_s = (stamp_ns - self._reference_start_ns) * 1e-9
+            if t_ref_s < -1.0 and not self._warned_clock:
+                self._warned_clock = True
+                self.get_logger().warning(
+                    f'the reference starts {-t_ref_s:.1f} s after this encoder sample: its '
+                    'initial value is held until then. Are the reference generator and the '
+                    'hardware on the same clock (use_sim_time:=true with the simulator)?')
+            reference = self._trajectory(t_ref_s)
             out = self.law.step(theta_m, theta_l, reference)
         except ControlInputError as err:
             self.faults += 1
