@@ -251,7 +251,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--points', type=int, default=9, help='grid values per parameter')
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--duration', type=float, default=10.0, help='s of each run (default 10)')
-    ap.add_argument('--substeps', type=int, default=10, help='plant substeps per period')
+    ap.add_argument('--substeps', type=int, default=5,
+                    help='plant substeps per period (default 5: max |Ts| error 0.003 N m vs Radau, docs/model.md)')
     ap.add_argument('--chunk', type=int, default=100, help='runs per kernel call')
     ap.add_argument('--dask', default=None,
                     help="'local' (LocalCluster on 127.0.0.1) or a scheduler address")
