@@ -20,8 +20,8 @@ Usage: python rgiwm_controller_probe.py --out FILE [--wheel rear_left]
    (lockstep, --answer-timeout-s each); step --nan-at carries NaN as the motor angle. Then
    listens 0.5 s more for late or duplicate messages.
 4. Writes JSON to FILE: ``reference_matched`` (bool) and ``reference_matched_after_s``,
-   ``attempts`` (per joint name: armed or not, seconds waited), ``sent``
-   (stamps [ns], positions and seconds until the answer came), ``commands`` (stamp, name, effort of every
+   ``attempts`` (per joint name: armed or not, seconds waited), ``sent`` (stamps [ns],
+   positions and seconds until the answer came), ``commands`` (stamp, name, effort of every
    motor_torque_command), ``states`` (stamp, step, method, reference_nm,
    motor_torque_command_nm of every controller_state), ``missing_answer`` (first stamp that got
    no command in time, or null). Prints ``probe: wrote FILE``. SIGINT ends it early (JSON still
@@ -81,8 +81,8 @@ def main() -> int:
 
     rclpy.init()
     node = rclpy.create_node('rgiwm_controller_probe')
-    rec: dict = {'attempts': [], 'sent': {'stamp_ns': [], 'position': [], 'answer_s': []}, 'commands': [],
-                 'states': [], 'missing_answer': None}
+    rec: dict = {'attempts': [], 'sent': {'stamp_ns': [], 'position': [], 'answer_s': []},
+                 'commands': [], 'states': [], 'missing_answer': None}
 
     def on_command(msg: JointState) -> None:
         rec['commands'].append({'stamp_ns': _ns(msg.header.stamp), 'name': list(msg.name),

@@ -65,6 +65,14 @@ def run_sim(tmp_path: Path, procs: Processes, *, duration_s: float, probe_args=(
     return sim_end, read_json(out, 'rgiwm_sim_probe')
 
 
+def wheel_status(data: dict, wheel: str) -> dict[str, str]:
+    """The newest /sim/diagnostics key-value pairs of ``wheel`` (status rgiwm_sim/<wheel>)."""
+    name = f'rgiwm_sim/{wheel}'
+    found = [entry[name] for entry in data['diagnostics'] if name in entry]
+    assert found, f'no /sim/diagnostics status {name} arrived'
+    return found[-1]
+
+
 def contact_entries(contact: list[int]) -> list[int]:
     """Sample indices where the contact state becomes a flank it was not on before."""
     return [k for k in range(1, len(contact))
@@ -97,9 +105,8 @@ def test_lockstep_ramp_run_ends_cleanly_with_every_step_published(ramp_run):
     for wheel in WHEELS:
         assert data['truth'][wheel]['stamp_ns'] == [k * T_NS for k in range(n + 1)], wheel
         assert data['encoders'][wheel]['stamp_ns'] == [k * T_NS for k in range(n + 1)], wheel
-    final = data['diagnostics'][-1]
     for wheel in WHEELS:
-        assert final[f'rgiwm_sim/{wheel}']['steps'] == str(n)
+        assert wheel_status(data, wheel)['steps'] == str(n)
 
 
 def test_lockstep_applies_each_command_over_its_own_step(ramp_run):
@@ -123,10 +130,9 @@ def test_nonfinite_command_gives_zero_torque_and_is_counted(ramp_run):
     assert truth[NAN_STEP * T_NS] != 0.0 and truth[(NAN_STEP + 2) * T_NS] != 0.0
     assert all(math.isfinite(v) for v in truth.values())
     assert max(truth) == 600 * T_NS                       # the run went on to its end
-    final = data['diagnostics'][-1]
     for wheel in WHEELS:
         want = '1' if wheel == NAN_WHEEL else '0'
-        assert final[f'rgiwm_sim/{wheel}']['nonfinite_commands'] == want, wheel
+        assert wheel_status(data, wheel)['nonfinite_commands'] == want, wheel
 
 
 def test_free_flight_contact_time_is_analytic(ramp_run):
@@ -161,9 +167,8 @@ def test_conventional_ramp_collides_again_on_the_driving_flank(ramp_run):
         # between the impacts the teeth separated (back into the gap), they did not just touch
         for a, b in zip(entries, entries[1:]):
             assert GAP in truth['contact'][a:b], (wheel, a, b)
-    final = data['diagnostics'][-1]
     for wheel in WHEELS:
-        assert int(final[f'rgiwm_sim/{wheel}']['gear_collisions']) == len(
+        assert int(wheel_status(data, wheel)['gear_collisions']) == len(
             contact_entries(data['truth'][wheel]['contact']))
 
 
@@ -286,15 +291,14 @@ def test_realtime_runs_for_its_duration_of_wall_time(realtime_run):
     sim, data = realtime_run
     _skip_if_loop_starved(sim)
     start, done = _log_lines(sim)
-    wall_s = _log_time_s(done) - _log_time_s(start)
-    assert wall_s <= REALTIME_S + 0.2, wall_s
-    assert data['diagnostics'], 'no /sim/diagnostics arrived'
-    final = data['diagnostics'][-1]
+    # from the start-up log line: includes the kernel warm-up before the loop's t0
+    assert _log_time_s(done) - _log_time_s(start) <= REALTIME_S + 1.5
     for wheel in WHEELS:
-        values = final[f'rgiwm_sim/{wheel}']
+        values = wheel_status(data, wheel)
         assert values['steps'] == str(REALTIME_STEPS)
         assert values['late_commands'] == str(REALTIME_STEPS)
         assert values['nonfinite_commands'] == '0'
+        # the loop's own wall time since its t0
         assert REALTIME_S - 0.01 <= float(values['wall_time_s']) <= REALTIME_S + 0.05, values
 
 
@@ -315,11 +319,12 @@ def test_realtime_publishes_encoders_at_one_kilohertz(realtime_run):
         assert rate_hz == pytest.approx(1000.0, rel=0.1), rate_hz
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'sim node, real-time mode: the first plant.step() loads/compiles the numba kernel inside '
-    'the loop (~0.3-0.5 s), then the no-drift deadlines replay the missed ticks back to back; '
-    'tick lateness p99 ~0.3 s. Fix: warm the kernel up before t0 (reported to the lead).'))
-def test_realtime_ticks_follow_the_wall_clock_from_the_start(realtime_run):
-    sim, data = realtime_run
-    p99_us = float(re.search(r'p99 (\d+) us', _log_lines(sim)[1]).group(1))
+def test_realtime_ticks_follow_the_wall_clock(realtime_run):
+    # Catches a stall that the no-drift deadlines then replay back to back (found here: the
+    # first plant.step() loaded the numba kernel inside the loop, tick lateness p99 ~0.3 s; now
+    # warmed up before t0).
+    sim, _ = realtime_run
+    _skip_if_loop_starved(sim)
+    done = _log_lines(sim)[1]
+    p99_us = float(re.search(r'tick lateness p50 \d+ us, p99 (\d+) us', done).group(1))
     assert p99_us < 30_000, f'tick lateness p99 {p99_us / 1e3:.0f} ms'
