@@ -17,7 +17,8 @@ from pathlib import Path
 import pytest
 from rgiwm_sim.plant import load_plant_params
 from rgiwm_nodetest import (CONTROLLER_FILE, HELPERS, PLANT_FILE, ROOT, SCENARIO_FILE,
-                            Processes, executable, read_json, wait_exit, wait_for_file)
+                            Processes, descendants, end_pids, executable, read_json, wait_exit,
+                            wait_for_file)
 
 WHEELS = ('rear_left', 'rear_right')
 DURATION_S = 0.5
@@ -141,6 +142,7 @@ def test_main_job_end_to_end(tmp_path):
     # RGIWM_IN_NETNS=1 skips sim.sh's own setup.sh and namespace.
     procs = Processes()
     bags = tmp_path / 'bags'
+    left: dict[int, bytes] = {}
     try:
         job = procs.start(['env', 'RGIWM_IN_NETNS=1', 'RGIWM_SIM_DOMAIN_ID=44', 'bash',
                            ROOT / 'scripts' / 'sim.sh', '--duration', str(DURATION_S),
@@ -148,14 +150,18 @@ def test_main_job_end_to_end(tmp_path):
         try:
             job.wait(timeout=120.0)
         except subprocess.TimeoutExpired:
-            tree = subprocess.run(['ps', '-eo', 'pid,ppid,etime,stat,args'], capture_output=True,
-                                  text=True).stdout
+            left = descendants(job.pid)
+            tree = subprocess.run(['ps', '-o', 'pid,ppid,etime,stat,args', '--pid',
+                                   ','.join(map(str, [job.pid, *left]))],
+                                  capture_output=True, text=True).stdout
             end = procs.stop(job, timeout_s=30.0)
             pytest.fail(f'scripts/sim.sh did not end within 120 s\nstderr:\n{end.stderr[-2000:]}'
                         f'\nlogs:\n{_session_logs(bags)}\nprocesses:\n{tree}')
         end = procs.stop(job)
     finally:
         procs.stop_all()
+        # sim.sh's INT trap stops the nodes it tracks, not every child: end what is left
+        end_pids(left)
     assert end.returncode == 0 and not end.killed, (end.stderr[-3000:], _session_logs(bags))
     for method in ('conventional', 'proposed'):
         assert f'== {method}: paper_start, {DURATION_S:g} s ==' in end.stderr

@@ -9,6 +9,8 @@ rgiwm_testproc.start, inside the private network namespace of scripts/test.sh.
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import time
 from collections.abc import Callable, Sequence
@@ -22,7 +24,7 @@ from rgiwm_testproc import HELPERS, ROOT, Finished, interface_names, start, stop
 
 __all__ = ['ROOT', 'HELPERS', 'PLANT_FILE', 'CONTROLLER_FILE', 'SCENARIO_FILE', 'executable',
            'require_confined', 'Processes', 'edited_params', 'wait_for_file', 'wait_exit',
-           'read_json']
+           'read_json', 'descendants', 'end_pids']
 
 PLANT_FILE: Path = ROOT / 'ros_ws/src/rgiwm_sim/config/plant.yaml'
 CONTROLLER_FILE: Path = ROOT / 'ros_ws/src/rgiwm_control/config/controller.yaml'
@@ -39,7 +41,6 @@ def executable(package: str, name: str) -> str:
 
 def require_confined() -> None:
     """pytest.fail unless this process is in a loopback-only namespace with DDS on localhost."""
-    import os
     names = interface_names()
     if names != ['lo']:
         pytest.fail(f'node tests must run inside the private network namespace of '
@@ -113,3 +114,48 @@ def read_json(path: Path, what: str) -> dict[str, Any]:
     if not path.exists():
         pytest.fail(f'{what} wrote no {path.name}')
     return json.loads(path.read_text(encoding='utf-8'))
+
+
+def _cmdline(pid: int) -> bytes | None:
+    try:
+        return Path(f'/proc/{pid}/cmdline').read_bytes()
+    except OSError:
+        return None
+
+
+def descendants(pid: int) -> dict[int, bytes]:
+    """Every process below ``pid`` (children, grandchildren, ...) with its command line."""
+    out = subprocess.run(['ps', '-eo', 'pid=,ppid='], capture_output=True, text=True).stdout
+    children: dict[int, list[int]] = {}
+    for line in out.splitlines():
+        child, parent = (int(x) for x in line.split())
+        children.setdefault(parent, []).append(child)
+    found: dict[int, bytes] = {}
+    todo = [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            cmd = _cmdline(child)
+            if cmd is not None:
+                found[child] = cmd
+            todo.append(child)
+    return found
+
+
+def end_pids(pids: dict[int, bytes], timeout_s: float = 10.0) -> list[int]:
+    """SIGINT each process of ``pids`` (from :func:`descendants`) that still runs the same
+    command line, wait up to ``timeout_s`` [s], SIGKILL the rest; returns the pids that needed
+    SIGKILL. For the children a stopped script may have left behind (ours: started below a
+    process of this test); the command-line check keeps a reused pid safe."""
+    def ours(pid: int) -> bool:
+        return _cmdline(pid) == pids[pid]
+
+    live = [p for p in pids if ours(p)]
+    for pid in live:
+        os.kill(pid, signal.SIGINT)
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and any(ours(p) for p in live):
+        time.sleep(0.1)
+    killed = [p for p in live if ours(p)]
+    for pid in killed:
+        os.kill(pid, signal.SIGKILL)
+    return killed
