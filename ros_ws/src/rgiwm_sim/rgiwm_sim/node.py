@@ -321,38 +321,116 @@ class SimNode(Node):
             + ', '.join(f'{w} {c}' for w, c in zip(self.wheels, self.collisions)))
 
     def run_realtime(self, executor, stop) -> None:
-        """Wall-clock loop at the control period (see the module doc)."""
+        """Wall-clock loop at the control period (see the module doc).
+
+        Deadlines come from the previous deadline (no drift). Before each deadline the loop
+        sleeps (``time.sleep``) until ``busy_wait_s`` before it and busy-waits the rest on the
+        monotonic clock (a sleep alone wakes 0.1-1 ms late here). At the deadline it takes every
+        command waiting on the command subscriptions directly (a take costs ~10 us, an executor
+        round ~150 us of Python), applies the newest one stamped with the previous step or holds
+        the last one and counts a late command, steps the plant and publishes the encoders
+        first. The executor still runs every 100 ms for everything else (services). Before t0
+        the plant kernel is loaded on a scratch plant, the garbage collector's old objects are
+        frozen and step 0 is published (the first publish takes tens of ms), so none of these
+        stalls the first ticks (the no-drift deadlines would replay a stall back to back).
+        Timing: the tick lateness (wake-up after the
+        deadline) and the period jitter |dt - T| between ticks [us], p50/p99/max over each
+        second on /sim/diagnostics (status ``rgiwm_sim/loop``) and over the run (the last 10
+        minutes at most) in the log.
+        """
+        import gc
+
+        busy_wait_s = 0.0003
+        service_every = 100
         n_steps = self._n_steps()
         period_s = self.period_ns * 1e-9
-        t0 = time.monotonic()
+        takers = []
+        for i, w in enumerate(self.wheels):
+            topic = f'/{w}/motor_torque_command'
+            sub = next(s for s in self.subscriptions if s.topic_name == topic)
+            takers.append((i, sub.handle, sub.msg_type))
+
+        def take_commands() -> None:
+            for i, handle, msg_type in takers:
+                while True:
+                    taken = handle.take_message(msg_type, False)
+                    if taken is None:
+                        break
+                    self._on_command(i, taken[0])
+
+        def spread(values_us: np.ndarray, name: str) -> list[tuple[str, str]]:
+            p50, p99 = np.percentile(values_us, [50, 99])
+            return [(f'{name}_p50_us', f'{p50:.0f}'), (f'{name}_p99_us', f'{p99:.0f}'),
+                    (f'{name}_max_us', f'{values_us.max():.0f}')]
+
+        def publish_loop_stats(k: int, late_us: np.ndarray) -> None:
+            """Timing of the last ``late_us`` ticks on /sim/diagnostics (status rgiwm_sim/loop),
+            published before the per-wheel counters."""
+            st = DiagnosticStatus(name='rgiwm_sim/loop', hardware_id='rgiwm_sim')
+            late_ok = late_us.max() < period_s * 1e6
+            st.level = DiagnosticStatus.OK if late_ok else DiagnosticStatus.WARN
+            st.message = 'on time' if late_ok else 'a tick came more than a period late'
+            values = [('steps', str(k)), ('window_ticks', str(late_us.size))]
+            values += spread(late_us, 'tick_lateness')
+            if late_us.size > 1:
+                values += spread(np.abs(np.diff(late_us)), 'period_jitter')
+            st.values = [KeyValue(key=key, value=value) for key, value in values]
+            arr = DiagnosticArray(status=[st])
+            arr.header.stamp = _time_msg(k * self.period_ns)
+            self._diag_pub.publish(arr)
+
+        Plant(self.plant.params).step(np.zeros(len(self.wheels)))   # numba kernel loaded
+        gc.collect()
+        gc.freeze()
+        clock = time.monotonic
+        # Tick lateness [s] in a ring of the last 10 minutes; the tick after k is at k % size.
+        lateness = np.zeros(min(n_steps, 600_000))
+        size = lateness.size
+        executor.spin_once(timeout_sec=0.0)
+        self._publish_step(0)   # the first publish is slow (tens of ms): before t0
+        t0 = clock()
         next_deadline = t0
         k = 0
-        self._publish_step(0)
-        jitter = []
-        while k < n_steps and not stop:
-            next_deadline += period_s
-            while True:
-                remaining = next_deadline - time.monotonic()
-                if remaining <= 0:
-                    break
-                executor.spin_once(timeout_sec=min(remaining, 0.0005))
-            jitter.append(time.monotonic() - next_deadline)
-            stamp_ns = k * self.period_ns
-            for i in range(len(self.wheels)):
-                if self._cmd_stamp_ns[i] < stamp_ns:
-                    self.late[i] += 1   # hold the last command
-            self.plant.step(np.array(self._cmd_nm))
-            k += 1
-            self._publish_step(k)
-            self._progress(k, t0)
-            if k % 1000 == 0:
-                self.publish_diagnostics(k, time.monotonic() - t0)
-        if jitter:
-            j = np.array(jitter) * 1e6
+        try:
+            while k < n_steps and not stop:
+                next_deadline += period_s
+                if k % service_every == 0 and next_deadline - clock() > 2 * busy_wait_s:
+                    executor.spin_once(timeout_sec=0.0)
+                pause = next_deadline - busy_wait_s - clock()
+                if pause > 0:
+                    time.sleep(pause)
+                tick = clock()
+                while tick < next_deadline:
+                    tick = clock()
+                lateness[k % size] = tick - next_deadline
+                take_commands()
+                stamp_ns = k * self.period_ns
+                for i in range(len(self.wheels)):
+                    if self._cmd_stamp_ns[i] < stamp_ns:
+                        self.late[i] += 1   # hold the last command
+                self.plant.step(np.array(self._cmd_nm))
+                k += 1
+                self._publish_step(k)
+                self._progress(k, t0)
+                if k % 1000 == 0:
+                    last = np.arange(k - 1000, k) % size
+                    publish_loop_stats(k, lateness[last] * 1e6)
+                    self.publish_diagnostics(k, clock() - t0)
+        finally:
+            gc.unfreeze()
+        if k % 1000:
+            last = np.arange(max(0, k - 1000), k) % size
+            publish_loop_stats(k, lateness[last] * 1e6)
+        self.publish_diagnostics(k, clock() - t0)
+        if k:
+            j = lateness[np.arange(max(0, k - size), k) % size] * 1e6
+            dj = np.abs(np.diff(j)) if k > 1 else np.zeros(1)
             self.get_logger().info(
                 f'done: {k} steps; tick lateness p50 {np.percentile(j, 50):.0f} us, p99 '
                 f'{np.percentile(j, 99):.0f} us, max {j.max():.0f} us; late commands '
-                + ', '.join(f'{w} {c}' for w, c in zip(self.wheels, self.late)))
+                + ', '.join(f'{w} {c}' for w, c in zip(self.wheels, self.late))
+                + f'; period jitter |dt - T| p50 {np.percentile(dj, 50):.0f} us, p99 '
+                f'{np.percentile(dj, 99):.0f} us, max {dj.max():.0f} us')
 
 
 def _drive(node: SimNode, executor, stop) -> int:
