@@ -25,7 +25,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from rgiwm_common.params import ParameterError
 
-__all__ = ['StopFlag', 'run_node', 'drain_publishers']
+__all__ = ['StopFlag', 'run_node', 'drain_publishers', 'make_executor', 'SubscriptionWaiter']
 
 
 class StopFlag:
@@ -58,6 +58,42 @@ def drain_publishers(node, timeout_s: float = 2.0) -> None:
             pub.wait_for_all_acked(timeout)
         except Exception:  # noqa: BLE001 - a publisher that can't tell must not block shutdown
             pass
+
+
+class SubscriptionWaiter:
+    """The 1 kHz path without the executor: wait on a few subscriptions, take, call back.
+
+    rclpy's executor rebuilds its wait set from every entity of the node and walks generators
+    on each round (~150-600 us of Python per message here, the largest cost of a lockstep step).
+    This keeps one rcl wait set of just the given subscriptions and takes their messages
+    directly (``take_message``), calling each subscription's own callback, in arrival order per
+    subscription. Everything else of the node (timers, services, the latched reference) still
+    runs through the executor, which the caller spins now and then.
+    """
+
+    def __init__(self, node, subscriptions) -> None:
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+        self._subs = list(subscriptions)
+        self._context = node.context
+        self._wait_set = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, self._context.handle)
+
+    def wait_and_take(self, timeout_s: float) -> int:
+        """Wait up to ``timeout_s`` for a message on any of the subscriptions, then take every
+        message waiting on all of them and run their callbacks. Returns how many were taken."""
+        ws = self._wait_set
+        ws.clear_entities()
+        for sub in self._subs:
+            ws.add_subscription(sub.handle)
+        ws.wait(int(timeout_s * 1e9))
+        n = 0
+        for sub in self._subs:
+            while True:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is None:
+                    break
+                sub.callback(taken[0])
+                n += 1
+        return n
 
 
 def make_executor():

@@ -36,7 +36,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from rgiwm_common import ParameterError
-from rgiwm_common.noderun import run_node
+from rgiwm_common.noderun import SubscriptionWaiter, run_node
 from rgiwm_control.design import ControllerParams, load_controller_params
 from rgiwm_control.law import ControlInputError, make_controller
 from rgiwm_control.reference import Trajectory, load_scenario
@@ -258,9 +258,27 @@ class ReferenceNode(Node):
                                    f'{stamp.nanosec:09d} s')
 
 
+def _controller_loop(node: ControllerNode, executor, stop) -> int:
+    """Spin the executor until armed, then serve the encoders through a SubscriptionWaiter
+    (the executor, ~10x the cost of the control step, still runs every 100 samples)."""
+    waiter = None
+    n = 0
+    while not stop:
+        if node._enc_sub is None:
+            executor.spin_once(timeout_sec=0.05)
+            continue
+        if waiter is None:
+            waiter = SubscriptionWaiter(node, [node._enc_sub])
+        n += waiter.wait_and_take(0.05)
+        if n >= 100:
+            n = 0
+            executor.spin_once(timeout_sec=0.0)
+    return 0
+
+
 def controller_main() -> int:
     """Entry point of controller_node."""
-    return run_node(ControllerNode, on_stop=ControllerNode.command_zero)
+    return run_node(ControllerNode, main=_controller_loop, on_stop=ControllerNode.command_zero)
 
 
 def reference_main() -> int:
