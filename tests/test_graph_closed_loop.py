@@ -3,7 +3,8 @@ run of the whole graph as processes").
 
 reference_node, one controller_node per rear wheel (proposed method), sim_node in lockstep for
 0.5 s of simulation time, and a recorder probe (tests/helpers/rgiwm_sim_probe.py --respond none)
-that the simulator waits for (expected_recorders:=1). The graph is run twice, concurrently on two
+that the simulator and the controllers wait for (expected_recorders:=1, the arming handshake of
+docs/topics.md; without it a controller may arm before the probe hears its commands). The graph is run twice, concurrently on two
 ROS domains: lockstep makes the two runs bit-identical. Last, the main job scripts/sim.sh end to
 end, shortened to 0.5 s.
 """
@@ -35,7 +36,8 @@ def start_graph(tmp, procs: Processes, domain_id: int, method: str = 'proposed')
     graph = {'probe': on_domain([
         'python', HELPERS / 'rgiwm_sim_probe.py', '--respond', 'none',
         '--out', tmp / 'probe.json', '--ready-file', tmp / 'probe.ready',
-        '--until-steps', str(STEPS), '--record', 'truth,commands,vehicle,encoders,collisions',
+        '--until-steps', str(STEPS),
+        '--record', 'truth,commands,states,vehicle,encoders,collisions',
         '--max-wall-s', '90'])}
     graph['reference'] = on_domain([
         executable('rgiwm_control', 'reference_node'), '--ros-args',
@@ -45,7 +47,7 @@ def start_graph(tmp, procs: Processes, domain_id: int, method: str = 'proposed')
         graph[wheel] = on_domain([
             executable('rgiwm_control', 'controller_node'), '--ros-args',
             '-r', f'__ns:=/{wheel}', '-p', f'params_file:={CONTROLLER_FILE}',
-            '-p', f'method:={method}'])
+            '-p', f'method:={method}', '-p', 'expected_recorders:=1'])
     wait_for_file(tmp / 'probe.ready', list(graph.values()), 20.0, 'graph start')
     graph['sim'] = on_domain([
         executable('rgiwm_sim', 'sim_node'), '--ros-args',
@@ -97,6 +99,12 @@ def test_every_step_of_both_wheels_is_closed_by_its_controller(runs):
         assert truth['stamp_ns'] == [k * T_NS for k in range(STEPS + 1)], wheel
         assert truth['motor_torque_nm'][1:] == [e[0] for e in commands['effort'][:STEPS]]
         assert max(abs(e[0]) for e in commands['effort']) > 0.0
+        # and one controller state per command, the same torque
+        states = data['states'][wheel]
+        assert states['stamp_ns'] == stamps, wheel
+        assert states['step'] == list(range(len(stamps)))
+        assert set(states['method']) == {'proposed'}
+        assert states['motor_torque_command_nm'] == [e[0] for e in commands['effort']]
     assert f'done: {STEPS} steps' in data['stderr']['sim']
     for wheel in WHEELS:
         assert 'armed' in data['stderr'][wheel], data['stderr'][wheel]

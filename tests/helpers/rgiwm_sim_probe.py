@@ -3,12 +3,12 @@
 Usage: python rgiwm_sim_probe.py --out FILE [--respond ramp|none] [--slope-nm-per-s 7]
                                  [--stop-at WHEEL:STEP] [--nan-at WHEEL:STEP]
                                  [--until-steps N] [--max-wall-s 60] [--ready-file F]
-                                 [--record truth,commands,vehicle,encoders,clock,collisions]
+                                 [--record truth,commands,states,vehicle,encoders,clock,...]
 
 Recorder: subscribes, before anything else, to /sim/diagnostics and (``--record``, default
 all) /gear_collisions, /clock, /vehicle/velocity and per wheel <wheel>/ground_truth,
-<wheel>/motor_torque_command and <wheel>/encoders (one subscription each, so a simulator
-started with ``expected_recorders:=1`` waits for it).
+<wheel>/motor_torque_command, <wheel>/controller_state and <wheel>/encoders (one subscription
+each, so a simulator and controllers started with ``expected_recorders:=1`` wait for it).
 
 Responder (``--respond ramp``): a second subscription per wheel on <wheel>/encoders answers
 every encoder message with a <wheel>/motor_torque_command JointState, ``name`` =
@@ -38,7 +38,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
-from rgiwm_interfaces.msg import GearCollision, WheelGroundTruth
+from rgiwm_interfaces.msg import GearCollision, WheelControllerState, WheelGroundTruth
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
@@ -74,14 +74,15 @@ def main() -> int:
     parser.add_argument('--until-steps', type=int, default=0)
     parser.add_argument('--max-wall-s', type=float, default=60.0)
     parser.add_argument('--record', default='all',
-                        help='comma-separated subset of truth,commands,vehicle,encoders,clock,'
-                             'collisions (diagnostics always): fewer callbacks on a busy machine')
+                        help='comma-separated subset of truth,commands,states,vehicle,encoders,'
+                             'clock,collisions (diagnostics always): fewer callbacks on a busy '
+                             'machine')
     parser.add_argument('--ready-file', help='created (empty) once every endpoint exists')
     args = parser.parse_args()
     stop_at = {w: min(s) if s else None for w, s in _wheel_steps(args.stop_at, '--stop-at').items()}
     nan_at = _wheel_steps(args.nan_at, '--nan-at')
 
-    groups = {'truth', 'commands', 'vehicle', 'encoders', 'clock', 'collisions'}
+    groups = {'truth', 'commands', 'states', 'vehicle', 'encoders', 'clock', 'collisions'}
     record = groups if args.record == 'all' else set(args.record.split(','))
     if not record <= groups:
         raise SystemExit(f'--record: unknown group(s) {sorted(record - groups)}')
@@ -97,6 +98,8 @@ def main() -> int:
         'encoders': {w: {'stamp_ns': [], 'name': None, 'position': [], 'arrival_s': [],
                          'velocity_len': 0, 'effort_len': 0} for w in WHEELS},
         'commands': {w: {'stamp_ns': [], 'effort': []} for w in WHEELS},
+        'states': {w: {'stamp_ns': [], 'step': [], 'method': [], 'motor_torque_command_nm': [],
+                       'joint_torque_estimate_nm': []} for w in WHEELS},
         'sent': {w: 0 for w in WHEELS},
     }
     done = {'diag': False}
@@ -130,6 +133,7 @@ def main() -> int:
 
     for wheel in WHEELS:
         truth, enc, cmds = rec['truth'][wheel], rec['encoders'][wheel], rec['commands'][wheel]
+        states = rec['states'][wheel]
 
         def on_truth(msg: WheelGroundTruth, truth=truth) -> None:
             truth['stamp_ns'].append(_ns(msg.header.stamp))
@@ -145,6 +149,13 @@ def main() -> int:
             cmds['stamp_ns'].append(_ns(msg.header.stamp))
             cmds['effort'].append(list(msg.effort))
 
+        def on_state(msg: WheelControllerState, states=states) -> None:
+            states['stamp_ns'].append(_ns(msg.header.stamp))
+            states['step'].append(msg.step)
+            states['method'].append(msg.method)
+            states['motor_torque_command_nm'].append(msg.motor_torque_command_nm)
+            states['joint_torque_estimate_nm'].append(msg.joint_torque_estimate_nm)
+
         def on_encoders(msg: JointState, enc=enc) -> None:
             enc['arrival_s'].append(time.monotonic())
             enc['stamp_ns'].append(_ns(msg.header.stamp))
@@ -159,6 +170,9 @@ def main() -> int:
         if 'commands' in record:
             node.create_subscription(JointState, f'/{wheel}/motor_torque_command', on_command,
                                      STREAM_QOS)
+        if 'states' in record:
+            node.create_subscription(WheelControllerState, f'/{wheel}/controller_state',
+                                     on_state, STREAM_QOS)
         if 'encoders' in record:
             node.create_subscription(JointState, f'/{wheel}/encoders', on_encoders, STREAM_QOS)
 
