@@ -38,7 +38,7 @@ from sensor_msgs.msg import JointState
 
 from rgiwm_bags.metrics import CollisionDetector
 from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
-from rgiwm_common.noderun import run_node
+from rgiwm_common.noderun import SubscriptionWaiter, run_node
 from rgiwm_sim.plant import Plant, PlantParams, plant_params_from_mapping
 
 __all__ = ['SimSettings', 'SimNode', 'load_sim_config', 'main']
@@ -287,6 +287,10 @@ class SimNode(Node):
     def run_lockstep(self, executor, stop) -> None:
         """Lockstep loop (see the module doc); returns early when ``stop`` is set."""
         self.wait_for_graph(executor, stop)
+        # The commands come through a wait set of their own (SubscriptionWaiter): the executor
+        # would cost more than the rest of the step; it still runs every 100 steps.
+        waiter = SubscriptionWaiter(self, [sub for sub in self.subscriptions
+                                           if sub.topic_name.endswith('/motor_torque_command')])
         n_steps = self._n_steps()
         t0 = time.monotonic()
         k = 0
@@ -304,13 +308,15 @@ class SimNode(Node):
                     raise RuntimeError(
                         f'lockstep: no motor-torque command from {names} for step {k} '
                         f'(t = {stamp_ns * 1e-9:.3f} s) within {self.settings.lockstep_timeout_s:g} s')
-                executor.spin_once(timeout_sec=0.01)
+                waiter.wait_and_take(0.01)
             if stop:
                 break
             self.plant.step(np.array(self._cmd_nm))
             k += 1
             self._publish_step(k)
             self._progress(k, t0)
+            if k % 100 == 0:
+                executor.spin_once(timeout_sec=0.0)
             if k % 1000 == 0:
                 self.publish_diagnostics(k, time.monotonic() - t0)
         self.publish_diagnostics(k, time.monotonic() - t0)
