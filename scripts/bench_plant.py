@@ -52,26 +52,47 @@ def _stats(times_s: list[float]) -> tuple[float, float, float]:
     return statistics.median(times_s), min(times_s), max(times_s)
 
 
-def _fmt(duration_s: float, times_s: list[float]) -> str:
-    med, lo, hi = _stats(times_s)
-    return (f'{med * 1e3:9.2f} ms ({lo * 1e3:8.2f} .. {hi * 1e3:8.2f})   '
-            f'RTF {duration_s / med:8.0f} ({duration_s / hi:6.0f} .. {duration_s / lo:6.0f})')
+def _wall(runs: list[tuple[float, float]]) -> list[float]:
+    return [w for w, _ in runs]
 
 
-def time_batched(params, duration_s: float, repeats: int) -> list[float]:
+def _cpu(runs: list[tuple[float, float]]) -> list[float]:
+    return [c for _, c in runs]
+
+
+def _fmt(duration_s: float, runs: list[tuple[float, float]]) -> str:
+    med, lo, hi = _stats(_wall(runs))
+    cpu = _stats(_cpu(runs))[0]
+    return (f'{med * 1e3:8.2f} ms ({lo * 1e3:7.2f} .. {hi * 1e3:7.2f})  '
+            f'RTF {duration_s / med:6.0f} ({duration_s / hi:5.0f} .. {duration_s / lo:5.0f})  '
+            f'CPU {cpu * 1e3:7.2f} ms, RTF {duration_s / cpu:5.0f}')
+
+
+def _clock() -> tuple[float, float]:
+    return time.perf_counter(), time.process_time()
+
+
+def _since(start: tuple[float, float]) -> tuple[float, float]:
+    wall, cpu = _clock()
+    return wall - start[0], cpu - start[1]
+
+
+def time_batched(params, duration_s: float, repeats: int) -> list[tuple[float, float]]:
+    """(wall, CPU) seconds of one Plant.run call over the whole scenario, per repeat."""
     from rgiwm_sim.plant import Plant
     n = int(round(duration_s / params.control_period_s))
     torque = ramp_nm(n, params.control_period_s)
     out = []
     for _ in range(repeats):
         plant = Plant(params)
-        t0 = time.perf_counter()
+        t0 = _clock()
         plant.run(torque)
-        out.append(time.perf_counter() - t0)
+        out.append(_since(t0))
     return out
 
 
-def time_stepped(params, duration_s: float, repeats: int, read: bool) -> list[float]:
+def time_stepped(params, duration_s: float, repeats: int,
+                 read: bool) -> list[tuple[float, float]]:
     """Plant.step once per control period from Python; ``read`` also reads what the node
     publishes each period (encoders, joint torque, slip, vehicle speed)."""
     from rgiwm_sim.plant import Plant
@@ -80,7 +101,7 @@ def time_stepped(params, duration_s: float, repeats: int, read: bool) -> list[fl
     out = []
     for _ in range(repeats):
         plant = Plant(params)
-        t0 = time.perf_counter()
+        t0 = _clock()
         if read:
             for k in range(n):
                 plant.step(torque[k])
@@ -91,7 +112,7 @@ def time_stepped(params, duration_s: float, repeats: int, read: bool) -> list[fl
         else:
             for k in range(n):
                 plant.step(torque[k])
-        out.append(time.perf_counter() - t0)
+        out.append(_since(t0))
     return out
 
 
@@ -132,23 +153,31 @@ def speed(args) -> None:
     print()
     print(f'default (T = {base.control_period_s * 1e3:g} ms, {base.substeps} substeps, '
           f'h = {base.step_s * 1e6:g} us): wall time median (min .. max), RTF median (min .. max)')
-    print(f'  (a) Plant.run, one call       {_fmt(d, time_batched(base, d, args.repeats))}')
+    batched = time_batched(base, d, args.repeats)
+    print(f'  (a) Plant.run, one call       {_fmt(d, batched)}')
     print(f'  (b) Plant.step per period     {_fmt(d, time_stepped(base, d, args.repeats, False))}')
     print(f'  (c) step + node reads         {_fmt(d, time_stepped(base, d, args.repeats, True))}')
+    rtf = d / _stats(_wall(batched))[0]
+    rtf_cpu = d / _stats(_cpu(batched))[0]
+    print(f'  issue 3 asks the core alone for >= 100 x real time: {rtf:.0f} x wall, '
+          f'{rtf_cpu:.0f} x CPU ({"met" if min(rtf, rtf_cpu) >= 100 else "NOT met"}, medians)')
     print()
-    print('cost against substeps and control period (Plant.run; us per simulated ms and RTF):')
-    print(f'  {"T [ms]":>6} {"substeps":>8} {"h [us]":>7} {"us/sim-ms":>10} {"RTF":>8} '
-          f'{"ns/substep/wheel":>17}   step(): {"us/period":>9} {"RTF":>7}')
+    print('cost against substeps and control period, medians (Plant.run: wall us per simulated '
+          'ms, RTF wall and CPU, CPU ns per substep and wheel; Plant.step: wall us per period)')
+    print(f'  {"T [ms]":>6} {"substeps":>8} {"h [us]":>7} {"us/sim-ms":>10} {"RTF":>6} '
+          f'{"RTF CPU":>7} {"ns/substep/wheel":>17}   step(): {"us/period":>9} {"RTF":>5}')
     for period_s in (0.5e-3, 1e-3, 2e-3):
         for substeps in (1, 2, 5, 10, 20):
             params = dataclasses.replace(base, control_period_s=period_s, substeps=substeps)
-            med = _stats(time_batched(params, d, args.repeats))[0]
-            med_step = _stats(time_stepped(params, d, max(1, args.repeats // 2), False))[0]
+            runs = time_batched(params, d, args.repeats)
+            med = _stats(_wall(runs))[0]
+            cpu = _stats(_cpu(runs))[0]
+            med_step = _stats(_wall(time_stepped(params, d, max(1, args.repeats // 2), False)))[0]
             n = d / period_s
             print(f'  {period_s * 1e3:6g} {substeps:8d} {params.step_s * 1e6:7.1f} '
-                  f'{med / (d * 1e3) * 1e6:10.2f} {d / med:8.0f} '
-                  f'{med / (n * substeps * 2) * 1e9:17.1f}   '
-                  f'        {med_step / n * 1e6:9.2f} {d / med_step:7.0f}')
+                  f'{med / (d * 1e3) * 1e6:10.2f} {d / med:6.0f} {d / cpu:7.0f} '
+                  f'{cpu / (n * substeps * 2) * 1e9:17.1f}   '
+                  f'        {med_step / n * 1e6:9.2f} {d / med_step:5.0f}')
 
 
 # ---------------------------------------------------------------------------------------------
