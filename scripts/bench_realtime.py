@@ -194,7 +194,8 @@ class Proc:
         self._err.close()
         return rc
 
-    def tune(self, args: argparse.Namespace, cpus: list[int] | None, above: int = 0) -> None:
+    def tune(self, args: argparse.Namespace, cpus: list[int] | None, above: int = 0,
+             main_thread: bool = True) -> None:
         """Apply the affinity / priority options to the process's threads.
 
         Affinity and nice apply to every thread. SCHED_FIFO (--fifo P, plus ``above``: the
@@ -203,7 +204,10 @@ class Proc:
         main thread
         (executor, callbacks, the simulator's loop) and Fast DDS's shared-memory receive threads
         (``dds.shm.<port>``); discovery (``dds.udp.*``, ``dds.ev.*``, ``dds.asyn.*``) stays at
-        normal priority: at real-time priority its bursts stalled the loops for ~100 ms.
+        normal priority: at real-time priority its bursts stalled the loops for ~100 ms. With
+        ``main_thread=False`` (the probe) only the receive threads: they take the DDS time
+        stamps; the probe's Python work (~40 % of a CPU at real-time priority, where it wakes
+        for every message) stays out of the real-time budget (RT throttling was hit otherwise).
         """
         for tid in [int(t) for t in os.listdir(f'/proc/{self.p.pid}/task')]:
             try:
@@ -212,8 +216,8 @@ class Proc:
                     os.sched_setaffinity(tid, cpus)
                 if args.nice is not None:
                     os.setpriority(os.PRIO_PROCESS, tid, args.nice)
-                data_path = tid == self.p.pid or (comm.startswith('dds.shm.')
-                                                  and comm != 'dds.shm.wdog')
+                data_path = (main_thread and tid == self.p.pid) or (
+                    comm.startswith('dds.shm.') and comm != 'dds.shm.wdog')
                 if args.fifo is not None and (data_path or args.fifo_all):
                     os.sched_setscheduler(tid, os.SCHED_FIFO,
                                           os.sched_param(args.fifo + above))
@@ -301,7 +305,7 @@ def run_reference(args, logdir: Path) -> dict:
         time.sleep(0.3)
         for proc, cpus, above in ((ping, [0], 0), (pong, [1], 1), (probe, None, 2)):
             if proc.p.poll() is None:
-                proc.tune(args, cpus if args.affinity else None, above)
+                proc.tune(args, cpus if args.affinity else None, above, proc is not probe)
         t0 = time.monotonic()
         end = t0 + args.ref_duration + 60
         while ping.p.poll() is None and time.monotonic() < end:
@@ -347,7 +351,7 @@ def run_graph(args, logdir: Path) -> dict:
         sim.wait_line(r'realtime simulation', 60, stream='err')
         for proc, cpus, above in ((sim, [0], 0), (ctrls[0], [1], 1), (ctrls[1], [1], 1),
                                   (probe, None, 2)):
-            proc.tune(args, cpus if args.affinity else None, above)
+            proc.tune(args, cpus if args.affinity else None, above, proc is not probe)
         t0 = time.monotonic()
         end = t0 + args.duration + 120
         while sim.p.poll() is None and time.monotonic() < end:
@@ -427,7 +431,7 @@ def _sim_loop_lines(graph: dict) -> list[str]:
     return lines
 
 
-def report(graph: dict | None, ref: dict | None) -> str:
+def report(graph: dict | None, ref: dict | None, fifo: bool = False) -> str:
     """The figures as text: tables per clock, the simulator's timing, the verdicts and ratios."""
     from rgiwm_bags.latency import format_report
     out = []
@@ -441,6 +445,10 @@ def report(graph: dict | None, ref: dict | None) -> str:
                 f'CPU: {graph["cpu"]}', '',
                 '== figure 3 (latency encoder -> command; probe = the probe\'s receive times, '
                 'publish = from the encoder\'s source time stamp) ==']
+        if fifo:
+            out.append('(with --fifo the probe\'s callbacks run at normal priority: its receive '
+                       'times lag under load; publish and dds come from its DDS receive threads, '
+                       'which run at real-time priority)')
         for clock in ('probe', 'publish'):
             for w in graph['wheels']:
                 r = _row(graph, clock, w)
@@ -555,7 +563,7 @@ def main(argv: list[str] | None = None) -> int:
     except RuntimeError as err:
         print(f'bench_realtime: {err}', file=sys.stderr)
         return 1
-    print(report(graph, ref))
+    print(report(graph, ref, args.fifo is not None and not args.fifo_all))
     fifo = f'{args.fifo}{" (all threads)" if args.fifo_all else ""}'
     print(f'load average after: {_load()} ({os.cpu_count()} CPUs); options: affinity '
           f'{args.affinity}, nice {args.nice}, fifo {fifo}, probe executor '

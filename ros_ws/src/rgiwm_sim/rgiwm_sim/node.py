@@ -331,7 +331,8 @@ class SimNode(Node):
 
         Deadlines come from the previous deadline (no drift). Before each deadline the loop
         sleeps (``time.sleep``) until ``busy_wait_s`` before it and busy-waits the rest on the
-        monotonic clock (a sleep alone wakes 0.1-1 ms late here). At the deadline it takes every
+        monotonic clock (a sleep alone wakes 0.1-1 ms late here): 0.3 ms, or 0.1 ms when the
+        process runs at a real-time priority (checked every second). At the deadline it takes every
         command waiting on the command subscriptions directly (a take costs ~10 us, an executor
         round ~150 us of Python), applies the newest one stamped with the previous step or holds
         the last one and counts a late command, steps the plant and publishes the encoders
@@ -346,7 +347,16 @@ class SimNode(Node):
         """
         import gc
 
-        busy_wait_s = 0.0003
+        import os
+
+        def busy_wait_for_policy() -> float:
+            # At a real-time priority the sleep wakes within ~0.15 ms (p99) here, so 0.1 ms
+            # of busy-waiting is enough and leaves the CPU to the answering side (and keeps
+            # real-time tasks under the kernel's RT throttling limit); else 0.3 ms.
+            rt = os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR)
+            return 0.0001 if rt else 0.0003
+
+        busy_wait_s = busy_wait_for_policy()
         service_every = 100
         n_steps = self._n_steps()
         period_s = self.period_ns * 1e-9
@@ -422,6 +432,7 @@ class SimNode(Node):
                     last = np.arange(k - 1000, k) % size
                     publish_loop_stats(k, lateness[last] * 1e6)
                     self.publish_diagnostics(k, clock() - t0)
+                    busy_wait_s = busy_wait_for_policy()   # priorities may change while running
         finally:
             gc.unfreeze()
         if k % 1000:
