@@ -161,6 +161,8 @@ def speed(args) -> None:
     rtf_cpu = d / _stats(_cpu(batched))[0]
     print(f'  issue 3 asks the core alone for >= 100 x real time: {rtf:.0f} x wall, '
           f'{rtf_cpu:.0f} x CPU ({"met" if min(rtf, rtf_cpu) >= 100 else "NOT met"}, medians)')
+    if args.no_sweep:
+        return
     print()
     print('cost against substeps and control period, medians (Plant.run: wall us per simulated '
           'ms, RTF wall and CPU, CPU ns per substep and wheel; Plant.step: wall us per period)')
@@ -240,7 +242,7 @@ def accuracy(args) -> None:
     print('  ' + ', '.join(f'{c.time_s:.3f}{"+" if c.flank > 0 else "-"}: '
                            f'{i.peak_joint_torque_nm:.3f}' for c, i in zip(ref_cols, ref_imps)))
     print(f'  {"substeps":>8} {"max|Ts err| [N m]":>18} {"0-0.7 s":>9} {"max|V err| [m/s]":>17} '
-          f'{"max|wl err| [rad/s]":>20} {"post-tyre wl":>13} {"max|peak err|":>14} '
+          f'{"max|wl err| [rad/s]":>20} {"max|peak err|":>14} '
           f'{"same collisions":>16}')
     n07 = int(round(0.7 / base.control_period_s))
     for substeps in (1, 2, 5, 10, 20):
@@ -257,9 +259,6 @@ def accuracy(args) -> None:
             ts[i] = plant.joint_torque_nm()[0]
             v[i] = plant.vehicle_speed_mps()
             wl[i] = plant.load_velocity_radps()[0]
-        # The post-tyre load velocity wl' = wl - h/2 g Ts/Jl (the reported wl includes the last
-        # half kick, docs/model.md).
-        wl_post = wl - 0.5 * params.step_s * g * ts / w.load_inertia_kgm2
         cols = detect_collisions(stamps, dth, 2 * half)
         imps = impacts(stamps, ts, 0.0, cols)
         same = [(c.stamp_ns, c.flank) for c in cols] == [(c.stamp_ns, c.flank) for c in ref_cols]
@@ -268,7 +267,7 @@ def accuracy(args) -> None:
         print(f'  {substeps:8d} {np.max(np.abs(ts - ref_ts)):18.2e} '
               f'{np.max(np.abs(ts[:n07] - ref_ts[:n07])):9.2e} '
               f'{np.max(np.abs(v - ref[4])):17.2e} {np.max(np.abs(wl - ref[3])):20.2e} '
-              f'{np.max(np.abs(wl_post - ref[3])):13.2e} {peak:14.2e} {str(same):>16}')
+              f'{peak:14.2e} {str(same):>16}')
 
 
 def main() -> int:
@@ -279,6 +278,8 @@ def main() -> int:
     parser.add_argument('--accuracy', action='store_true',
                         help='also print the error table against Radau (about a minute)')
     parser.add_argument('--no-speed', action='store_true', help='skip the timing part')
+    parser.add_argument('--no-sweep', action='store_true',
+                        help='time the default configuration only (no substeps x period table)')
     args = parser.parse_args()
     if args.repeats < 1 or not args.duration > 0:
         parser.error('--repeats must be >= 1 and --duration > 0')

@@ -101,11 +101,13 @@ def _impacts(run):
 
 def test_reference_is_converged(reference):
     # The reference's own error (vs a 100 times tighter tolerance) is far below the smallest
-    # plant error measured below (3e-5 N m at 20 substeps), so it can judge them.
+    # plant errors measured below (at 20 substeps: 4.7e-5 N m, 1.8e-8 m/s, 5.9e-8 rad/s), so it
+    # can judge them.
     tighter = radau_reference(1e-10)
     ts_tighter = _joint_torque_nm(tighter[0] - G * tighter[2])
-    err = np.max(np.abs(ts_tighter - reference['joint_torque_nm']))
-    assert err < 3e-6
+    assert np.max(np.abs(ts_tighter - reference['joint_torque_nm'])) < 3e-6
+    assert np.max(np.abs(tighter[4] - reference['states'][4])) < 2e-9
+    assert np.max(np.abs(tighter[3] - reference['states'][3])) < 6e-9
 
 
 def test_collisions_and_peaks_match_radau(reference, simulated):
@@ -134,19 +136,21 @@ def test_error_decreases_with_substeps_at_least_first_order(reference, simulated
     assert np.all(np.diff(errors) < 0.0)
     order = -np.polyfit(np.log(SUBSTEPS), np.log(errors), 1)[0]
     # Backward Euler for the tyre is first order and the backlash kink limits Verlet's second
-    # order; measured about 1.6 (docs/model.md).
+    # order; measured about 1.5 (docs/model.md).
     assert order >= 1.0
     assert errors[SUBSTEPS.index(10)] < 5e-4  # the default, N m (measured 2.2e-4)
-    # The vehicle speed: first order (backward Euler tyre), 1.2e-5 m/s at the default 10 substeps
-    # at V = 0.027 m/s, where the slip is largest relative to V.
+    # The vehicle speed: order 1.4 measured, 8.8e-8 m/s at the default 10 substeps (V up to
+    # 0.03 m/s here, where the slip is largest relative to V).
     speed_errors = np.array([np.max(np.abs(simulated[s]['vehicle_speed_mps']
                                            - reference['vehicle_speed_mps'])) for s in SUBSTEPS])
     assert np.all(np.diff(speed_errors) < 0.0)
-    assert -np.polyfit(np.log(SUBSTEPS), np.log(speed_errors), 1)[0] >= 0.9
-    assert speed_errors[SUBSTEPS.index(10)] < 2.5e-5
+    assert -np.polyfit(np.log(SUBSTEPS), np.log(speed_errors), 1)[0] >= 1.0
+    assert speed_errors[SUBSTEPS.index(10)] < 3e-7
 
 
 def test_reported_load_velocity_matches_radau(reference, simulated):
     run = simulated[10]
     err = np.max(np.abs(run['load_velocity_radps'] - reference['states'][3]))
-    assert err < 2e-4  # rad/s, 5 x the post-tyre velocity's error
+    # rad/s; measured 2.9e-7 (wl up to 0.11 rad/s). Before the tyre half step after the second
+    # kick, the reported wl carried an unabsorbed half kick h/2 g Ts/Jl: 2e-3 rad/s, 2 %.
+    assert err < 1e-6
