@@ -60,12 +60,14 @@ def figure1(repeats: int) -> float:
         spec = RunSpec(PlantParams.table3(), ControllerParams(method=method),
                        tuple(scenario.trajectory(method, w) for w in wheels), 10.0)
         run_closed_loop([spec])                       # compile / load the cache
-        walls = []
+        walls, cpus = [], []
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             tr = run_closed_loop([spec])
             walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
         med, lo, hi = stats(walls)
+        cpu = statistics.median(cpus)
         rtf[method] = 10.0 / med
         # Parts: the plant kernel alone on the recorded torques, the law kernel alone.
         torque = np.ascontiguousarray(tr.motor_torque_nm[0, 1:, :])
@@ -91,7 +93,8 @@ def figure1(repeats: int) -> float:
               f'{hi * 1e3:.1f}): {10.0 / med:6.1f}x real time (target 100x, ratio '
               f'{10.0 / med / 100:.2f}); {med / 10000 * 1e6:.2f} us per control step = plant '
               f'{p_med / 10000 * 1e6:.2f} us + 2 laws and the rest {(med - p_med) / 10000 * 1e6:.2f}'
-              f' us (a law call from Python: {law_call_us:.2f} us)')
+              f' us (a law call from Python: {law_call_us:.2f} us); CPU time {cpu * 1e3:.1f} ms '
+              f'= {10.0 / cpu:.1f}x real time per core')
     return min(rtf.values())
 
 

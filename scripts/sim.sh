@@ -67,6 +67,7 @@ lib=$root/ros_ws/install
 bin() { echo "$lib/$1/lib/$1/$2"; }
 
 pids=()
+recorder_pid=
 stop_all() {
     # Controllers and generator first (SIGINT), then the recorder, which closes its bag.
     local pid
@@ -74,7 +75,15 @@ stop_all() {
     for pid in "${pids[@]}"; do wait "$pid" 2>/dev/null || true; done
     pids=()
 }
-trap 'echo "sim.sh: interrupted, stopping the nodes" >&2; stop_all; exit 130' INT TERM
+stop_recorder() {
+    # The recorder drains its queue and closes the bag on SIGINT.
+    if [ -n "$recorder_pid" ]; then
+        kill -INT "$recorder_pid" 2>/dev/null || true
+        wait "$recorder_pid" 2>/dev/null || true
+        recorder_pid=
+    fi
+}
+trap 'echo "sim.sh: interrupted, stopping the nodes" >&2; stop_all; stop_recorder; exit 130' INT TERM
 
 run_method() {
     local method=$1 bag=$2 log=$session/logs/$1
@@ -83,13 +92,14 @@ run_method() {
     "$(bin rgiwm_bags recorder)" --output "$bag" --scenario "$scenario_name" --method "$method" \
         --attach "$scenario_file" "$plant_file" "$controller_file" \
         >"$log/recorder.out" 2>"$log/recorder.err" &
-    local rec=$!
+    recorder_pid=$!
+    local rec=$recorder_pid
     local waited=0
     until grep -q 'recorder: ready' "$log/recorder.out" 2>/dev/null; do
         sleep 0.2; waited=$((waited + 1))
         if ! kill -0 "$rec" 2>/dev/null || [ $waited -gt 300 ]; then
             echo "sim.sh: the recorder did not start; see $log/recorder.err" >&2
-            tail -5 "$log/recorder.err" >&2; return 1
+            tail -5 "$log/recorder.err" >&2; stop_recorder; return 1
         fi
     done
     "$(bin rgiwm_control reference_node)" --ros-args \
@@ -109,8 +119,7 @@ run_method() {
         2> >(tee "$log/sim.err" | sed -u "s/^/[$method] /" | grep --line-buffered '^\[.*\] \[sim\]\|error' >&2) \
         >"$log/sim.out" || code=$?
     stop_all
-    kill -INT "$rec" 2>/dev/null || true
-    wait "$rec" 2>/dev/null || true
+    stop_recorder
     if [ $code -ne 0 ]; then
         echo "sim.sh: the simulator failed ($code); logs in $log" >&2
         tail -5 "$log/sim.err" >&2

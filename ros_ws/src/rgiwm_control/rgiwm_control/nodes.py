@@ -25,6 +25,7 @@ Reference generator::
 
 from __future__ import annotations
 
+import gc
 import math
 
 from rclpy.node import Node
@@ -88,6 +89,8 @@ class ControllerNode(Node):
         self.wheel = wheel
         self.params = params
         self.law = make_controller(params)
+        # Load the compiled law kernel now (~0.3 s the first time), not on the first sample.
+        make_controller(params).step(0.0, 0.0, 0.0)
         self.motor_joint = f'{wheel}_motor'
         self.load_joint = f'{wheel}_wheel'
         self.reference_joint = reference_joint_name(wheel, params.method)
@@ -141,6 +144,8 @@ class ControllerNode(Node):
             return
         self.destroy_timer(self._arm_timer)
         self._arm_timer = None
+        gc.collect()
+        gc.freeze()   # start-up objects out of the collector's way on the 1 kHz path
         self._enc_sub = self.create_subscription(JointState, 'encoders', self._on_encoders,
                                                  STREAM_QOS)
         self.get_logger().info(f'armed: {len(self._trajectory.times_s)} reference points, '

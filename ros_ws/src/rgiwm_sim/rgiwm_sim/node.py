@@ -266,8 +266,10 @@ class SimNode(Node):
         while True:
             missing = [f'/{w}/encoders' for w, pub in zip(self.wheels, self._encoder_pubs)
                        if pub.get_subscription_count() < need_enc]
-            missing += [f'/{w}/motor_torque_command' for w in self.wheels
-                        if self.count_publishers(f'/{w}/motor_torque_command') < 1]
+            # Matched on our side (not just discovered): the first command cannot be lost.
+            missing += [sub.topic_name for sub in self.subscriptions
+                        if sub.topic_name.endswith('/motor_torque_command')
+                        and sub.get_publisher_count() < 1]
             if need_rec:
                 missing += [f'/{w}/ground_truth' for w, pub in zip(self.wheels, self._truth_pubs)
                             if pub.get_subscription_count() < need_rec]
@@ -297,7 +299,10 @@ class SimNode(Node):
         self._publish_step(0)
         while k < n_steps and not stop:
             stamp_ns = k * self.period_ns
-            deadline = time.monotonic() + self.settings.lockstep_timeout_s
+            # Step 0 may wait for a controller's first answer longer (its process is warming up).
+            timeout_s = (self.settings.lockstep_timeout_s if k else
+                         max(self.settings.lockstep_timeout_s, self.settings.startup_timeout_s))
+            deadline = time.monotonic() + timeout_s
             while True:
                 waiting = [i for i in range(len(self.wheels))
                            if self._cmd_stamp_ns[i] < stamp_ns]
@@ -307,7 +312,7 @@ class SimNode(Node):
                     names = ', '.join(self.wheels[i] for i in waiting)
                     raise RuntimeError(
                         f'lockstep: no motor-torque command from {names} for step {k} '
-                        f'(t = {stamp_ns * 1e-9:.3f} s) within {self.settings.lockstep_timeout_s:g} s')
+                        f'(t = {stamp_ns * 1e-9:.3f} s) within {timeout_s:g} s')
                 waiter.wait_and_take(0.01)
             if stop:
                 break
