@@ -10,11 +10,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from rgiwm_bags.metrics import (DrivetrainParameters, VehicleSeries, WheelSeries, compare,
-                                compute_run_metrics)
+from rgiwm_bags.metrics import compare
+from rgiwm_batch.closed_loop import RunSpec, metrics_of, run_closed_loop
 from rgiwm_control.design import ControllerParams
-from rgiwm_control.law import make_controller
-from rgiwm_sim.plant import Plant, PlantParams
+from rgiwm_control.reference import Profile, Trajectory
+from rgiwm_sim.plant import PlantParams
 
 DURATION_S = 10.0
 #: Sec. IV-B: joint-torque ramp to 64 N m in 10 s (proposed), motor-torque ramp to 70 N m in
@@ -23,53 +23,18 @@ RAMP_END_NM = {'proposed': 64.0, 'conventional': 70.0}
 RAMP_TIME_S = 10.0
 
 
-def reference_nm(method: str, t_s: float) -> float:
-    return min(RAMP_END_NM[method] * t_s / RAMP_TIME_S, RAMP_END_NM[method])
-
-
 def run(params: ControllerParams, duration_s: float = DURATION_S):
-    """One run. Sample k is the plant state at t = k T, the controller step on its encoder
-    reading at the same stamp, and the command it gives held over [k T, (k+1) T]."""
+    """One run through rgiwm_batch.closed_loop (the same plant and law kernels as the nodes;
+    its own tests show it equals the step-by-step Plant.step/law.step loop bit for bit).
+    Returns (RunMetrics, recorded signals, vehicle speed)."""
     pp = PlantParams.table3()
-    plant = Plant(pp)
-    wheels = pp.wheel_names
-    laws = [make_controller(params) for _ in wheels]
-    n = int(round(duration_s / pp.control_period_s))
-    rec = {key: np.empty((n + 1, len(wheels))) for key in (
-        'dtheta', 'dw', 'ts', 'tm', 'wl', 'ref', 'est', 'cmd')}
-    speed = np.empty(n + 1)
-    for k in range(n + 1):
-        rec['dtheta'][k] = plant.torsion_angle_rad()
-        rec['dw'][k] = plant.torsional_velocity_radps()
-        rec['ts'][k] = plant.joint_torque_nm()
-        rec['tm'][k] = plant.motor_torque_nm()
-        rec['wl'][k] = plant.load_velocity_radps()
-        speed[k] = plant.vehicle_speed_mps()
-        thm, thl = plant.encoder_angles_rad()
-        ref = reference_nm(params.method, k * pp.control_period_s)
-        for i, law in enumerate(laws):
-            out = law.step(float(thm[i]), float(thl[i]), ref)
-            rec['ref'][k, i] = out.reference_nm
-            rec['est'][k, i] = out.joint_torque_estimate_nm
-            rec['cmd'][k, i] = out.motor_torque_command_nm
-        if k < n:
-            plant.step(rec['cmd'][k])
-    period_ns = int(round(pp.control_period_s * 1e9))
-    stamps = np.arange(n + 1, dtype=np.int64) * period_ns
-    series = [WheelSeries(
-        wheel=name, method=params.method, gt_stamp_ns=stamps,
-        torsion_angle_rad=rec['dtheta'][:, i], torsional_velocity_radps=rec['dw'][:, i],
-        joint_torque_nm=rec['ts'][:, i], motor_torque_nm=rec['tm'][:, i],
-        load_velocity_radps=rec['wl'][:, i],
-        backlash_width_rad=np.full(n + 1, pp.wheels[i].backlash_width_rad),
-        cs_stamp_ns=stamps, cs_reference_nm=rec['ref'][:, i], cs_estimate_nm=rec['est'][:, i])
-        for i, name in enumerate(wheels)]
-    w = pp.wheels[0]
-    drivetrain = DrivetrainParameters(w.motor_inertia_kgm2, w.load_inertia_kgm2, w.gear_ratio,
-                                      w.tire_radius_m, w.vehicle_mass_share_kg)
-    metrics = compute_run_metrics(series, VehicleSeries(stamps, speed), drivetrain,
-                                  end_time_s=duration_s)
-    return metrics, rec, speed
+    ramp = Trajectory.from_profile(Profile(final_nm=RAMP_END_NM[params.method],
+                                           ramp_time_s=RAMP_TIME_S))
+    spec = RunSpec(pp, params, (ramp,) * len(pp.wheels), duration_s)
+    traces = run_closed_loop([spec])
+    rec = {'dtheta': traces.torsion_angle_rad[0], 'ts': traces.joint_torque_nm[0],
+           'tm': traces.motor_torque_nm[0], 'est': traces.joint_torque_estimate_nm[0]}
+    return metrics_of(traces, 0, spec, end_time_s=duration_s), rec, traces.vehicle_speed_mps[0]
 
 
 @pytest.fixture(scope='module')
