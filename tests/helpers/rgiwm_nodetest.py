@@ -20,7 +20,7 @@ from typing import Any
 import pytest
 import yaml
 
-from rgiwm_testproc import HELPERS, ROOT, Finished, interface_names, start, stop
+from rgiwm_testproc import HELPERS, ROOT, Finished, Processes, interface_names, start, stop
 
 __all__ = ['ROOT', 'HELPERS', 'PLANT_FILE', 'CONTROLLER_FILE', 'SCENARIO_FILE', 'executable',
            'require_confined', 'Processes', 'edited_params', 'wait_for_file', 'wait_exit',
@@ -47,30 +47,6 @@ def require_confined() -> None:
                     f'scripts/test.sh (this one has {names})')
     if os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') != 'LOCALHOST':
         pytest.fail('ROS_AUTOMATIC_DISCOVERY_RANGE is not LOCALHOST: run scripts/test.sh')
-
-
-class Processes:
-    """Processes started through scripts/env.sh; :meth:`stop_all` SIGINTs whatever still runs."""
-
-    def __init__(self) -> None:
-        self._running: list[subprocess.Popen[str]] = []
-
-    def start(self, argv: Sequence[str | Path]) -> subprocess.Popen[str]:
-        """Start ``argv`` in the project's environment (stdout/stderr captured)."""
-        proc = start([str(a) for a in argv])
-        self._running.append(proc)
-        return proc
-
-    def stop(self, proc: subprocess.Popen[str], timeout_s: float = 10.0) -> Finished:
-        """SIGINT (if still running), wait up to ``timeout_s`` [s], SIGKILL if needed."""
-        end = stop(proc, timeout_s)
-        if proc in self._running:
-            self._running.remove(proc)
-        return end
-
-    def stop_all(self) -> None:
-        for proc in list(self._running):
-            self.stop(proc)
 
 
 def wait_exit(procs: Processes, proc: subprocess.Popen[str], timeout_s: float,

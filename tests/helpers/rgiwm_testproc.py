@@ -23,6 +23,7 @@ __all__ = [
     'stop',
     'interface_names',
     'last_json_line',
+    'Processes',
 ]
 
 ROOT: Path = Path(__file__).resolve().parents[2]
@@ -99,3 +100,28 @@ def last_json_line(text: str) -> dict:
             if isinstance(value, dict):
                 return value
     raise ValueError(f'no JSON object line in output:\n{text}')
+
+
+class Processes:
+    """Processes started with scripts/env.sh; whatever is still running at teardown gets SIGINT."""
+
+    def __init__(self) -> None:
+        self._running: list[subprocess.Popen[str]] = []
+
+    def start(self, argv: Sequence[str | Path], unset: Sequence[str] = ()) -> subprocess.Popen[str]:
+        """Start ``argv`` in the project's environment (stdout/stderr captured)."""
+        proc = start([str(a) for a in argv], unset)
+        self._running.append(proc)
+        return proc
+
+    def stop(self, proc: subprocess.Popen[str], timeout_s: float = 10.0) -> Finished:
+        """SIGINT (if still running), wait up to ``timeout_s`` [s], SIGKILL if needed."""
+        end = stop(proc, timeout_s)
+        if proc in self._running:
+            self._running.remove(proc)
+        return end
+
+    def stop_all(self) -> None:
+        """Stop every process still running."""
+        for proc in list(self._running):
+            self.stop(proc)

@@ -11,7 +11,6 @@
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>rgiwm_interfaces</exec_depend>
   <exec_depend>rgiwm_common</exec_depend>
-  <test_depend>rgiwm_batch</test_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>
