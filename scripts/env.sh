@@ -5,6 +5,7 @@
 # It
 #   - sets RGIWM_ROOT (the checkout) and activates its .venv,
 #   - sources ros_ws/install/setup.bash if the workspace has been built (scripts/setup.sh),
+#     and puts every package's executables (install/<pkg>/lib/<pkg>/) on PATH,
 #   - sets RMW_IMPLEMENTATION=rmw_fastrtps_cpp and ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 #     (DDS discovery by unicast to 127.0.0.1 only: see docs/setup.md, "Why loopback"),
 #   - sets ROS_DOMAIN_ID=42 unless it is already exported (0..101),
@@ -72,6 +73,16 @@ _rgiwm_env_main() {
         # shellcheck disable=SC1091
         source "$root/ros_ws/install/setup.bash"
         if [ "$had_u" = 1 ]; then set -u; fi
+        # There is no `ros2 run` among the wheels: put each package's executables
+        # (install/<pkg>/lib/<pkg>/, e.g. sim_node, report, sweep) on PATH instead.
+        for entry in "$root"/ros_ws/install/*/lib/*/; do
+            entry=${entry%/}
+            [ -d "$entry" ] && [ "$(basename "$entry")" = "$(basename "$(dirname "$(dirname "$entry")")")" ] || continue
+            case ":$PATH:" in
+                *":$entry:"*) ;;
+                *) export PATH=$entry:$PATH ;;
+            esac
+        done
     elif [ "${RGIWM_ENV_SKIP_WORKSPACE:-0}" != 1 ]; then
         echo "scripts/env.sh: ros_ws is not built yet (no ros_ws/install/setup.bash): run scripts/setup.sh" >&2
     fi
