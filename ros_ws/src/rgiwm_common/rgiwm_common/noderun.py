@@ -78,21 +78,23 @@ class SubscriptionWaiter:
         self._wait_set = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, self._context.handle)
 
     def wait_and_take(self, timeout_s: float) -> int:
-        """Wait up to ``timeout_s`` for a message on any of the subscriptions, then take every
-        message waiting on all of them and run their callbacks. Returns how many were taken."""
+        """Wait up to ``timeout_s`` for a message on any of the subscriptions, then take one
+        message from each ready one and run its callback. Returns how many were taken."""
         ws = self._wait_set
         ws.clear_entities()
         for sub in self._subs:
             ws.add_subscription(sub.handle)
         ws.wait(int(timeout_s * 1e9))
+        ready = ws.get_ready_entities('subscription')
         n = 0
         for sub in self._subs:
-            while True:
+            # One message per ready subscription and wait: a take that finds nothing costs as
+            # much as one that finds something; a further queued message wakes the next wait.
+            if sub.handle.pointer in ready:
                 taken = sub.handle.take_message(sub.msg_type, sub.raw)
-                if taken is None:
-                    break
-                sub.callback(taken[0])
-                n += 1
+                if taken is not None:
+                    sub.callback(taken[0])
+                    n += 1
         return n
 
 
