@@ -13,7 +13,8 @@ from pathlib import Path
 
 from rgiwm_testproc import ROOT
 
-EXPECTED = {'rgiwm_interfaces', 'rgiwm_sim', 'rgiwm_control', 'rgiwm_can_bridge', 'rgiwm_bags'}
+EXPECTED = {'rgiwm_interfaces', 'rgiwm_common', 'rgiwm_sim', 'rgiwm_control', 'rgiwm_can_bridge',
+            'rgiwm_bags', 'rgiwm_batch'}
 
 
 def workspace_packages() -> set[str]:
