@@ -111,6 +111,9 @@ class ControllerNode(Node):
         self._warned_clock = False
         self._cmd = JointState()
         self._cmd.name = [self.motor_joint]
+        self._state = WheelControllerState()
+        self._state.header.frame_id = wheel
+        self._state.method = params.method
         self.get_logger().info(
             f'{wheel}: {params.method} controller, T = {params.control_period_s * 1e3:g} ms; '
             f'waiting for {self.resolve_topic_name("torque_reference")} ({self.reference_joint})')
@@ -199,10 +202,8 @@ class ControllerNode(Node):
             return
         self._last_stamp_ns = stamp_ns
         self._publish_command(msg.header.stamp, out.motor_torque_command_nm)
-        state = WheelControllerState()
+        state = self._state     # reused: only the values change from step to step
         state.header.stamp = msg.header.stamp
-        state.header.frame_id = self.wheel
-        state.method = self.params.method
         state.step = self._step
         state.reference_nm = out.reference_nm
         state.joint_torque_reference_filtered_nm = out.joint_torque_reference_filtered_nm

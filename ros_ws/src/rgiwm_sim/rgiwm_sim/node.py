@@ -140,11 +140,19 @@ class SimNode(Node):
         self.late = [0] * n
         self.stale = [0] * n
         self.collisions = [0] * n
+        # Outgoing messages are built once and refilled every step (cheaper than constructing).
         self._encoders = []
-        for w in self.wheels:
+        self._truths = []
+        for w, wp in zip(self.wheels, plant_params.wheels):
             msg = JointState()
             msg.name = [f'{w}_motor', f'{w}_wheel']
             self._encoders.append(msg)
+            truth = WheelGroundTruth()
+            truth.header.frame_id = w
+            truth.backlash_width_rad = float(wp.backlash_width_rad)
+            self._truths.append(truth)
+        self._velocity = TwistStamped()
+        self._velocity.header.frame_id = 'base_link'
         self.get_logger().info(
             f'{settings.mode} simulation of {", ".join(self.wheels)}, T = '
             f'{plant_params.control_period_s * 1e3:g} ms, {plant_params.substeps} substeps, '
@@ -188,9 +196,8 @@ class SimNode(Node):
         slip, mu, fd = p.slip(), p.friction_coefficient(), p.driving_force_n()
         for i, pub in enumerate(self._truth_pubs):
             half = 0.5 * self._backlash[i]
-            truth = WheelGroundTruth()
+            truth = self._truths[i]     # reused: only the values change from step to step
             truth.header.stamp = stamp
-            truth.header.frame_id = self.wheels[i]
             truth.motor_angle_rad = float(thm[i])
             truth.load_angle_rad = float(thl[i])
             truth.motor_velocity_radps = float(wm[i])
@@ -202,7 +209,6 @@ class SimNode(Node):
             truth.slip_ratio = float(slip[i])
             truth.friction_coefficient = float(mu[i])
             truth.driving_force_n = float(fd[i])
-            truth.backlash_width_rad = float(self._backlash[i])
             truth.contact = (WheelGroundTruth.CONTACT_POSITIVE if dth[i] > half else
                              WheelGroundTruth.CONTACT_NEGATIVE if dth[i] < -half else
                              WheelGroundTruth.CONTACT_GAP)
@@ -218,9 +224,8 @@ class SimNode(Node):
                 event.flank = hit.flank
                 event.torsional_velocity_radps = hit.torsional_velocity_radps
                 self._collision_pub.publish(event)
-        vel = TwistStamped()
+        vel = self._velocity
         vel.header.stamp = stamp
-        vel.header.frame_id = 'base_link'
         vel.twist.linear.x = float(p.vehicle_speed_mps())
         self._vehicle_pub.publish(vel)
         if k % self.clock_every == 0:
