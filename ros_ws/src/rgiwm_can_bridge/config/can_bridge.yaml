@@ -11,13 +11,15 @@ can_bridge:
     wheels: [rear_left, rear_right]
     max_counter_delta: 1        # alive counter must advance by exactly 1 (E2E strict)
     safety:
+      # every timeout: 0.001 .. 0.1 s (docs/can.md, "Parameter bounds")
       command_timeout_s: 0.02   # no valid command for 20 periods -> zero torque, fault latched
-      command_max_age_s: 0.02   # command stamp (= encoder stamp answered) older than this -> fault
+      command_max_age_s: 0.02   # a command answering a sample published longer ago -> fault
       max_abs_torque_nm: 100.0  # |T_m| beyond this -> zero torque, fault latched (not clamped)
       recovery_good_commands_n: 10  # consecutive valid commands that clear a latched fault
-      encoder_timeout_s: 0.005  # an encoder sample older than this is never published
+      encoder_timeout_s: 0.005  # a sample older than this is never published; no sample -> fault
+      answer_window_n: 20       # a command must answer one of the last 20 samples published
     fault_frame_period_s: 0.01  # zero-torque frames at 100 Hz while a wheel is faulted
     shutdown_zero_frames_n: 3   # zero-torque frames per wheel on shutdown
     diagnostics_period_s: 1.0   # /can_bridge/diagnostics
-    idle_bus_s: 1.0             # no encoder frame for this long = idle bus
+    idle_bus_s: 1.0             # no encoder frame for this long = idle bus (reported)
     log_throttle_s: 10.0        # the same warning at most once per 10 s

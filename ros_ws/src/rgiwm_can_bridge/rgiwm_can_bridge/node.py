@@ -7,11 +7,15 @@ Thin wrapper around the pure cores (``codec``, ``safety``, ``params``):
   and publishes ``<wheel>/encoders`` (sensor_msgs/JointState, position = [theta_m, theta_l] rad,
   stamp = sample time on the car's clock); it also applies the command timeout and, while a
   wheel is faulted, sends zero-torque frames every ``fault_frame_period_s``;
-- each ``<wheel>/motor_torque_command`` (JointState, effort = [T_m] N m, stamp = the encoder
-  stamp answered) goes through the wheel's ``CommandWatchdog`` and becomes one torque frame;
+- each published sample is recorded in the wheel's ``CommandWatchdog`` (stamp, monotonic time)
+  before it leaves; each ``<wheel>/motor_torque_command`` (JointState, effort = [T_m] N m,
+  stamp = the encoder stamp answered) goes through that watchdog, which passes it only if it
+  answers one of those samples, fresh and for the first time, and becomes one torque frame;
 - ``/can_bridge/diagnostics`` (diagnostic_msgs/DiagnosticArray) every ``diagnostics_period_s``
   with every counter; warnings are logged on state changes and throttled (an idle bus logs once);
-- on shutdown: zero torque with Enable = 0 to every inverter, the thread joined, the bus closed.
+- it runs and stops like every rgiwm node (``rgiwm_common.noderun.run_node``: SIGINT/SIGTERM
+  set a flag, the spin loop ends); on stop: the receive thread joined, then zero torque with
+  Enable = 0 to every inverter as the last frames, the bus closed.
 
 Parameters: one ROS parameter, ``params_file`` (default: the package's config/can_bridge.yaml),
 read by rgiwm's validating loader. Run (after ``source scripts/env.sh``, inside the private
@@ -35,7 +39,6 @@ import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -44,8 +47,9 @@ from rgiwm_can_bridge.codec import (EncoderFrame, FrameCodec, FrameKind, FrameRe
                                     AliveCounters, InverterStatusFrame, Side, TorqueCommandFrame)
 from rgiwm_can_bridge.errors import CodecError
 from rgiwm_can_bridge.params import BridgeParams, ParameterError, bus_kwargs, load_bridge_params
-from rgiwm_can_bridge.safety import (CommandWatchdog, EncoderAssembler, FaultReason,
-                                     TorqueDecision)
+from rgiwm_can_bridge.safety import (BusActivity, CommandWatchdog, EncoderAssembler,
+                                     FaultReason, TorqueDecision)
+from rgiwm_common.noderun import run_node
 
 __all__ = ['CanBridge', 'main', 'DATA_QOS']
 
@@ -117,7 +121,7 @@ class CanBridge(Node):
         self._counts: collections.Counter[str] = collections.Counter()
         # idle = no encoder frame for idle_bus_s; counted from the start, so that a bus without
         # a car is reported once, idle_bus_s after start-up
-        self._last_encoder_mono_ns = now_mono
+        self._bus_activity = BusActivity(p.idle_bus_s, now_mono)
         self._idle = False
         self._last_errors = 0
         for wheel in self.wheels:
@@ -139,8 +143,11 @@ class CanBridge(Node):
             f'{p.safety.recovery_good_commands_n} valid commands arrive')
 
     # -- transmit --------------------------------------------------------------------------
-    def _send_torque(self, wheel: _Wheel, decision: TorqueDecision, now_mono_ns: int) -> None:
+    def _send_torque(self, wheel: _Wheel, decision: TorqueDecision, now_mono_ns: int,
+                     closing: bool = False) -> None:
         with self._tx_lock:
+            if self._closed and not closing:
+                return                 # the shutdown frames are the last ones
             try:
                 frame = TorqueCommandFrame(wheel.name, self._tx.next(wheel.cmd_id),
                                            decision.torque_nm, decision.enable)
@@ -171,10 +178,9 @@ class CanBridge(Node):
                                              and list(msg.name) != [f'{wheel.name}_motor'])
         torque = float(msg.effort[0]) if len(msg.effort) >= 1 else math.nan
         stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        age_ns = time.time_ns() - stamp_ns
-        wheel.ages_ns.append(age_ns)
+        wheel.ages_ns.append(time.time_ns() - stamp_ns)
         with self._state_lock:
-            decision = wheel.watchdog.on_command(torque, now_mono, age_ns, malformed)
+            decision = wheel.watchdog.on_command(torque, stamp_ns, now_mono, malformed)
         self._send_torque(wheel, decision, now_mono)
         self._report_fault(wheel)
 
@@ -217,7 +223,7 @@ class CanBridge(Node):
                                           throttle_duration_sec=self.params.log_throttle_s)
             return
         if isinstance(frame, EncoderFrame):
-            self._last_encoder_mono_ns = now_mono
+            self._bus_activity.on_encoder_frame(now_mono)
             now_wall = time.time_ns()
             stamp_ns = int(round(msg.timestamp * 1e9)) if msg.timestamp else 0
             if abs(stamp_ns - now_wall) > _STAMP_PLAUSIBLE_NS:
@@ -230,6 +236,8 @@ class CanBridge(Node):
                 out.header.stamp = _to_time(sample.stamp_ns)
                 out.name = wheel.joint_names
                 out.position = [sample.theta_m_rad, sample.theta_l_rad]
+                with self._state_lock:     # recorded before it leaves: no answer overtakes it
+                    wheel.watchdog.on_sample_published(sample.stamp_ns, time.monotonic_ns())
                 wheel.publisher.publish(out)
         elif isinstance(frame, InverterStatusFrame):
             self._by_name[frame.wheel].status = frame
@@ -243,7 +251,7 @@ class CanBridge(Node):
             if fault is not None and now_mono - wheel.last_tx_ns >= fault_period_ns:
                 self._send_torque(wheel, TorqueDecision(0.0, False, fault), now_mono)
             self._report_fault(wheel)
-        idle = now_mono - self._last_encoder_mono_ns > self.params.idle_bus_s * 1e9
+        idle = self._bus_activity.idle(now_mono)
         if idle != self._idle:
             self._idle = idle
             if idle:
@@ -273,6 +281,8 @@ class CanBridge(Node):
             st = DiagnosticStatus(name=f'can_bridge: {wheel.name}',
                                   hardware_id=f'{p.bus.interface}:{p.bus.channel}')
             fault = wheel.watchdog.fault
+            if fault is None and self._idle:     # cannot happen (encoder timeout <= idle)
+                fault = FaultReason.NO_ENCODER
             if fault is None:
                 st.level, st.message = DiagnosticStatus.OK, 'commands valid, torque enabled'
             elif fault is FaultReason.NO_COMMAND:
@@ -310,32 +320,28 @@ class CanBridge(Node):
             with self._state_lock:
                 decision = wheel.watchdog.force(FaultReason.SHUTDOWN)
             for _ in range(self.params.shutdown_zero_frames_n):
-                self._send_torque(wheel, decision, now_mono)
+                self._send_torque(wheel, decision, now_mono, closing=True)
         self.bus.shutdown()
 
 
+def _make_bridge() -> CanBridge:
+    try:
+        return CanBridge()
+    except (CodecError, can.CanError, OSError, ValueError) as err:
+        if isinstance(err, ParameterError):
+            raise
+        raise ParameterError(f'can_bridge: {err}') from None
+
+
 def main(args: list[str] | None = None) -> int:
-    """Entry point ``can_bridge_node``."""
+    """Entry point ``can_bridge_node``: runs until SIGINT/SIGTERM, exit 0; a bad parameter file,
+    DBC or bus prints one line and exits 2."""
     # Two busy threads (receive, executor) share the GIL; at the default 5 ms switch interval a
     # frame could wait as long as the whole encoder timeout for its thread to run.
     sys.setswitchinterval(0.0005)
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = CanBridge()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ParameterError, CodecError, can.CanError, OSError, ValueError) as err:
-        print(f'can_bridge: {err}', file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    if args is not None:
+        sys.argv = list(args)
+    return run_node(_make_bridge, on_stop=lambda node: node.close())
 
 
 if __name__ == '__main__':

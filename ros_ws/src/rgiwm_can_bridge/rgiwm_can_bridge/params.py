@@ -22,7 +22,10 @@ from typing import Any, Mapping, TypeVar
 from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
 
 from rgiwm_can_bridge.codec import WHEEL_CODES, WHEELS
-from rgiwm_can_bridge.safety import SafetyParams
+from rgiwm_can_bridge.safety import (MAX_FRAME_TORQUE_NM, TIMEOUT_MAX_S, TIMEOUT_MIN_S,
+                                     SafetyParams)
+
+_TIMEOUT_BOUNDS = {'min': TIMEOUT_MIN_S, 'max': TIMEOUT_MAX_S}
 
 __all__ = ['BusParams', 'BridgeParams', 'FakeCarParams', 'load_bridge_params',
            'load_fake_car_params', 'bus_kwargs', 'ParameterError']
@@ -56,16 +59,21 @@ class BridgeParams:
     wheels: tuple[str, ...] = WHEELS
     #: alive-counter steps accepted (1 = strict: any lost frame rejects the next one)
     max_counter_delta: int = dataclasses.field(default=1, metadata={'min': 1, 'max': 15})
-    #: while a wheel is faulted, a zero-torque frame goes out at least this often (s)
-    fault_frame_period_s: float = dataclasses.field(default=0.01, metadata={'gt': 0.0})
+    #: while a wheel is faulted, a zero-torque frame goes out at least this often (s); at
+    #: most half the shortest inverter timeout allowed (50 ms), so one lost frame never trips
+    #: an inverter watchdog set as docs/can.md asks
+    fault_frame_period_s: float = dataclasses.field(default=0.01,
+                                                    metadata={'min': 0.001, 'max': 0.025})
     #: zero-torque frames sent per wheel on shutdown
-    shutdown_zero_frames_n: int = dataclasses.field(default=3, metadata={'min': 1})
+    shutdown_zero_frames_n: int = dataclasses.field(default=3, metadata={'min': 1, 'max': 100})
     #: period of /can_bridge/diagnostics (s, wall time)
-    diagnostics_period_s: float = dataclasses.field(default=1.0, metadata={'gt': 0.0})
-    #: no encoder frame for this long (s) counts as an idle bus (reported, logged rarely)
-    idle_bus_s: float = dataclasses.field(default=1.0, metadata={'gt': 0.0})
+    diagnostics_period_s: float = dataclasses.field(default=1.0,
+                                                    metadata={'min': 0.1, 'max': 10.0})
+    #: no encoder frame for this long (s) counts as an idle bus (reported, logged rarely);
+    #: at least safety.encoder_timeout_s (checked)
+    idle_bus_s: float = dataclasses.field(default=1.0, metadata={'min': 0.01, 'max': 10.0})
     #: the same warning is logged at most once per this period (s)
-    log_throttle_s: float = dataclasses.field(default=10.0, metadata={'gt': 0.0})
+    log_throttle_s: float = dataclasses.field(default=10.0, metadata={'min': 0.1, 'max': 3600.0})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,21 +84,23 @@ class FakeCarParams:
     dbc_file: str = ''
     wheels: tuple[str, ...] = WHEELS
     #: control period = encoder frame period (s)
-    period_s: float = dataclasses.field(default=0.001, metadata={'gt': 0.0})
+    period_s: float = dataclasses.field(default=0.001, metadata={'min': 0.0001, 'max': 0.1})
     #: the inverter's own watchdog: no valid command for this long (s) -> zero torque, FAULT
-    inverter_timeout_s: float = dataclasses.field(default=0.05, metadata={'gt': 0.0})
+    #: (the same bounds as the bridge's timeouts; docs/can.md says what the car needs)
+    inverter_timeout_s: float = dataclasses.field(default=0.05, metadata=_TIMEOUT_BOUNDS)
     #: |T_m| above this (N m) -> zero torque, FAULT TORQUE_LIMIT
-    inverter_max_abs_torque_nm: float = dataclasses.field(default=150.0, metadata={'gt': 0.0})
+    inverter_max_abs_torque_nm: float = dataclasses.field(
+        default=150.0, metadata={'gt': 0.0, 'max': MAX_FRAME_TORQUE_NM})
     #: an inverter status frame every this many periods
-    status_every_n: int = dataclasses.field(default=10, metadata={'min': 1})
+    status_every_n: int = dataclasses.field(default=10, metadata={'min': 1, 'max': 1000})
     max_counter_delta: int = dataclasses.field(default=1, metadata={'min': 1, 'max': 15})
     #: "module:callable" building the plant: callable(period_s) -> object with step(),
     #: encoder_angles_rad() and time_s (see fake_car.PlantLike)
     plant_factory: str = 'rgiwm_can_bridge.fake_car:table3_plant'
     #: run for this long (s) and stop; 0 = until SIGINT
-    duration_s: float = dataclasses.field(default=0.0, metadata={'min': 0.0})
+    duration_s: float = dataclasses.field(default=0.0, metadata={'min': 0.0, 'max': 86400.0})
     #: behind by more than this many periods -> resynchronise the schedule (counted)
-    max_lag_periods_n: int = dataclasses.field(default=20, metadata={'min': 1})
+    max_lag_periods_n: int = dataclasses.field(default=20, metadata={'min': 1, 'max': 10000})
 
 
 def _build(cls: type[T], flat: Mapping[str, Any], where: str) -> T:
@@ -134,6 +144,10 @@ def load_bridge_params(path: str | Path, node_name: str = 'can_bridge') -> Bridg
     where = f'{path}: '
     params = _build(BridgeParams, flatten(read_ros_parameters(path, node_name)), where)
     _check_wheels(params.wheels, where)
+    if params.idle_bus_s < params.safety.encoder_timeout_s:
+        raise ParameterError(
+            f'{where}idle_bus_s: must be >= safety.encoder_timeout_s '
+            f'({params.safety.encoder_timeout_s:g} s), got {params.idle_bus_s:g}')
     return params
 
 

@@ -1,18 +1,27 @@
 """Safety rules of the CAN bridge, per wheel; no ROS import, time passed in explicitly.
 
-Two rules, and every fault ends in zero torque:
+Every fault ends in zero torque with Enable = 0:
 
 - ``CommandWatchdog``: the torque sent to an inverter is the controller's command only while
-  the watchdog is healthy. A command that is non-finite, beyond ``max_abs_torque_nm``, malformed
-  or older than ``command_max_age_s`` (its stamp is the encoder stamp it answers), or no valid
-  command for ``command_timeout_s``, latches a fault: zero torque with Enable = 0 until
-  ``recovery_good_commands_n`` consecutive valid commands arrived (each at most
-  ``command_timeout_s`` after the previous one). The watchdog starts faulted (no command yet), so
+  the watchdog is healthy. A command is valid only if it **answers an encoder sample this bridge
+  published**: its stamp equals the stamp of one of the last ``answer_window_n`` samples
+  published for that wheel (``on_sample_published``), that sample was published less than
+  ``command_max_age_s`` ago on the bridge's monotonic clock, and no other command answered it
+  before. Anything else latches a fault: a stamp that matches no remembered sample
+  (``UNANSWERED``: a command source that does not close the loop through this bridge, a stray
+  publisher, a stamp made up from a clock), a sample answered twice (``DUPLICATE``: a replay),
+  an answer older than ``command_max_age_s`` (``LATE``), a non-finite, over-limit or malformed
+  command; and so do no valid command for ``command_timeout_s`` (``TIMEOUT``) and no encoder
+  sample published for ``encoder_timeout_s`` (``NO_ENCODER``). A latched fault holds zero
+  torque until ``recovery_good_commands_n`` consecutive valid commands arrived, each at most
+  ``command_timeout_s`` after the previous one and while samples keep coming (a valid command
+  needs a fresh sample, so recovery needs both). The watchdog starts faulted (no command yet):
   a controller must prove it is alive before the first non-zero torque reaches the motor.
 - ``EncoderAssembler``: an encoder message is made only of a motor-side and a load-side frame of
   the same sample (same alive counter), both valid, and no older than ``encoder_timeout_s`` when
   the pair is complete. Everything else is dropped and counted (corrupt frames never get here:
   the codec's ``FrameReceiver`` drops them first).
+- ``BusActivity``: the bus is idle when no encoder frame arrived for ``idle_bus_s``.
 """
 
 from __future__ import annotations
@@ -25,10 +34,18 @@ import math
 from rgiwm_can_bridge.codec import (TORQUE_LSB_NM, EncoderFrame, MultiTurnUnwrapper, Side)
 
 __all__ = ['SafetyParams', 'FaultReason', 'TorqueDecision', 'ZERO_TORQUE', 'CommandWatchdog',
-           'EncoderSample', 'EncoderAssembler', 'MAX_FRAME_TORQUE_NM']
+           'EncoderSample', 'EncoderAssembler', 'BusActivity', 'MAX_FRAME_TORQUE_NM',
+           'TIMEOUT_MIN_S', 'TIMEOUT_MAX_S']
 
 #: Largest torque the TorqueCommand signal can carry (int16 * 0.01 N m).
 MAX_FRAME_TORQUE_NM: float = 32767 * TORQUE_LSB_NM
+#: Bounds of every safety timeout (s), see docs/can.md "Parameter bounds": below one control
+#: period (1 ms) a timeout fires on every sample and only busy-loops the receive thread; above
+#: 100 ms the motor runs on a stale torque for more than 100 control periods (at 1 kHz), which
+#: is no longer a watchdog (a 1e9 s timeout switched it off).
+TIMEOUT_MIN_S: float = 0.001
+TIMEOUT_MAX_S: float = 0.1
+_TIMEOUT_BOUNDS = {'min': TIMEOUT_MIN_S, 'max': TIMEOUT_MAX_S}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,16 +53,23 @@ class SafetyParams:
     """Limits and timeouts of one wheel (the same for both)."""
 
     #: no valid command for this long (s) -> fault, zero torque
-    command_timeout_s: float = dataclasses.field(default=0.02, metadata={'gt': 0.0})
-    #: a command whose stamp is further than this (s) from the car's clock is late -> fault
-    command_max_age_s: float = dataclasses.field(default=0.02, metadata={'gt': 0.0})
+    command_timeout_s: float = dataclasses.field(default=0.02, metadata=_TIMEOUT_BOUNDS)
+    #: a command answering a sample published longer ago than this (s, bridge's monotonic
+    #: clock) is late -> fault
+    command_max_age_s: float = dataclasses.field(default=0.02, metadata=_TIMEOUT_BOUNDS)
     #: |T_m| above this (N m) -> fault, zero torque (not clamped: a wild controller is a fault)
     max_abs_torque_nm: float = dataclasses.field(
         default=100.0, metadata={'gt': 0.0, 'max': MAX_FRAME_TORQUE_NM})
     #: consecutive valid commands that clear a latched fault
-    recovery_good_commands_n: int = dataclasses.field(default=10, metadata={'min': 1})
-    #: an encoder sample older than this (s) when complete is dropped
-    encoder_timeout_s: float = dataclasses.field(default=0.005, metadata={'gt': 0.0})
+    recovery_good_commands_n: int = dataclasses.field(default=10,
+                                                      metadata={'min': 1, 'max': 1000})
+    #: an encoder sample older than this (s) when complete is dropped; no sample published
+    #: for this long (s) -> fault, zero torque
+    encoder_timeout_s: float = dataclasses.field(default=0.005, metadata=_TIMEOUT_BOUNDS)
+    #: how many of the last published samples per wheel a command may answer (the stamps
+    #: remembered); at least command_max_age_s / control period, or the window, not the age,
+    #: decides (20 = 20 ms at 1 kHz)
+    answer_window_n: int = dataclasses.field(default=20, metadata={'min': 1, 'max': 1000})
 
 
 class FaultReason(str, enum.Enum):
@@ -55,7 +79,10 @@ class FaultReason(str, enum.Enum):
     TIMEOUT = 'command timeout'
     NON_FINITE = 'non-finite command'
     OVER_LIMIT = 'command beyond the torque limit'
-    LATE = 'late command (stale stamp)'
+    LATE = 'late command (answers a sample older than command_max_age_s)'
+    UNANSWERED = 'command answers no encoder sample this bridge published'
+    DUPLICATE = 'encoder sample answered twice (replayed command)'
+    NO_ENCODER = 'no encoder sample (encoder timeout or idle bus)'
     MALFORMED = 'malformed command message'
     SHUTDOWN = 'bridge shutting down'
 
@@ -78,19 +105,24 @@ def _ns(seconds: float) -> int:
 
 
 class CommandWatchdog:
-    """Command validation and timeout of one wheel, with a latched fault (see module doc).
+    """Command validation and timeouts of one wheel, with a latched fault (see module doc).
 
-    Times are integer nanoseconds of one monotonic clock (``now_ns``); a command's stamp age is
-    passed separately (``stamp_age_ns`` = car clock now - header.stamp), since the stamp is in
-    the car's wall clock. ``counts`` keys: ``commands``, ``passed``, ``latches``, ``recoveries``,
-    and one per FaultReason name (``TIMEOUT`` counts watchdog trips).
+    Times are integer nanoseconds of one monotonic clock (``now_ns``, the bridge's own); sample
+    stamps (``stamp_ns``) are only compared for equality, never with a clock. ``counts`` keys:
+    ``commands``, ``passed``, ``samples``, ``latches``, ``recoveries``, and one per FaultReason
+    name (``TIMEOUT`` and ``NO_ENCODER`` count trips of a healthy wheel).
     """
 
     def __init__(self, params: SafetyParams, now_ns: int) -> None:
         self.params = params
         self._timeout_ns = _ns(params.command_timeout_s)
         self._max_age_ns = _ns(params.command_max_age_s)
+        self._encoder_timeout_ns = _ns(params.encoder_timeout_s)
         self._last_valid_ns: int = now_ns
+        self._last_sample_ns: int = now_ns
+        #: stamp (ns) of each remembered published sample -> [published at (now_ns), answered]
+        self._samples: dict[int, list] = {}
+        self._order: collections.deque[int] = collections.deque()
         self._good_n = 0
         self.fault: FaultReason | None = FaultReason.NO_COMMAND
         self.counts: collections.Counter[str] = collections.Counter()
@@ -108,20 +140,41 @@ class CommandWatchdog:
     def _zero(self) -> TorqueDecision:
         return TorqueDecision(0.0, False, self.fault)
 
-    def on_command(self, torque_nm: float, now_ns: int,
-                   stamp_age_ns: int | None = None, malformed: bool = False) -> TorqueDecision:
-        """Validate one command; return the torque to send for it (zero while faulted)."""
+    def on_sample_published(self, stamp_ns: int, now_ns: int) -> None:
+        """Record that the sample stamped ``stamp_ns`` is being published at ``now_ns``.
+
+        Call it before the sample leaves the bridge, so that no answer can overtake it."""
+        self.counts['samples'] += 1
+        self._last_sample_ns = now_ns
+        if stamp_ns not in self._samples:
+            self._order.append(stamp_ns)
+        self._samples[stamp_ns] = [now_ns, False]
+        while len(self._order) > self.params.answer_window_n:
+            del self._samples[self._order.popleft()]
+
+    def _answer_fault(self, stamp_ns: int | None, now_ns: int) -> FaultReason | None:
+        entry = self._samples.get(stamp_ns) if stamp_ns is not None else None
+        if entry is None:
+            return FaultReason.UNANSWERED
+        if entry[1]:
+            return FaultReason.DUPLICATE
+        entry[1] = True                      # answered, whatever the verdict on the torque
+        if now_ns - entry[0] > self._max_age_ns:
+            return FaultReason.LATE
+        return None
+
+    def on_command(self, torque_nm: float, stamp_ns: int | None, now_ns: int,
+                   malformed: bool = False) -> TorqueDecision:
+        """Validate one command (``stamp_ns``: its header stamp, the sample it answers); return
+        the torque to send for it (zero while faulted)."""
         self.counts['commands'] += 1
         self.check(now_ns)
-        reason = None
-        if malformed:
-            reason = FaultReason.MALFORMED
-        elif not math.isfinite(torque_nm):
-            reason = FaultReason.NON_FINITE
-        elif abs(torque_nm) > self.params.max_abs_torque_nm:
-            reason = FaultReason.OVER_LIMIT
-        elif stamp_age_ns is not None and abs(stamp_age_ns) > self._max_age_ns:
-            reason = FaultReason.LATE
+        reason = FaultReason.MALFORMED if malformed else self._answer_fault(stamp_ns, now_ns)
+        if reason is None:
+            if not math.isfinite(torque_nm):
+                reason = FaultReason.NON_FINITE
+            elif abs(torque_nm) > self.params.max_abs_torque_nm:
+                reason = FaultReason.OVER_LIMIT
         if reason is not None:
             self.counts[reason.name] += 1
             self._latch(reason)
@@ -137,13 +190,17 @@ class CommandWatchdog:
         return TorqueDecision(float(torque_nm), True, None)
 
     def check(self, now_ns: int) -> FaultReason | None:
-        """Apply the timeout at ``now_ns``; return the fault in force (None when healthy)."""
-        if now_ns - self._last_valid_ns > self._timeout_ns:
-            if self.fault is None:
-                self.counts[FaultReason.TIMEOUT.name] += 1
-                self._latch(FaultReason.TIMEOUT)
-            else:
-                self._good_n = 0     # a recovery streak must be a stream, not a trickle
+        """Apply the command and encoder timeouts at ``now_ns``; return the fault in force
+        (None when healthy)."""
+        for reason, last_ns, timeout_ns in (
+                (FaultReason.NO_ENCODER, self._last_sample_ns, self._encoder_timeout_ns),
+                (FaultReason.TIMEOUT, self._last_valid_ns, self._timeout_ns)):
+            if now_ns - last_ns > timeout_ns:
+                if self.fault is None:
+                    self.counts[reason.name] += 1
+                    self._latch(reason)
+                else:
+                    self._good_n = 0     # a recovery streak must be a stream, not a trickle
         return self.fault
 
     def force(self, reason: FaultReason) -> TorqueDecision:
@@ -151,6 +208,24 @@ class CommandWatchdog:
         self.counts[reason.name] += 1
         self._latch(reason)
         return self._zero()
+
+
+class BusActivity:
+    """Idle-bus detection: no encoder frame (of any wheel) for ``idle_bus_s``.
+
+    The node only reports it; each wheel's ``CommandWatchdog`` has already faulted with
+    ``NO_ENCODER`` by then (``encoder_timeout_s <= idle_bus_s`` is enforced by the parameter
+    loader), so an idle bus never goes with enabled torque."""
+
+    def __init__(self, idle_bus_s: float, now_ns: int) -> None:
+        self._idle_ns = _ns(idle_bus_s)
+        self._last_frame_ns = now_ns
+
+    def on_encoder_frame(self, now_ns: int) -> None:
+        self._last_frame_ns = now_ns
+
+    def idle(self, now_ns: int) -> bool:
+        return now_ns - self._last_frame_ns > self._idle_ns
 
 
 @dataclasses.dataclass(frozen=True)

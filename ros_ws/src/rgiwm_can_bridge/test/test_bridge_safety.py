@@ -1,86 +1,212 @@
-"""Safety: watchdog -> zero torque, bad commands -> zero torque, stale samples never published."""
+"""Safety: a command passes only as the fresh, first answer to a sample this bridge published;
+watchdog and encoder timeout -> zero torque, bad commands -> zero torque, stale samples never
+published. All in-process, time injected (integer ns of the bridge's monotonic clock)."""
 
 import math
 
 import pytest
 
 from rgiwm_can_bridge.codec import RAD_PER_COUNT, EncoderFrame, Side
-from rgiwm_can_bridge.safety import (CommandWatchdog, EncoderAssembler, FaultReason,
-                                     SafetyParams)
+from rgiwm_can_bridge.safety import (BusActivity, CommandWatchdog, EncoderAssembler,
+                                     FaultReason, SafetyParams)
 
 MS = 1_000_000
 P = SafetyParams(command_timeout_s=0.02, command_max_age_s=0.01, max_abs_torque_nm=100.0,
-                 recovery_good_commands_n=5, encoder_timeout_s=0.005)
+                 recovery_good_commands_n=5, encoder_timeout_s=0.005, answer_window_n=16)
+#: the car's wall clock, far from the monotonic one: stamps are only ever compared for equality
+WALL0 = 1_765_000_000 * 10**9
+
+
+class Loop:
+    """A wheel's closed loop at 1 kHz: the bridge publishes sample k at t = k ms (stamp
+    WALL0 + k ms); the controller answers it ``delay_ms`` later."""
+
+    def __init__(self, wd, t0_ns=0):
+        self.wd = wd
+        self.t = t0_ns
+
+    def step(self, torque_nm, delay_ms=0):
+        stamp = WALL0 + self.t
+        self.wd.on_sample_published(stamp, self.t)
+        d = self.wd.on_command(torque_nm, stamp, self.t + delay_ms * MS)
+        self.t += MS
+        return d
 
 
 def healthy(t0=0):
     wd = CommandWatchdog(P, t0)
-    for k in range(P.recovery_good_commands_n):
-        wd.on_command(1.0, t0 + k * MS, 0)
+    loop = Loop(wd, t0)
+    for _ in range(P.recovery_good_commands_n):
+        loop.step(1.0)
     assert wd.healthy
-    return wd, t0 + P.recovery_good_commands_n * MS
+    return wd, loop
 
 
 def test_starts_at_zero_until_n_valid_commands():
     wd = CommandWatchdog(P, 0)
     assert wd.fault is FaultReason.NO_COMMAND
-    out = [wd.on_command(5.0, k * MS, 0) for k in range(P.recovery_good_commands_n)]
+    loop = Loop(wd)
+    out = [loop.step(5.0) for _ in range(P.recovery_good_commands_n)]
     assert all(d.torque_nm == 0.0 and not d.enable for d in out[:-1])
     assert out[-1].torque_nm == 5.0 and out[-1].enable and out[-1].fault is None
 
 
+def test_issue9_current_stamp_without_encoder_sample_never_enables():
+    """The dangerous case of issue 9: no encoder frames at all, 50 N m commands stamped with
+    the current time at 1 kHz for 5 s. Not one may give Enable = 1."""
+    wd = CommandWatchdog(P, 0)
+    out = [wd.on_command(50.0, WALL0 + k * MS, k * MS) for k in range(5000)]
+    assert not any(d.enable or d.torque_nm != 0.0 for d in out)
+    assert wd.counts['UNANSWERED'] == 5000 and wd.counts['passed'] == 0
+    assert wd.fault is FaultReason.UNANSWERED
+
+
+def test_command_answering_a_stamp_that_was_never_published_is_a_fault():
+    wd, loop = healthy()
+    d = wd.on_command(2.0, WALL0 + loop.t + 123, loop.t)     # next to a sample, not one
+    assert (d.torque_nm, d.enable, d.fault) == (0.0, False, FaultReason.UNANSWERED)
+    assert wd.on_command(2.0, None, loop.t).fault is FaultReason.UNANSWERED   # no stamp
+    assert loop.step(2.0).torque_nm == 0.0                   # latched
+
+
+def answer_after(wd, loop, torque_nm, delay_ms):
+    """Publish a sample, then one per ms (nobody answers them), then answer the first."""
+    stamp = WALL0 + loop.t
+    t_pub = loop.t
+    for _ in range(delay_ms):
+        wd.on_sample_published(WALL0 + loop.t, loop.t)
+        loop.t += MS
+        wd.check(loop.t)
+    return wd.on_command(torque_nm, stamp, t_pub + delay_ms * MS + MS // 2)
+
+
+def test_answer_older_than_max_age_is_late():
+    wd, loop = healthy()
+    assert answer_after(wd, loop, 3.0, 9).torque_nm == 3.0  # 9.5 ms < 10 ms
+    d = answer_after(wd, loop, 3.0, 10)                      # 10.5 ms after publication
+    assert d.fault is FaultReason.LATE and not d.enable
+    assert wd.counts['LATE'] == 1
+
+
+def test_sample_fallen_out_of_the_window_is_unanswered():
+    wd, loop = healthy()
+    first = WALL0 + loop.t
+    for _ in range(P.answer_window_n + 1):
+        wd.on_sample_published(WALL0 + loop.t, loop.t)
+        loop.t += MS // 10                                   # all of them young
+    d = wd.on_command(1.0, first, loop.t)
+    assert d.fault is FaultReason.UNANSWERED
+
+
+def test_duplicate_answer_is_a_fault():
+    wd, loop = healthy()
+    stamp = WALL0 + loop.t
+    wd.on_sample_published(stamp, loop.t)
+    assert wd.on_command(4.0, stamp, loop.t).torque_nm == 4.0
+    d = wd.on_command(4.0, stamp, loop.t + MS // 2)          # the same answer again (replay)
+    assert d.fault is FaultReason.DUPLICATE and not d.enable
+    assert wd.counts['DUPLICATE'] == 1
+
+
+def test_encoder_timeout_latches_and_recovery_needs_samples_and_commands():
+    wd, loop = healthy()
+    assert wd.check(loop.t + 4 * MS) is None                 # 5 ms since the last sample
+    assert wd.check(loop.t + 6 * MS) is FaultReason.NO_ENCODER
+    assert wd.counts['NO_ENCODER'] == 1 and wd.counts['TIMEOUT'] == 0
+    loop.t += 6 * MS
+    # commands with fresh-looking stamps but no sample: still zero, still faulted
+    for k in range(3 * P.recovery_good_commands_n):
+        assert not wd.on_command(1.0, WALL0 + loop.t + k * MS, loop.t + k * MS).enable
+    loop.t += 3 * P.recovery_good_commands_n * MS
+    # samples come back and are answered: torque after N valid answers
+    out = [loop.step(2.0) for _ in range(P.recovery_good_commands_n)]
+    assert [d.torque_nm for d in out] == [0.0] * (P.recovery_good_commands_n - 1) + [2.0]
+    assert wd.healthy and wd.counts['recoveries'] == 2
+
+
+def test_samples_without_commands_do_not_recover():
+    wd, loop = healthy()
+    wd.check(loop.t + 30 * MS)
+    loop.t += 30 * MS
+    for _ in range(50):
+        wd.on_sample_published(WALL0 + loop.t, loop.t)
+        loop.t += MS
+        assert wd.check(loop.t) is not None
+
+
+def test_encoder_gap_during_recovery_restarts_the_streak():
+    wd, loop = healthy()
+    wd.check(loop.t + 10 * MS)                               # NO_ENCODER
+    loop.t += 10 * MS
+    for _ in range(P.recovery_good_commands_n - 1):
+        loop.step(1.0)
+    loop.t += 6 * MS                                         # samples stop again
+    assert wd.check(loop.t) is FaultReason.NO_ENCODER        # the receive thread's check
+    assert not loop.step(1.0).enable                         # the streak started over
+    out = [loop.step(1.0) for _ in range(P.recovery_good_commands_n - 1)]
+    assert out[-1].enable
+
+
 def test_timeout_gives_zero_torque_and_latches():
-    wd, t = healthy()
-    assert wd.check(t + 19 * MS) is None                  # within the timeout
-    assert wd.check(t + 30 * MS) is FaultReason.TIMEOUT   # 25 ms after the last command
-    assert wd.counts['TIMEOUT'] == 1
-    # commands again: zero until N consecutive valid ones
-    out = [wd.on_command(3.0, t + 30 * MS + k * MS, 0) for k in range(P.recovery_good_commands_n)]
+    wd, loop = healthy()
+    t = loop.t
+    assert wd.check(t + 4 * MS) is None                      # within both timeouts
+    for _ in range(25):                                      # samples go on, nobody answers
+        wd.on_sample_published(WALL0 + loop.t, loop.t)
+        loop.t += MS
+    assert wd.check(loop.t) is FaultReason.TIMEOUT
+    assert wd.fault is FaultReason.TIMEOUT and wd.counts['TIMEOUT'] == 1
+    out = [loop.step(3.0) for _ in range(P.recovery_good_commands_n)]
     assert [d.torque_nm for d in out] == [0.0] * (P.recovery_good_commands_n - 1) + [3.0]
     assert wd.counts['recoveries'] == 2 and wd.counts['latches'] == 1
 
 
 def test_recovery_needs_a_stream_not_a_trickle():
-    wd, t = healthy()
-    wd.check(t + 50 * MS)
-    for k in range(3 * P.recovery_good_commands_n):        # one command per 30 ms > timeout
-        d = wd.on_command(2.0, t + 50 * MS + k * 30 * MS, 0)
+    wd, loop = healthy()
+    for k in range(3 * P.recovery_good_commands_n):          # one answer per 30 ms > timeout
+        for _ in range(30):
+            wd.on_sample_published(WALL0 + loop.t, loop.t)
+            loop.t += MS
+        d = loop.step(2.0)
         assert d.torque_nm == 0.0 and not d.enable
 
 
 @pytest.mark.parametrize('torque', [math.nan, math.inf, -math.inf, 100.01, -250.0])
 def test_non_finite_or_beyond_limit_gives_zero_and_is_counted(torque):
-    wd, t = healthy()
-    d = wd.on_command(torque, t, 0)
+    wd, loop = healthy()
+    d = loop.step(torque)
     assert d.torque_nm == 0.0 and not d.enable
     reason = FaultReason.NON_FINITE if not math.isfinite(torque) else FaultReason.OVER_LIMIT
     assert d.fault is reason and wd.counts[reason.name] == 1
     # latched: the next valid commands still give zero torque
-    assert wd.on_command(1.0, t + MS, 0).torque_nm == 0.0
+    assert loop.step(1.0).torque_nm == 0.0
 
 
 def test_limit_itself_is_allowed():
-    wd, t = healthy()
-    assert wd.on_command(-100.0, t, 0).torque_nm == -100.0
-
-
-@pytest.mark.parametrize('age_ms, ok', [(0, True), (9, True), (11, False), (-11, False)])
-def test_late_command_rejected(age_ms, ok):
-    wd, t = healthy()
-    d = wd.on_command(4.0, t, age_ms * MS)
-    assert (d.torque_nm == 4.0) is ok
-    assert wd.counts['LATE'] == (0 if ok else 1)
+    wd, loop = healthy()
+    assert loop.step(-100.0).torque_nm == -100.0
 
 
 def test_malformed_command_rejected():
-    wd, t = healthy()
-    assert wd.on_command(4.0, t, 0, malformed=True).fault is FaultReason.MALFORMED
+    wd, loop = healthy()
+    stamp = WALL0 + loop.t
+    wd.on_sample_published(stamp, loop.t)
+    assert wd.on_command(4.0, stamp, loop.t, malformed=True).fault is FaultReason.MALFORMED
 
 
 def test_force_shutdown():
-    wd, t = healthy()
+    wd, loop = healthy()
     d = wd.force(FaultReason.SHUTDOWN)
     assert (d.torque_nm, d.enable) == (0.0, False)
+    assert not loop.step(1.0).enable
+
+
+def test_bus_activity():
+    bus = BusActivity(1.0, 0)
+    assert not bus.idle(1000 * MS)
+    assert bus.idle(1001 * MS)
+    bus.on_encoder_frame(1001 * MS)
+    assert not bus.idle(1500 * MS)
 
 
 def enc(side, counter, count, turns=0, error=False):
