@@ -2,8 +2,11 @@
 
 Subscribes ``<wheel>/encoders`` and answers every message with a constant motor torque on
 ``<wheel>/motor_torque_command`` (stamp = the encoder stamp answered, as the contract says).
-SIGUSR1 toggles a broken controller that answers NaN instead. Prints JSON lines on stdout: the
-first encoder message of each wheel (``event: encoder``), every diagnostics array of the bridge
+SIGUSR1 toggles a broken controller that answers NaN instead (``event: nan`` with the wall time
+``t_ns`` from which every command it publishes is NaN). ``--free-running-hz F``: the dangerous
+source of issue 9 instead, a publisher that answers nothing and sends the torque F times a
+second stamped with the current wall-clock time. Prints JSON lines on stdout: the first encoder
+message of each wheel (``event: encoder``), every diagnostics array of the bridge
 (``event: diagnostics``), and counts every 0.5 s.
 Run with the project's environment, inside the private network namespace.
 """
@@ -13,6 +16,7 @@ import json
 import math
 import signal
 import sys
+import time
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
@@ -30,10 +34,11 @@ def emit(**kwargs):
 
 
 class CommandPublisher(Node):
-    def __init__(self, wheels, torque_nm):
+    def __init__(self, wheels, torque_nm, free_running_hz=0.0):
         super().__init__('can_command_publisher')
         self.torque_nm = torque_nm
         self.nan = False
+        self.nan_pending = False
         signal.signal(signal.SIGUSR1, self.toggle_nan)
         self.counts = {w: 0 for w in wheels}
         self.pubs = {w: self.create_publisher(JointState, f'{w}/motor_torque_command', QOS)
@@ -44,12 +49,29 @@ class CommandPublisher(Node):
         self.diag = self.create_subscription(DiagnosticArray, '/can_bridge/diagnostics',
                                              self.on_diagnostics, 10)
         self.timer = self.create_timer(0.5, lambda: emit(event='counts', counts=self.counts))
+        if free_running_hz > 0:
+            self.free = self.create_timer(1.0 / free_running_hz, self.publish_free)
 
     def toggle_nan(self, *_):
-        self.nan = not self.nan
-        emit(event='nan', on=self.nan)
+        self.nan_pending = True          # applied in the callbacks (not in the signal handler)
+
+    def _apply_toggle(self):
+        if self.nan_pending:
+            self.nan_pending = False
+            self.nan = not self.nan
+            emit(event='nan', on=self.nan, t_ns=time.time_ns())
+
+    def publish_free(self):
+        for wheel, pub in self.pubs.items():
+            out = JointState()
+            out.header.stamp = self.get_clock().now().to_msg()     # "the current time"
+            out.name = [f'{wheel}_motor']
+            out.effort = [self.torque_nm]
+            pub.publish(out)
+            self.counts[wheel] += 1
 
     def on_encoder(self, wheel, msg):
+        self._apply_toggle()
         if self.counts[wheel] == 0:
             emit(event='encoder', wheel=wheel, name=list(msg.name),
                  position=list(msg.position), velocity=list(msg.velocity),
@@ -74,9 +96,10 @@ def main():
     parser = argparse.ArgumentParser()
     parser.add_argument('--torque-nm', type=float, default=5.0)
     parser.add_argument('--wheels', nargs='+', default=['rear_left', 'rear_right'])
+    parser.add_argument('--free-running-hz', type=float, default=0.0)
     args, ros_args = parser.parse_known_args()
     rclpy.init(args=[sys.argv[0]] + ros_args)
-    node = CommandPublisher(args.wheels, args.torque_nm)
+    node = CommandPublisher(args.wheels, args.torque_nm, args.free_running_hz)
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

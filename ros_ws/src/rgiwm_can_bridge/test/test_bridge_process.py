@@ -7,9 +7,14 @@ itself listens on the same bus (no rclpy in the test process).
 
 Checked: encoder messages arrive on the topic (names, 20-bit quantisation); torque frames
 carry the controller's torque once the watchdog is satisfied; a controller that stops (SIGSTOP)
-ends in zero-torque frames within the command timeout; after it resumes, its stale answers are
-rejected and the torque comes back only after fresh valid commands; on SIGINT the bridge sends
-zero torque and exits cleanly; no frame was corrupt on the way.
+ends in zero-torque frames and nothing else until it resumes; after it resumes, its stale
+answers are rejected and the torque comes back only after fresh valid commands; NaN answers
+give zero torque after at most the answers already in flight; on SIGINT the bridge sends zero
+torque as its last frames and exits cleanly; no frame was corrupt on the way. And the dangerous
+case of issue 9: no encoder frames, 50 N m stamped with the current time -> never Enable = 1.
+
+Every assertion is about order and counts (the bus's own receive timestamps, the bridge's
+counters), never about how many seconds something took: this machine is shared and loaded.
 """
 
 import importlib.util
@@ -36,9 +41,14 @@ TORQUE_NM = 5.0
 # (measured: fake car 30 %, bridge 48 %, controller 20 % of a core, with others' jobs running),
 # and the test is about behaviour, not speed.
 PERIOD_S = 0.002
-COMMAND_TIMEOUT_S = 0.1
-COMMAND_MAX_AGE_S = 0.4
+COMMAND_TIMEOUT_S = 0.1          # the largest the bridge accepts
+COMMAND_MAX_AGE_S = 0.1
+ANSWER_WINDOW_N = 200            # 0.4 s of samples: the age, not the window, decides
 RECOVERY_N = 10
+FAULT_FRAME_PERIOD_S = 0.01
+#: answers that can be in flight when a controller turns bad: only those younger than
+#: command_max_age_s can pass, one per sample
+IN_FLIGHT_N = int(COMMAND_MAX_AGE_S / PERIOD_S) + 1
 WHEELS = ('rear_left', 'rear_right')
 
 only_loopback = [name for _, name in socket.if_nameindex()] == ['lo']
@@ -118,8 +128,9 @@ class Ear:
         raise AssertionError(f'timed out after {timeout_s} s waiting for {what}; '
                              f'last frames {self.frames[-4:]}')
 
-    def after(self, since_s):
-        return [(ts, f) for ts, f in list(self.frames) if ts >= since_s]
+    def after(self, since_s, until_s=float('inf'), wheel=None):
+        return [(ts, f) for ts, f in list(self.frames) if since_s <= ts < until_s
+                and (wheel is None or f.wheel == wheel)]
 
     def close(self):
         self._stop.set()
@@ -132,10 +143,12 @@ def write_params(tmp_path, plant_factory):
     bridge.write_text(f"""can_bridge:
   ros__parameters:
     bus: {{interface: udp_multicast, channel: '{GROUP}', bitrate: 0}}
+    fault_frame_period_s: {FAULT_FRAME_PERIOD_S}
     safety:
       command_timeout_s: {COMMAND_TIMEOUT_S}
       command_max_age_s: {COMMAND_MAX_AGE_S}
       encoder_timeout_s: 0.05
+      answer_window_n: {ANSWER_WINDOW_N}
       recovery_good_commands_n: {RECOVERY_N}
 """)
     car = tmp_path / 'fake_car.yaml'
@@ -143,7 +156,7 @@ def write_params(tmp_path, plant_factory):
   ros__parameters:
     bus: {{interface: udp_multicast, channel: '{GROUP}', bitrate: 0}}
     period_s: {PERIOD_S}
-    inverter_timeout_s: 0.3
+    inverter_timeout_s: 0.1
     plant_factory: '{plant_factory}'
 """)
     return bridge, car
@@ -180,6 +193,23 @@ def stop(proc, timeout_s=10):
     return proc.returncode, out, err
 
 
+def only_zero(frames):
+    return all(not f.enable and f.torque_nm == 0.0 for _, f in frames)
+
+
+def wheel_values(diag):
+    return {s['name'].split(': ')[1]: s for s in diag['status'] if s['name'].endswith(WHEELS)}
+
+
+def assert_last_frames_zero(ear, wheels, since_s, n):
+    """The bridge's last ``n`` torque frames per wheel (after ``since_s``) are zero torque."""
+    time.sleep(0.3)                          # let the ear read what is still in its socket
+    for wheel in wheels:
+        frames = ear.after(since_s, wheel=wheel)
+        assert len(frames) >= n, (wheel, frames)
+        assert only_zero(frames[-n:]), frames[-n:]
+
+
 @pytest.mark.parametrize('plant', [
     pytest.param('rgiwm_can_bridge.fake_car:table3_plant', id='sim_plant',
                  marks=pytest.mark.skipif(importlib.util.find_spec('rgiwm_sim') is None,
@@ -190,11 +220,12 @@ def test_bridge_between_fake_car_and_controller(tmp_path, procs, plant):
     codec = FrameCodec()
     bridge_yaml, car_yaml = write_params(tmp_path, plant)
     ear = Ear(codec)
+    ctl_args = [str(HERE / 'can_command_publisher.py'), '--torque-nm', str(TORQUE_NM)]
     try:
         car = procs(['-m', 'rgiwm_can_bridge.fake_car', '--params-file', str(car_yaml)])
         bridge = procs(['-m', 'rgiwm_can_bridge.node', '--ros-args',
                         '-p', f'params_file:={bridge_yaml}'])
-        ctl = procs([str(HERE / 'can_command_publisher.py'), '--torque-nm', str(TORQUE_NM)])
+        ctl = procs(ctl_args)
         ctl_out = Lines(ctl)
 
         # 1. encoder messages on the topic, as the contract says
@@ -213,83 +244,94 @@ def test_bridge_between_fake_car_and_controller(tmp_path, procs, plant):
             ear.wait(lambda f, w=wheel: f.wheel == w and f.enable
                      and abs(f.torque_nm - TORQUE_NM) < 0.006, 30, f'{wheel} torque frames')
 
-        # 3. the controller freezes: zero torque within the command timeout
+        # 3. the controller freezes: zero torque, and nothing but zero torque until it resumes
         os.kill(ctl.pid, signal.SIGSTOP)
         t_stop = time.time()
-        latencies = {}
+        first_zero = {}
         for wheel in WHEELS:
-            ts, f = ear.wait(lambda f, w=wheel: f.wheel == w and not f.enable, 5,
+            ts, f = ear.wait(lambda f, w=wheel: f.wheel == w and not f.enable, 30,
                              f'{wheel} zero torque after SIGSTOP', since_s=t_stop)
             assert f.torque_nm == 0.0
-            latencies[wheel] = ts - t_stop
-        print(f'zero torque {latencies} s after the controller froze')
-        # not much after the timeout (margin for this loaded machine); that it was the
-        # watchdog is checked in the diagnostics below (command_TIMEOUT)
-        assert max(latencies.values()) <= COMMAND_TIMEOUT_S + 0.3
+            first_zero[wheel] = ts
+        print('zero torque after the controller froze (s, informative):',
+              {w: round(ts - t_stop, 3) for w, ts in first_zero.items()})
         time.sleep(0.5)
-        t_check = t_stop + max(latencies.values()) + 0.001
-        held = [f for ts, f in ear.after(t_check)]
-        assert all(not f.enable and f.torque_nm == 0.0 for f in held)
-        assert len(held) >= 2 * 20               # ~100 Hz keep-alive of zero torque, 2 wheels
-
-        # 4. it resumes: its answers to the encoder messages queued meanwhile are older than
-        #    command_max_age_s (rejected as late); the torque comes back after fresh ones
+        # 4. it resumes: its answers to the encoder messages queued meanwhile are too old (out
+        #    of the window, or older than command_max_age_s); torque back after fresh ones
         time.sleep(2 * COMMAND_MAX_AGE_S)
         t_cont = time.time()
+        for wheel in WHEELS:
+            held = ear.after(first_zero[wheel], t_cont, wheel)
+            assert len(held) >= 3 and only_zero(held)      # the keep-alive, and only zero
         os.kill(ctl.pid, signal.SIGCONT)
         for wheel in WHEELS:
-            ear.wait(lambda f, w=wheel: f.wheel == w and f.enable, 30,
+            ear.wait(lambda f, w=wheel: f.wheel == w and f.enable, 60,
                      f'{wheel} torque back after SIGCONT', since_s=t_cont)
 
         def recovered(e):
-            wheels = [s for s in e.get('status', []) if s['name'].endswith(WHEELS)]
-            return e.get('event') == 'diagnostics' and len(wheels) == 2 and all(
-                int(s['values'].get('command_recoveries', 0)) >= 2 for s in wheels)
+            wheels = wheel_values(e) if e.get('event') == 'diagnostics' else {}
+            return len(wheels) == 2 and all(
+                int(s['values'].get('command_recoveries', 0)) >= 2 for s in wheels.values())
 
-        diag = ctl_out.wait(recovered, 10, 'diagnostics after the recovery')
-        for s in diag['status']:
-            if s['name'].endswith(WHEELS):
-                v = s['values']
-                print(s['name'], {k: x for k, x in v.items() if x != '0'})
-                assert int(v['command_TIMEOUT']) >= 1     # the freeze
-                assert int(v['command_LATE']) >= 1        # its stale answers
-                assert int(v['encoder_samples']) > 100
+        diag = ctl_out.wait(recovered, 30, 'diagnostics after the recovery')
+        for name, s in wheel_values(diag).items():
+            v = s['values']
+            print(name, {k: x for k, x in v.items() if x != '0'})
+            assert int(v['command_TIMEOUT']) >= 1     # the freeze
+            assert int(v.get('command_LATE', 0)) + int(v.get('command_UNANSWERED', 0)) >= 1
+            assert int(v['encoder_samples']) > 100
 
-        # 5. the controller goes wrong (NaN): zero torque at once, not after a timeout
+        # 5. the controller goes wrong (NaN): zero torque after at most the answers that were
+        #    already in flight, and no Enable = 1 until it is right again
         os.kill(ctl.pid, signal.SIGUSR1)
-        ctl_out.wait(lambda e: e.get('event') == 'nan' and e['on'], 10, 'NaN mode')
-        t_nan = time.time()
+        t_nan = ctl_out.wait(lambda e: e.get('event') == 'nan' and e['on'], 10,
+                             'NaN mode')['t_ns'] / 1e9
+        n_nan0 = {}
         for wheel in WHEELS:
-            ts, f = ear.wait(lambda f, w=wheel: f.wheel == w and not f.enable, 5,
+            ts, _ = ear.wait(lambda f, w=wheel: f.wheel == w and not f.enable, 30,
                              f'{wheel} zero torque for NaN', since_s=t_nan)
-            assert ts - t_nan < COMMAND_TIMEOUT_S          # before a timeout could fire
-        os.kill(ctl.pid, signal.SIGUSR1)
-        ctl_out.wait(lambda e: e.get('event') == 'nan' and not e['on'], 10, 'NaN mode off')
-        t_ok = time.time()
-        for wheel in WHEELS:
-            ear.wait(lambda f, w=wheel: f.wheel == w and f.enable, 30,
-                     f'{wheel} torque back after NaN', since_s=t_ok)
+            n_nan0[wheel] = ts
         diag = ctl_out.wait(lambda e: e.get('event') == 'diagnostics' and all(
-            int(s['values'].get('command_NON_FINITE', 0)) >= 1 for s in e['status']
-            if s['name'].endswith(WHEELS)), 10, 'NON_FINITE counted')
+            int(s['values'].get('command_NON_FINITE', 0)) >= 1
+            for s in wheel_values(e).values()), 30, 'NON_FINITE counted')
+        for s in wheel_values(diag).values():
+            assert s['message'].startswith('zero torque'), s['message']
+        os.kill(ctl.pid, signal.SIGUSR1)
+        t_ok = ctl_out.wait(lambda e: e.get('event') == 'nan' and not e['on'], 10,
+                            'NaN mode off')['t_ns'] / 1e9
+        for wheel in WHEELS:
+            enabled_before = [f for _, f in ear.after(t_nan, n_nan0[wheel], wheel) if f.enable]
+            print(f'{wheel}: {len(enabled_before)} answers in flight passed after NaN began')
+            assert len(enabled_before) <= IN_FLIGHT_N
+            assert only_zero(ear.after(n_nan0[wheel], t_ok, wheel))
+            ear.wait(lambda f, w=wheel: f.wheel == w and f.enable, 60,
+                     f'{wheel} torque back after NaN', since_s=t_ok)
 
-        # 6. the controller is killed: zero torque within the command timeout
+        # 6. the controller is killed: zero torque, and never Enable = 1 again
         t_kill = time.time()
         ctl.send_signal(signal.SIGTERM)
         ctl.communicate(timeout=10)
+        dead_zero = {}
         for wheel in WHEELS:
-            ts, f = ear.wait(lambda f, w=wheel: f.wheel == w and not f.enable, 5,
-                             f'{wheel} zero torque after SIGTERM', since_s=t_kill)
-            print(f'{wheel}: zero torque {ts - t_kill:.3f} s after the controller was killed')
-            assert ts - t_kill <= COMMAND_TIMEOUT_S + 0.3
+            dead_zero[wheel], _ = ear.wait(lambda f, w=wheel: f.wheel == w and not f.enable,
+                                           30, f'{wheel} zero torque after SIGTERM',
+                                           since_s=t_kill)
+        time.sleep(0.5)
+        for wheel in WHEELS:
+            assert only_zero(ear.after(dead_zero[wheel], wheel=wheel))
 
-        # 7. shutdown: the bridge sends zero torque and exits cleanly
-        t_int = time.time()
+        # 7. a new controller brings the torque back; the bridge stops (SIGINT) while torque
+        #    is enabled: its last frames are zero torque, and it exits 0
+        ctl = procs(ctl_args)
+        t_new = time.time()
+        for wheel in WHEELS:
+            ear.wait(lambda f, w=wheel: f.wheel == w and f.enable, 60,
+                     f'{wheel} torque from a new controller', since_s=t_new)
         code, _, err = stop(bridge)
         assert code == 0, err
-        for wheel in WHEELS:
-            ear.wait(lambda f, w=wheel: f.wheel == w and not f.enable, 5,
-                     f'{wheel} zero torque at bridge shutdown', since_s=t_int)
+        assert 'Traceback' not in err, err
+        assert_last_frames_zero(ear, WHEELS, t_new, 3)
+        stop(ctl)
         code, out, err = stop(car)
         assert code == 0, err
         stats = json.loads(out.strip().splitlines()[-1])
@@ -307,9 +349,71 @@ def test_bridge_between_fake_car_and_controller(tmp_path, procs, plant):
     assert ear.errors == 0
 
 
+def test_commands_without_encoder_frames_never_enable(tmp_path, procs):
+    """Issue 9, the dangerous case: no encoder frame on the bus at all, a publisher sending
+    50 N m on rear_left/motor_torque_command stamped with the current time. Not one frame with
+    Enable = 1 or a non-zero torque may appear, the bridge must count every command as
+    answering nothing, and its diagnostics must never say the torque is enabled."""
+    codec = FrameCodec()
+    bridge_yaml, _ = write_params(tmp_path, 'standin_plant:make_plant')
+    ear = Ear(codec)
+    try:
+        bridge = procs(['-m', 'rgiwm_can_bridge.node', '--ros-args',
+                        '-p', f'params_file:={bridge_yaml}'])
+        pub = procs([str(HERE / 'can_command_publisher.py'), '--torque-nm', '50',
+                     '--wheels', 'rear_left', '--free-running-hz', '500'])
+        pub_out = Lines(pub)
+
+        def many_commands(e):
+            w = wheel_values(e).get('rear_left') if e.get('event') == 'diagnostics' else None
+            return w is not None and int(w['values'].get('command_commands', 0)) >= 1000
+
+        diag = pub_out.wait(many_commands, 60, '1000 commands at the bridge')
+        diag = pub_out.wait(lambda e: e.get('event') == 'diagnostics', 10, 'one more report')
+        code, _, err = stop(bridge, timeout_s=10)   # SIGINT: the last frames are zero
+        assert code == 0, err
+        time.sleep(0.3)
+        stop(pub)
+    finally:
+        ear.close()
+    frames = ear.after(0.0)
+    rl = [f for _, f in frames if f.wheel == 'rear_left']
+    print(f'{len(frames)} torque frames, rear_left {len(rl)}; diagnostics: '
+          f'{ {n: s["message"] for n, s in wheel_values(diag).items()} }')
+    assert len(rl) >= 10                              # the bridge did talk to the inverter
+    assert only_zero(frames), [f for _, f in frames if f.enable or f.torque_nm][:3]
+    assert ear.errors == 0
+    statuses = wheel_values(diag)
+    v = statuses['rear_left']['values']
+    n_cmd = int(v['command_commands'])
+    assert n_cmd >= 1000
+    assert int(v['command_UNANSWERED']) == n_cmd     # every one answered no sample
+    assert int(v.get('command_passed', 0)) == 0 and int(v.get('torque_frames', 0)) == 0
+    bus = next(s for s in diag['status'] if s['name'] == 'can_bridge: bus')
+    assert bus['message'].startswith('idle')
+    for e in pub_out.all:                             # never "torque enabled", in any report
+        if e.get('event') == 'diagnostics':
+            for s in wheel_values(e).values():
+                assert 'torque enabled' not in s['message'], s['message']
+
+
+def test_bad_parameter_is_one_line_and_exit_2(tmp_path):
+    """A 1e9 s watchdog is refused at start-up: one line naming the field and the bound."""
+    path = tmp_path / 'bad.yaml'
+    path.write_text('can_bridge:\n  ros__parameters:\n    safety: {command_timeout_s: 1.0e+9}\n')
+    proc = subprocess.run([sys.executable, '-m', 'rgiwm_can_bridge.node', '--ros-args',
+                           '-p', f'params_file:={path}'], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and 'Traceback' not in proc.stderr, proc.stderr
+    assert 'safety.command_timeout_s: must be <= 0.1' in lines[0]
+
+
 def test_idle_bus_does_not_spam_the_log(tmp_path, procs):
-    """No car on the bus for 4 s: the bridge says so once, keeps zero torque going out, and
-    publishes diagnostics that say idle."""
+    """No car on the bus for 4 s: the bridge says so once, keeps zero torque going out at most
+    once per fault_frame_period_s (by the frames' own bus timestamps), and stops on SIGTERM
+    like on SIGINT."""
     codec = FrameCodec()
     bridge_yaml, _ = write_params(tmp_path, 'standin_plant:make_plant')
     ear = Ear(codec)
@@ -319,13 +423,22 @@ def test_idle_bus_does_not_spam_the_log(tmp_path, procs):
         ear.wait(lambda f: not f.enable, 30, 'zero torque keep-alive')
         t0 = time.time()
         time.sleep(4.0)
-        n = len(ear.after(t0))
-        code, _, err = stop(bridge)
+        bridge.send_signal(signal.SIGTERM)
+        _, err = bridge.communicate(timeout=10)
+        code = bridge.returncode
+        time.sleep(0.3)
     finally:
         ear.close()
     assert code == 0, err
     warnings = [line for line in err.splitlines() if '[WARN]' in line or '[ERROR]' in line]
-    print(f'{n} zero-torque frames in 4 s; log: {warnings}')
-    assert 2 * 4 * 70 <= n <= 2 * 4 * 110          # ~100 Hz per wheel (10 ms + one tick)
+    frames = ear.after(t0)
+    print(f'{len(frames)} zero-torque frames in 4 s; log: {warnings}')
+    assert only_zero(frames)
+    for wheel in WHEELS:
+        ts = sorted(t for t, f in ear.after(t0, wheel=wheel))
+        gaps = sorted(b - a for a, b in zip(ts, ts[1:]))
+        assert len(gaps) >= 10
+        # the keep-alive is rate-limited: no burst (the median gap is one period or more)
+        assert gaps[len(gaps) // 2] >= 0.9 * FAULT_FRAME_PERIOD_S, gaps[:5]
     assert 1 <= len(warnings) <= 2, warnings        # "idle bus", once
-    assert 'idle bus' in warnings[0]
+    assert any('idle bus' in w for w in warnings), warnings
