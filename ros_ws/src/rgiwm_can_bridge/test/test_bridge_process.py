@@ -32,7 +32,8 @@ from pathlib import Path
 import can
 import pytest
 
-from rgiwm_can_bridge.codec import RAD_PER_COUNT, FrameCodec, FrameKind
+from rgiwm_can_bridge.codec import (RAD_PER_COUNT, FrameCodec, FrameKind, InverterFault,
+                                    InverterState, InverterStatusFrame, TorqueCommandFrame)
 
 HERE = Path(__file__).resolve().parent
 GROUP = '239.74.163.2'
@@ -94,9 +95,9 @@ class Lines:
 class Ear:
     """The test's own ear on the bus: every torque frame with its receive time (wall, s)."""
 
-    def __init__(self, codec):
+    def __init__(self, codec, kinds=(FrameKind.TORQUE_COMMAND,)):
         self.codec = codec
-        ids = [codec.arbitration_id(FrameKind.TORQUE_COMMAND, w) for w in WHEELS]
+        ids = [codec.arbitration_id(k, w) for k in kinds for w in WHEELS]
         self.bus = can.Bus(interface='udp_multicast', channel=GROUP,
                            can_filters=[{'can_id': i, 'can_mask': 0x7FF} for i in ids])
         self.frames = []
@@ -395,6 +396,55 @@ def test_commands_without_encoder_frames_never_enable(tmp_path, procs):
         if e.get('event') == 'diagnostics':
             for s in wheel_values(e).values():
                 assert 'torque enabled' not in s['message'], s['message']
+
+
+def test_bridge_killed_leaves_the_inverter_watchdog(tmp_path, procs):
+    """The bridge dies (SIGKILL) while torque is enabled: nobody sends zero torque, the last
+    torque frame stays in force until the inverter's own watchdog trips (the fake car's
+    inverter_timeout_s); from then on the inverter reports FAULT COMMAND_TIMEOUT, 0 N m."""
+    codec = FrameCodec()
+    bridge_yaml, car_yaml = write_params(tmp_path, 'standin_plant:make_plant')
+    ear = Ear(codec, kinds=(FrameKind.TORQUE_COMMAND, FrameKind.INVERTER_STATUS))
+    try:
+        car = procs(['-m', 'rgiwm_can_bridge.fake_car', '--params-file', str(car_yaml)])
+        bridge = procs(['-m', 'rgiwm_can_bridge.node', '--ros-args',
+                        '-p', f'params_file:={bridge_yaml}'])
+        ctl = procs([str(HERE / 'can_command_publisher.py'), '--torque-nm', str(TORQUE_NM)])
+        for wheel in WHEELS:
+            ear.wait(lambda f, w=wheel: isinstance(f, TorqueCommandFrame) and f.wheel == w
+                     and f.enable, 60, f'{wheel} torque frames')
+        bridge.kill()
+        bridge.communicate(timeout=10)
+        stop(ctl)
+        t_dead = time.time()
+        for wheel in WHEELS:
+            ear.wait(lambda f, w=wheel: isinstance(f, InverterStatusFrame) and f.wheel == w
+                     and f.state is InverterState.FAULT, 30, f'{wheel} inverter watchdog',
+                     since_s=t_dead)
+        time.sleep(0.3)
+        code, out, err = stop(car)
+    finally:
+        ear.close()
+    assert code == 0, err
+    stats = json.loads(out.strip().splitlines()[-1])
+    for wheel in WHEELS:
+        frames = ear.after(0.0, wheel=wheel)
+        torque = [(ts, f) for ts, f in frames if isinstance(f, TorqueCommandFrame)]
+        last_ts, last = torque[-1]                  # the bridge's last word
+        after = [(ts, f) for ts, f in frames if ts > last_ts]
+        assert after and all(isinstance(f, InverterStatusFrame) for _, f in after)
+        trip = next(i for i, (_, f) in enumerate(after) if f.state is InverterState.FAULT)
+        # before the trip the inverter still applies the last frame; after it, zero, latched
+        assert all(abs(f.actual_torque_nm - (last.torque_nm if last.enable else 0.0)) < 0.006
+                   for _, f in after[:trip]), after[:trip]
+        assert all(f.state is InverterState.FAULT and f.fault is InverterFault.COMMAND_TIMEOUT
+                   and f.actual_torque_nm == 0.0 for _, f in after[trip:])
+        print(f'{wheel}: last torque frame {last}; inverter FAULT '
+              f'{after[trip][0] - last_ts:.3f} s later (informative)')
+        inv = stats['inverters'][wheel]
+        assert inv['fault'] == 'COMMAND_TIMEOUT' and inv['torque_nm'] == 0.0
+        assert inv['fault_COMMAND_TIMEOUT'] >= 1
+    assert ear.errors == 0
 
 
 def test_bad_parameter_is_one_line_and_exit_2(tmp_path):
