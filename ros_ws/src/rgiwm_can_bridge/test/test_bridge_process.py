@@ -263,7 +263,9 @@ def test_bridge_between_fake_car_and_controller(tmp_path, procs, plant):
         t_cont = time.time()
         for wheel in WHEELS:
             held = ear.after(first_zero[wheel], t_cont, wheel)
-            assert len(held) >= 3 and only_zero(held)      # the keep-alive, and only zero
+            # only zero torque while it is frozen (how many keep-alive frames that is depends
+            # on the load: not asserted here, the idle-bus test checks their rate limit)
+            assert held and only_zero(held)
         os.kill(ctl.pid, signal.SIGCONT)
         for wheel in WHEELS:
             ear.wait(lambda f, w=wheel: f.wheel == w and f.enable, 60,
