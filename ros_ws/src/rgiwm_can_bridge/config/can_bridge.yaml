@@ -17,7 +17,7 @@ can_bridge:
       max_abs_torque_nm: 100.0  # |T_m| beyond this -> zero torque, fault latched (not clamped)
       recovery_good_commands_n: 10  # consecutive valid commands that clear a latched fault
       encoder_timeout_s: 0.005  # a sample older than this is never published; no sample -> fault
-      answer_window_n: 20       # a command must answer one of the last 20 samples published
+      answer_window_n: 100      # a command must answer one of the last 100 samples published
     fault_frame_period_s: 0.01  # zero-torque frames at 100 Hz while a wheel is faulted
     shutdown_zero_frames_n: 3   # zero-torque frames per wheel on shutdown
     diagnostics_period_s: 1.0   # /can_bridge/diagnostics

@@ -67,9 +67,10 @@ class SafetyParams:
     #: for this long (s) -> fault, zero torque
     encoder_timeout_s: float = dataclasses.field(default=0.005, metadata=_TIMEOUT_BOUNDS)
     #: how many of the last published samples per wheel a command may answer (the stamps
-    #: remembered); at least command_max_age_s / control period, or the window, not the age,
-    #: decides (20 = 20 ms at 1 kHz)
-    answer_window_n: int = dataclasses.field(default=20, metadata={'min': 1, 'max': 1000})
+    #: remembered); it only bounds memory and work: keep it well above command_max_age_s /
+    #: control period (20 at 1 kHz), so that the age decides and an old answer counts as LATE
+    #: (100 = 5x, room for the bursts of a sample stream that caught up after a stall)
+    answer_window_n: int = dataclasses.field(default=100, metadata={'min': 1, 'max': 1000})
 
 
 class FaultReason(str, enum.Enum):

@@ -47,9 +47,11 @@ COMMAND_MAX_AGE_S = 0.1
 ANSWER_WINDOW_N = 200            # 0.4 s of samples: the age, not the window, decides
 RECOVERY_N = 10
 FAULT_FRAME_PERIOD_S = 0.01
+MAX_LAG_PERIODS_N = 20           # the fake car's catch-up burst at most (its default)
 #: answers that can be in flight when a controller turns bad: only those younger than
-#: command_max_age_s can pass, one per sample
-IN_FLIGHT_N = int(COMMAND_MAX_AGE_S / PERIOD_S) + 1
+#: command_max_age_s can pass, one per sample, and the fake car publishes at most this many
+#: samples in that time (its period, plus a catch-up burst after a stall)
+IN_FLIGHT_N = int(COMMAND_MAX_AGE_S / PERIOD_S) + MAX_LAG_PERIODS_N + 1
 WHEELS = ('rear_left', 'rear_right')
 
 only_loopback = [name for _, name in socket.if_nameindex()] == ['lo']
@@ -415,6 +417,7 @@ def test_bridge_killed_leaves_the_inverter_watchdog(tmp_path, procs):
         for wheel in WHEELS:
             ear.wait(lambda f, w=wheel: isinstance(f, TorqueCommandFrame) and f.wheel == w
                      and f.enable, 60, f'{wheel} torque frames')
+        time.sleep(0.5)                             # a stream of torque frames, not the first
         bridge.kill()
         bridge.communicate(timeout=10)
         stop(ctl)
@@ -436,9 +439,11 @@ def test_bridge_killed_leaves_the_inverter_watchdog(tmp_path, procs):
         after = [(ts, f) for ts, f in frames if ts > last_ts]
         assert after and all(isinstance(f, InverterStatusFrame) for _, f in after)
         trip = next(i for i, (_, f) in enumerate(after) if f.state is InverterState.FAULT)
-        # before the trip the inverter still applies the last frame; after it, zero, latched
-        assert all(abs(f.actual_torque_nm - (last.torque_nm if last.enable else 0.0)) < 0.006
-                   for _, f in after[:trip]), after[:trip]
+        # before the trip the inverter still applies the last frame (a status sent before
+        # the car read that frame may show the one before); after it, zero, latched
+        applied = {round(f.torque_nm if f.enable else 0.0, 2) for _, f in torque[-2:]}
+        assert all(round(f.actual_torque_nm, 2) in applied for _, f in after[:trip]), \
+            (applied, after[:trip])
         assert all(f.state is InverterState.FAULT and f.fault is InverterFault.COMMAND_TIMEOUT
                    and f.actual_torque_nm == 0.0 for _, f in after[trip:])
         print(f'{wheel}: last torque frame {last}; inverter FAULT '
