@@ -47,11 +47,13 @@ COMMAND_MAX_AGE_S = 0.1
 ANSWER_WINDOW_N = 200            # 0.4 s of samples: the age, not the window, decides
 RECOVERY_N = 10
 FAULT_FRAME_PERIOD_S = 0.01
+ENCODER_TIMEOUT_S = 0.05
 MAX_LAG_PERIODS_N = 20           # the fake car's catch-up burst at most (its default)
-#: answers that can be in flight when a controller turns bad: only those younger than
-#: command_max_age_s can pass, one per sample, and the fake car publishes at most this many
-#: samples in that time (its period, plus a catch-up burst after a stall)
-IN_FLIGHT_N = int(COMMAND_MAX_AGE_S / PERIOD_S) + MAX_LAG_PERIODS_N + 1
+#: answers that can pass after a controller turned bad: each answers a different sample
+#: published less than command_max_age_s before; the frames of a published sample were received
+#: less than encoder_timeout_s before its publication (older ones are stale, dropped); the fake
+#: car sends one sample per period plus at most a catch-up burst of MAX_LAG_PERIODS_N
+IN_FLIGHT_N = round((COMMAND_MAX_AGE_S + ENCODER_TIMEOUT_S) / PERIOD_S) + MAX_LAG_PERIODS_N + 1
 WHEELS = ('rear_left', 'rear_right')
 
 only_loopback = [name for _, name in socket.if_nameindex()] == ['lo']
@@ -150,7 +152,7 @@ def write_params(tmp_path, plant_factory):
     safety:
       command_timeout_s: {COMMAND_TIMEOUT_S}
       command_max_age_s: {COMMAND_MAX_AGE_S}
-      encoder_timeout_s: 0.05
+      encoder_timeout_s: {ENCODER_TIMEOUT_S}
       answer_window_n: {ANSWER_WINDOW_N}
       recovery_good_commands_n: {RECOVERY_N}
 """)
