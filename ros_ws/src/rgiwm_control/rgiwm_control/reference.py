@@ -13,6 +13,22 @@ Profiles (all values in N m, times in s, relative to the scenario start):
   held for ``hold_s``, back to ``initial_nm`` over ``fall_time_s``;
 - ``sine``: ``initial_nm + amplitude_nm sin(2 pi frequency_hz (t - start_s))`` from ``start_s``
   for ``duration_s``, sampled every ``sample_period_s`` (default 1 ms).
+
+Limits of a scenario file (checked when it is read, before anything is allocated; each
+violation is a ParameterError of one line naming the file and the field):
+
+- ``name``: one path component, ``[A-Za-z0-9][A-Za-z0-9_.-]{0,63}`` without ``..`` (it names the
+  bags, so it must not lead out of the bags directory);
+- ``duration_s`` and every profile time (``start_s``, ``ramp_time_s``, ``hold_s``,
+  ``fall_time_s``, ``duration_s``): finite, > 0 (``start_s``, ``hold_s``: >= 0) and at most
+  ``MAX_TIME_S`` (3600 s);
+- torques (``initial_nm``, ``final_nm``, ``amplitude_nm``): finite, |x| <= ``MAX_ABS_TORQUE_NM``
+  (10 000 N m: a bound on typing errors, far above any motor; the controller limits the output);
+- sine: ``sample_period_s`` at least ``duration_s / MAX_POINTS`` (at most ``MAX_POINTS`` =
+  100 000 breakpoints, 10 s at 0.1 ms) and ``frequency_hz`` at most ``0.5 / sample_period_s``
+  (no aliasing);
+- the wheel names under each method are among rgiwm_common.WHEELS (``rear_left``,
+  ``rear_right``), methods among rgiwm_control.design.METHODS.
 """
 
 from __future__ import annotations
@@ -23,14 +39,25 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
+from rgiwm_common import (WHEELS, ParameterError, build_dataclass, flatten, read_ros_parameters,
+                          short_repr)
+from rgiwm_common.cli import check_safe_name
 
 from rgiwm_control.design import METHODS
 
 __all__ = ['Profile', 'Scenario', 'Trajectory', 'load_scenario', 'scenario_from_mapping',
-           'PROFILES']
+           'check_profile', 'PROFILES', 'MAX_POINTS', 'MAX_TIME_S', 'MAX_ABS_TORQUE_NM']
 
 PROFILES = ('ramp', 'step', 'trapezoid', 'sine')
+#: Most breakpoints of one generated trajectory (a sine): 10 s at 0.1 ms.
+MAX_POINTS = 100_000
+#: Longest time [s] in a scenario (run length, profile times): one hour.
+MAX_TIME_S = 3600.0
+#: Largest |torque| [N m] a scenario may ask for (catches typing errors, e.g. 6400 for 64.00).
+MAX_ABS_TORQUE_NM = 10_000.0
+
+_TIME = {'max': MAX_TIME_S}
+_TORQUE = {'min': -MAX_ABS_TORQUE_NM, 'max': MAX_ABS_TORQUE_NM}
 
 
 @dataclass(frozen=True)
@@ -38,16 +65,33 @@ class Profile:
     """One wheel's reference profile (see the module doc for the shapes)."""
 
     profile: str = field(default='ramp', metadata={'choices': PROFILES})
-    start_s: float = field(default=0.0, metadata={'min': 0.0})
-    initial_nm: float = 0.0
-    final_nm: float = 0.0
-    ramp_time_s: float = field(default=10.0, metadata={'gt': 0.0})
-    hold_s: float = field(default=0.0, metadata={'min': 0.0})
-    fall_time_s: float = field(default=1.0, metadata={'gt': 0.0})
-    amplitude_nm: float = 0.0
+    start_s: float = field(default=0.0, metadata={'min': 0.0, **_TIME})
+    initial_nm: float = field(default=0.0, metadata=_TORQUE)
+    final_nm: float = field(default=0.0, metadata=_TORQUE)
+    ramp_time_s: float = field(default=10.0, metadata={'gt': 0.0, **_TIME})
+    hold_s: float = field(default=0.0, metadata={'min': 0.0, **_TIME})
+    fall_time_s: float = field(default=1.0, metadata={'gt': 0.0, **_TIME})
+    amplitude_nm: float = field(default=0.0, metadata=_TORQUE)
     frequency_hz: float = field(default=1.0, metadata={'gt': 0.0})
-    duration_s: float = field(default=10.0, metadata={'gt': 0.0})
-    sample_period_s: float = field(default=1e-3, metadata={'gt': 0.0})
+    duration_s: float = field(default=10.0, metadata={'gt': 0.0, **_TIME})
+    sample_period_s: float = field(default=1e-3, metadata={'gt': 0.0, **_TIME})
+
+
+def check_profile(p: Profile, where: str = '') -> None:
+    """Raise ParameterError (naming ``where`` + the field) if ``p`` would generate more than
+    MAX_POINTS breakpoints or alias its sine; cheap, and done before any allocation."""
+    if p.profile != 'sine':
+        return
+    points = p.duration_s / p.sample_period_s
+    if not points <= MAX_POINTS:
+        raise ParameterError(
+            f'{where}sample_period_s: must be >= duration_s / {MAX_POINTS} = '
+            f'{p.duration_s / MAX_POINTS:g} s (at most {MAX_POINTS} points), got '
+            f'{p.sample_period_s:g} s ({points:.3g} points over {p.duration_s:g} s)')
+    if not p.frequency_hz <= 0.5 / p.sample_period_s:
+        raise ParameterError(
+            f'{where}frequency_hz: must be <= 0.5 / sample_period_s = '
+            f'{0.5 / p.sample_period_s:g} Hz (Nyquist), got {p.frequency_hz:g} Hz')
 
 
 class Trajectory:
@@ -68,6 +112,7 @@ class Trajectory:
     @classmethod
     def from_profile(cls, p: Profile) -> 'Trajectory':
         """The breakpoints of profile ``p``."""
+        check_profile(p)
         t0, a, b = p.start_s, p.initial_nm, p.final_nm
         if p.profile == 'ramp':
             return cls([0.0, t0, t0 + p.ramp_time_s], [a, a, b])
@@ -125,22 +170,30 @@ def scenario_from_mapping(values: Mapping[str, Any], where: str = '') -> Scenari
     name = values.pop('name', None)
     if not isinstance(name, str) or not name:
         raise ParameterError(f'{where}name: a scenario needs a name (a string)')
+    check_safe_name(name, f'{where}name')
     duration = values.pop('duration_s', None)
-    if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not duration > 0:
-        raise ParameterError(f'{where}duration_s: expected a positive number, got {duration!r}')
+    if isinstance(duration, bool) or not isinstance(duration, (int, float)) \
+            or not 0 < duration <= MAX_TIME_S:
+        raise ParameterError(f'{where}duration_s: must be a number in (0, {MAX_TIME_S:g}] s, '
+                             f'got {short_repr(duration)}')
     profiles: dict[str, dict[str, Profile]] = {}
     for method, wheels in values.items():
         if method not in METHODS:
-            raise ParameterError(f'{where}{method}: unknown key (expected name, duration_s, '
-                                 f'{", ".join(METHODS)})')
+            raise ParameterError(f'{where}{short_repr(method)}: unknown key (expected name, '
+                                 f'duration_s, {", ".join(METHODS)})')
         if not isinstance(wheels, dict) or not wheels:
             raise ParameterError(f'{where}{method}: expected a mapping of wheel names to profiles')
         profiles[method] = {}
         for wheel, prof in wheels.items():
+            if wheel not in WHEELS:
+                shown = wheel if isinstance(wheel, str) else short_repr(wheel)
+                raise ParameterError(f'{where}{method}.{shown[:64]}: unknown wheel '
+                                     f'(known: {", ".join(WHEELS)})')
             if not isinstance(prof, dict):
                 raise ParameterError(f'{where}{method}.{wheel}: expected a profile mapping')
-            profiles[method][wheel] = build_dataclass(Profile, flatten(prof),
-                                                      where=f'{where}{method}.{wheel}.')
+            profile = build_dataclass(Profile, flatten(prof), where=f'{where}{method}.{wheel}.')
+            check_profile(profile, where=f'{where}{method}.{wheel}.')
+            profiles[method][wheel] = profile
     return Scenario(name=name, duration_s=float(duration), profiles=profiles)
 
 
