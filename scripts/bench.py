@@ -153,13 +153,19 @@ def figure4(sizes: list[int]) -> None:
                                                      f'{60 / wall:.2f})' if n == 1000 else ''))
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+def parse_args(argv=None) -> argparse.Namespace:
+    """The command line (flags only); an unknown argument exits 2 with one line."""
+    from rgiwm_common.cli import ArgumentParser
+    ap = ArgumentParser(prog='bench.py', description=__doc__.split('\n\n')[0])
     ap.add_argument('--quick', action='store_true', help='shorter runs (a smoke test)')
     ap.add_argument('--skip-graph', action='store_true')
     ap.add_argument('--skip-realtime', action='store_true')
     ap.add_argument('--skip-sweep', action='store_true')
-    args = ap.parse_args()
+    return ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
     print(f'rgiwm benchmarks on {os.uname().nodename}: {os.cpu_count()} cores, '
           f'{shutil.which("python")}')
     core = figure1(2 if args.quick else 5)

@@ -17,7 +17,6 @@ child process with an empty numba cache, and the warm first call (cache hit) in 
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import os
@@ -270,25 +269,30 @@ def accuracy(args) -> None:
               f'{peak:14.2e} {str(same):>16}')
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    parser.add_argument('--repeats', type=int, default=5, help='timed runs per figure (5)')
-    parser.add_argument('--duration', type=float, default=10.0,
-                        help='simulated time per run [s] (10, the paper scenario)')
+def parse_args(argv=None):
+    """The command line; a bad value exits 2 with one line naming the argument."""
+    from rgiwm_common.cli import ArgumentParser, finite_float, int_range
+    parser = ArgumentParser(prog='bench_plant.py', description=__doc__.split('\n')[0])
+    parser.add_argument('--repeats', type=int_range(1, 1000), default=5,
+                        help='timed runs per figure, 1..1000 (5)')
+    parser.add_argument('--duration', type=finite_float(0.0, 3600.0, lo_open=True, unit='s'),
+                        default=10.0,
+                        help='simulated time per run [s], in (0, 3600] (10, the paper scenario)')
     parser.add_argument('--accuracy', action='store_true',
                         help='also print the error table against Radau (about a minute)')
     parser.add_argument('--no-speed', action='store_true', help='skip the timing part')
     parser.add_argument('--no-sweep', action='store_true',
                         help='time the default configuration only (no substeps x period table)')
-    args = parser.parse_args()
-    if args.repeats < 1 or not args.duration > 0:
-        parser.error('--repeats must be >= 1 and --duration > 0')
+    return parser.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
     if not args.no_speed:
         speed(args)
     if args.accuracy:
         accuracy(args)
     return 0
-
 
 if __name__ == '__main__':
     sys.exit(main())

@@ -469,20 +469,41 @@ def report(graph: dict | None, ref: dict | None, fifo: bool = False) -> str:
     return '\n'.join(out)
 
 
+def _cli():
+    """rgiwm_common.cli, also when this script runs before scripts/env.sh (it sets itself up)."""
+    try:
+        from rgiwm_common import cli
+    except ImportError:
+        sys.path.insert(0, str(ROOT / 'ros_ws' / 'src' / 'rgiwm_common'))
+        from rgiwm_common import cli
+    return cli
+
+
+#: Bounds of the arguments.
+MAX_DURATION_S = 3600.0
+
+
 def parse_args(argv: list[str]) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--duration', type=float, default=60.0, help='graph run [s] (default 60)')
-    ap.add_argument('--ref-duration', type=float, default=None,
+    """The command line; a bad value exits 2 with one line naming the argument (before any
+    set-up or process is started)."""
+    cli = _cli()
+    seconds = cli.finite_float(0.0, MAX_DURATION_S, lo_open=True, unit='s')
+    ap = cli.ArgumentParser(prog='bench_realtime.py', description=__doc__.splitlines()[0])
+    ap.add_argument('--duration', type=seconds, default=60.0,
+                    help=f'graph run [s], in (0, {MAX_DURATION_S:g}] (default 60)')
+    ap.add_argument('--ref-duration', type=seconds, default=None,
                     help='reference ping-pong [s] (default: --duration)')
-    ap.add_argument('--warmup', type=float, default=1.0,
-                    help='start-up left out of the figures [s] (reported apart; default 1)')
+    ap.add_argument('--warmup', type=cli.finite_float(0.0, MAX_DURATION_S, unit='s'), default=1.0,
+                    help='start-up left out of the figures [s], below --duration (reported '
+                         'apart; default 1)')
     ap.add_argument('--no-reference', action='store_true', help='skip the reference')
     ap.add_argument('--no-graph', action='store_true', help='only the reference')
     ap.add_argument('--affinity', action='store_true',
                     help='pin sim (and ping) to CPU 0, controllers (and pong) to CPU 1')
-    ap.add_argument('--nice', type=int, default=None, help='nice value of every process (root)')
-    ap.add_argument('--fifo', type=int, default=None,
-                    help='SCHED_FIFO priority of every process (root)')
+    ap.add_argument('--nice', type=cli.int_range(-20, 19), default=None,
+                    help='nice value of every process, -20..19 (root)')
+    ap.add_argument('--fifo', type=cli.int_range(1, 97), default=None,
+                    help='SCHED_FIFO priority of every process, 1..97 (the probe gets P+2; root)')
     ap.add_argument('--fifo-all', action='store_true',
                     help='with --fifo: every thread real-time, discovery too (for comparison)')
     ap.add_argument('--controller-executor', choices=('single', 'events'), default='single',
@@ -490,17 +511,27 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     ap.add_argument('--controller-gc', choices=('on', 'off'), default='on',
                     help='experiment: off disables the garbage collector in the controllers')
     ap.add_argument('--probe-executor', choices=('waitset', 'single'), default='waitset')
-    ap.add_argument('--json', type=Path, default=None, help='write all figures here')
+    ap.add_argument('--json', type=cli.output_file, default=None, help='write all figures here')
     ap.add_argument('--logs', type=Path, default=None,
                     help='log directory (default /tmp/rgiwm_bench_realtime_<time>)')
     ap.add_argument('--profile', type=Path, default=None, metavar='DIR',
                     help='run every node under cProfile, profiles into DIR (slows them down)')
     ap.add_argument('--no-setup', action='store_true', help='skip scripts/setup.sh')
     ap.add_argument('--role', choices=('ping', 'pong'), help=argparse.SUPPRESS)
-    ap.add_argument('--period', type=float, default=0.001, help=argparse.SUPPRESS)
+    ap.add_argument('--period', type=cli.finite_float(0.0, 1.0, lo_open=True, unit='s'),
+                    default=0.001, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.ref_duration is None:
         args.ref_duration = args.duration
+    if not args.warmup < min(args.duration, args.ref_duration):
+        ap.error(f'argument --warmup: must be below --duration and --ref-duration, got '
+                 f'{args.warmup:g}')
+    for name in ('logs', 'profile'):
+        path = getattr(args, name)
+        if path is not None and path.exists() and not path.is_dir():
+            ap.error(f'argument --{name}: {path} exists and is not a directory')
+    if args.fifo_all and args.fifo is None:
+        ap.error('argument --fifo-all: needs --fifo')
     return args
 
 

@@ -23,7 +23,6 @@ No ROS is started. Runs in about 10 s.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 
@@ -269,24 +268,37 @@ def print_table(head, rows, markdown: bool) -> None:
         print('  '.join(str(x).ljust(w) for x, w in zip(r, widths)).rstrip())
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('--points', type=float, nargs='+', default=[0.5, 1.0, 3.0, 6.0, 9.0, 12.0],
-                    metavar='T_S', help='operating points: times on the paper ramp [s]')
+#: Latest operating point [s] (each point simulates the ramp up to it) and most points.
+MAX_POINT_S = 60.0
+MAX_POINTS = 50
+
+
+def parse_args(argv=None):
+    """The command line; a bad value exits 2 with one line (rgiwm_common.cli)."""
+    from rgiwm_common.cli import ArgumentParser, finite_float
+    ap = ArgumentParser(prog='stability.py', description=__doc__.split('\n\n')[0])
+    ap.add_argument('--points', type=finite_float(0.0, MAX_POINT_S, lo_open=True, unit='s'),
+                    nargs='+', default=[0.5, 1.0, 3.0, 6.0, 9.0, 12.0], metavar='T_S',
+                    help=f'operating points: times on the paper ramp [s], in (0, {MAX_POINT_S:g}], '
+                         f'at most {MAX_POINTS}')
     ap.add_argument('--markdown', action='store_true', help='tables in Markdown')
     ap.add_argument('--no-closed-loop', action='store_true', help='only the linear analysis')
     ap.add_argument('--sensitivity', action='store_true',
                     help='also: the implemented reading with one design value changed, at 3 s')
     args = ap.parse_args(argv)
-    if any(t <= 0.0 for t in args.points):
-        ap.error('--points: times must be > 0 s')
+    if len(args.points) > MAX_POINTS:
+        ap.error(f'argument --points: at most {MAX_POINTS} points, got {len(args.points)}')
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
     stability_table(args.points, args.markdown)
     if args.sensitivity:
         sensitivity_table(3.0, args.markdown)
     if not args.no_closed_loop:
         comparison_table(args.markdown)
     return 0
-
 
 if __name__ == '__main__':
     sys.exit(main())

@@ -14,14 +14,12 @@ from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
-import yaml
 from rosbags.highlevel import AnyReader
+from rgiwm_common import WHEELS, ParameterError, read_ros_parameters, read_yaml, short_repr
 
 from rgiwm_bags.metrics import Collision, DrivetrainParameters, VehicleSeries, WheelSeries
 
 __all__ = ['BagDataError', 'RunData', 'data_checks', 'drivetrain_from_plant_file', 'load_run']
-
-WHEELS = ('rear_left', 'rear_right')
 
 
 class BagDataError(Exception):
@@ -75,7 +73,6 @@ def drivetrain_from_plant_file(path: str | Path, wheels: Iterable[str] = WHEELS,
     fields keep the Table III defaults. Raises rgiwm_common's ParameterError for a file that is
     not in the ROS convention or has no ``plant`` namespace.
     """
-    from rgiwm_common import ParameterError, read_ros_parameters
     params = read_ros_parameters(path, node_name)
     plant = params.get('plant')
     if not isinstance(plant, dict):
@@ -83,15 +80,21 @@ def drivetrain_from_plant_file(path: str | Path, wheels: Iterable[str] = WHEELS,
     out = {}
     for w in wheels:
         values: dict[str, Any] = {}
-        for src in (plant.get('wheel') or {}, plant.get(w) or {}):
-            values.update(src)
+        for ns in ('wheel', w):
+            src = plant.get(ns) or {}
+            if not isinstance(src, dict):
+                raise ParameterError(f'{path}: plant.{ns}: must be a mapping of wheel parameters')
+            values.update({k: (ns, v) for k, v in src.items()})
         kw: dict[str, float] = {}
-        for name in ('motor_inertia_kgm2', 'load_inertia_kgm2', 'gear_ratio', 'tire_radius_m'):
+        for name in ('motor_inertia_kgm2', 'load_inertia_kgm2', 'gear_ratio', 'tire_radius_m',
+                     *_MASS_KEYS):
             if name in values:
-                kw[name] = float(values[name])
-        for key in _MASS_KEYS:
-            if key in values:
-                kw['vehicle_mass_kg'] = float(values[key])
+                ns, v = values[name]
+                if isinstance(v, bool) or not isinstance(v, (int, float)) \
+                        or not math.isfinite(v) or not v > 0:
+                    raise ParameterError(f'{path}: plant.{ns}.{name}: must be a finite number '
+                                         f'> 0, got {short_repr(v)}')
+                kw['vehicle_mass_kg' if name in _MASS_KEYS else name] = float(v)
         out[w] = DrivetrainParameters(**kw)
     return out
 
@@ -144,12 +147,20 @@ def load_run(bag: str | Path, plant_file: str | Path | None = None) -> RunData:
         bag = bag.parent
     if not bag.exists():
         raise BagDataError(f'{bag}: no such bag')
+    if not bag.is_dir():
+        raise BagDataError(f'{bag}: not a bag directory (nor its .mcap file)')
     if not (bag / 'metadata.yaml').is_file():
         raise BagDataError(f'{bag}: no metadata.yaml; if the recorder was killed, run '
                            f'"bag_reindex {bag}" first')
     run_info: dict[str, Any] = {}
     if (bag / 'run.yaml').is_file():
-        run_info = yaml.safe_load((bag / 'run.yaml').read_text(encoding='utf-8')) or {}
+        try:
+            run_info = read_yaml(bag / 'run.yaml', 'run.yaml') or {}
+        except ParameterError as err:
+            raise BagDataError(str(err)) from err
+        if not isinstance(run_info, dict):
+            raise BagDataError(f'{bag / "run.yaml"}: expected a mapping, got '
+                               f'{type(run_info).__name__}')
 
     gt: dict[str, list[tuple]] = {}
     cs: dict[str, list[tuple]] = {}

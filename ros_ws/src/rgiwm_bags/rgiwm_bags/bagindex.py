@@ -10,7 +10,8 @@ power cut) leaves an MCAP without summary and footer and no ``metadata.yaml``. T
 3. writes them unchanged (same bytes, log times, schemas and QoS) into a fresh rosbag2 MCAP with
    rosbags' Writer, which also writes ``metadata.yaml``, and puts it in place of the old file
    (``--keep-original`` keeps that as ``<name>.mcap.orig``);
-4. notes the recovery in ``run.yaml`` (``recovered`` key), if there is one.
+4. notes the recovery in ``run.yaml`` (``recovered`` key), if there is one and it is readable
+   (read within rgiwm_common.read_yaml's bounds; otherwise it is left as it is).
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rgiwm_common import ParameterError, read_yaml
+from rgiwm_common.cli import ArgumentParser, existing_dir, one_line, run_cli
 
 __all__ = ['ReindexError', 'ReindexResult', 'bag_is_readable', 'main', 'reindex']
 
@@ -167,7 +170,12 @@ def _note_in_run_yaml(bag: Path, kept: int, dropped: int, messages: list[Message
     run = bag / 'run.yaml'
     if not run.is_file():
         return
-    info = yaml.safe_load(run.read_text(encoding='utf-8')) or {}
+    try:
+        info = read_yaml(run, 'run.yaml') or {}
+    except ParameterError:
+        return  # a run.yaml that cannot be read (too large, not YAML) is left as it is
+    if not isinstance(info, dict):
+        return
     last = max((m.log_time for m in messages), default=None)
     info['recovered'] = {
         'by': 'bag_reindex',
@@ -180,10 +188,9 @@ def _note_in_run_yaml(bag: Path, kept: int, dropped: int, messages: list[Message
     run.write_text(yaml.safe_dump(info, sort_keys=False), encoding='utf-8')
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Command line: ``bag_reindex BAG [BAG...] [--force] [--keep-original]``."""
-    ap = argparse.ArgumentParser(prog='bag_reindex', description=__doc__.split('\n\n')[0])
-    ap.add_argument('bags', nargs='+', type=Path, help='bag directories')
+def _main(argv: Sequence[str] | None = None) -> int:
+    ap = ArgumentParser(prog='bag_reindex', description=__doc__.split('\n\n')[0])
+    ap.add_argument('bags', nargs='+', type=existing_dir, help='bag directories')
     ap.add_argument('--force', action='store_true', help='rebuild even if the bag opens')
     ap.add_argument('--keep-original', action='store_true',
                     help='keep the old file as <name>.mcap.orig')
@@ -192,9 +199,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     for bag in args.bags:
         try:
             res = reindex(bag, force=args.force, keep_original=args.keep_original)
-        except ReindexError as err:
-            print(f'bag_reindex: {err}', file=sys.stderr)
-            rc = 1
+        except (ReindexError, ParameterError, OSError) as err:
+            print(f'bag_reindex: error: {one_line(err)}', file=sys.stderr)
+            rc = 2
             continue
         if res.action == 'intact':
             print(f'bag_reindex: {bag}: intact ({res.messages} messages), nothing to do')
@@ -203,6 +210,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f'({res.dropped_tail_bytes} bytes of an incomplete tail dropped)')
     return rc
 
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line: ``bag_reindex BAG [BAG...] [--force] [--keep-original]``.
+
+    Exit 0; 2 when an argument is bad or a bag cannot be recovered (one line per bag on
+    stderr, the other bags are still done)."""
+    return run_cli(_main, argv, 'bag_reindex', expected=(ReindexError,))
 
 if __name__ == '__main__':
     sys.exit(main())

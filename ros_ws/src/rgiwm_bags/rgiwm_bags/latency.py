@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import struct
 import sys
 import time
@@ -308,44 +309,69 @@ def stamp_from_cdr(data: bytes) -> int:
     return sec * 1_000_000_000 + nanosec
 
 
+#: Bounds of the probe's arguments.
+MAX_PERIOD_S = 1.0
+MAX_TIME_S = 3600.0
+
+
+def _wheel_namespace(text: str) -> str:
+    import re
+    if not re.fullmatch(r'[A-Za-z][A-Za-z0-9_]{0,63}', text):
+        raise argparse.ArgumentTypeError(f'must be a ROS namespace name ([A-Za-z][A-Za-z0-9_]*), '
+                                         f'got {text!r}')
+    return text
+
+
+def _topic(text: str) -> str:
+    import re
+    if not re.fullmatch(r'/?[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*', text):
+        raise argparse.ArgumentTypeError(f'must be a ROS topic name (e.g. /sim/diagnostics), '
+                                         f'got {text!r}')
+    return text
+
+
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
-    """The probe's command line (ROS arguments already removed)."""
-    ap = argparse.ArgumentParser(prog='latency_probe', description=__doc__.splitlines()[0])
-    ap.add_argument('--wheels', nargs='+', default=['rear_left', 'rear_right'],
+    """The probe's command line (ROS arguments already removed); a bad value exits 2 with one
+    line naming the argument and its range (rgiwm_common.cli)."""
+    from rgiwm_common.cli import ArgumentParser, finite_float, int_range, output_file
+    ap = ArgumentParser(prog='latency_probe', description=__doc__.splitlines()[0])
+    ap.add_argument('--wheels', nargs='+', type=_wheel_namespace,
+                    default=['rear_left', 'rear_right'],
                     help='wheel namespaces (default: rear_left rear_right)')
-    ap.add_argument('--period-s', type=float, default=0.001,
-                    help='control period T and deadline [s] (default 0.001)')
-    ap.add_argument('--warmup-s', type=float, default=0.0,
+    ap.add_argument('--period-s', type=finite_float(0.0, MAX_PERIOD_S, lo_open=True, unit='s'),
+                    default=0.001, help=f'control period T and deadline [s], in (0, '
+                    f'{MAX_PERIOD_S:g}] (default 0.001)')
+    ap.add_argument('--warmup-s', type=finite_float(0.0, MAX_TIME_S, unit='s'), default=0.0,
                     help='leave out this much time [s] of stamps after the first answered encoder '
                          'message (start-up); default 0')
-    ap.add_argument('--duration-s', type=float, default=0.0,
+    ap.add_argument('--duration-s', type=finite_float(0.0, MAX_TIME_S, unit='s'), default=0.0,
                     help='stop after this long [s] from the first encoder message; 0: on SIGINT')
-    ap.add_argument('--idle-stop-s', type=float, default=0.0,
+    ap.add_argument('--idle-stop-s', type=finite_float(0.0, MAX_TIME_S, unit='s'), default=0.0,
                     help='stop when no encoder message came for this long [s] after the first '
                          'one; 0: never')
-    ap.add_argument('--json', default=None, metavar='FILE', help='write the figures here')
-    ap.add_argument('--diagnostics', default=None, metavar='TOPIC',
+    ap.add_argument('--json', type=output_file, default=None, metavar='FILE',
+                    help='write the figures here')
+    ap.add_argument('--diagnostics', type=_topic, default=None, metavar='TOPIC',
                     help='also keep every diagnostic_msgs/DiagnosticArray of TOPIC (e.g. '
                          '/sim/diagnostics) in the JSON output, as received')
-    ap.add_argument('--raw', default=None, metavar='FILE.npz',
+    ap.add_argument('--raw', type=output_file, default=None, metavar='FILE.npz',
                     help='also save the raw stamps and receive times (numpy .npz)')
     ap.add_argument('--executor', choices=('waitset', 'single'), default='waitset',
                     help='waitset: one wait set, subscriptions drained with take (default); '
                          "single: rclpy's SingleThreadedExecutor")
-    ap.add_argument('--cpu', type=int, nargs='*', default=None,
-                    help='pin the probe to these CPUs (os.sched_setaffinity)')
+    ncpu = os.cpu_count() or 1
+    ap.add_argument('--cpu', type=int_range(0, ncpu - 1), nargs='*', default=None,
+                    help=f'pin the probe to these CPUs, 0..{ncpu - 1} (os.sched_setaffinity)')
     args = ap.parse_args(list(argv))
-    if not args.period_s > 0.0:
-        ap.error('--period-s must be > 0')
-    if not args.warmup_s >= 0.0:
-        ap.error('--warmup-s must be >= 0')
+    if len(set(args.wheels)) != len(args.wheels):
+        ap.error('argument --wheels: a wheel is listed twice')
     return args
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the probe until SIGINT/SIGTERM (or --duration-s / --idle-stop-s); print the figures
-    (table on stderr, one JSON line on stdout) and write --json."""
-    import os
+    (table on stderr, one JSON line on stdout) and write --json. A bad argument exits 2 with
+    one line, before rclpy is initialised."""
     import signal
 
     import rclpy

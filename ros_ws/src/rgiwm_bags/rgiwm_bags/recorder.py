@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import signal
 import sys
 import time
@@ -34,45 +35,83 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, Sequence
 
+from rgiwm_common import ParameterError
+from rgiwm_common.cli import (SAFE_NAME_PATTERN, ArgumentParser, existing_file, finite_float,
+                              int_range, one_line, safe_name)
+
 from rgiwm_bags.bagwriter import (WHEELS, BagWriter, BagWriterError, TopicSpec, default_output_dir,
                                   default_topics, git_info, make_typestore, parse_topic_args)
 
 __all__ = ['main', 'parse_args']
 
 
+#: ROS node names: a letter or '_', then letters, digits and '_'.
+_NODE_NAME = re.compile(r'[A-Za-z_][A-Za-z0-9_]{0,63}')
+#: Bounds of the recorder's numeric arguments.
+MAX_DEPTH = 100_000
+MAX_PERIOD_S = 60.0
+MAX_DRAIN_TIMEOUT_S = 600.0
+
+
+def _node_name(text: str) -> str:
+    if not _NODE_NAME.fullmatch(text):
+        raise argparse.ArgumentTypeError(f'must match {_NODE_NAME.pattern} (a ROS node name), '
+                                         f'got {text!r}')
+    return text
+
+
+def _wheel(text: str) -> str:
+    if text not in WHEELS:
+        raise argparse.ArgumentTypeError(f'must be one of {", ".join(WHEELS)}, got {text!r}')
+    return text
+
+
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
-    """Parse the recorder's command line (ROS arguments already removed)."""
-    ap = argparse.ArgumentParser(prog='recorder', description='Record rgiwm topics into a '
-                                 'rosbag2 MCAP bag (see docs/bags.md).')
+    """Parse the recorder's command line (ROS arguments already removed).
+
+    A bad value exits 2 with one line naming the argument and its range (rgiwm_common.cli).
+    """
+    ap = ArgumentParser(prog='recorder', description='Record rgiwm topics into a '
+                        'rosbag2 MCAP bag (see docs/bags.md).')
     ap.add_argument('--output', '-o', type=Path,
-                    help='bag directory to create (default: <bags-dir>/<date-time>_<scenario>_<method>)')
+                    help='bag directory to create, must not exist; its parent must (default: '
+                         '<bags-dir>/<date-time>_<scenario>_<method>)')
     ap.add_argument('--bags-dir', type=Path, default=None,
                     help='parent of the default output (default: $RGIWM_ROOT/bags or ./bags)')
-    ap.add_argument('--scenario', default='unnamed', help='scenario name (run.yaml, bag name)')
-    ap.add_argument('--method', default='unknown', help='proposed | conventional (run.yaml, bag name)')
-    ap.add_argument('--attach', nargs='*', default=[], metavar='FILE',
+    ap.add_argument('--scenario', type=safe_name, default='unnamed',
+                    help=f'scenario name (run.yaml, bag name): {SAFE_NAME_PATTERN}')
+    ap.add_argument('--method', type=safe_name, default='unknown',
+                    help='proposed | conventional (run.yaml, bag name)')
+    ap.add_argument('--attach', nargs='*', type=existing_file, default=[], metavar='FILE',
                     help='parameter files used by the run: copied into the bag\'s params/')
     ap.add_argument('--topics', nargs='*', default=None, metavar='TOPIC[=TYPE]',
                     help='record only these (default: every topic of docs/topics.md)')
     ap.add_argument('--latched', nargs='*', default=[], metavar='TOPIC',
                     help='of --topics, those to record transient-local')
-    ap.add_argument('--wheels', nargs='*', default=list(WHEELS), help='wheel namespaces')
-    ap.add_argument('--depth', type=int, default=10000,
-                    help='history depth of the volatile subscriptions (default 10000)')
-    ap.add_argument('--flush-period', type=float, default=0.5, help='seconds between flushes')
-    ap.add_argument('--drain-idle', type=float, default=0.3,
-                    help='on stop: close once nothing arrived for this many seconds')
-    ap.add_argument('--drain-timeout', type=float, default=5.0,
-                    help='on stop: close after this many seconds at the latest')
+    ap.add_argument('--wheels', nargs='*', type=_wheel, default=list(WHEELS),
+                    help=f'wheel namespaces, of {", ".join(WHEELS)}')
+    ap.add_argument('--depth', type=int_range(1, MAX_DEPTH), default=10000,
+                    help=f'history depth of the volatile subscriptions, 1..{MAX_DEPTH} '
+                         '(default 10000)')
+    ap.add_argument('--flush-period', type=finite_float(0.0, MAX_PERIOD_S, lo_open=True, unit='s'),
+                    default=0.5, help=f'seconds between flushes, in (0, {MAX_PERIOD_S:g}]')
+    ap.add_argument('--drain-idle', type=finite_float(0.0, MAX_PERIOD_S, lo_open=True, unit='s'),
+                    default=0.3, help='on stop: close once nothing arrived for this many seconds')
+    ap.add_argument('--drain-timeout',
+                    type=finite_float(0.0, MAX_DRAIN_TIMEOUT_S, lo_open=True, unit='s'),
+                    default=5.0, help='on stop: close after this many seconds at the latest')
     ap.add_argument('--executor', choices=('events', 'single'), default='events',
                     help="rclpy executor: 'events' (rclpy.experimental.EventsExecutor, about a "
                          "third of the CPU per message) or 'single' (SingleThreadedExecutor)")
-    ap.add_argument('--node-name', default='recorder')
+    ap.add_argument('--node-name', type=_node_name, default='recorder')
     args = ap.parse_args(argv)
-    if args.depth < 1:
-        ap.error('--depth must be >= 1')
-    if not args.flush_period > 0:
-        ap.error('--flush-period must be > 0')
+    if args.output is not None:
+        if args.output.exists():
+            ap.error(f'argument --output: {args.output} exists already (a new bag directory)')
+        if not args.output.parent.is_dir():
+            ap.error(f'argument --output: directory {args.output.parent} does not exist')
+    if args.bags_dir is not None and args.bags_dir.exists() and not args.bags_dir.is_dir():
+        ap.error(f'argument --bags-dir: {args.bags_dir} is not a directory')
     return args
 
 
@@ -118,8 +157,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     'argv': argv[1:], 'depth': args.depth, 'flush_period_s': args.flush_period,
                     'executor': args.executor, 'log_time': 'receive time, wall clock (ns)'}}
         writer = BagWriter(out, topics, typestore, info, args.attach, args.flush_period)
-    except BagWriterError as err:
-        print(f'recorder: {err}', file=sys.stderr)
+    except (BagWriterError, ParameterError, OSError) as err:
+        print(f'recorder: error: {one_line(err)}', file=sys.stderr)
         return 2
 
     # Our own signal handling: the first signal starts the drain, the second stops at once.

@@ -22,12 +22,14 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from rgiwm_common.cli import ArgumentParser, existing_file, finite_float, output_file, run_cli
+
 from rgiwm_bags.bagdata import BagDataError, RunData, load_run
 from rgiwm_bags.metrics import (NS_PER_S, PAPER_FIG7, Comparison, RunMetrics, compare,
                                 compute_run_metrics, joint_torque_reference_nm)
 
 __all__ = ['ACCEPTANCE', 'acceptance_checks', 'format_comparison', 'format_run', 'main',
-           'metrics_to_json', 'write_figure']
+           'metrics_to_json', 'parse_args', 'write_figure']
 
 #: issue 4's acceptance thresholds for proposed vs conventional under the paper's conditions.
 ACCEPTANCE = {
@@ -245,35 +247,50 @@ def _pair(runs: Sequence[RunData]) -> tuple[int, int] | None:
     return None
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Command line (module docstring); exit 0, or 1 when a bag cannot be read."""
-    ap = argparse.ArgumentParser(prog='report', description='Run metrics from rgiwm bags '
-                                 '(docs/metrics.md), the comparison with the paper, Fig. 7 panels.')
+#: Longest metrics horizon [s] accepted by --end-time (rgiwm_control.reference.MAX_TIME_S).
+MAX_END_TIME_S = 3600.0
+#: Longest impact window [s] accepted by --window.
+MAX_WINDOW_S = 10.0
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """The report's command line; a bad value exits 2 with one line (rgiwm_common.cli)."""
+    ap = ArgumentParser(prog='report', description='Run metrics from rgiwm bags '
+                        '(docs/metrics.md), the comparison with the paper, Fig. 7 panels.')
     ap.add_argument('bags', nargs='*', type=Path, help='bag directories')
     ap.add_argument('--compare', nargs=2, type=Path, metavar=('CONV_BAG', 'PROP_BAG'),
                     help='conventional and proposed bag, in this order')
-    ap.add_argument('--png', type=Path, help='write the Fig. 7 panels here')
-    ap.add_argument('--rrd', type=Path, help='also write the rerun recording (rerun_export)')
-    ap.add_argument('--json', help="write all metrics as JSON to this file ('-': stdout)")
-    ap.add_argument('--plant', type=Path, help='plant parameter file for the conventional '
-                    'reference (default: the one attached to each run, else Table III)')
-    ap.add_argument('--end-time', type=float, default=10.0, help='s, metrics end (default 10)')
-    ap.add_argument('--rms-start', type=float, default=2.0,
-                    help='s, RMS window starts at max(this, first collision) (default 2)')
-    ap.add_argument('--window', type=float, default=0.1, help='s, impact window (default 0.1)')
+    ap.add_argument('--png', type=output_file, help='write the Fig. 7 panels here')
+    ap.add_argument('--rrd', type=output_file, help='also write the rerun recording (rerun_export)')
+    ap.add_argument('--json', type=output_file,
+                    help="write all metrics as JSON to this file ('-': stdout)")
+    ap.add_argument('--plant', type=existing_file, help='plant parameter file for the '
+                    'conventional reference (default: the one attached to each run, else Table III)')
+    ap.add_argument('--end-time', type=finite_float(0.0, MAX_END_TIME_S, lo_open=True, unit='s'),
+                    default=10.0, help=f's, metrics end, in (0, {MAX_END_TIME_S:g}] (default 10)')
+    ap.add_argument('--rms-start', type=finite_float(0.0, MAX_END_TIME_S, unit='s'), default=2.0,
+                    help='s, RMS window starts at max(this, first collision); >= 0 and below '
+                         '--end-time (default 2)')
+    ap.add_argument('--window', type=finite_float(0.0, MAX_WINDOW_S, lo_open=True, unit='s'),
+                    default=0.1, help=f's, impact window, in (0, {MAX_WINDOW_S:g}] (default 0.1)')
     args = ap.parse_args(argv)
-    paths = list(args.bags) + (list(args.compare) if args.compare else [])
-    if not paths:
+    if not args.bags and not args.compare:
         ap.error('give at least one bag')
-    try:
-        runs = [load_run(p, args.plant) for p in paths]
-    except BagDataError as err:
-        print(f'report: {err}', file=sys.stderr)
-        return 1
+    if not args.rms_start < args.end_time:
+        ap.error(f'argument --rms-start: must be below --end-time ({args.end_time:g} s), got '
+                 f'{args.rms_start:g}')
+    return args
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(argv)
+    paths = list(args.bags) + (list(args.compare) if args.compare else [])
+    runs = [load_run(p, args.plant) for p in paths]
     metrics = [compute_run_metrics(list(r.wheels.values()), r.vehicle, r.drivetrain,
                                    args.end_time, args.rms_start, args.window) for r in runs]
     pair = (len(paths) - 2, len(paths) - 1) if args.compare else _pair(runs)
-    text_out = sys.stderr if args.json == '-' else sys.stdout
+    json_out = None if args.json is None else str(args.json)
+    text_out = sys.stderr if json_out == '-' else sys.stdout
     for r, m in zip(runs, metrics):
         print(format_run(r, m), file=text_out)
         print(file=text_out)
@@ -288,16 +305,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         from rgiwm_bags.rerun_export import export
         export(runs, metrics, args.rrd)
         print(f'report: rerun recording {args.rrd}', file=text_out)
-    if args.json:
+    if json_out:
         doc = json.dumps(metrics_to_json(runs, metrics, cmp,
                                          metrics[pair[1]] if pair else None), indent=1)
-        if args.json == '-':
+        if json_out == '-':
             print(doc)
         else:
-            Path(args.json).write_text(doc + '\n', encoding='utf-8')
-            print(f'report: metrics {args.json}', file=text_out)
+            Path(json_out).write_text(doc + '\n', encoding='utf-8')
+            print(f'report: metrics {json_out}', file=text_out)
     return 0
 
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line (module docstring): exit 0; 2 with one line on stderr for a bad argument,
+    a bag that cannot be read (missing, not a bag, not reindexed) or a bad plant file."""
+    return run_cli(_main, argv, 'report', expected=(BagDataError,))
 
 if __name__ == '__main__':
     sys.exit(main())

@@ -21,7 +21,6 @@ blueprint lays out one column per wheel with the four time-series views (a)-(d).
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -153,24 +152,27 @@ def export(runs: Sequence[RunData], metrics: Sequence[RunMetrics], path: str | P
     return path
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Command line (module docstring)."""
-    ap = argparse.ArgumentParser(prog='rerun_export', description='rgiwm bags -> rerun .rrd '
-                                 'with the Fig. 7 panels (docs/bags.md)')
+def _main(argv: Sequence[str] | None = None) -> int:
+    from rgiwm_common.cli import ArgumentParser, existing_file, output_file
+    ap = ArgumentParser(prog='rerun_export', description='rgiwm bags -> rerun .rrd '
+                        'with the Fig. 7 panels (docs/bags.md)')
     ap.add_argument('bags', nargs='+', type=Path)
-    ap.add_argument('-o', '--output', type=Path, required=True, help='.rrd file to write')
-    ap.add_argument('--plant', type=Path, help='plant file for the conventional reference')
+    ap.add_argument('-o', '--output', type=output_file, required=True, help='.rrd file to write')
+    ap.add_argument('--plant', type=existing_file,
+                    help='plant file for the conventional reference')
     args = ap.parse_args(argv)
-    try:
-        runs = [load_run(b, args.plant) for b in args.bags]
-    except BagDataError as err:
-        print(f'rerun_export: {err}', file=sys.stderr)
-        return 1
+    runs = [load_run(b, args.plant) for b in args.bags]
     metrics = [compute_run_metrics(list(r.wheels.values()), r.vehicle, r.drivetrain) for r in runs]
     export(runs, metrics, args.output)
     print(f'rerun_export: wrote {args.output} ({", ".join(entity_roots(runs))})')
     return 0
 
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line (module docstring): exit 0; 2 with one line for a bad argument or a bag
+    that cannot be read."""
+    from rgiwm_common.cli import run_cli
+    return run_cli(_main, argv, 'rerun_export', expected=(BagDataError,))
 
 if __name__ == '__main__':
     sys.exit(main())

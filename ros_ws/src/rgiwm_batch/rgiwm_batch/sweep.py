@@ -34,7 +34,7 @@ from rgiwm_control.design import ControllerParams
 from rgiwm_control.reference import Profile, Trajectory
 from rgiwm_sim.plant import PlantParams, WheelParams
 
-__all__ = ['RANGES', 'Case', 'make_cases', 'run_cases', 'summarise', 'plot', 'main']
+__all__ = ['RANGES', 'Case', 'make_cases', 'run_cases', 'summarise', 'plot', 'parse_args', 'main']
 
 #: Parameter -> (low, high, nominal). Nominal = Table III and the paper's conditions.
 RANGES: dict[str, tuple[float, float, float]] = {
@@ -243,21 +243,50 @@ def plot(rows: Sequence[dict], path: Path, mode: str) -> None:
     plt.close(fig)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``sweep``."""
-    ap = argparse.ArgumentParser(prog='sweep', description=__doc__.split('\n\n')[0])
+#: Bounds of the sweep's arguments (a monte-carlo car costs about 20 ms on one core).
+MAX_SAMPLES = 1_000_000
+MAX_POINTS = 1000
+MAX_DURATION_S = 3600.0
+MAX_SUBSTEPS = 1000
+MAX_CHUNK = 100_000
+
+
+def _dask_address(text: str) -> str:
+    import re
+    if text == 'local' or re.fullmatch(r'(tcp|tls|inproc|ucx)://[A-Za-z0-9_.:\[\]-]+', text):
+        return text
+    raise argparse.ArgumentTypeError(f"must be 'local' or a scheduler address such as "
+                                     f"tcp://HOST:PORT, got {text!r}")
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """The sweep's command line; a bad value exits 2 with one line (rgiwm_common.cli)."""
+    from rgiwm_common.cli import ArgumentParser, finite_float, int_range
+    ap = ArgumentParser(prog='sweep', description=__doc__.split('\n\n')[0])
     ap.add_argument('--mode', choices=('grid', 'monte-carlo'), default='monte-carlo')
-    ap.add_argument('--samples', type=int, default=1000, help='monte-carlo cars (default 1000)')
-    ap.add_argument('--points', type=int, default=9, help='grid values per parameter')
-    ap.add_argument('--seed', type=int, default=1)
-    ap.add_argument('--duration', type=float, default=10.0, help='s of each run (default 10)')
-    ap.add_argument('--substeps', type=int, default=5,
+    ap.add_argument('--samples', type=int_range(1, MAX_SAMPLES), default=1000,
+                    help=f'monte-carlo cars, 1..{MAX_SAMPLES} (default 1000)')
+    ap.add_argument('--points', type=int_range(2, MAX_POINTS), default=9,
+                    help=f'grid values per parameter, 2..{MAX_POINTS} (default 9)')
+    ap.add_argument('--seed', type=int_range(0, 2**63 - 1), default=1,
+                    help='random seed, >= 0 (default 1)')
+    ap.add_argument('--duration', type=finite_float(0.0, MAX_DURATION_S, lo_open=True, unit='s'),
+                    default=10.0, help=f's of each run, in (0, {MAX_DURATION_S:g}] (default 10)')
+    ap.add_argument('--substeps', type=int_range(1, MAX_SUBSTEPS), default=5,
                     help='plant substeps per period (default 5: max |Ts| error 0.003 N m vs Radau, docs/model.md)')
-    ap.add_argument('--chunk', type=int, default=100, help='runs per kernel call')
-    ap.add_argument('--dask', default=None,
+    ap.add_argument('--chunk', type=int_range(1, MAX_CHUNK), default=100,
+                    help=f'runs per kernel call, 1..{MAX_CHUNK} (default 100)')
+    ap.add_argument('--dask', type=_dask_address, default=None,
                     help="'local' (LocalCluster on 127.0.0.1) or a scheduler address")
     ap.add_argument('--out', type=Path, default=Path('out/sweep'), help='output directory')
     args = ap.parse_args(argv)
+    if args.out.exists() and not args.out.is_dir():
+        ap.error(f'argument --out: {args.out} exists and is not a directory')
+    return args
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(argv)
     cases = make_cases(args.mode, args.samples, args.seed, args.points)
     args.out.mkdir(parents=True, exist_ok=True)
     print(f'sweep: {len(cases)} cars x 2 methods, {args.duration:g} s each, '
@@ -283,6 +312,12 @@ def main(argv: Sequence[str] | None = None) -> int:
           f'scenarios/s); {args.out}/sweep.csv, summary.txt, sweep.png')
     return 0
 
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``sweep``: exit 0; 2 with one line for a bad argument or an output
+    directory that cannot be written."""
+    from rgiwm_common.cli import run_cli
+    return run_cli(_main, argv, 'sweep')
 
 if __name__ == '__main__':
     sys.exit(main())

@@ -53,13 +53,17 @@ class ArgumentParser(argparse.ArgumentParser):
                   f'{self.prog}: error: {one_line(message)} (see {self.prog} --help)\n')
 
 
+def _num(x: float | int) -> str:
+    return str(x) if isinstance(x, int) else f'{x:g}'
+
+
 def _range_text(lo, hi, lo_open: bool, hi_open: bool) -> str:
     if lo is not None and hi is not None:
-        return f'in {"(" if lo_open else "["}{lo:g}, {hi:g}{")" if hi_open else "]"}'
+        return f'in {"(" if lo_open else "["}{_num(lo)}, {_num(hi)}{")" if hi_open else "]"}'
     if lo is not None:
-        return f'{">" if lo_open else ">="} {lo:g}'
+        return f'{">" if lo_open else ">="} {_num(lo)}'
     if hi is not None:
-        return f'{"<" if hi_open else "<="} {hi:g}'
+        return f'{"<" if hi_open else "<="} {_num(hi)}'
     return 'any'
 
 
