@@ -167,7 +167,7 @@ def test_flush_and_reindex_of_a_cut_file(tmp_path, store):
     (empty / 'empty.mcap').write_bytes(full[:40])
     with pytest.raises(ReindexError, match='nothing can be recovered'):
         reindex(empty)
-    assert reindex_main([str(empty)]) == 1
+    assert reindex_main([str(empty)]) == 2
     assert reindex_main([str(cut)]) == 0
 
 

@@ -130,19 +130,19 @@ def test_png_of_the_fig7_panels(bags, tmp_path):
 
 def test_unreadable_bags_are_reported(tmp_path, bags):
     res = run('report', tmp_path / 'nothing')
-    assert res.returncode == 1 and 'no such bag' in res.stderr
+    assert res.returncode == 2 and 'no such bag' in res.stderr
     killed = tmp_path / 'killed'
     killed.mkdir()
     (killed / 'killed.mcap').write_bytes((bags[0] / 'conv.mcap').read_bytes()[:100_000])
     res = run('report', killed)
-    assert res.returncode == 1 and 'bag_reindex' in res.stderr
+    assert res.returncode == 2 and 'bag_reindex' in res.stderr
     # a bag without ground truth (e.g. recorded on the car) is not a run the metrics can use
     store = make_typestore()
     w = BagWriter(tmp_path / 'enc', [TopicSpec('/rear_left/encoders', 'sensor_msgs/msg/JointState')],
                   store)
     w.close()
     res = run('report', tmp_path / 'enc')
-    assert res.returncode == 1 and 'ground_truth' in res.stderr
+    assert res.returncode == 2 and 'ground_truth' in res.stderr
 
 
 def _rrd_rows(path):

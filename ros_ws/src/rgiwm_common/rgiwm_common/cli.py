@@ -46,7 +46,16 @@ def one_line(text: object, limit: int = 400) -> str:
 
 
 class ArgumentParser(argparse.ArgumentParser):
-    """argparse.ArgumentParser whose errors are one line on stderr and exit code 2."""
+    """argparse.ArgumentParser whose errors are one line on stderr and exit code 2.
+
+    A value such as ``-1e-9`` or ``-inf`` is taken as a (negative) number, so that its type
+    check names the range, rather than as an unknown option (argparse knows only ``-1``, ``-.5``).
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(
+            r'^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$', re.IGNORECASE)
 
     def error(self, message: str) -> NoReturn:
         self.exit(EXIT_BAD_INPUT,
