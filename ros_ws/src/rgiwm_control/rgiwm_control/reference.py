@@ -204,3 +204,25 @@ def load_scenario(path: str | Path, node_name: str = 'rgiwm_reference') -> Scena
     if not isinstance(section, dict):
         raise ParameterError(f'{path}: scenario: missing the "scenario" parameter namespace')
     return scenario_from_mapping(section, where=f'{path}: scenario.')
+
+
+def main(argv=None) -> int:
+    """``python -m rgiwm_control.reference FILE``: check a scenario file and print its name
+    (for shell scripts that name bags after it); a bad file is one line on stderr and exit 2."""
+    from rgiwm_common.cli import ArgumentParser, existing_file, run_cli
+
+    def _main(argv):
+        ap = ArgumentParser(prog='rgiwm_control.reference',
+                            description='Check a scenario file and print its name.')
+        ap.add_argument('file', type=existing_file, help='scenario parameter file')
+        ap.add_argument('--node-name', default='rgiwm_reference',
+                        help='node section to read (default rgiwm_reference)')
+        args = ap.parse_args(argv)
+        print(load_scenario(args.file, args.node_name).name)
+        return 0
+    return run_cli(_main, argv, 'rgiwm_control.reference')
+
+
+if __name__ == '__main__':
+    import sys
+    sys.exit(main())

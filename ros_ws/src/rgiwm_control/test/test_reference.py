@@ -129,3 +129,14 @@ def test_every_limit_leaves_the_paper_values_valid():
     for p in (Profile(), Profile(profile='sine'), Profile(profile='trapezoid', hold_s=5.0)):
         t = Trajectory.from_profile(p)
         assert all(math.isfinite(v) for v in t.values_nm)
+
+
+def test_the_command_line_check_prints_the_name_or_one_line(tmp_path):
+    ok = subprocess.run([sys.executable, '-m', 'rgiwm_control.reference', str(CONFIG)],
+                        capture_output=True, text=True, timeout=120)
+    assert ok.returncode == 0 and ok.stdout == 'paper_start\n', ok.stderr
+    bad = subprocess.run([sys.executable, '-m', 'rgiwm_control.reference',
+                          str(scenario_file(tmp_path, name='../../escape'))],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and bad.stderr.count('\n') == 1 and not bad.stdout
+    assert 'scenario.name: must match' in bad.stderr and 'Traceback' not in bad.stderr
