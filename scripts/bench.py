@@ -114,8 +114,8 @@ def figure2(core_rtf: float, duration: float) -> None:
         text = logs[0].read_text() if logs else ''
         m = re.search(r'simulated in ([0-9.]+) s wall \(real-time factor ([0-9.]+)x\)', text)
         bag = next(Path(tmp).glob('*_proposed'))
-        import yaml
-        info = yaml.safe_load((bag / 'run.yaml').read_text())
+        from rgiwm_common import read_yaml
+        info = read_yaml(bag / 'run.yaml', 'run.yaml')
         received = sum(t['received'] for t in info['topics'].values())
         written = sum(t['written'] for t in info['topics'].values())
         if m:

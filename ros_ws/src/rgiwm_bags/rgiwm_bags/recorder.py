@@ -110,6 +110,11 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
             ap.error(f'argument --output: {args.output} exists already (a new bag directory)')
         if not args.output.parent.is_dir():
             ap.error(f'argument --output: directory {args.output.parent} does not exist')
+    if args.latched:
+        listed = {'/' + t.partition('=')[0].strip().lstrip('/') for t in args.topics or []}
+        for name in args.latched:
+            if '/' + name.lstrip('/') not in listed:
+                ap.error(f'argument --latched: {name} is not one of --topics')
     if args.bags_dir is not None and args.bags_dir.exists() and not args.bags_dir.is_dir():
         ap.error(f'argument --bags-dir: {args.bags_dir} is not a directory')
     return args

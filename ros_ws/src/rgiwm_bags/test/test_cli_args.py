@@ -70,6 +70,8 @@ CASES = {
         (['--bags-dir', '{file}'], 'argument --bags-dir: {file} is not a directory'),
         (['--executor', 'multi'], "argument --executor: invalid choice: 'multi'"),
         (['--node-name', '1rec'], 'argument --node-name: must match'),
+        (['--latched', '/rear_left/torque_reference'], 'argument --latched: /rear_left/torque_reference is not one of --topics'),
+        (['--topics', '/a=std_msgs/msg/Float64', '--latched', '/b'], 'argument --latched: /b is not one of --topics'),
         (['--output', '{dir}/new', '--topics', '/no/such/topic'], '/no/such/topic: not a topic of docs/topics.md'),
         (['--output', '{dir}/new', '--topics', '/x=nonsense'], '/x=nonsense: type must be pkg/msg/Type'),
     ],
