@@ -11,7 +11,6 @@ are independent and spread over the cores (numba prange). No ROS import.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -21,10 +20,10 @@ from numba import njit, prange
 from rgiwm_bags.metrics import (DrivetrainParameters, RunMetrics, VehicleSeries, WheelSeries,
                                 compute_run_metrics)
 from rgiwm_control.design import ControllerParams
-from rgiwm_control.law import N_OUT, N_STATE, coefficients, law_step
+from rgiwm_control.law import N_OUT, N_STATE, O_TM, O_TS_HAT, coefficients, law_step
 from rgiwm_control.reference import Trajectory
-from rgiwm_sim.plant import (B_V, N_BODY, N_STATE as N_PLANT_STATE, S_THL, S_THM, S_TM, S_TS,
-                             S_WL, Plant, PlantParams, _advance)
+from rgiwm_sim.plant import (B_V, P_G, S_THL, S_THM, S_TM, S_TS, S_WL, S_WM, Plant, PlantParams,
+                             advance, quantise)
 
 __all__ = ['RunSpec', 'Traces', 'run_closed_loop', 'metrics_of', 'sample_reference']
 
@@ -78,6 +77,7 @@ def sample_reference(times, values, n, t):
 def _closed_loop(pp, eps, wheel, body, coef, lstate, ref_t, ref_v, ref_n, quantum, n_steps,
                  substeps, h, period_s, out_dth, out_dw, out_ts, out_tm, out_wl, out_ref,
                  out_est, out_v):
+    """The loop over runs (prange) and control periods; arrays as in Plant.kernel_arrays()."""
     n_sets = wheel.shape[0]
     n_wheels = wheel.shape[1]
     for s in prange(n_sets):
@@ -88,22 +88,22 @@ def _closed_loop(pp, eps, wheel, body, coef, lstate, ref_t, ref_v, ref_n, quantu
             t = k * period_s
             for w in range(n_wheels):
                 st = wheel[s, w]
-                g = pp[s, w, 4]
-                thm_q = math.floor(st[S_THM] / q) * q
-                thl_q = math.floor(st[S_THL] / q) * q
+                g = pp[s, w, P_G]
+                thm_q = quantise(st[S_THM], q)
+                thl_q = quantise(st[S_THL], q)
                 ref = sample_reference(ref_t[s, w], ref_v[s, w], ref_n[s, w], t)
                 law_step(coef[s, w], lstate[s, w], thm_q, thl_q, ref, o)
-                torque[0, 0, w] = o[0]
+                torque[0, 0, w] = o[O_TM]
                 out_dth[s, k, w] = st[S_THM] - g * st[S_THL]
-                out_dw[s, k, w] = st[1] - g * st[S_WL]
+                out_dw[s, k, w] = st[S_WM] - g * st[S_WL]
                 out_ts[s, k, w] = st[S_TS]
                 out_tm[s, k, w] = st[S_TM]
                 out_wl[s, k, w] = st[S_WL]
                 out_ref[s, k, w] = ref
-                out_est[s, k, w] = o[5]
+                out_est[s, k, w] = o[O_TS_HAT]
             out_v[s, k] = body[s, B_V]
             if k < n_steps:
-                _advance(pp[s:s + 1], eps[s:s + 1], wheel[s:s + 1], body[s:s + 1], torque, 1,
+                advance(pp[s:s + 1], eps[s:s + 1], wheel[s:s + 1], body[s:s + 1], torque, 1,
                          substeps, h)
 
 
@@ -146,11 +146,12 @@ def run_closed_loop(specs: Sequence[RunSpec], dtype=np.float64) -> Traces:
     out = {name: np.empty(shape, dtype=dtype) for name in
            ('dth', 'dw', 'ts', 'tm', 'wl', 'ref', 'est')}
     out_v = np.empty((n, n_steps + 1), dtype=dtype)
-    assert plant._wheel.shape[2] == N_PLANT_STATE and plant._body.shape[1] == N_BODY
-    _closed_loop(plant._p, plant._eps, plant._wheel, plant._body, coef, lstate, ref_t, ref_v,
-                 ref_n, plant._quantum, n_steps, first.plant.substeps, first.plant.step_s,
-                 period_s, out['dth'], out['dw'], out['ts'], out['tm'], out['wl'], out['ref'],
-                 out['est'], out_v)
+    a = plant.kernel_arrays()
+    _closed_loop(a.params, a.slip_epsilon_mps, a.wheel, a.body, coef, lstate, ref_t, ref_v,
+                 ref_n, a.quantum_rad, n_steps, a.substeps, a.step_s, a.control_period_s,
+                 out['dth'], out['dw'], out['ts'], out['tm'], out['wl'], out['ref'], out['est'],
+                 out_v)
+    plant.count_steps(n_steps)
     period_ns = int(round(period_s * 1e9))
     return Traces(stamp_ns=np.arange(n_steps + 1, dtype=np.int64) * period_ns,
                   torsion_angle_rad=out['dth'], torsional_velocity_radps=out['dw'],

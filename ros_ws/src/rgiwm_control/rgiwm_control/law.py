@@ -28,16 +28,20 @@ pseudo-derivatives with zero velocity (no start-up spike).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
+from rgiwm_common.layout import FieldLayout
+
 from rgiwm_control.design import ControllerParams, Gains, design
 
 __all__ = ['ControlInputError', 'ControlOutput', 'JointTorqueController', 'ConventionalController',
-           'law_step', 'coefficients', 'N_STATE', 'N_OUT', 'STATE_NAMES',
+           'law_step', 'coefficients', 'COEF_LAYOUT', 'STATE_LAYOUT', 'OUT_LAYOUT', 'N_STATE',
+           'N_OUT', 'STATE_NAMES', 'O_TM', 'O_TS_HAT',
            'make_controller', 'zeta', 'zeta_p']
 
 
@@ -94,19 +98,45 @@ def _dlpf_coeffs(w: float, t: float) -> tuple[float, float]:
     return w / (1.0 + alpha), (alpha - 1.0) / (1.0 + alpha)
 
 
-
-
-# Packed coefficients (built once by _coefficients), state and output of the kernel.
+# The kernel's three vectors, each declared once (rgiwm_common.layout): the coefficients
+# (built once per controller by ``coefficients``), the state, and the outputs.
+COEF_LAYOUT = FieldLayout(
+    'proposed',                       # 1.0 = proposed method, 0.0 = conventional
+    'b_velocity', 'a_velocity',       # sQ_wmOB: pseudo-derivative of both encoder angles
+    'tm_max_nm', 'dtm_max_nm',        # |Tm| limit, |dTm| per period
+    'b_rfob', 'a_rfob',               # Q_RFOB
+    'b_ref', 'a_ref',                 # Q_TsOB on the reference
+    'b_ff', 'a_ff',                   # sQ_TsFF
+    'b_wmff', 'a_wmff',               # sQ_wmFF
+    'jmn_kgm2', 'kn_nm_per_rad', 'gn',
+    'jmn_w_rfob',                     # Jmn w_RFOB [N m s/rad]
+    'kp_radps_per_nm', 'ki_t_radps_per_nm',   # PI: Kp and Ki T
+    'cp_nm_per_radps',
+    'ksig_rad', 'a_per_rad', 'x1_rad', 'zeta_x1_rad',
+    'compensate',                     # 1.0 = add the RFOB estimate to Tm
+    'naive',                          # 1.0 = the unstable reading (PI output differentiated)
+)
 (C_PROPOSED, C_BV, C_AV, C_TMMAX, C_DTMMAX, C_BRF, C_ARF, C_BREF, C_AREF, C_BFF, C_AFF, C_BWF,
  C_AWF, C_JMN, C_KN, C_GN, C_JW, C_KP, C_KI_T, C_CP, C_KSIG, C_A, C_X1, C_ZX1, C_COMP,
- C_NAIVE) = range(26)
-N_COEF = 26
-STATE_NAMES = ('thm_prev', 'wm_hat', 'thl_prev', 'wl_hat', 'tm_prev', 'rfob_u_prev', 'rfob_y',
-               'ref_u_prev', 'ref_y', 'ff_u_prev', 'ff_y', 'integral', 'wmff_u_prev', 'wmff_y')
+ C_NAIVE) = COEF_LAYOUT.indices(COEF_LAYOUT.names)
+N_COEF = COEF_LAYOUT.size
+
+#: The state; the last two slots are flags (first sample seen), not dynamic state.
+STATE_LAYOUT = FieldLayout(
+    'thm_prev', 'wm_hat', 'thl_prev', 'wl_hat', 'tm_prev', 'rfob_u_prev', 'rfob_y',
+    'ref_u_prev', 'ref_y', 'ff_u_prev', 'ff_y', 'integral', 'wmff_u_prev', 'wmff_y',
+    'started', 'ff_started')
 (X_THM, X_WM, X_THL, X_WL, X_TM, X_RFU, X_RFY, X_REFU, X_REFY, X_FFU, X_FFY, X_INT, X_WFU,
- X_WFY, X_STARTED, X_FF_STARTED) = range(16)
-N_STATE = 16
-N_OUT = 11   # the fields of ControlOutput, in order
+ X_WFY, X_STARTED, X_FF_STARTED) = STATE_LAYOUT.indices(STATE_LAYOUT.names)
+N_STATE = STATE_LAYOUT.size
+#: The dynamic state (what linear analysis perturbs): every slot but the two flags.
+STATE_NAMES = STATE_LAYOUT.names[:X_STARTED]
+
+#: The outputs: the fields of ControlOutput, in order.
+OUT_LAYOUT = FieldLayout(*(f.name for f in dataclasses.fields(ControlOutput)))
+(O_TM, O_TM_UNLIMITED, O_LIMITED, O_REF, O_REF_FILTERED, O_TS_HAT, O_DW_FF, O_DW_REF, O_WM_REF,
+ O_WM_HAT, O_WL_HAT) = OUT_LAYOUT.indices(OUT_LAYOUT.names)
+N_OUT = OUT_LAYOUT.size
 
 
 def coefficients(params: ControllerParams, gains: Gains | None = None,
@@ -114,76 +144,88 @@ def coefficients(params: ControllerParams, gains: Gains | None = None,
     """The kernel's coefficient vector for ``params`` (gains from the design rules)."""
     g = gains if gains is not None else design(params)
     t = params.control_period_s
-    c = np.zeros(N_COEF)
-    c[C_PROPOSED] = 1.0 if params.method == 'proposed' else 0.0
-    c[C_BV], c[C_AV] = _dlpf_coeffs(g.w_velocity_radps, t)
-    c[C_TMMAX] = params.motor_torque_limit_nm
-    c[C_DTMMAX] = params.motor_torque_rate_limit_nm_per_s * t
-    c[C_BRF], c[C_ARF] = _lpf_coeffs(g.w_rfob_radps, t)
-    c[C_BREF], c[C_AREF] = _lpf_coeffs(g.w_ts_ob_radps, t)
-    c[C_BFF], c[C_AFF] = _dlpf_coeffs(g.w_ts_ff_radps, t)
-    c[C_BWF], c[C_AWF] = _dlpf_coeffs(g.w_wm_ff_radps, t)
-    c[C_JMN] = params.nominal_motor_inertia_kgm2
-    c[C_KN] = params.nominal_joint_stiffness_nm_per_rad
-    c[C_GN] = params.nominal_gear_ratio
-    c[C_JW] = params.nominal_motor_inertia_kgm2 * g.w_rfob_radps
-    c[C_KP] = g.kp_radps_per_nm
-    c[C_KI_T] = g.ki_radps2_per_nm * t
-    c[C_CP] = g.cp_nm_per_radps
-    c[C_KSIG] = params.sigmoid_gain_rad
-    c[C_A] = params.sigmoid_similarity_per_rad
-    c[C_X1] = g.x1_rad
-    c[C_ZX1] = g.zeta_x1_rad
-    c[C_COMP] = 1.0 if params.reaction_torque_compensation else 0.0
-    c[C_NAIVE] = 1.0 if differentiate_feedback else 0.0
-    return c
+    c: dict[str, float] = {
+        'proposed': 1.0 if params.method == 'proposed' else 0.0,
+        'tm_max_nm': params.motor_torque_limit_nm,
+        'dtm_max_nm': params.motor_torque_rate_limit_nm_per_s * t,
+        'jmn_kgm2': params.nominal_motor_inertia_kgm2,
+        'kn_nm_per_rad': params.nominal_joint_stiffness_nm_per_rad,
+        'gn': params.nominal_gear_ratio,
+        'jmn_w_rfob': params.nominal_motor_inertia_kgm2 * g.w_rfob_radps,
+        'kp_radps_per_nm': g.kp_radps_per_nm,
+        'ki_t_radps_per_nm': g.ki_radps2_per_nm * t,
+        'cp_nm_per_radps': g.cp_nm_per_radps,
+        'ksig_rad': params.sigmoid_gain_rad,
+        'a_per_rad': params.sigmoid_similarity_per_rad,
+        'x1_rad': g.x1_rad,
+        'zeta_x1_rad': g.zeta_x1_rad,
+        'compensate': 1.0 if params.reaction_torque_compensation else 0.0,
+        'naive': 1.0 if differentiate_feedback else 0.0,
+    }
+    c['b_velocity'], c['a_velocity'] = _dlpf_coeffs(g.w_velocity_radps, t)
+    c['b_rfob'], c['a_rfob'] = _lpf_coeffs(g.w_rfob_radps, t)
+    c['b_ref'], c['a_ref'] = _lpf_coeffs(g.w_ts_ob_radps, t)
+    c['b_ff'], c['a_ff'] = _dlpf_coeffs(g.w_ts_ff_radps, t)
+    c['b_wmff'], c['a_wmff'] = _dlpf_coeffs(g.w_wm_ff_radps, t)
+    return COEF_LAYOUT.pack(c)
+
+
+@njit(cache=True, inline='always')
+def _lpf(x, i_u, i_y, b, a, u):
+    """One Tustin step of Q(s) (coefficients from _lpf_coeffs) with its input and output
+    memory in x[i_u], x[i_y]; returns the new output."""
+    y = b * (u + x[i_u]) - a * x[i_y]
+    x[i_y] = y
+    x[i_u] = u
+    return y
+
+
+@njit(cache=True, inline='always')
+def _dlpf(x, i_u, i_y, b, a, u):
+    """One Tustin step of sQ(s) (coefficients from _dlpf_coeffs), memory as in _lpf."""
+    y = b * (u - x[i_u]) - a * x[i_y]
+    x[i_y] = y
+    x[i_u] = u
+    return y
 
 
 @njit(cache=True)
 def law_step(c, x, theta_m_rad, theta_l_rad, reference_nm, out):
-    """One control period of either method (see the module doc): updates the state ``x`` and
-    writes the ControlOutput fields into ``out``. Inputs must be finite (checked by callers).
+    """One control period of either method (see the module doc): updates the state ``x``
+    (STATE_LAYOUT) and writes the outputs (OUT_LAYOUT) into ``out``, with the coefficients
+    ``c`` (COEF_LAYOUT). Inputs must be finite (checked by callers).
     """
     # Pseudo-derivatives: motor and load angular velocities.
     if x[X_STARTED] == 0.0:
         x[X_THM] = theta_m_rad
         x[X_THL] = theta_l_rad
         x[X_STARTED] = 1.0
-    wm = c[C_BV] * (theta_m_rad - x[X_THM]) - c[C_AV] * x[X_WM]
-    wl = c[C_BV] * (theta_l_rad - x[X_THL]) - c[C_AV] * x[X_WL]
-    x[X_WM] = wm
-    x[X_WL] = wl
-    x[X_THM] = theta_m_rad
-    x[X_THL] = theta_l_rad
+    wm = _dlpf(x, X_THM, X_WM, c[C_BV], c[C_AV], theta_m_rad)
+    wl = _dlpf(x, X_THL, X_WL, c[C_BV], c[C_AV], theta_l_rad)
     lo = max(-c[C_TMMAX], x[X_TM] - c[C_DTMMAX])
     hi = min(c[C_TMMAX], x[X_TM] + c[C_DTMMAX])
-    nan = math.nan
+    out[O_REF] = reference_nm
+    out[O_WM_HAT] = wm
+    out[O_WL_HAT] = wl
     if c[C_PROPOSED] == 0.0:
         # Conventional: the motor-torque reference, limited.
         tm = min(max(reference_nm, lo), hi)
         x[X_TM] = tm
-        out[0] = tm
-        out[1] = reference_nm
-        out[2] = 1.0 if tm != reference_nm else 0.0
-        out[3] = reference_nm
-        out[4] = nan
-        out[5] = nan
-        out[6] = nan
-        out[7] = nan
-        out[8] = nan
-        out[9] = wm
-        out[10] = wl
+        out[O_TM] = tm
+        out[O_TM_UNLIMITED] = reference_nm
+        out[O_LIMITED] = 1.0 if tm != reference_nm else 0.0
+        nan = math.nan
+        out[O_REF_FILTERED] = nan
+        out[O_TS_HAT] = nan
+        out[O_DW_FF] = nan
+        out[O_DW_REF] = nan
+        out[O_WM_REF] = nan
         return
     # Reaction-force observer: T^s = Q_RFOB(Tm - Jmn s w^_m), with the torque applied over the
     # period that just ended.
-    u = x[X_TM] + c[C_JW] * wm
-    x[X_RFY] = c[C_BRF] * (u + x[X_RFU]) - c[C_ARF] * x[X_RFY]
-    x[X_RFU] = u
-    ts_hat = x[X_RFY] - c[C_JW] * wm
+    ts_hat = _lpf(x, X_RFU, X_RFY, c[C_BRF], c[C_ARF], x[X_TM] + c[C_JW] * wm) - c[C_JW] * wm
     # Reference through Q_TsOB, so that it carries the estimator's delay.
-    x[X_REFY] = c[C_BREF] * (reference_nm + x[X_REFU]) - c[C_AREF] * x[X_REFY]
-    x[X_REFU] = reference_nm
-    ts_ref_f = x[X_REFY]
+    ts_ref_f = _lpf(x, X_REFU, X_REFY, c[C_BREF], c[C_AREF], reference_nm)
     error = ts_ref_f - ts_hat
     # PI (backward-Euler integral); the integral is committed after the limit check.
     integral = x[X_INT] + c[C_KI_T] * error
@@ -196,19 +238,15 @@ def law_step(c, x, theta_m_rad, theta_l_rad, reference_nm, out):
     if x[X_FF_STARTED] == 0.0:
         x[X_FFU] = xin
         x[X_FF_STARTED] = 1.0
-    x[X_FFY] = c[C_BFF] * (xin - x[X_FFU]) - c[C_AFF] * x[X_FFY]
-    x[X_FFU] = xin
-    dw_ff = x[X_FFY]
+    dw_ff = _dlpf(x, X_FFU, X_FFY, c[C_BFF], c[C_AFF], xin)
     dw_ref = dw_ff if naive else dw_ff + fb
     wm_ref = dw_ref + c[C_GN] * wl                                             # (15)
     # Minor loop. The inverse-model feedforward Jmn s Q_wmFF acts on the part of w_m* that is
     # not torque feedback (dw*_ff + g w^_l): differentiating the PI output here too closes a
     # fast loop T^s -> Kp -> Jmn s -> Tm -> T^s of gain ~Kp Jmn w_wmFF = 10 that leaves a
     # 15.7 Hz mode undamped (docs/control.md, analysis.py).
-    ff_in = dw_ff + c[C_GN] * wl
-    x[X_WFY] = c[C_BWF] * (ff_in - x[X_WFU]) - c[C_AWF] * x[X_WFY]
-    x[X_WFU] = ff_in
-    tm_unlimited = c[C_JMN] * x[X_WFY] + c[C_CP] * (wm_ref - wm)
+    wm_ff = _dlpf(x, X_WFU, X_WFY, c[C_BWF], c[C_AWF], dw_ff + c[C_GN] * wl)
+    tm_unlimited = c[C_JMN] * wm_ff + c[C_CP] * (wm_ref - wm)
     if c[C_COMP] != 0.0:
         tm_unlimited += ts_hat
     tm = min(max(tm_unlimited, lo), hi)
@@ -217,17 +255,14 @@ def law_step(c, x, theta_m_rad, theta_l_rad, reference_nm, out):
     if not (limited and (tm_unlimited - tm) * error > 0.0):
         x[X_INT] = integral
     x[X_TM] = tm
-    out[0] = tm
-    out[1] = tm_unlimited
-    out[2] = 1.0 if limited else 0.0
-    out[3] = reference_nm
-    out[4] = ts_ref_f
-    out[5] = ts_hat
-    out[6] = dw_ff
-    out[7] = dw_ref
-    out[8] = wm_ref
-    out[9] = wm
-    out[10] = wl
+    out[O_TM] = tm
+    out[O_TM_UNLIMITED] = tm_unlimited
+    out[O_LIMITED] = 1.0 if limited else 0.0
+    out[O_REF_FILTERED] = ts_ref_f
+    out[O_TS_HAT] = ts_hat
+    out[O_DW_FF] = dw_ff
+    out[O_DW_REF] = dw_ref
+    out[O_WM_REF] = wm_ref
 
 
 class _Law:
@@ -251,7 +286,7 @@ class _Law:
 
     def state_vector(self) -> list[float]:
         """The internal state (for linear analysis and tests)."""
-        return [float(self._x[STATE_NAMES.index(name)]) for name in self.STATE]
+        return [float(self._x[STATE_LAYOUT[name]]) for name in self.STATE]
 
     def set_state_vector(self, values) -> None:
         """Overwrite the internal state (inverse of state_vector); marks the law as started."""
@@ -259,7 +294,7 @@ class _Law:
         if len(values) != len(self.STATE):
             raise ValueError(f'{len(values)} values for {len(self.STATE)} state variables')
         for name, value in zip(self.STATE, values):
-            self._x[STATE_NAMES.index(name)] = float(value)
+            self._x[STATE_LAYOUT[name]] = float(value)
         self._x[X_STARTED] = 1.0
         self._x[X_FF_STARTED] = 1.0
 
@@ -290,9 +325,9 @@ class _Law:
                 f'reference={reference_nm!r} N m')
         o = self._out
         law_step(self.coefficients, self._x, theta_m_rad, theta_l_rad, reference_nm, o)
-        return ControlOutput(float(o[0]), float(o[1]), bool(o[2]), float(o[3]), float(o[4]),
-                             float(o[5]), float(o[6]), float(o[7]), float(o[8]), float(o[9]),
-                             float(o[10]))
+        values = o.tolist()
+        values[O_LIMITED] = bool(values[O_LIMITED])
+        return ControlOutput(*values)
 
 
 class ConventionalController(_Law):
@@ -319,7 +354,6 @@ class JointTorqueController(_Law):
 
 
 def _replace_method(params: ControllerParams, method: str) -> ControllerParams:
-    import dataclasses
     return dataclasses.replace(params, method=method)
 
 

@@ -289,3 +289,23 @@ def test_make_controller_picks_the_method():
     assert type(make_controller(P)) is JointTorqueController
     assert type(make_controller(dataclasses.replace(P, method='conventional'))) \
         is ConventionalController
+
+
+def test_kernel_layouts_are_declared_once_and_agree():
+    """Sizes come from the layouts; the outputs are ControlOutput's fields in order."""
+    from rgiwm_control import law
+    from rgiwm_control.law import COEF_LAYOUT, OUT_LAYOUT, STATE_LAYOUT, ControlOutput
+    assert law.N_COEF == COEF_LAYOUT.size == len(law.coefficients(ControllerParams()))
+    assert law.N_STATE == STATE_LAYOUT.size
+    assert law.STATE_NAMES == STATE_LAYOUT.names[:-2]     # all but the two start flags
+    assert OUT_LAYOUT.names == tuple(f.name for f in dataclasses.fields(ControlOutput))
+    assert law.O_TS_HAT == OUT_LAYOUT['joint_torque_estimate_nm']
+    assert law.X_INT == STATE_LAYOUT['integral']
+
+
+def test_step_returns_the_kernel_outputs_by_name():
+    ctrl = make_controller(ControllerParams(method='proposed'))
+    out = ctrl.step(0.001, 0.0002, 5.0)
+    assert isinstance(out.limited, bool)
+    assert out.reference_nm == 5.0
+    assert out.motor_torque_command_nm == ctrl.tm_prev

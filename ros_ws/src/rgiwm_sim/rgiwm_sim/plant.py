@@ -48,10 +48,12 @@ import numpy as np
 from numba import njit
 
 from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
+from rgiwm_common.layout import FieldLayout
 
 __all__ = [
     'WheelParams', 'PlantParams', 'Plant', 'load_plant_params', 'magic_formula', 'slip_ratio',
-    'deadzone', 'encoder_quantise', 'WHEEL_NAMES',
+    'deadzone', 'encoder_quantise', 'encoder_quantum_rad', 'quantise', 'advance', 'PlantArrays',
+    'PARAM_LAYOUT', 'STATE_LAYOUT', 'BODY_LAYOUT', 'WHEEL_NAMES',
 ]
 
 WHEEL_NAMES = ('rear_left', 'rear_right')
@@ -247,16 +249,27 @@ def _slip_ratio_dwheel(wheel_speed_mps: float, vehicle_speed_mps: float, eps_mps
     return 1.0 / max(av, eps_mps)
 
 
-# Index of each per-wheel parameter in the packed parameter array (n_sets, n_wheels, N_PARAM).
+# The kernel's arrays, each layout declared once (rgiwm_common.layout).
+#: Per-wheel parameters, (n_sets, n_wheels, N_PARAM); packed from WheelParams by _pack.
+PARAM_LAYOUT = FieldLayout(
+    'motor_inertia_kgm2', 'load_inertia_kgm2', 'joint_stiffness_nm_per_rad', 'half_gap_rad',
+    'gear_ratio', 'contact_damping_nms_per_rad', 'tire_radius_m', 'normal_force_n',
+    'vehicle_mass_share_kg', 'magic_b', 'magic_c', 'magic_d', 'magic_e', 'tire_enabled',
+    'rolling_resistance_coefficient', 'aero_drag_n_per_mps2')
 (P_JM, P_JL, P_K, P_HALF_GAP, P_G, P_DAMP, P_R, P_N, P_MASS, P_B, P_C, P_D, P_E, P_TIRE,
- P_CRR, P_AERO) = range(16)
-N_PARAM = 16
-# Index of each per-wheel state variable in (n_sets, n_wheels, N_STATE).
-(S_THM, S_WM, S_THL, S_WL, S_TS, S_SLIP, S_MU, S_FD, S_TM) = range(9)
-N_STATE = 9
-# Body state (n_sets, N_BODY): speed [m/s], distance [m].
-(B_V, B_X) = range(2)
-N_BODY = 2
+ P_CRR, P_AERO) = PARAM_LAYOUT.indices(PARAM_LAYOUT.names)
+N_PARAM = PARAM_LAYOUT.size
+#: Per-wheel state, (n_sets, n_wheels, N_STATE).
+STATE_LAYOUT = FieldLayout(
+    'theta_m_rad', 'omega_m_radps', 'theta_l_rad', 'omega_l_radps', 'joint_torque_nm', 'slip',
+    'friction_coefficient', 'driving_force_n', 'motor_torque_nm')
+(S_THM, S_WM, S_THL, S_WL, S_TS, S_SLIP, S_MU, S_FD, S_TM) = \
+    STATE_LAYOUT.indices(STATE_LAYOUT.names)
+N_STATE = STATE_LAYOUT.size
+#: Body state, (n_sets, N_BODY).
+BODY_LAYOUT = FieldLayout('vehicle_speed_mps', 'distance_m')
+(B_V, B_X) = BODY_LAYOUT.indices(BODY_LAYOUT.names)
+N_BODY = BODY_LAYOUT.size
 
 
 @njit(cache=True, inline='always')
@@ -417,7 +430,7 @@ def _solve_tyres(p, eps, wl_star, v0, mass, h, st, force, res, diag, cross):
 
 
 @njit(cache=True)
-def _advance(params, eps, wheel, body, torque, n_steps, substeps, h):
+def advance(params, eps, wheel, body, torque, n_steps, substeps, h):
     """Advance every set by ``n_steps`` control periods of ``substeps`` steps of ``h`` seconds.
 
     params (n_sets, n_wheels, N_PARAM), eps (n_sets,), wheel (n_sets, n_wheels, N_STATE),
@@ -475,31 +488,47 @@ def _advance(params, eps, wheel, body, torque, n_steps, substeps, h):
                     st[S_WL] = wl_star[w] - half * p[P_R] * force[w] / p[P_JL]
 
 
-def _pack(wheel: WheelParams) -> list[float]:
-    out = [0.0] * N_PARAM
-    out[P_JM] = wheel.motor_inertia_kgm2
-    out[P_JL] = wheel.load_inertia_kgm2
-    out[P_K] = wheel.joint_stiffness_nm_per_rad
-    out[P_HALF_GAP] = 0.5 * wheel.backlash_width_rad
-    out[P_G] = wheel.gear_ratio
-    out[P_DAMP] = wheel.contact_damping_nms_per_rad
-    out[P_R] = wheel.tire_radius_m
-    out[P_N] = wheel.normal_force_n
-    out[P_MASS] = wheel.vehicle_mass_share_kg
-    out[P_B] = wheel.magic_b
-    out[P_C] = wheel.magic_c
-    out[P_D] = wheel.magic_d
-    out[P_E] = wheel.magic_e
-    out[P_TIRE] = 1.0 if wheel.tire_enabled else 0.0
-    out[P_CRR] = wheel.rolling_resistance_coefficient
-    out[P_AERO] = wheel.aero_drag_n_per_mps2
-    return out
+def _pack(wheel: WheelParams) -> np.ndarray:
+    """The kernel's parameter vector (PARAM_LAYOUT) of one wheel."""
+    values = {f.name: getattr(wheel, f.name) for f in dataclasses.fields(WheelParams)
+              if f.name in PARAM_LAYOUT}
+    values['half_gap_rad'] = 0.5 * wheel.backlash_width_rad
+    values['tire_enabled'] = 1.0 if wheel.tire_enabled else 0.0
+    return PARAM_LAYOUT.pack(values)
+
+
+def encoder_quantum_rad(bits: int) -> float:
+    """One count of a ``bits``-bit encoder [rad]: 2 pi / 2^bits."""
+    return 2.0 * math.pi / float(1 << bits)
+
+
+@njit(cache=True)
+def quantise(angle_rad, quantum_rad):
+    """An absolute multi-turn encoder's reading [rad]: the angle truncated to ``quantum_rad``.
+
+    The one implementation of the encoder model, for a float (inside the kernels) and for
+    arrays (from Python).
+    """
+    return np.floor(angle_rad / quantum_rad) * quantum_rad
 
 
 def encoder_quantise(angle_rad: np.ndarray, bits: int) -> np.ndarray:
-    """An absolute multi-turn encoder's reading [rad]: the angle truncated to 2 pi / 2^bits."""
-    q = 2.0 * math.pi / float(1 << bits)
-    return np.floor(np.asarray(angle_rad) / q) * q
+    """``quantise`` at ``bits`` bits per revolution, for an array of angles [rad]."""
+    return quantise(np.asarray(angle_rad, dtype=np.float64), encoder_quantum_rad(bits))
+
+
+@dataclass(frozen=True)
+class PlantArrays:
+    """The kernel's view of a Plant (shared, not copied: ``advance`` updates them in place)."""
+
+    params: np.ndarray       #: (n_sets, n_wheels, N_PARAM), PARAM_LAYOUT
+    slip_epsilon_mps: np.ndarray   #: (n_sets,)
+    wheel: np.ndarray        #: (n_sets, n_wheels, N_STATE), STATE_LAYOUT
+    body: np.ndarray         #: (n_sets, N_BODY), BODY_LAYOUT
+    quantum_rad: np.ndarray  #: (n_sets,) encoder count [rad]
+    substeps: int
+    step_s: float            #: integrator step h [s]
+    control_period_s: float
 
 
 class Plant:
@@ -528,9 +557,18 @@ class Plant:
         self._wheel = np.zeros((len(sets), len(first.wheels), N_STATE))
         self._body = np.zeros((len(sets), N_BODY))
         self._step_count = 0
-        self._quantum = np.array([2.0 * math.pi / float(1 << s.encoder_resolution_bits)
-                                  for s in sets])
+        self._quantum = np.array([encoder_quantum_rad(s.encoder_resolution_bits) for s in sets])
         self.reset()
+
+    def kernel_arrays(self) -> PlantArrays:
+        """The arrays that ``advance`` steps (for in-process loops such as rgiwm_batch)."""
+        p = self.params
+        return PlantArrays(self._p, self._eps, self._wheel, self._body, self._quantum,
+                           p.substeps, p.step_s, p.control_period_s)
+
+    def count_steps(self, n_steps: int) -> None:
+        """Tell the Plant that an outside loop advanced its kernel arrays by ``n_steps``."""
+        self._step_count += int(n_steps)
 
     # -- state -------------------------------------------------------------------------------
     def reset(self) -> None:
@@ -613,8 +651,8 @@ class Plant:
     def encoder_angles_rad(self) -> tuple[np.ndarray, np.ndarray]:
         """(theta_m, theta_l) as the 20-bit absolute encoders read them [rad]."""
         q = self._quantum[:, None]
-        m = np.floor(self._wheel[:, :, S_THM] / q) * q
-        l_ = np.floor(self._wheel[:, :, S_THL] / q) * q
+        m = quantise(self._wheel[:, :, S_THM], q)
+        l_ = quantise(self._wheel[:, :, S_THL], q)
         return (m[0], l_[0]) if self._single else (m, l_)
 
     # -- stepping ----------------------------------------------------------------------------
@@ -635,6 +673,6 @@ class Plant:
             torque, (torque.shape[0],) + self._wheel.shape[:2]))
         if not np.isfinite(torque).all():
             raise ValueError('motor torque must be finite')
-        _advance(self._p, self._eps, self._wheel, self._body, torque, torque.shape[0],
+        advance(self._p, self._eps, self._wheel, self._body, torque, torque.shape[0],
                  self.params.substeps, self.params.step_s)
         self._step_count += torque.shape[0]

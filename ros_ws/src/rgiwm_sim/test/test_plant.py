@@ -429,3 +429,16 @@ def test_non_finite_torque_is_refused_and_changes_nothing():
     assert np.array_equal(plant.motor_angle_rad(), before[0])
     assert np.array_equal(plant.load_velocity_radps(), before[1])
     assert plant.step_count == before[2]
+
+
+def test_kernel_layouts_and_packing_come_from_one_declaration():
+    """Every kernel parameter is a WheelParams field or derived from one; the arrays that
+    Plant.kernel_arrays() exposes have the declared sizes."""
+    from rgiwm_sim.plant import BODY_LAYOUT, PARAM_LAYOUT, STATE_LAYOUT, _pack
+    wheel = WheelParams(backlash_width_rad=0.05, tire_enabled=False, magic_d=0.4)
+    packed = PARAM_LAYOUT.unpack(_pack(wheel))
+    assert packed['half_gap_rad'] == 0.025
+    assert packed['tire_enabled'] == 0.0 and packed['magic_d'] == 0.4
+    a = Plant(PlantParams.table3()).kernel_arrays()
+    assert a.params.shape == (1, 2, PARAM_LAYOUT.size)
+    assert a.wheel.shape == (1, 2, STATE_LAYOUT.size) and a.body.shape == (1, BODY_LAYOUT.size)
