@@ -215,7 +215,7 @@ def _radau(duration_s: float, params, rtol: float) -> np.ndarray:
 
 
 def accuracy(args) -> None:
-    from rgiwm_bags.metrics import detect_collisions, impacts
+    from rgiwm_common.metrics import detect_collisions, impacts
     from rgiwm_sim.plant import Plant, PlantParams
     base = PlantParams.table3()
     w = base.wheels[0]

@@ -16,7 +16,7 @@
    eigenvalue these only say "alternates every sample"), the torsion angle and the vehicle speed there.
 2. The paper's comparison in-process (10 s, 20-bit encoders, 1 ms lockstep) for the
    conventional method, the implemented reading and the no-comp reading, measured with
-   rgiwm_bags.metrics, next to the paper's values; and when the naive reading first hits the
+   rgiwm_common.metrics, next to the paper's values; and when the naive reading first hits the
    output limits.
 No ROS is started. Runs in about 10 s.
 """
@@ -29,8 +29,8 @@ import sys
 
 import numpy as np
 
-from rgiwm_bags.metrics import (PAPER_FIG7, DrivetrainParameters, VehicleSeries, WheelSeries,
-                                compare, compute_run_metrics)
+from rgiwm_common.metrics import (PAPER_FIG7, VehicleSeries, WheelSeries, compare,
+                                  compute_run_metrics)
 from rgiwm_control.analysis import analyse, closed_loop_jacobian, run_to
 from rgiwm_control.design import ControllerParams
 from rgiwm_control.law import JointTorqueController, make_controller
@@ -197,9 +197,7 @@ def closed_loop(params: ControllerParams, duration_s: float = 10.0, naive: bool 
         backlash_width_rad=np.full(last + 1, pp.wheels[i].backlash_width_rad),
         cs_stamp_ns=stamps, cs_reference_nm=rec['ref'][:last + 1, i],
         cs_estimate_nm=rec['est'][:last + 1, i]) for i, name in enumerate(pp.wheel_names)]
-    w = pp.wheels[0]
-    drivetrain = DrivetrainParameters(w.motor_inertia_kgm2, w.load_inertia_kgm2, w.gear_ratio,
-                                      w.tire_radius_m, w.vehicle_mass_share_kg)
+    drivetrain = dict(zip(pp.wheel_names, pp.wheels))
     metrics = compute_run_metrics(series, VehicleSeries(stamps, speed[:last + 1]), drivetrain,
                                   end_time_s=duration_s)
     return metrics, first_limited

@@ -9,7 +9,6 @@
   <exec_depend>rgiwm_common</exec_depend>
   <exec_depend>rgiwm_sim</exec_depend>
   <exec_depend>rgiwm_control</exec_depend>
-  <exec_depend>rgiwm_bags</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>

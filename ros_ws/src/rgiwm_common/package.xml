@@ -3,10 +3,11 @@
 <package format="3">
   <name>rgiwm_common</name>
   <version>0.1.0</version>
-  <description>What every rgiwm package shares: the validating reader of parameter files in the ROS convention (no ROS import) and the node run loop with orderly SIGINT/SIGTERM shutdown (rclpy).</description>
+  <description>What every rgiwm package shares, at the bottom of the dependency graph: the validating reader of parameter files in the ROS convention, the plant parameter dataclasses (Table III), the one definition of a gear collision and of every run metric, the kernels' array layouts (all without ROS import), and the node run loop with orderly SIGINT/SIGTERM shutdown (rclpy).</description>
   <maintainer email="rgiwm@vehicle-motion-lab.org">rgiwm developers</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>

@@ -1,7 +1,6 @@
-"""rgiwm_bags: run recording (rosbag2 MCAP via rosbags), run metrics, report, rerun export.
+"""rgiwm_bags: run recording (rosbag2 MCAP via rosbags), report, rerun export.
 
-Importing the package imports no ROS module: the metrics (:mod:`rgiwm_bags.metrics`) are pure
-numpy, the bag tools use rosbags; only :mod:`rgiwm_bags.recorder` imports rclpy.
+Importing the package imports no ROS module: the bag tools use rosbags, the metrics come from
+:mod:`rgiwm_common.metrics` (the one definition, shared with the simulator); only
+:mod:`rgiwm_bags.recorder` and :mod:`rgiwm_bags.latency`'s probe import rclpy.
 """
-
-__all__ = ['metrics']

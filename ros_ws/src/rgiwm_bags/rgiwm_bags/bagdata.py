@@ -1,4 +1,4 @@
-"""A recorded run as numpy arrays: bag (rosbags) -> :mod:`rgiwm_bags.metrics` inputs. No ROS import.
+"""A recorded run as numpy arrays: bag (rosbags) -> :mod:`rgiwm_common.metrics` inputs. No ROS import.
 
 Messages are decoded with the definitions embedded in the bag (the workspace need not be
 built), sorted by their ``header.stamp`` (integer ns; simulation time in the simulator), which
@@ -17,7 +17,9 @@ import numpy as np
 import yaml
 from rosbags.highlevel import AnyReader
 
-from rgiwm_bags.metrics import Collision, DrivetrainParameters, VehicleSeries, WheelSeries
+from rgiwm_common import ParameterError
+from rgiwm_common.metrics import Collision, VehicleSeries, WheelSeries
+from rgiwm_common.plant_params import WheelParams, load_plant_params
 
 __all__ = ['BagDataError', 'RunData', 'data_checks', 'drivetrain_from_plant_file', 'load_run']
 
@@ -49,7 +51,7 @@ class RunData:
     filtered_reference_nm: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     references: dict[str, tuple[str, np.ndarray, np.ndarray]] = field(default_factory=dict)
     topic_counts: dict[str, int] = field(default_factory=dict)
-    drivetrain: dict[str, DrivetrainParameters] = field(default_factory=dict)
+    drivetrain: dict[str, WheelParams] = field(default_factory=dict)
     drivetrain_source: str = 'Table III defaults'
     notes: list[str] = field(default_factory=list)
 
@@ -63,48 +65,25 @@ def _stamp_ns(header: Any) -> int:
     return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
-_MASS_KEYS = ('vehicle_mass_kg', 'vehicle_mass_share_kg', 'half_vehicle_mass_kg')
-
-
 def drivetrain_from_plant_file(path: str | Path, wheels: Iterable[str] = WHEELS,
-                               node_name: str = 'rgiwm_sim') -> dict[str, DrivetrainParameters]:
-    """Per-wheel DrivetrainParameters from a plant parameter file (rgiwm_sim's layout).
-
-    Reads ``<node>: ros__parameters: plant: {wheel: {...}, <wheel name>: {overrides}}`` (see
-    rgiwm_sim/config/plant.yaml); the half-car mass is ``vehicle_mass_share_kg`` there. Missing
-    fields keep the Table III defaults. Raises rgiwm_common's ParameterError for a file that is
-    not in the ROS convention or has no ``plant`` namespace.
+                               node_name: str = 'rgiwm_sim') -> dict[str, WheelParams]:
+    """Per-wheel WheelParams from a plant parameter file, read by the one plant reader
+    (rgiwm_common.plant_params.load_plant_params: every key validated). A wheel the file does
+    not name gets Table III. Raises ParameterError for a file that is not a valid plant file.
     """
-    from rgiwm_common import ParameterError, read_ros_parameters
-    params = read_ros_parameters(path, node_name)
-    plant = params.get('plant')
-    if not isinstance(plant, dict):
-        raise ParameterError(f'{path}: no "plant" parameter namespace')
-    out = {}
-    for w in wheels:
-        values: dict[str, Any] = {}
-        for src in (plant.get('wheel') or {}, plant.get(w) or {}):
-            values.update(src)
-        kw: dict[str, float] = {}
-        for name in ('motor_inertia_kgm2', 'load_inertia_kgm2', 'gear_ratio', 'tire_radius_m'):
-            if name in values:
-                kw[name] = float(values[name])
-        for key in _MASS_KEYS:
-            if key in values:
-                kw['vehicle_mass_kg'] = float(values[key])
-        out[w] = DrivetrainParameters(**kw)
-    return out
+    plant = load_plant_params(path, node_name)
+    return {w: plant.wheel(w) if w in plant.wheel_names else WheelParams() for w in wheels}
 
 
 def _find_drivetrain(bag: Path, run_info: dict[str, Any], wheels: Iterable[str]
-                     ) -> tuple[dict[str, DrivetrainParameters], str] | None:
+                     ) -> tuple[dict[str, WheelParams], str] | None:
     for entry in run_info.get('parameter_files') or []:
         copy = bag / entry.get('copy', '') if isinstance(entry, dict) else None
         if copy is None or not copy.is_file():
             continue
         try:
             return drivetrain_from_plant_file(copy, wheels), str(copy.relative_to(bag))
-        except Exception:  # noqa: BLE001 - not a plant file: try the next one
+        except (ParameterError, OSError):   # not a plant file: try the next one
             continue
     return None
 
@@ -233,7 +212,7 @@ def load_run(bag: str | Path, plant_file: str | Path | None = None) -> RunData:
     sim_cols = {w: [Collision(s, i, f, dw) for s, i, f, dw in sorted(lst)]
                 for w, lst in cols.items()}
 
-    drivetrain = {w: DrivetrainParameters() for w in wheels}
+    drivetrain = {w: WheelParams() for w in wheels}
     source = 'Table III defaults (no plant file attached to the run)'
     found = None
     if plant_file is not None:

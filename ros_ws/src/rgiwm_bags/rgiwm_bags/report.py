@@ -1,6 +1,6 @@
 """``report``: the run metrics of one or two bags, the paper comparison, Fig. 7 as PNG, JSON, rrd.
 
-Reads bags (never live topics); every number comes from :mod:`rgiwm_bags.metrics`. Usage::
+Reads bags (never live topics); every number comes from :mod:`rgiwm_common.metrics`. Usage::
 
     report BAG [BAG ...] [--compare CONV_BAG PROP_BAG] [--png FILE] [--rrd FILE] [--json FILE|-]
            [--plant FILE] [--end-time 10] [--rms-start 2] [--window 0.1]
@@ -23,7 +23,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from rgiwm_bags.bagdata import BagDataError, RunData, load_run
-from rgiwm_bags.metrics import (NS_PER_S, PAPER_FIG7, Comparison, RunMetrics, compare,
+from rgiwm_common.metrics import (NS_PER_S, PAPER_FIG7, Comparison, RunMetrics, compare,
                                 compute_run_metrics, joint_torque_reference_nm)
 
 __all__ = ['ACCEPTANCE', 'acceptance_checks', 'format_comparison', 'format_run', 'main',

@@ -29,7 +29,7 @@ from typing import Sequence
 import numpy as np
 
 from rgiwm_bags.bagdata import BagDataError, RunData, load_run
-from rgiwm_bags.metrics import RunMetrics, compute_run_metrics, joint_torque_reference_nm
+from rgiwm_common.metrics import RunMetrics, compute_run_metrics, joint_torque_reference_nm
 
 __all__ = ['PANELS', 'blueprint', 'entity_roots', 'export', 'main']
 

@@ -207,7 +207,7 @@ def test_report_writes_the_rrd_too_and_rerun_reads_our_mcap(bags, tmp_path):
 def test_data_checks_name_gaps_and_count_mismatches():
     import numpy as np
     from rgiwm_bags.bagdata import data_checks
-    from rgiwm_bags.metrics import WheelSeries
+    from rgiwm_common.metrics import WheelSeries
     st = np.delete(np.arange(1000, dtype=np.int64) * 1_000_000, [10, 11, 500])  # 3 lost samples
     z = np.zeros(st.size)
     s = WheelSeries('rear_left', 'proposed', st, z, z, z, z, z, z + 0.0366, st, z, z)

@@ -17,8 +17,7 @@ from typing import Sequence
 import numpy as np
 from numba import njit, prange
 
-from rgiwm_bags.metrics import (DrivetrainParameters, RunMetrics, VehicleSeries, WheelSeries,
-                                compute_run_metrics)
+from rgiwm_common.metrics import RunMetrics, VehicleSeries, WheelSeries, compute_run_metrics
 from rgiwm_control.design import ControllerParams
 from rgiwm_control.law import N_OUT, N_STATE, O_TM, O_TS_HAT, coefficients, law_step
 from rgiwm_control.reference import Trajectory
@@ -162,7 +161,7 @@ def run_closed_loop(specs: Sequence[RunSpec], dtype=np.float64) -> Traces:
 
 def metrics_of(traces: Traces, index: int, spec: RunSpec, end_time_s: float = 10.0,
                rms_start_s: float = 2.0, window_s: float = 0.1) -> RunMetrics:
-    """The run metrics of run ``index`` (rgiwm_bags.metrics, the one definition)."""
+    """The run metrics of run ``index`` (rgiwm_common.metrics, the one definition)."""
     stamps = traces.stamp_ns
     wheels = []
     drive = {}
@@ -178,9 +177,6 @@ def metrics_of(traces: Traces, index: int, spec: RunSpec, end_time_s: float = 10
             backlash_width_rad=np.full(stamps.shape, wp.backlash_width_rad),
             cs_stamp_ns=stamps, cs_reference_nm=f(traces.reference_nm),
             cs_estimate_nm=f(traces.joint_torque_estimate_nm)))
-        drive[name] = DrivetrainParameters(
-            motor_inertia_kgm2=wp.motor_inertia_kgm2, load_inertia_kgm2=wp.load_inertia_kgm2,
-            gear_ratio=wp.gear_ratio, tire_radius_m=wp.tire_radius_m,
-            vehicle_mass_kg=wp.vehicle_mass_share_kg)
+        drive[name] = wp
     vehicle = VehicleSeries(stamps, np.asarray(traces.vehicle_speed_mps[index], dtype=np.float64))
     return compute_run_metrics(wheels, vehicle, drive, end_time_s, rms_start_s, window_s)

@@ -10,7 +10,7 @@ either one at a time over a grid (``--mode grid``, the others nominal) or all at
 (``--mode monte-carlo``, uniform in the ranges, seeded). Each car is simulated as the half-car
 (one wheel carrying M and N: exactly the paper's model, and what two identical rear wheels give
 bit for bit) with both methods, in chunks, vectorised by rgiwm_batch.closed_loop (one numba
-kernel over the chunk's runs, spread over the cores); metrics come from rgiwm_bags.metrics. With
+kernel over the chunk's runs, spread over the cores); metrics come from rgiwm_common.metrics. With
 ``--dask local`` (a LocalCluster on 127.0.0.1) or ``--dask tcp://HOST:PORT`` the chunks run on
 Dask workers instead; the results are the same numbers.
 

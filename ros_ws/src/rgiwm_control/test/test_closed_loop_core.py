@@ -1,6 +1,6 @@
 """The paper's comparison (sec. IV-B/C) in-process: plant core + two control-law cores per run,
 20-bit encoders, 1 ms lockstep, 10 s; the acceptance figures of issue 4, measured with the one
-definition of collisions and impacts (rgiwm_bags.metrics). No ROS: the node graph runs the same
+definition of collisions and impacts (rgiwm_common.metrics). No ROS: the node graph runs the same
 cores (its own test is elsewhere); this pins what the cores achieve."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from rgiwm_bags.metrics import compare
+from rgiwm_common.metrics import compare
 from rgiwm_batch.closed_loop import RunSpec, metrics_of, run_closed_loop
 from rgiwm_control.design import ControllerParams
 from rgiwm_control.reference import Profile, Trajectory

@@ -36,7 +36,7 @@ from rgiwm_interfaces.msg import GearCollision, WheelGroundTruth
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from rgiwm_bags.metrics import CollisionDetector
+from rgiwm_common.metrics import CollisionDetector
 from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
 from rgiwm_common.noderun import SubscriptionWaiter, run_node
 from rgiwm_sim.plant import Plant, PlantParams, plant_params_from_mapping

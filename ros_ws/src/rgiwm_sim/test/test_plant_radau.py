@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from rgiwm_bags.metrics import detect_collisions, impacts
+from rgiwm_common.metrics import detect_collisions, impacts
 from rgiwm_sim.plant import Plant, PlantParams
 
 T_S = 1e-3

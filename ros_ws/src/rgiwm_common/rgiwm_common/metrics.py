@@ -31,8 +31,10 @@ from typing import Mapping, Sequence
 import numpy as np
 import numpy.typing as npt
 
+from rgiwm_common.plant_params import WheelParams
+
 __all__ = [
-    'Collision', 'CollisionDetector', 'Comparison', 'DrivetrainParameters', 'Impact',
+    'Collision', 'CollisionDetector', 'Comparison', 'Impact',
     'PAPER_FIG7', 'RunMetrics', 'VehicleSeries', 'WheelComparison', 'WheelMetrics',
     'WheelSeries', 'compare', 'compute_run_metrics', 'compute_wheel_metrics', 'contact_state',
     'detect_collisions', 'impacts', 'joint_torque_reference_nm', 'rms',
@@ -289,20 +291,6 @@ def value_at(stamp_ns: ArrayLike, x: ArrayLike, t_s: float) -> float:
 # run metrics
 
 @dataclass(frozen=True)
-class DrivetrainParameters:
-    """Plant values the conventional method's joint-torque reference needs (Table III defaults).
-
-    vehicle_mass_kg is M of the paper: half the vehicle mass (one driven wheel).
-    """
-
-    motor_inertia_kgm2: float = 0.3
-    load_inertia_kgm2: float = 1.13
-    gear_ratio: float = 4.1739
-    tire_radius_m: float = 0.3
-    vehicle_mass_kg: float = 650.0
-
-
-@dataclass(frozen=True)
 class WheelSeries:
     """Sampled signals of one wheel of one run (from a bag; see rgiwm_bags.bagdata).
 
@@ -344,7 +332,7 @@ def _on(stamps: IntArray, src_stamps: IntArray, src: FloatArray) -> FloatArray:
                      left=np.nan, right=np.nan)
 
 
-def joint_torque_reference_nm(series: WheelSeries, drivetrain: DrivetrainParameters) -> FloatArray:
+def joint_torque_reference_nm(series: WheelSeries, drivetrain: WheelParams) -> FloatArray:
     """The joint-torque reference at the ground-truth stamps [N m].
 
     proposed: controller_state.reference_nm (the raw Ts*); conventional: the joint torque that
@@ -355,7 +343,8 @@ def joint_torque_reference_nm(series: WheelSeries, drivetrain: DrivetrainParamet
     if series.method == 'conventional':
         d = drivetrain
         return transmitted_joint_torque_nm(ref, d.motor_inertia_kgm2, d.load_inertia_kgm2,
-                                           d.gear_ratio, d.tire_radius_m, d.vehicle_mass_kg)
+                                           d.gear_ratio, d.tire_radius_m,
+                                           d.vehicle_mass_share_kg)
     return ref
 
 
@@ -401,7 +390,7 @@ def _rms_or_nan(stamps: IntArray, a: FloatArray, b: FloatArray, t0: float, t1: f
 
 
 def compute_wheel_metrics(series: WheelSeries,
-                          drivetrain: DrivetrainParameters = DrivetrainParameters(),
+                          drivetrain: WheelParams = WheelParams(),
                           end_time_s: float = 10.0, rms_start_s: float = 2.0,
                           window_s: float = 0.1) -> WheelMetrics:
     """All metrics of one wheel. If the run ends before ``end_time_s``, its last stamp is used.
@@ -444,18 +433,19 @@ class RunMetrics:
 
 
 def compute_run_metrics(wheels: Sequence[WheelSeries], vehicle: VehicleSeries | None,
-                        drivetrain: DrivetrainParameters | Mapping[str, DrivetrainParameters]
-                        = DrivetrainParameters(),
+                        drivetrain: WheelParams | Mapping[str, WheelParams] = WheelParams(),
                         end_time_s: float = 10.0, rms_start_s: float = 2.0,
                         window_s: float = 0.1) -> RunMetrics:
     """Metrics of every wheel and the vehicle speed at ``min(end_time_s, last stamp)``.
 
-    ``drivetrain``: one DrivetrainParameters for all wheels or one per wheel name.
+    ``drivetrain``: the plant's WheelParams (inertias, gear ratio, tyre radius, mass share: the
+    conventional method's joint-torque reference needs them), one for all wheels or one per
+    wheel name; a wheel not named gets Table III.
     """
-    def params(wheel: str) -> DrivetrainParameters:
-        if isinstance(drivetrain, DrivetrainParameters):
+    def params(wheel: str) -> WheelParams:
+        if isinstance(drivetrain, WheelParams):
             return drivetrain
-        return drivetrain.get(wheel, DrivetrainParameters())
+        return drivetrain.get(wheel, WheelParams())
     per = {w.wheel: compute_wheel_metrics(w, params(w.wheel), end_time_s, rms_start_s, window_s)
            for w in wheels}
     methods = {w.method for w in wheels}

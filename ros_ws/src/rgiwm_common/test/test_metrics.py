@@ -1,14 +1,15 @@
-"""rgiwm_bags.metrics on hand-built signals whose collisions and peaks are known by construction."""
+"""rgiwm_common.metrics on hand-built signals whose collisions and peaks are known by construction."""
 
 import math
 
 import numpy as np
 import pytest
 
-from rgiwm_bags.metrics import (Collision, CollisionDetector, DrivetrainParameters, VehicleSeries,
-                                WheelSeries, compare, compute_run_metrics, compute_wheel_metrics,
-                                contact_state, detect_collisions, impacts, rms,
-                                transmitted_joint_torque_nm, value_at)
+from rgiwm_common.metrics import (Collision, CollisionDetector, VehicleSeries, WheelSeries, compare,
+                                  compute_run_metrics, compute_wheel_metrics, contact_state,
+                                  detect_collisions, impacts, rms, transmitted_joint_torque_nm,
+                                  value_at)
+from rgiwm_common.plant_params import WheelParams
 
 L = 0.0366
 H = L / 2
@@ -105,14 +106,14 @@ def test_impacts_window_peak_and_overshoot():
 
 
 def test_transmitted_joint_torque_satisfies_rigid_no_slip_equations():
-    d = DrivetrainParameters()
+    d = WheelParams()
     tm = np.array([0.0, 10.0, 70.0, -5.0])
     ts = transmitted_joint_torque_nm(tm, d.motor_inertia_kgm2, d.load_inertia_kgm2, d.gear_ratio,
-                                     d.tire_radius_m, d.vehicle_mass_kg)
+                                     d.tire_radius_m, d.vehicle_mass_share_kg)
     # eq. (1): Jm dw_m = Tm - Ts; eq. (2) with Fd = M dV and V = r w_l: (Jl + M r^2) dw_l = g Ts;
     # rigid gear: dw_m = g dw_l
     dw_m = (tm - ts) / d.motor_inertia_kgm2
-    dw_l = d.gear_ratio * ts / (d.load_inertia_kgm2 + d.vehicle_mass_kg * d.tire_radius_m ** 2)
+    dw_l = d.gear_ratio * ts / (d.load_inertia_kgm2 + d.vehicle_mass_share_kg * d.tire_radius_m ** 2)
     np.testing.assert_allclose(dw_m, d.gear_ratio * dw_l, rtol=1e-12, atol=1e-12)
     assert 0 < ts[2] < 70.0
     with pytest.raises(ValueError, match='gear_ratio'):
@@ -164,7 +165,7 @@ def test_wheel_metrics_and_comparison_on_synthetic_runs():
     tsp[1250] = 4.3
     prop = _series('proposed', n, dp, tsp, ts_ref, tsp - 0.25)
 
-    d = DrivetrainParameters()
+    d = WheelParams()
     mc = compute_wheel_metrics(conv, d)
     mp = compute_wheel_metrics(prop, d)
     assert mc.n_collisions == 3 and mp.n_collisions == 1
@@ -173,7 +174,7 @@ def test_wheel_metrics_and_comparison_on_synthetic_runs():
     assert mc.impacts[1].peak_joint_torque_nm == -2.0
     # conventional overshoot is above the transmitted torque of Tm* = 10 N m
     tr = float(transmitted_joint_torque_nm(10.0, d.motor_inertia_kgm2, d.load_inertia_kgm2,
-                                           d.gear_ratio, d.tire_radius_m, d.vehicle_mass_kg))
+                                           d.gear_ratio, d.tire_radius_m, d.vehicle_mass_share_kg))
     assert mc.first_impact.overshoot_nm == pytest.approx(9.5 - tr)
     assert math.isnan(mc.estimate_rms_nm)
     assert mp.first_impact_peak_nm == pytest.approx(4.3)
