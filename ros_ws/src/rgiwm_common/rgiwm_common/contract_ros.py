@@ -1,0 +1,55 @@
+"""The rclpy face of :mod:`rgiwm_common.contract`: QoS profiles and stamp messages (nodes only).
+
+Every node, the recorder and the probes take their QoSProfile objects and their
+``builtin_interfaces/Time`` conversions from here; nothing else builds one.
+"""
+
+from __future__ import annotations
+
+import functools
+
+from builtin_interfaces.msg import Time
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from rgiwm_common.contract import QosSpec, Topic, split_stamp_ns, stamp_ns
+
+__all__ = ['qos_profile', 'topic_qos', 'to_time_msg', 'time_msg_ns', 'header_ns']
+
+
+@functools.lru_cache(maxsize=None)
+def qos_profile(spec: QosSpec) -> QoSProfile:
+    """The QoSProfile of a contract QosSpec (reliable, keep-last)."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=spec.depth,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL if spec.transient_local
+                    else DurabilityPolicy.VOLATILE))
+
+
+def topic_qos(topic: Topic, depth: int | None = None) -> QoSProfile:
+    """The QoS of ``topic``; ``depth`` overrides the history depth of a volatile topic (the
+    recorder subscribes deeper than the publishers keep)."""
+    spec = topic.qos
+    if depth is not None and not spec.transient_local:
+        spec = QosSpec(depth=depth)
+    return qos_profile(spec)
+
+
+def to_time_msg(ns: int, out: Time | None = None) -> Time:
+    """A ``builtin_interfaces/Time`` of integer nanoseconds (filled into ``out`` if given)."""
+    sec, nanosec = split_stamp_ns(ns)
+    if out is None:
+        return Time(sec=sec, nanosec=nanosec)
+    out.sec = sec
+    out.nanosec = nanosec
+    return out
+
+
+def time_msg_ns(stamp: Time) -> int:
+    """Integer nanoseconds of a ``builtin_interfaces/Time``."""
+    return stamp_ns(stamp.sec, stamp.nanosec)
+
+
+def header_ns(msg) -> int:
+    """Integer nanoseconds of ``msg.header.stamp``."""
+    return stamp_ns(msg.header.stamp.sec, msg.header.stamp.nanosec)
