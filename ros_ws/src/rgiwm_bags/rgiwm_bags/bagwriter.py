@@ -36,12 +36,13 @@ from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
+from rgiwm_common.contract import WHEELS
+
 __all__ = [
     'WHEELS', 'BagWriter', 'BagWriterError', 'TopicSpec', 'default_output_dir', 'default_topics',
     'find_msg_files', 'git_info', 'make_typestore', 'parse_topic_args', 'topic_qos',
 ]
 
-WHEELS = ('rear_left', 'rear_right')
 
 
 class BagWriterError(Exception):

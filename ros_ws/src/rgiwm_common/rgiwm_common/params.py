@@ -40,11 +40,10 @@ from typing import Any, Mapping, TypeVar
 
 import yaml
 
+from rgiwm_common.contract import WHEELS
+
 __all__ = ['ParameterError', 'read_ros_parameters', 'read_yaml', 'build_dataclass', 'flatten',
            'check_bounds', 'short_repr', 'MAX_FILE_BYTES', 'MAX_DEPTH', 'MAX_NODES', 'WHEELS']
-
-#: The wheels rgiwm knows: the two driven rear wheels, also the topic namespaces (docs/topics.md).
-WHEELS = ('rear_left', 'rear_right')
 
 T = TypeVar('T')
 

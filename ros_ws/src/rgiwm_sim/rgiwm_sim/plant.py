@@ -40,154 +40,22 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 from numba import njit
 
-from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
+from rgiwm_common.layout import FieldLayout
+from rgiwm_common.plant_params import (WHEEL_NAMES, PlantParams, WheelParams, load_plant_params,
+                                       plant_params_from_mapping)
 
 __all__ = [
-    'WheelParams', 'PlantParams', 'Plant', 'load_plant_params', 'magic_formula', 'slip_ratio',
-    'deadzone', 'encoder_quantise', 'WHEEL_NAMES',
+    'WheelParams', 'PlantParams', 'Plant', 'load_plant_params', 'plant_params_from_mapping',
+    'magic_formula', 'slip_ratio',
+    'deadzone', 'encoder_quantise', 'encoder_quantum_rad', 'quantise', 'advance', 'PlantArrays',
+    'PARAM_LAYOUT', 'STATE_LAYOUT', 'BODY_LAYOUT', 'WHEEL_NAMES',
 ]
-
-WHEEL_NAMES = ('rear_left', 'rear_right')
-
-
-@dataclass(frozen=True)
-class WheelParams:
-    """One rear RG-IWM, its tyre and its share of the vehicle. Defaults: paper Table III."""
-
-    motor_inertia_kgm2: float = field(default=0.3, metadata={'gt': 0.0})
-    load_inertia_kgm2: float = field(default=1.13, metadata={'gt': 0.0})
-    joint_stiffness_nm_per_rad: float = field(default=600.0, metadata={'gt': 0.0})
-    backlash_width_rad: float = field(default=0.0366, metadata={'min': 0.0})
-    gear_ratio: float = field(default=4.1739, metadata={'gt': 0.0})
-    #: Contact damping c [N m s/rad] of the Modelica ElastoBacklash kind; 0 = the paper's model.
-    #: Limited so that the contact never pulls: Ts keeps the sign of bl(dtheta).
-    contact_damping_nms_per_rad: float = field(default=0.0, metadata={'min': 0.0})
-    tire_radius_m: float = field(default=0.3, metadata={'gt': 0.0})
-    #: N: half of the vehicle normal force, on this wheel.
-    normal_force_n: float = field(default=6370.0, metadata={'min': 0.0})
-    #: M: half of the vehicle mass, carried by this wheel.
-    vehicle_mass_share_kg: float = field(default=650.0, metadata={'gt': 0.0})
-    magic_b: float = 11.43
-    magic_c: float = 1.314
-    #: D: peak friction coefficient (1.0 dry asphalt, about 0.5 wet, 0.2 snow).
-    magic_d: float = field(default=1.0, metadata={'min': 0.0})
-    magic_e: float = -0.225
-    #: False removes the tyre (the wheel turns freely): for analytic tests of the drivetrain.
-    tire_enabled: bool = True
-    #: Driving resistance Fr = crr N + c_aero V|V| on this wheel's share (paper: neglected, 0).
-    rolling_resistance_coefficient: float = field(default=0.0, metadata={'min': 0.0})
-    aero_drag_n_per_mps2: float = field(default=0.0, metadata={'min': 0.0})
-    #: Initial position in the gap as a fraction of L/2: -1 = coast flank (paper sec. IV-B), 0 =
-    #: middle, +1 = driving flank. The torsion angle starts at initial_gap_position * L/2.
-    initial_gap_position: float = field(default=-1.0, metadata={'min': -1.0, 'max': 1.0})
-
-
-@dataclass(frozen=True)
-class PlantParams:
-    """The simulated car: its wheels, the tyre model's epsilon, the time step and the encoders."""
-
-    wheels: tuple[WheelParams, ...] = (WheelParams(), WheelParams())
-    wheel_names: tuple[str, ...] = WHEEL_NAMES
-    #: epsilon of eq. (8) [m/s]: the smallest denominator of the slip ratio.
-    slip_epsilon_mps: float = field(default=1e-5, metadata={'gt': 0.0})
-    #: Control period T [s]: motor torque is held over it (zero-order hold).
-    control_period_s: float = field(default=1e-3, metadata={'gt': 0.0})
-    #: Integrator steps per control period (h = T/substeps).
-    substeps: int = field(default=10, metadata={'min': 1})
-    #: Encoder resolution [bit per revolution], both sides (paper: 20).
-    encoder_resolution_bits: int = field(default=20, metadata={'min': 1, 'max': 62})
-
-    def __post_init__(self) -> None:
-        if len(self.wheels) != len(self.wheel_names) or not self.wheels:
-            raise ParameterError(
-                f'wheel_names: {len(self.wheel_names)} names for {len(self.wheels)} wheels')
-
-    @classmethod
-    def table3(cls) -> 'PlantParams':
-        """The paper's simulation parameters (Table III) for both rear wheels."""
-        return cls()
-
-    @property
-    def step_s(self) -> float:
-        """The integrator step h [s]."""
-        return self.control_period_s / self.substeps
-
-    @property
-    def vehicle_mass_kg(self) -> float:
-        """Mass of the body that all wheels share [kg]."""
-        return math.fsum(w.vehicle_mass_share_kg for w in self.wheels)
-
-    def wheel(self, name: str) -> WheelParams:
-        """Parameters of the wheel called ``name``."""
-        return self.wheels[self.wheel_names.index(name)]
-
-
-_TOP_FIELDS = {f.name for f in dataclasses.fields(PlantParams)} - {'wheels'}
-
-
-def plant_params_from_mapping(params: Mapping[str, Any], where: str = '') -> PlantParams:
-    """Build PlantParams from a ``ros__parameters`` mapping.
-
-    Layout: top-level fields of PlantParams, a ``wheel`` namespace with the WheelParams shared by
-    every wheel, and one optional namespace per wheel name with that wheel's overrides.
-    """
-    params = dict(params)
-    names = params.get('wheel_names', list(WHEEL_NAMES))
-    top = {k: v for k, v in params.items() if k in _TOP_FIELDS}
-    shared = params.pop('wheel', {}) or {}
-    if not isinstance(shared, dict):
-        raise ParameterError(f'{where}wheel: must be a mapping of wheel parameters')
-    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
-        raise ParameterError(f'{where}wheel_names: expected a list of strings, got {names!r}')
-    wheels = []
-    for name in names:
-        override = params.get(name, {}) or {}
-        if not isinstance(override, dict):
-            raise ParameterError(f'{where}{name}: must be a mapping of wheel parameters')
-        values = {**flatten(shared), **flatten(override)}
-        # Report the namespace where the bad key was written.
-        for key in values:
-            ns = name if key in flatten(override) else 'wheel'
-            build_dataclass(WheelParams, {key: values[key]}, where=f'{where}{ns}.')
-        wheels.append(build_dataclass(WheelParams, values, where=f'{where}{name}.'))
-    unknown = set(params) - _TOP_FIELDS - set(names)
-    if unknown:
-        key = sorted(unknown)[0]
-        raise ParameterError(f'{where}{key}: unknown parameter (known: '
-                             f'{", ".join(sorted(_TOP_FIELDS | {"wheel", *names}))})')
-    kwargs = {k: v for k, v in top.items() if k != 'wheel_names'}
-    base = build_dataclass(_PlantTop, kwargs, where=where)
-    return PlantParams(wheels=tuple(wheels), wheel_names=tuple(names),
-                       **dataclasses.asdict(base))
-
-
-@dataclass(frozen=True)
-class _PlantTop:
-    slip_epsilon_mps: float = field(default=1e-5, metadata={'gt': 0.0})
-    control_period_s: float = field(default=1e-3, metadata={'gt': 0.0})
-    substeps: int = field(default=10, metadata={'min': 1})
-    encoder_resolution_bits: int = field(default=20, metadata={'min': 1, 'max': 62})
-
-
-def load_plant_params(path: str | Path, node_name: str = 'rgiwm_sim') -> PlantParams:
-    """Read the plant parameters of ``node_name`` from a ROS-convention YAML file.
-
-    Only the ``plant`` namespace of the node's parameters is read (the node keeps its own
-    scheduling parameters beside it). Raises ParameterError naming the file and the field.
-    """
-    params = read_ros_parameters(path, node_name)
-    plant = params.get('plant')
-    if not isinstance(plant, dict):
-        raise ParameterError(f'{path}: plant: missing the "plant" parameter namespace')
-    return plant_params_from_mapping(plant, where=f'{path}: plant.')
-
 
 # --------------------------------------------------------------------------------------------
 # Elementary functions, usable from numba and from numpy.
@@ -247,16 +115,27 @@ def _slip_ratio_dwheel(wheel_speed_mps: float, vehicle_speed_mps: float, eps_mps
     return 1.0 / max(av, eps_mps)
 
 
-# Index of each per-wheel parameter in the packed parameter array (n_sets, n_wheels, N_PARAM).
+# The kernel's arrays, each layout declared once (rgiwm_common.layout).
+#: Per-wheel parameters, (n_sets, n_wheels, N_PARAM); packed from WheelParams by _pack.
+PARAM_LAYOUT = FieldLayout(
+    'motor_inertia_kgm2', 'load_inertia_kgm2', 'joint_stiffness_nm_per_rad', 'half_gap_rad',
+    'gear_ratio', 'contact_damping_nms_per_rad', 'tire_radius_m', 'normal_force_n',
+    'vehicle_mass_share_kg', 'magic_b', 'magic_c', 'magic_d', 'magic_e', 'tire_enabled',
+    'rolling_resistance_coefficient', 'aero_drag_n_per_mps2')
 (P_JM, P_JL, P_K, P_HALF_GAP, P_G, P_DAMP, P_R, P_N, P_MASS, P_B, P_C, P_D, P_E, P_TIRE,
- P_CRR, P_AERO) = range(16)
-N_PARAM = 16
-# Index of each per-wheel state variable in (n_sets, n_wheels, N_STATE).
-(S_THM, S_WM, S_THL, S_WL, S_TS, S_SLIP, S_MU, S_FD, S_TM) = range(9)
-N_STATE = 9
-# Body state (n_sets, N_BODY): speed [m/s], distance [m].
-(B_V, B_X) = range(2)
-N_BODY = 2
+ P_CRR, P_AERO) = PARAM_LAYOUT.indices(PARAM_LAYOUT.names)
+N_PARAM = PARAM_LAYOUT.size
+#: Per-wheel state, (n_sets, n_wheels, N_STATE).
+STATE_LAYOUT = FieldLayout(
+    'theta_m_rad', 'omega_m_radps', 'theta_l_rad', 'omega_l_radps', 'joint_torque_nm', 'slip',
+    'friction_coefficient', 'driving_force_n', 'motor_torque_nm')
+(S_THM, S_WM, S_THL, S_WL, S_TS, S_SLIP, S_MU, S_FD, S_TM) = \
+    STATE_LAYOUT.indices(STATE_LAYOUT.names)
+N_STATE = STATE_LAYOUT.size
+#: Body state, (n_sets, N_BODY).
+BODY_LAYOUT = FieldLayout('vehicle_speed_mps', 'distance_m')
+(B_V, B_X) = BODY_LAYOUT.indices(BODY_LAYOUT.names)
+N_BODY = BODY_LAYOUT.size
 
 
 @njit(cache=True, inline='always')
@@ -417,7 +296,7 @@ def _solve_tyres(p, eps, wl_star, v0, mass, h, st, force, res, diag, cross):
 
 
 @njit(cache=True)
-def _advance(params, eps, wheel, body, torque, n_steps, substeps, h):
+def advance(params, eps, wheel, body, torque, n_steps, substeps, h):
     """Advance every set by ``n_steps`` control periods of ``substeps`` steps of ``h`` seconds.
 
     params (n_sets, n_wheels, N_PARAM), eps (n_sets,), wheel (n_sets, n_wheels, N_STATE),
@@ -475,31 +354,47 @@ def _advance(params, eps, wheel, body, torque, n_steps, substeps, h):
                     st[S_WL] = wl_star[w] - half * p[P_R] * force[w] / p[P_JL]
 
 
-def _pack(wheel: WheelParams) -> list[float]:
-    out = [0.0] * N_PARAM
-    out[P_JM] = wheel.motor_inertia_kgm2
-    out[P_JL] = wheel.load_inertia_kgm2
-    out[P_K] = wheel.joint_stiffness_nm_per_rad
-    out[P_HALF_GAP] = 0.5 * wheel.backlash_width_rad
-    out[P_G] = wheel.gear_ratio
-    out[P_DAMP] = wheel.contact_damping_nms_per_rad
-    out[P_R] = wheel.tire_radius_m
-    out[P_N] = wheel.normal_force_n
-    out[P_MASS] = wheel.vehicle_mass_share_kg
-    out[P_B] = wheel.magic_b
-    out[P_C] = wheel.magic_c
-    out[P_D] = wheel.magic_d
-    out[P_E] = wheel.magic_e
-    out[P_TIRE] = 1.0 if wheel.tire_enabled else 0.0
-    out[P_CRR] = wheel.rolling_resistance_coefficient
-    out[P_AERO] = wheel.aero_drag_n_per_mps2
-    return out
+def _pack(wheel: WheelParams) -> np.ndarray:
+    """The kernel's parameter vector (PARAM_LAYOUT) of one wheel."""
+    values = {f.name: getattr(wheel, f.name) for f in dataclasses.fields(WheelParams)
+              if f.name in PARAM_LAYOUT}
+    values['half_gap_rad'] = 0.5 * wheel.backlash_width_rad
+    values['tire_enabled'] = 1.0 if wheel.tire_enabled else 0.0
+    return PARAM_LAYOUT.pack(values)
+
+
+def encoder_quantum_rad(bits: int) -> float:
+    """One count of a ``bits``-bit encoder [rad]: 2 pi / 2^bits."""
+    return 2.0 * math.pi / float(1 << bits)
+
+
+@njit(cache=True)
+def quantise(angle_rad, quantum_rad):
+    """An absolute multi-turn encoder's reading [rad]: the angle truncated to ``quantum_rad``.
+
+    The one implementation of the encoder model, for a float (inside the kernels) and for
+    arrays (from Python).
+    """
+    return np.floor(angle_rad / quantum_rad) * quantum_rad
 
 
 def encoder_quantise(angle_rad: np.ndarray, bits: int) -> np.ndarray:
-    """An absolute multi-turn encoder's reading [rad]: the angle truncated to 2 pi / 2^bits."""
-    q = 2.0 * math.pi / float(1 << bits)
-    return np.floor(np.asarray(angle_rad) / q) * q
+    """``quantise`` at ``bits`` bits per revolution, for an array of angles [rad]."""
+    return quantise(np.asarray(angle_rad, dtype=np.float64), encoder_quantum_rad(bits))
+
+
+@dataclass(frozen=True)
+class PlantArrays:
+    """The kernel's view of a Plant (shared, not copied: ``advance`` updates them in place)."""
+
+    params: np.ndarray       #: (n_sets, n_wheels, N_PARAM), PARAM_LAYOUT
+    slip_epsilon_mps: np.ndarray   #: (n_sets,)
+    wheel: np.ndarray        #: (n_sets, n_wheels, N_STATE), STATE_LAYOUT
+    body: np.ndarray         #: (n_sets, N_BODY), BODY_LAYOUT
+    quantum_rad: np.ndarray  #: (n_sets,) encoder count [rad]
+    substeps: int
+    step_s: float            #: integrator step h [s]
+    control_period_s: float
 
 
 class Plant:
@@ -528,9 +423,18 @@ class Plant:
         self._wheel = np.zeros((len(sets), len(first.wheels), N_STATE))
         self._body = np.zeros((len(sets), N_BODY))
         self._step_count = 0
-        self._quantum = np.array([2.0 * math.pi / float(1 << s.encoder_resolution_bits)
-                                  for s in sets])
+        self._quantum = np.array([encoder_quantum_rad(s.encoder_resolution_bits) for s in sets])
         self.reset()
+
+    def kernel_arrays(self) -> PlantArrays:
+        """The arrays that ``advance`` steps (for in-process loops such as rgiwm_batch)."""
+        p = self.params
+        return PlantArrays(self._p, self._eps, self._wheel, self._body, self._quantum,
+                           p.substeps, p.step_s, p.control_period_s)
+
+    def count_steps(self, n_steps: int) -> None:
+        """Tell the Plant that an outside loop advanced its kernel arrays by ``n_steps``."""
+        self._step_count += int(n_steps)
 
     # -- state -------------------------------------------------------------------------------
     def reset(self) -> None:
@@ -613,8 +517,8 @@ class Plant:
     def encoder_angles_rad(self) -> tuple[np.ndarray, np.ndarray]:
         """(theta_m, theta_l) as the 20-bit absolute encoders read them [rad]."""
         q = self._quantum[:, None]
-        m = np.floor(self._wheel[:, :, S_THM] / q) * q
-        l_ = np.floor(self._wheel[:, :, S_THL] / q) * q
+        m = quantise(self._wheel[:, :, S_THM], q)
+        l_ = quantise(self._wheel[:, :, S_THL], q)
         return (m[0], l_[0]) if self._single else (m, l_)
 
     # -- stepping ----------------------------------------------------------------------------
@@ -635,6 +539,6 @@ class Plant:
             torque, (torque.shape[0],) + self._wheel.shape[:2]))
         if not np.isfinite(torque).all():
             raise ValueError('motor torque must be finite')
-        _advance(self._p, self._eps, self._wheel, self._body, torque, torque.shape[0],
+        advance(self._p, self._eps, self._wheel, self._body, torque, torque.shape[0],
                  self.params.substeps, self.params.step_s)
         self._step_count += torque.shape[0]
