@@ -37,7 +37,7 @@ CASES = {
         (['{file}'], '{file}: not a bag directory'),
         (['{garbage_bag}'], '{garbage_bag}: cannot read the bag'),
         (['{bomb_bag}'], 'run.yaml: not valid YAML: line 3: YAML alias *a is not allowed'),
-        (['--plant', '{bad_plant}', '{bag}'], 'plant.wheel.gear_ratio: must be a finite number > 0, got -4.2'),
+        (['--plant', '{bad_plant}', '{bag}'], 'plant.wheel.gear_ratio: must be > 0.0, got -4.2'),
         (['--plant', '{bomb}', '{bag}'], 'bomb.yaml: not valid YAML: line 3: YAML alias *a is not allowed'),
     ],
     'rerun_export': [

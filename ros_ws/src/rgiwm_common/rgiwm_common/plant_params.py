@@ -15,12 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from rgiwm_common.params import (
-    ParameterError,
-    build_dataclass,
-    flatten,
-    read_ros_parameters,
-)
+from rgiwm_common.contract import WHEELS
+from rgiwm_common.params import ParameterError, build_dataclass, flatten, read_ros_parameters
 
 __all__ = ['WheelParams', 'PlantParams', 'WHEEL_NAMES', 'plant_params_from_mapping',
            'load_plant_params']
