@@ -14,8 +14,10 @@ encoders, so a lockstep simulator that waits for the encoder subscription never 
 every input of step 0 is known (determinism) and a recorder sees even the first command. On
 SIGINT/SIGTERM it sends a last zero-torque command, drains its publishers and exits. Every encoder message then gives exactly one
 motor-torque command stamped with the encoder message's stamp, computed and published in the
-same callback, followed by the controller state. Any fault (a malformed or non-finite encoder
-message, a stamp that does not advance) gives a zero-torque command instead and is logged.
+same callback, followed by the controller state. Every decision about a sample (which samples
+are used, the reference at the stamp, zero torque for a rejected one) is
+:class:`rgiwm_control.core.ControllerCore`'s; a rejected sample gets a zero-torque command,
+stamped with its own stamp, no controller state, and a log line (docs/control.md).
 
 Reference generator::
 
@@ -38,8 +40,9 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from rgiwm_common import ParameterError
 from rgiwm_common.noderun import SubscriptionWaiter, run_node
+from rgiwm_control.core import ControllerCore
 from rgiwm_control.design import ControllerParams, load_controller_params
-from rgiwm_control.law import ControlInputError, make_controller
+from rgiwm_control.law import make_controller
 from rgiwm_control.reference import Trajectory, load_scenario
 
 __all__ = ['ControllerNode', 'ReferenceNode', 'controller_main', 'reference_main',
@@ -88,18 +91,10 @@ class ControllerNode(Node):
                   else ControllerParams(**overrides))
         self.wheel = wheel
         self.params = params
-        self.law = make_controller(params)
+        self.core = ControllerCore(params, wheel)
         # Load the compiled law kernel now (~0.3 s the first time), not on the first sample.
         make_controller(params).step(0.0, 0.0, 0.0)
-        self.motor_joint = f'{wheel}_motor'
-        self.load_joint = f'{wheel}_wheel'
         self.reference_joint = reference_joint_name(wheel, params.method)
-        self._trajectory: Trajectory | None = None
-        self._reference_start_ns = 0
-        self._last_stamp_ns: int | None = None
-        self._index: tuple[int, int] | None = None
-        self._names: list[str] | None = None
-        self.faults = 0
         self._step = 0
         self._cmd_pub = self.create_publisher(JointState, 'motor_torque_command', STREAM_QOS)
         self._state_pub = self.create_publisher(WheelControllerState, 'controller_state',
@@ -108,9 +103,8 @@ class ControllerNode(Node):
                                                  self._on_reference, LATCHED_QOS)
         self._enc_sub = None
         self._arm_timer = None
-        self._warned_clock = False
         self._cmd = JointState()
-        self._cmd.name = [self.motor_joint]
+        self._cmd.name = [self.core.motor_joint]
         self._state = WheelControllerState()
         self._state.header.frame_id = wheel
         self._state.method = params.method
@@ -132,8 +126,7 @@ class ControllerNode(Node):
         except ValueError as err:
             self.get_logger().error(f'reference ignored: {err}')
             return
-        self._trajectory = trajectory
-        self._reference_start_ns = _stamp_ns(msg.header.stamp)
+        self.core.set_reference(trajectory, _stamp_ns(msg.header.stamp))
         if self._enc_sub is None and self._arm_timer is None:
             self._arm_timer = self.create_timer(0.01, self._try_arm)
 
@@ -151,57 +144,30 @@ class ControllerNode(Node):
         gc.freeze()   # start-up objects out of the collector's way on the 1 kHz path
         self._enc_sub = self.create_subscription(JointState, 'encoders', self._on_encoders,
                                                  STREAM_QOS)
-        self.get_logger().info(f'armed: {len(self._trajectory.times_s)} reference points, '
+        self.get_logger().info(f'armed: {len(self.core.trajectory.times_s)} reference points, '
                                f'subscribed to {self.resolve_topic_name("encoders")}')
 
     def command_zero(self) -> None:
-        """On the way out: a last zero-torque command stamped after the last one."""
-        if self._last_stamp_ns is not None:
+        """On the way out: a last zero-torque command stamped 1 ns after the last accepted
+        sample (never after a rejected one: its stamp may be anything)."""
+        if self.core.last_accepted_stamp_ns is not None:
             from builtin_interfaces.msg import Time
-            ns = self._last_stamp_ns + 1
+            ns = self.core.last_accepted_stamp_ns + 1
             self._publish_command(Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), 0.0)
 
     # -- control step ------------------------------------------------------------------------
-    def _angles(self, msg: JointState) -> tuple[float, float]:
-        names = msg.name
-        if names != self._names:
-            try:
-                self._index = (names.index(self.motor_joint), names.index(self.load_joint))
-            except ValueError:
-                raise ControlInputError(f'encoder message lacks joints {self.motor_joint}, '
-                                        f'{self.load_joint} (has {list(names)})') from None
-            self._names = list(names)
-        i, j = self._index
-        pos = msg.position
-        if len(pos) != len(names):
-            raise ControlInputError(f'encoder message has {len(pos)} positions for '
-                                    f'{len(names)} names')
-        return pos[i], pos[j]
-
     def _on_encoders(self, msg: JointState) -> None:
-        stamp_ns = _stamp_ns(msg.header.stamp)
-        try:
-            if self._last_stamp_ns is not None and stamp_ns <= self._last_stamp_ns:
-                raise ControlInputError(f'encoder stamp {stamp_ns} ns does not advance past '
-                                        f'{self._last_stamp_ns} ns (stale sample)')
-            theta_m, theta_l = self._angles(msg)
-            t_ref_s = (stamp_ns - self._reference_start_ns) * 1e-9
-            if t_ref_s < -1.0 and not self._warned_clock:
-                self._warned_clock = True
-                self.get_logger().warning(
-                    f'the reference starts {-t_ref_s:.1f} s after this encoder sample: its '
-                    'initial value is held until then. Are the reference generator and the '
-                    'hardware on the same clock (use_sim_time:=true with the simulator)?')
-            reference = self._trajectory(t_ref_s)
-            out = self.law.step(theta_m, theta_l, reference)
-        except ControlInputError as err:
-            self.faults += 1
-            self._publish_command(msg.header.stamp, 0.0)
-            self.get_logger().error(f'zero torque commanded: {err}',
+        torque_nm, out, fault = self.core.on_sample(_stamp_ns(msg.header.stamp), msg.name,
+                                                    msg.position)
+        # The answer carries the sample's own stamp, accepted or not (the lockstep pairing).
+        self._publish_command(msg.header.stamp, torque_nm)
+        if self.core.clock_warning is not None:
+            self.get_logger().warning(self.core.clock_warning)
+            self.core.clock_warning = None
+        if fault is not None:
+            self.get_logger().error(f'zero torque commanded: {fault}: {self.core.fault_detail}',
                                     throttle_duration_sec=1.0)
             return
-        self._last_stamp_ns = stamp_ns
-        self._publish_command(msg.header.stamp, out.motor_torque_command_nm)
         state = self._state     # reused: only the values change from step to step
         state.header.stamp = msg.header.stamp
         state.step = self._step
