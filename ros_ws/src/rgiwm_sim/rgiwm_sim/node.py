@@ -6,19 +6,22 @@ Modes:
 - **lockstep**: publish the encoder samples of step k (stamp k*T), wait until every wheel's
   command stamped k*T has arrived, advance one control period, repeat. Deterministic and as fast
   as the graph allows. A missing command past ``lockstep_timeout_s`` (wall time) ends the run
-  with an error naming the wheel and the step. Before step 0 the node waits until every wheel's
+  with an error naming the wheel and the step (exit code 3). Any other command (another stamp,
+  a second one for the step, a wrong joint, a non-finite effort) is rejected and counted
+  (:class:`rgiwm_sim.lockstep.CommandGate`); a run that rejected any ends, once complete, with
+  one line on stderr and exit code 4. Before step 0 the node waits until every wheel's
   encoder topic has ``1 + expected_recorders`` subscribers and the other per-step topics
   ``expected_recorders``, so that nothing is published before a recorder listens.
 - **realtime**: a wall-clock loop at the control period; deadlines are computed from the
   previous deadline (no drift); each tick applies the newest command stamped with the previous
-  step, or holds the last one and counts a late command.
+  step, or holds the last one and counts a late command; commands stamped after the current
+  step, with a wrong joint or non-finite are rejected as in lockstep.
 In both modes a non-finite command is never applied: it is logged and counted, and that wheel
 gets zero torque. The run ends after ``duration_s`` of simulation time (0: never).
 """
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -38,7 +41,8 @@ from sensor_msgs.msg import JointState
 
 from rgiwm_bags.metrics import CollisionDetector
 from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
-from rgiwm_common.noderun import SubscriptionWaiter, run_node
+from rgiwm_common.noderun import SubscriptionWaiter, drain_publishers, run_node
+from rgiwm_sim.lockstep import REASONS, REJECTED_EXIT_CODE, CommandGate
 from rgiwm_sim.plant import Plant, PlantParams, plant_params_from_mapping
 
 __all__ = ['SimSettings', 'SimNode', 'load_sim_config', 'main']
@@ -133,12 +137,9 @@ class SimNode(Node):
         self._detectors = [CollisionDetector(wp.backlash_width_rad) for wp in plant_params.wheels]
         self._backlash = [wp.backlash_width_rad for wp in plant_params.wheels]
         self._gear = [wp.gear_ratio for wp in plant_params.wheels]
-        # Command bookkeeping: the newest command per wheel and its stamp.
-        self._cmd_nm = [0.0] * n
-        self._cmd_stamp_ns = [-1] * n
-        self.nonfinite = [0] * n
-        self.late = [0] * n
-        self.stale = [0] * n
+        # Which commands are applied: the gate (ROS-free, rgiwm_sim.lockstep).
+        self.gate = CommandGate(self.wheels, self.period_ns,
+                                lockstep=settings.mode == 'lockstep')
         self.collisions = [0] * n
         # Outgoing messages are built once and refilled every step (cheaper than constructing).
         self._encoders = []
@@ -161,21 +162,14 @@ class SimNode(Node):
     # -- inputs ------------------------------------------------------------------------------
     def _on_command(self, i: int, msg: JointState) -> None:
         stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        if len(msg.effort) != 1:
-            value = math.nan
-        else:
-            value = msg.effort[0]
-        if stamp <= self._cmd_stamp_ns[i]:
-            self.stale[i] += 1
+        reason = self.gate.on_command(i, stamp, msg.name, msg.effort)
+        if reason is None or reason in ('stale', 'closed'):
             return
-        if not math.isfinite(value):
-            self.nonfinite[i] += 1
-            self.get_logger().error(f'{self.wheels[i]}: non-finite motor-torque command '
-                                    f'{value!r} at t = {stamp * 1e-9:.3f} s: zero torque applied',
-                                    throttle_duration_sec=1.0)
-            value = 0.0
-        self._cmd_nm[i] = value
-        self._cmd_stamp_ns[i] = stamp
+        what = (f'non-finite motor-torque command {list(msg.effort)!r}: zero torque applied'
+                if reason == 'nonfinite' else f'motor-torque command rejected ({REASONS[reason]}'
+                f'; step {self.gate.step}), not applied')
+        self.get_logger().error(f'{self.wheels[i]}: {what}, stamp {stamp * 1e-9:.9f} s',
+                                throttle_duration_sec=1.0)
 
     # -- outputs -----------------------------------------------------------------------------
     def _publish_step(self, k: int) -> None:
@@ -239,12 +233,16 @@ class SimNode(Node):
             st = DiagnosticStatus()
             st.name = f'rgiwm_sim/{w}'
             st.hardware_id = w
-            faults = self.nonfinite[i] + self.late[i]
+            gate = self.gate
+            rejected = gate.rejected_total(i)
+            faults = rejected + gate.late[i]
             st.level = DiagnosticStatus.WARN if faults else DiagnosticStatus.OK
             st.message = 'ok' if not faults else 'commands rejected or late'
             st.values = [KeyValue(key=key, value=str(value)) for key, value in (
-                ('steps', k), ('nonfinite_commands', self.nonfinite[i]),
-                ('late_commands', self.late[i]), ('stale_commands', self.stale[i]),
+                ('steps', k), ('nonfinite_commands', gate.rejected[i]['nonfinite']),
+                ('late_commands', gate.late[i]), ('stale_commands', gate.stale[i]),
+                ('rejected_commands', rejected),
+                *((f'rejected_{r}', n) for r, n in gate.rejected[i].items()),
                 ('gear_collisions', self.collisions[i]), ('wall_time_s', f'{wall_s:.3f}'))]
             arr.status.append(st)
         self._diag_pub.publish(arr)
@@ -301,6 +299,8 @@ class SimNode(Node):
         n_steps = self._n_steps()
         t0 = time.monotonic()
         k = 0
+        gate = self.gate
+        gate.open_step(0)
         self._publish_step(0)
         while k < n_steps and not stop:
             stamp_ns = k * self.period_ns
@@ -309,8 +309,7 @@ class SimNode(Node):
                          max(self.settings.lockstep_timeout_s, self.settings.startup_timeout_s))
             deadline = time.monotonic() + timeout_s
             while True:
-                waiting = [i for i in range(len(self.wheels))
-                           if self._cmd_stamp_ns[i] < stamp_ns]
+                waiting = gate.waiting()
                 if not waiting or stop:
                     break
                 if time.monotonic() > deadline:
@@ -321,14 +320,16 @@ class SimNode(Node):
                 waiter.wait_and_take(0.01)
             if stop:
                 break
-            self.plant.step(np.array(self._cmd_nm))
+            self.plant.step(np.array(gate.torque_nm))
             k += 1
+            gate.open_step(k)   # before the samples go out: their answers may come at once
             self._publish_step(k)
             self._progress(k, t0)
             if k % 100 == 0:
                 executor.spin_once(timeout_sec=0.0)
             if k % 1000 == 0:
                 self.publish_diagnostics(k, time.monotonic() - t0)
+        gate.close()   # the counts are final: what the last diagnostics say
         self.publish_diagnostics(k, time.monotonic() - t0)
         wall = time.monotonic() - t0
         self.get_logger().info(
@@ -413,6 +414,8 @@ class SimNode(Node):
         lateness = np.zeros(min(n_steps, 600_000))
         size = lateness.size
         executor.spin_once(timeout_sec=0.0)
+        gate = self.gate
+        gate.open_step(0)
         self._publish_step(0)   # the first publish is slow (tens of ms): before t0
         t0 = clock()
         next_deadline = t0
@@ -430,12 +433,10 @@ class SimNode(Node):
                     tick = clock()
                 lateness[k % size] = tick - next_deadline
                 take_commands()
-                stamp_ns = k * self.period_ns
-                for i in range(len(self.wheels)):
-                    if self._cmd_stamp_ns[i] < stamp_ns:
-                        self.late[i] += 1   # hold the last command
-                self.plant.step(np.array(self._cmd_nm))
+                gate.count_late()   # a wheel without its answer of step k: last command held
+                self.plant.step(np.array(gate.torque_nm))
                 k += 1
+                gate.open_step(k)
                 self._publish_step(k)
                 self._progress(k, t0)
                 if k % 1000 == 0:
@@ -448,6 +449,7 @@ class SimNode(Node):
         if k % 1000:
             last = np.arange(max(0, k - 1000), k) % size
             publish_loop_stats(k, lateness[last] * 1e6)
+        gate.close()
         self.publish_diagnostics(k, clock() - t0)
         if k:
             j = lateness[np.arange(max(0, k - size), k) % size] * 1e6
@@ -455,7 +457,7 @@ class SimNode(Node):
             self.get_logger().info(
                 f'done: {k} steps; tick lateness p50 {np.percentile(j, 50):.0f} us, p99 '
                 f'{np.percentile(j, 99):.0f} us, max {j.max():.0f} us; late commands '
-                + ', '.join(f'{w} {c}' for w, c in zip(self.wheels, self.late))
+                + ', '.join(f'{w} {c}' for w, c in zip(self.wheels, self.gate.late))
                 + f'; period jitter |dt - T| p50 {np.percentile(dj, 50):.0f} us, p99 '
                 f'{np.percentile(dj, 99):.0f} us, max {dj.max():.0f} us')
 
@@ -469,6 +471,12 @@ def _drive(node: SimNode, executor, stop) -> int:
     except RuntimeError as err:
         print(f'error: {err}', file=sys.stderr)
         return 3
+    summary = node.gate.summary()
+    if summary:
+        # The run completed: let every subscriber (the recorder) have all of it first.
+        drain_publishers(node)
+        print(summary, file=sys.stderr, flush=True)
+        return REJECTED_EXIT_CODE
     return 0
 
 
