@@ -2,6 +2,7 @@
 
 Usage: python rgiwm_sim_probe.py --out FILE [--respond ramp|none] [--slope-nm-per-s 7]
                                  [--stop-at WHEEL:STEP] [--nan-at WHEEL:STEP]
+                                 [--extra WHEEL:STEP:STAMP_S:EFFORT_NM]
                                  [--until-steps N] [--max-wall-s 60] [--ready-file F]
                                  [--record truth,commands,states,vehicle,encoders,clock,...]
 
@@ -15,7 +16,9 @@ every encoder message with a <wheel>/motor_torque_command JointState, ``name`` =
 [<wheel>_motor], ``effort`` = [slope * t] with t the encoder stamp [s] (the conventional ramp,
 7 t N m), stamped with the encoder stamp. ``--stop-at rear_right:40`` stops answering that
 wheel from step 40 on (step = stamp / 1 ms); ``--nan-at rear_left:100`` sends NaN once, at
-that step. Both may be repeated.
+that step. ``--extra rear_left:100:1000:150`` sends, at step 100 and just before the real
+answer (through the same writer, so it arrives first), one more command stamped 1000 s with
+150 N m: a stray or broken command the simulator must reject. All three may be repeated.
 
 Prints ``probe: ready`` on stdout (and creates ``--ready-file``) once every endpoint exists.
 Ends on SIGINT, after ``--max-wall-s``, or (``--until-steps N``, needs ``truth`` recorded) once a
@@ -71,6 +74,8 @@ def main() -> int:
     parser.add_argument('--slope-nm-per-s', type=float, default=7.0)
     parser.add_argument('--stop-at', action='append', default=[], metavar='WHEEL:STEP')
     parser.add_argument('--nan-at', action='append', default=[], metavar='WHEEL:STEP')
+    parser.add_argument('--extra', action='append', default=[],
+                        metavar='WHEEL:STEP:STAMP_S:EFFORT_NM')
     parser.add_argument('--until-steps', type=int, default=0)
     parser.add_argument('--max-wall-s', type=float, default=60.0)
     parser.add_argument('--record', default='all',
@@ -81,6 +86,13 @@ def main() -> int:
     args = parser.parse_args()
     stop_at = {w: min(s) if s else None for w, s in _wheel_steps(args.stop_at, '--stop-at').items()}
     nan_at = _wheel_steps(args.nan_at, '--nan-at')
+    extra: dict[tuple[str, int], list[tuple[int, float]]] = {}
+    for item in args.extra:
+        wheel, step, stamp_s, effort = item.split(':')
+        if wheel not in WHEELS:
+            raise SystemExit(f'--extra: WHEEL must be one of {WHEELS}, got {item!r}')
+        extra.setdefault((wheel, int(step)), []).append((int(round(float(stamp_s) * 1e9)),
+                                                          float(effort)))
 
     groups = {'truth', 'commands', 'states', 'vehicle', 'encoders', 'clock', 'collisions'}
     record = groups if args.record == 'all' else set(args.record.split(','))
@@ -100,7 +112,7 @@ def main() -> int:
         'commands': {w: {'stamp_ns': [], 'effort': []} for w in WHEELS},
         'states': {w: {'stamp_ns': [], 'step': [], 'method': [], 'motor_torque_command_nm': [],
                        'joint_torque_estimate_nm': []} for w in WHEELS},
-        'sent': {w: 0 for w in WHEELS},
+        'sent': {w: 0 for w in WHEELS}, 'extra_sent': 0,
     }
     done = {'diag': False}
 
@@ -185,6 +197,14 @@ def main() -> int:
                 step = stamp_ns // PERIOD_NS
                 if stop_at[wheel] is not None and step >= stop_at[wheel]:
                     return
+                for stray_ns, effort in extra.get((wheel, step), []):
+                    stray = JointState()
+                    stray.header.stamp.sec, stray.header.stamp.nanosec = divmod(stray_ns,
+                                                                                1_000_000_000)
+                    stray.name = [f'{wheel}_motor']
+                    stray.effort = [effort]
+                    pub.publish(stray)
+                    rec['extra_sent'] += 1
                 cmd = JointState()
                 cmd.header.stamp = msg.header.stamp
                 cmd.name = [f'{wheel}_motor']

@@ -165,11 +165,14 @@ class SimNode(Node):
         reason = self.gate.on_command(i, stamp, msg.name, msg.effort)
         if reason is None or reason in ('stale', 'closed'):
             return
+        n = self.gate.rejected[i][reason]
+        if n & (n - 1):
+            return   # logged for the 1st, 2nd, 4th, 8th ... of each wheel and reason
         what = (f'non-finite motor-torque command {list(msg.effort)!r}: zero torque applied'
                 if reason == 'nonfinite' else f'motor-torque command rejected ({REASONS[reason]}'
                 f'; step {self.gate.step}), not applied')
-        self.get_logger().error(f'{self.wheels[i]}: {what}, stamp {stamp * 1e-9:.9f} s',
-                                throttle_duration_sec=1.0)
+        self.get_logger().error(f'{self.wheels[i]}: {what}, stamp {stamp * 1e-9:.9f} s '
+                                f'({n} so far)')
 
     # -- outputs -----------------------------------------------------------------------------
     def _publish_step(self, k: int) -> None:

@@ -84,23 +84,39 @@ def contact_entries(contact: list[int]) -> list[int]:
 #: The ramp run's one NaN command: rear_right, step 550 (after its first collisions, so the
 #: contact-time and collision checks below are not affected by it).
 NAN_WHEEL, NAN_STEP = 'rear_right', 550
+#: Its foreign commands (issue 9 sec. 2), each sent just before the real answer of its step:
+#: 150 N m stamped 1000 s on rear_left at step 100, and 0 N m stamped 2 s ahead on rear_right
+#: at step 200. Both must be rejected: never applied, never held.
+EXTRA = ['rear_left:100:1000:150', 'rear_right:200:2.2:0']
+REJECTED_LINE = ("sim: rejected 3 commands (rear_left: 1 stamp after the current step; "
+                 "rear_right: 1 stamp after the current step, 1 non-finite effort); "
+                 "the run's physics may be wrong")
 
 
 @pytest.fixture(scope='module')
 def ramp_run(tmp_path_factory):
-    """0.6 s of lockstep simulation, both wheels answered with 7 t N m, but NaN once."""
+    """0.6 s of lockstep simulation, both wheels answered with 7 t N m, but NaN once, and
+    two foreign commands (EXTRA)."""
     tmp = tmp_path_factory.mktemp('ramp')
     p = Processes()
     try:
         yield run_sim(tmp, p, duration_s=0.6, probe_args=[
-            '--until-steps', '600', '--nan-at', f'{NAN_WHEEL}:{NAN_STEP}'])
+            '--until-steps', '600', '--nan-at', f'{NAN_WHEEL}:{NAN_STEP}',
+            *(a for e in EXTRA for a in ('--extra', e))])
     finally:
         p.stop_all()
 
 
-def test_lockstep_ramp_run_ends_cleanly_with_every_step_published(ramp_run):
+def test_lockstep_ramp_run_completes_then_fails_for_its_rejected_commands(ramp_run):
+    # Every step published (the run went on to its end), then exit code 4 and one line.
     sim, data = ramp_run
-    assert sim.returncode == 0 and not sim.killed, sim.stderr
+    assert sim.returncode == 4 and not sim.killed, sim.stderr
+    assert data['extra_sent'] == 2
+    lines = sim.stderr.splitlines()
+    assert lines.count(REJECTED_LINE) == 1, sim.stderr
+    done = next(i for i, x in enumerate(lines) if 'done:' in x)
+    assert lines.index(REJECTED_LINE) > done, sim.stderr     # after the run completed
+    assert 'Traceback' not in sim.stderr
     n = 600
     for wheel in WHEELS:
         assert data['truth'][wheel]['stamp_ns'] == [k * T_NS for k in range(n + 1)], wheel
@@ -111,7 +127,8 @@ def test_lockstep_ramp_run_ends_cleanly_with_every_step_published(ramp_run):
 
 def test_lockstep_applies_each_command_over_its_own_step(ramp_run):
     # Ground truth at stamp k T carries the torque held over the step that ended there: the
-    # command that answered the encoders of step k - 1, i.e. 7 (k - 1) T (0 for the NaN).
+    # command that answered the encoders of step k - 1, i.e. 7 (k - 1) T (0 for the NaN);
+    # the foreign commands were never applied nor held.
     _, data = ramp_run
     for wheel in WHEELS:
         torque = np.array(data['truth'][wheel]['motor_torque_nm'][1:])
@@ -133,6 +150,17 @@ def test_nonfinite_command_gives_zero_torque_and_is_counted(ramp_run):
     for wheel in WHEELS:
         want = '1' if wheel == NAN_WHEEL else '0'
         assert wheel_status(data, wheel)['nonfinite_commands'] == want, wheel
+
+
+def test_rejections_are_counted_per_wheel_and_reason_on_diagnostics(ramp_run):
+    _, data = ramp_run
+    left, right = wheel_status(data, 'rear_left'), wheel_status(data, 'rear_right')
+    assert (left['rejected_commands'], left['rejected_stamp_ahead']) == ('1', '1')
+    assert (right['rejected_commands'], right['rejected_stamp_ahead'],
+            right['rejected_nonfinite']) == ('2', '1', '1')
+    for values in (left, right):
+        assert values['rejected_stamp_behind'] == values['rejected_duplicate'] == '0'
+        assert values['rejected_bad_joint'] == '0'
 
 
 def test_free_flight_contact_time_is_analytic(ramp_run):
