@@ -2,7 +2,7 @@
 
 Usage: python rgiwm_controller_probe.py --out FILE [--wheel rear_left]
            [--joint NAME [--joint NAME ...]] [--points T:V [T:V ...]] [--steps 200]
-           [--nan-at STEP] [--arm-timeout-s 5] [--answer-timeout-s 5]
+           [--nan-at STEP] [--bogus-at STEP] [--arm-timeout-s 5] [--answer-timeout-s 5]
            [--discovery-timeout-s 20]
 
 1. Waits up to --discovery-timeout-s for the controller's subscription on
@@ -17,8 +17,10 @@ Usage: python rgiwm_controller_probe.py --out FILE [--wheel rear_left]
 3. Once armed: sends --steps encoder messages (JointState, names [<wheel>_motor,
    <wheel>_wheel], stamp k * 1 ms, positions of a motor that turns at 2 rad/s and a wheel at
    0.4 rad/s, quantised to 20 bit), each only after the command for the previous one has arrived
-   (lockstep, --answer-timeout-s each); step --nan-at carries NaN as the motor angle. Then
-   listens 0.5 s more for late or duplicate messages.
+   (lockstep, --answer-timeout-s each); step --nan-at carries NaN as the motor angle. After
+   the answer of step --bogus-at, one extra message stamped BOGUS_STAMP_NS (~30 years) with
+   the same angles, and its answer awaited likewise (issue 9 sec. 3). Then listens 0.5 s more
+   for late or duplicate messages.
 4. Writes JSON to FILE: ``reference_matched`` (bool) and ``reference_matched_after_s``,
    ``attempts`` (per joint name: armed or not, seconds waited), ``sent`` (stamps [ns],
    positions and seconds until the answer came), ``commands`` (stamp, name, effort of every
@@ -52,6 +54,7 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 PERIOD_NS = 1_000_000
+BOGUS_STAMP_NS = 30 * 365 * 86400 * 1_000_000_000
 QUANTUM_RAD = 2.0 * math.pi / 2 ** 20
 
 
@@ -72,6 +75,7 @@ def main() -> int:
     parser.add_argument('--points', nargs='+', type=_point, default=[(0.0, 0.0), (10.0, 70.0)])
     parser.add_argument('--steps', type=int, default=200)
     parser.add_argument('--nan-at', type=int, default=-1)
+    parser.add_argument('--bogus-at', type=int, default=-1)
     parser.add_argument('--arm-timeout-s', type=float, default=5.0)
     parser.add_argument('--answer-timeout-s', type=float, default=5.0)
     parser.add_argument('--discovery-timeout-s', type=float, default=20.0)
@@ -137,20 +141,25 @@ def main() -> int:
             # (a sample that reaches a reader before it matched us waits for the writer's next
             # heartbeat, up to 3 s in Fast DDS's defaults).
             spin_until(lambda: False, 0.5)
+            samples = []
             for k in range(args.steps):
                 t_s = k * PERIOD_NS * 1e-9
                 thm = QUANTUM_RAD * math.floor(2.0 * t_s / QUANTUM_RAD)
                 thl = QUANTUM_RAD * math.floor(0.4 * t_s / QUANTUM_RAD)
                 if k == args.nan_at:
                     thm = math.nan
+                samples.append((k * PERIOD_NS, thm, thl))
+                if k == args.bogus_at:
+                    samples.append((BOGUS_STAMP_NS, thm, thl))
+            for stamp_ns, thm, thl in samples:
                 msg = JointState()
-                msg.header.stamp = Time(sec=0, nanosec=k * PERIOD_NS)
+                msg.header.stamp = Time(sec=stamp_ns // 1_000_000_000,
+                                        nanosec=stamp_ns % 1_000_000_000)
                 msg.name = [f'{wheel}_motor', f'{wheel}_wheel']
                 msg.position = [thm, thl]
                 enc_pub.publish(msg)
-                rec['sent']['stamp_ns'].append(k * PERIOD_NS)
+                rec['sent']['stamp_ns'].append(stamp_ns)
                 rec['sent']['position'].append([thm, thl])
-                stamp_ns = k * PERIOD_NS
                 t_sent = time.monotonic()
                 if not spin_until(lambda: any(c['stamp_ns'] == stamp_ns
                                               for c in rec['commands'][-3:]),

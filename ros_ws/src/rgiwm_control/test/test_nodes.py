@@ -19,8 +19,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[4] / 'tests' / 'helpers'
 from rgiwm_nodetest import (CONTROLLER_FILE, HELPERS, Processes, edited_params,  # noqa: E402
                             executable, read_json, require_confined, wait_exit)
 
+from rgiwm_control.core import ControllerCore  # noqa: E402
 from rgiwm_control.design import load_controller_params  # noqa: E402
-from rgiwm_control.law import make_controller  # noqa: E402
 from rgiwm_control.reference import Trajectory  # noqa: E402
 
 WHEEL = 'rear_left'
@@ -88,16 +88,49 @@ def test_proposed_one_command_per_encoder_message_and_zero_for_nan(tmp_path, pro
     for s in states:
         assert s['motor_torque_command_nm'] == effort[s['stamp_ns']]
         assert s['reference_nm'] == pytest.approx(6.4 * s['stamp_ns'] * 1e-9, abs=1e-12)
-    # the commands are the core law's on the same inputs (NaN sample skipped, state untouched)
-    law = make_controller(load_controller_params(CONTROLLER_FILE,
-                                                 overrides={'method': 'proposed'}))
-    reference = Trajectory([0.0, 10.0], [0.0, 64.0])
-    for t_ns, (thm, thl) in zip(sent, data['sent']['position']):
-        if t_ns == nan_at * T_NS:
-            continue
-        out = law.step(thm, thl, reference(t_ns * 1e-9))
-        assert effort[t_ns] == out.motor_torque_command_nm, t_ns
+    # the commands are the controller core's on the same inputs (the NaN sample rejected, the
+    # law bridged over it), bit for bit
+    for t_ns, (thm, thl), torque_nm in core_answers('proposed', data, [0.0, 10.0], [0.0, 64.0]):
+        assert effort[t_ns] == torque_nm, t_ns
     assert any(v != 0.0 for t, v in effort.items() if t > nan_at * T_NS)
+
+
+def core_answers(method: str, data: dict, times_s, values_nm):
+    """(stamp, angles, torque) of ControllerCore fed what the probe sent, in order."""
+    core = ControllerCore(load_controller_params(CONTROLLER_FILE, overrides={'method': method}),
+                          WHEEL)
+    core.set_reference(Trajectory(times_s, values_nm), 0)
+    names = [f'{WHEEL}_motor', f'{WHEEL}_wheel']
+    return [(t_ns, pos, core.on_sample(t_ns, names, pos)[0])
+            for t_ns, pos in zip(data['sent']['stamp_ns'], data['sent']['position'])]
+
+
+def test_sample_stamped_years_ahead_gets_zero_and_control_goes_on(tmp_path, procs):
+    # Issue 9 sec. 3: one encoder message stamped ~30 years ahead after step 100. It used to
+    # be answered with -92.8 N m and to lock the controller out for the rest of the run.
+    steps, bogus_at = 200, 100
+    ctrl, data = run_controller(tmp_path, procs, 'proposed', [
+        '--joint', f'{WHEEL}_joint_torque', '--points', '0:0', '10:64',
+        '--steps', str(steps), '--bogus-at', str(bogus_at)])
+    assert data['missing_answer'] is None, f'no command for stamp {data["missing_answer"]} ns'
+    sent = data['sent']['stamp_ns']
+    bogus_ns = sent[bogus_at + 1]
+    assert bogus_ns == 30 * 365 * 86400 * 10**9 and len(sent) == steps + 1   # ~30 years
+    # one answer per message, each stamped with the stamp of the sample it answers
+    assert [c['stamp_ns'] for c in data['commands']] == sent
+    effort = {c['stamp_ns']: c['effort'][0] for c in data['commands']}
+    assert effort[bogus_ns] == 0.0
+    assert 'zero torque commanded: stamp_gap' in ctrl.stderr
+    # every later sample controlled: a state for each, and the same commands as without the
+    # bogus sample
+    states = [s['stamp_ns'] for s in data['states']]
+    assert states == [t for t in sent if t != bogus_ns]
+    clean = {t: tm for t, _, tm in core_answers('proposed', {'sent': {
+        'stamp_ns': [t for t in sent if t != bogus_ns],
+        'position': [p for t, p in zip(sent, data['sent']['position']) if t != bogus_ns]}},
+        [0.0, 10.0], [0.0, 64.0])}
+    assert all(effort[t] == clean[t] for t in clean)
+    assert any(effort[t] != 0.0 for t in clean if t > bogus_at * T_NS)
 
 
 def test_conventional_passes_the_ramp_through(tmp_path, procs):
