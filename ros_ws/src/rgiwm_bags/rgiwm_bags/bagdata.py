@@ -37,6 +37,8 @@ class RunData:
     filtered_reference_nm: per wheel (stamps ns, Q_TsOB-filtered Ts* [N m]) from controller_state;
     references: the latched torque_reference per wheel (joint name, times s, efforts N m);
     drivetrain: per wheel, for the conventional reference; drivetrain_source says from where.
+    sim_rejections: per wheel, the simulator's rejected motor-torque commands by reason (its
+    last /sim/diagnostics; docs/topics.md), only the reasons that occurred.
     """
 
     path: Path
@@ -52,6 +54,7 @@ class RunData:
     drivetrain: dict[str, DrivetrainParameters] = field(default_factory=dict)
     drivetrain_source: str = 'Table III defaults'
     notes: list[str] = field(default_factory=list)
+    sim_rejections: dict[str, dict[str, int]] = field(default_factory=dict)
 
     @property
     def label(self) -> str:
@@ -156,6 +159,7 @@ def load_run(bag: str | Path, plant_file: str | Path | None = None) -> RunData:
     vel: list[tuple[int, float]] = []
     cols: dict[str, list[tuple]] = {}
     refs: dict[str, tuple[str, np.ndarray, np.ndarray]] = {}
+    rejections: dict[str, dict[str, int]] = {}
     methods: set[str] = set()
     counts: dict[str, int] = {}
     try:
@@ -164,7 +168,7 @@ def load_run(bag: str | Path, plant_file: str | Path | None = None) -> RunData:
                 counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
             wanted = [c for c in reader.connections if c.topic.rsplit('/', 1)[-1] in (
                 'ground_truth', 'controller_state', 'torque_reference')
-                or c.topic in ('/vehicle/velocity', '/gear_collisions')]
+                or c.topic in ('/vehicle/velocity', '/gear_collisions', '/sim/diagnostics')]
             for conn, _, raw in reader.messages(connections=wanted):
                 m = reader.deserialize(raw, conn.msgtype)
                 leaf = conn.topic.rsplit('/', 1)[-1]
@@ -187,6 +191,14 @@ def load_run(bag: str | Path, plant_file: str | Path | None = None) -> RunData:
                     refs[wheel] = (m.joint_names[0] if len(m.joint_names) else '', times, eff)
                 elif conn.topic == '/vehicle/velocity':
                     vel.append((_stamp_ns(m.header), m.twist.linear.x))
+                elif conn.topic == '/sim/diagnostics':
+                    for st in m.status:   # the newest counts win (they only grow)
+                        values = {kv.key: kv.value for kv in st.values}
+                        if st.name.startswith('rgiwm_sim/') and 'rejected_commands' in values:
+                            rejections[st.name.split('/', 1)[1]] = {
+                                k[len('rejected_'):]: int(v) for k, v in values.items()
+                                if k.startswith('rejected_') and k != 'rejected_commands'
+                                and v.isdigit() and int(v)}
                 elif conn.topic == '/gear_collisions':
                     cols.setdefault(m.wheel, []).append((
                         _stamp_ns(m.header), int(m.index), int(m.flank),
@@ -243,4 +255,5 @@ def load_run(bag: str | Path, plant_file: str | Path | None = None) -> RunData:
     if found:
         drivetrain, source = found
     return RunData(bag, method, str(run_info.get('scenario') or ''), run_info, wheels, vehicle,
-                   sim_cols, filtered, refs, counts, drivetrain, source, notes)
+                   sim_cols, filtered, refs, counts, drivetrain, source, notes,
+                   {w: r for w, r in rejections.items() if r})

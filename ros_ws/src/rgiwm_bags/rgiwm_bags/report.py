@@ -61,6 +61,12 @@ def format_run(run: RunData, m: RunMetrics) -> str:
            f'   scenario {run.scenario or "?"}, commit {commit}, metrics up to '
            f'{m.end_time_s:.3f} s; conventional reference from: {run.drivetrain_source}']
     out += [f'   note: {n}' for n in run.notes]
+    if run.sim_rejections:
+        total = sum(sum(r.values()) for r in run.sim_rejections.values())
+        detail = '; '.join(f'{w}: ' + ', '.join(f'{n} {reason}' for reason, n in r.items())
+                           for w, r in sorted(run.sim_rejections.items()))
+        out.append(f'   RUN FAILED: the simulator rejected {total} motor-torque commands '
+                   f'({detail}); its physics may be wrong (docs/topics.md)')
     for name, w in m.wheels.items():
         ref_name = 'Ts* [N m]' if w.method != 'conventional' else 'Ts(Tm*) [N m]'
         out.append(f'  {name}: {w.n_collisions} gear collisions up to {w.end_time_s:g} s')

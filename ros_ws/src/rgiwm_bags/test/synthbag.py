@@ -56,8 +56,11 @@ def signals(method, wheel):
     return t, dtheta, ts, ref, est
 
 
-def write_run(path, method, plant_file=None, scenario='synthetic'):
-    """Write one synthetic run as a bag at ``path``; returns the bag directory."""
+def write_run(path, method, plant_file=None, scenario='synthetic', diagnostics=()):
+    """Write one synthetic run as a bag at ``path``; returns the bag directory.
+
+    ``diagnostics``: /sim/diagnostics messages to add at the end, each {wheel: {key: value}}
+    (status rgiwm_sim/<wheel>, as the simulator publishes them)."""
     store = make_typestore()
     T = store.types['builtin_interfaces/msg/Time']
     Hd = store.types['std_msgs/msg/Header']
@@ -115,6 +118,14 @@ def write_run(path, method, plant_file=None, scenario='synthetic'):
                                            1 if dth[k] > 0 else -1, float(k)), k)
         put('/vehicle/velocity', TW(hdr(k, 'base_link'), Tw(
             V3(SPEED_MPS_PER_S[method] * k / 1000.0, 0.0, 0.0), V3(0.0, 0.0, 0.0))), k)
+    DA = store.types['diagnostic_msgs/msg/DiagnosticArray']
+    DS = store.types['diagnostic_msgs/msg/DiagnosticStatus']
+    KV = store.types['diagnostic_msgs/msg/KeyValue']
+    for n, entry in enumerate(diagnostics):
+        status = [DS(level=0, name=f'rgiwm_sim/{wheel}', message='', hardware_id=wheel,
+                     values=[KV(k, str(v)) for k, v in values.items()])
+                  for wheel, values in entry.items()]
+        put('/sim/diagnostics', DA(hdr(N - 1), status), N - 1 + n)
     w.close()
     return Path(path)
 

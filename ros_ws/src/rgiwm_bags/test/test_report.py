@@ -217,3 +217,28 @@ def test_data_checks_name_gaps_and_count_mismatches():
                      f'/rear_left/motor_torque_command: {st.size - 1} messages, rear_left/'
                      f'ground_truth has {st.size} (samples lost or not answered)']
     assert data_checks({'rear_left': s}, {'/rear_left/encoders': st.size})[1:] == []
+
+
+def test_a_run_whose_simulator_rejected_commands_is_marked_failed(tmp_path):
+    # The simulator's last /sim/diagnostics counts win; a clean run's (all zero, or an older
+    # simulator without the counts) adds no line.
+    zero = {f'rejected_{r}': 0 for r in ('stamp_behind', 'stamp_ahead', 'duplicate',
+                                         'bad_joint', 'nonfinite')}
+    early = {'rear_left': {'steps': 1000, 'rejected_commands': 0, **zero}}
+    late = {'rear_left': {'steps': 3000, 'rejected_commands': 1, **zero,
+                          'rejected_stamp_ahead': 1},
+            'rear_right': {'steps': 3000, 'rejected_commands': 3, **zero,
+                           'rejected_stamp_ahead': 1, 'rejected_nonfinite': 2}}
+    bad = synthbag.write_run(tmp_path / 'bad', 'conventional', diagnostics=[early, late])
+    clean = synthbag.write_run(tmp_path / 'clean', 'proposed', diagnostics=[early])
+    old = synthbag.write_run(tmp_path / 'old', 'proposed',
+                             diagnostics=[{'rear_left': {'steps': 3000, 'late_commands': 0}}])
+    res = run('report', bad, clean, old, '--end-time', 3)
+    assert res.returncode == 0, res.stderr
+    failed = [line for line in res.stdout.splitlines() if 'RUN FAILED' in line]
+    assert failed == ['   RUN FAILED: the simulator rejected 4 motor-torque commands (rear_left: '
+                      '1 stamp_ahead; rear_right: 1 stamp_ahead, 2 nonfinite); its physics may '
+                      'be wrong (docs/topics.md)'], res.stdout
+    # the line belongs to the bad run's block
+    blocks = res.stdout.split('== ')
+    assert 'RUN FAILED' in next(b for b in blocks if b and str(bad) in b.splitlines()[0])
