@@ -12,9 +12,10 @@ It is *armed* once the latched reference trajectory has arrived and its outputs 
 (the hardware side and ``expected_recorders`` recorders): only then does it subscribe to the
 encoders, so a lockstep simulator that waits for the encoder subscription never starts before
 every input of step 0 is known (determinism) and a recorder sees even the first command. On
-SIGINT/SIGTERM it sends a last zero-torque command, drains its publishers and exits. Every encoder message then gives exactly one
-motor-torque command stamped with the encoder message's stamp, computed and published in the
-same callback, followed by the controller state. Every decision about a sample (which samples
+SIGINT/SIGTERM it sends a last zero-torque command, drains its publishers and exits. Every
+encoder message then gives exactly one motor-torque command stamped with the encoder message's
+stamp, computed and published in the same callback, followed by the controller state. Every
+decision about a sample (which samples
 are used, the reference at the stamp, zero torque for a rejected one) is
 :class:`rgiwm_control.core.ControllerCore`'s; a rejected sample gets a zero-torque command,
 stamped with its own stamp, no controller state, and a log line (docs/control.md).

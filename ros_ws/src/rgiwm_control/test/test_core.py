@@ -222,7 +222,8 @@ def test_recovery_after_a_burst_of_bad_samples_needs_consecutive_good_ones():
         pos = [math.nan, thl] if k == 22 else [thm, thl]
         out.append(core.on_sample(k * T_NS, NAMES['rear_left'], pos))
         if k < 20:
-            assert out[-1][0] == fresh.step(thm, thl, ramp('proposed')(k * T_NS * 1e-9)).motor_torque_command_nm
+            want = fresh.step(thm, thl, ramp('proposed')(k * T_NS * 1e-9))
+            assert out[-1][0] == want.motor_torque_command_nm
     faults = [o[2] for o in out]
     assert faults[:20] == [None] * 20
     assert faults[20:22] == ['angle_jump'] * 2
