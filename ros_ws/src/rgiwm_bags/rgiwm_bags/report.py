@@ -65,8 +65,9 @@ def format_run(run: RunData, m: RunMetrics) -> str:
         total = sum(sum(r.values()) for r in run.sim_rejections.values())
         detail = '; '.join(f'{w}: ' + ', '.join(f'{n} {reason}' for reason, n in r.items())
                            for w, r in sorted(run.sim_rejections.items()))
-        out.append(f'   RUN FAILED: the simulator rejected {total} motor-torque commands '
-                   f'({detail}); its physics may be wrong (docs/topics.md)')
+        out.append(f'   RUN FAILED: the simulator rejected {total} motor-torque '
+                   f'command{"s" if total != 1 else ""} ({detail}); its physics may be wrong '
+                   '(docs/topics.md)')
     for name, w in m.wheels.items():
         ref_name = 'Ts* [N m]' if w.method != 'conventional' else 'Ts(Tm*) [N m]'
         out.append(f'  {name}: {w.n_collisions} gear collisions up to {w.end_time_s:g} s')
