@@ -63,6 +63,11 @@ class SampleRules:
     period_ns: int = 1_000_000
     #: Samples that may be missing between two accepted ones and are bridged [1].
     max_missed_samples: int = 3
+    #: How far a stamp may be off the period grid [periods]: a sample is the next one when it
+    #: comes (1 +- tolerance) T after the last accepted one, (n + 1 +- tolerance) T after n
+    #: missed ones. 0.5: exact stamps (the simulator's) split cleanly into "next" and "the one
+    #: after"; a hardware side that stamps with the reception time needs its jitter below it.
+    stamp_tolerance_periods: float = 0.5
     #: Largest plausible motor speed [rad/s]: 1000 rad/s (9550 rpm) is the motor side of the
     #: 0.3 m wheel at 250 km/h through the 4.17 gear, above anything the car can reach.
     max_motor_speed_radps: float = 1000.0
@@ -77,6 +82,9 @@ class SampleRules:
         if self.period_ns <= 0 or self.max_missed_samples < 0 or self.resume_samples < 3:
             raise ValueError(f'SampleRules: period_ns > 0, max_missed_samples >= 0 and '
                              f'resume_samples >= 3 needed, got {self}')
+        if not 0.0 < self.stamp_tolerance_periods <= 0.5:
+            raise ValueError('SampleRules: stamp_tolerance_periods must be in (0, 0.5], got '
+                             f'{self.stamp_tolerance_periods}')
         if not (self.max_motor_speed_radps > 0 and self.max_load_speed_radps > 0):
             raise ValueError('SampleRules: the speed bounds must be > 0')
 
@@ -176,11 +184,12 @@ class ControllerCore:
     def _misfit(self, dt_ns: int, dthm: float, dthl: float, max_missed: int) -> str | None:
         """None when a sample ``dt_ns`` and (dthm, dthl) [rad] after another one fits it."""
         period = self.rules.period_ns
+        tol = self.rules.stamp_tolerance_periods
         if dt_ns <= 0:
             return 'stamp_not_advancing'
-        if 2 * dt_ns < period:
+        if dt_ns < (1.0 - tol) * period:
             return 'stamp_early'
-        if 2 * dt_ns > (3 + 2 * max_missed) * period:
+        if dt_ns > (1.0 + tol + max_missed) * period:
             return 'stamp_gap'
         dt_s = dt_ns * 1e-9
         if (abs(dthm) > self.rules.max_motor_speed_radps * dt_s

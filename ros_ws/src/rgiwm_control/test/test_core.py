@@ -251,6 +251,18 @@ def test_stamp_window(dt_ns, fault):
     assert core.on_sample(10 * T_NS + dt_ns, NAMES['rear_left'], [0.0, 0.0])[2] == fault
 
 
+def test_stamp_tolerance_narrows_the_window():
+    rules = SampleRules(stamp_tolerance_periods=0.25)
+    for dt_ns, fault in [(3 * T_NS // 4 - 1, 'stamp_early'), (3 * T_NS // 4, None),
+                         (17 * T_NS // 4, None), (17 * T_NS // 4 + 1, 'stamp_gap')]:
+        core = ControllerCore(ControllerParams(), 'rear_left', rules)
+        core.set_reference(ramp('proposed'), 0)
+        core.on_sample(0, NAMES['rear_left'], [0.0, 0.0])
+        assert core.on_sample(dt_ns, NAMES['rear_left'], [0.0, 0.0])[2] == fault, dt_ns
+    with pytest.raises(ValueError, match='stamp_tolerance_periods'):
+        SampleRules(stamp_tolerance_periods=0.6)
+
+
 def test_angle_bounds_scale_with_the_stamp_difference():
     rules = SampleRules()
     for dthm, dthl, dt_ns, fault in [
