@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from rgiwm_bags.metrics import CollisionDetector
+from rgiwm_common.metrics import CollisionDetector
 from rgiwm_control.core import FAULTS, ControllerCore, SampleRules
 from rgiwm_control.design import ControllerParams
 from rgiwm_control.law import make_controller

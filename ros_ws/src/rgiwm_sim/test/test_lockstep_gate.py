@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from rgiwm_bags.metrics import CollisionDetector
+from rgiwm_common.metrics import CollisionDetector
 from rgiwm_sim.lockstep import REASONS, REJECTED_EXIT_CODE, CommandGate
 from rgiwm_sim.plant import Plant, PlantParams
 
