@@ -14,7 +14,7 @@ wheel's topics.
 from __future__ import annotations
 
 import dataclasses
-from typing import Iterable
+from typing import Any, Iterable
 
 __all__ = [
     'WHEELS', 'NS_PER_S', 'QosSpec', 'STREAM_QOS', 'LATCHED_QOS', 'EVENT_QOS',
@@ -22,7 +22,7 @@ __all__ = [
     'CONTROLLER_STATE', 'TORQUE_REFERENCE', 'VEHICLE_VELOCITY', 'GEAR_COLLISIONS', 'CLOCK',
     'SIM_DIAGNOSTICS', 'CAN_BRIDGE_DIAGNOSTICS', 'TOPICS', 'WHEEL_TOPICS', 'topic_by_name',
     'motor_joint', 'load_joint', 'encoder_joints', 'reference_joint', 'wheel_of_namespace',
-    'stamp_ns', 'split_stamp_ns', 'seconds_to_ns', 'ns_to_seconds',
+    'stamp_ns', 'split_stamp_ns', 'time_ns', 'header_stamp_ns', 'seconds_to_ns', 'ns_to_seconds',
     'encoder_subscribers_expected',
 ]
 
@@ -159,6 +159,17 @@ def wheel_of_namespace(namespace: str) -> str:
 def stamp_ns(sec: int, nanosec: int) -> int:
     """Integer nanoseconds of a ``builtin_interfaces/Time`` (sec, nanosec)."""
     return int(sec) * NS_PER_S + int(nanosec)
+
+
+def time_ns(stamp: Any) -> int:
+    """Integer nanoseconds of any ``builtin_interfaces/Time``-like object (``.sec``,
+    ``.nanosec``): an rclpy message or a message decoded by rosbags."""
+    return stamp_ns(stamp.sec, stamp.nanosec)
+
+
+def header_stamp_ns(msg: Any) -> int:
+    """Integer nanoseconds of ``msg.header.stamp`` (rclpy or rosbags message)."""
+    return stamp_ns(msg.header.stamp.sec, msg.header.stamp.nanosec)
 
 
 def split_stamp_ns(ns: int) -> tuple[int, int]:

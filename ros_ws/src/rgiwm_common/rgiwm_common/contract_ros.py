@@ -11,9 +11,9 @@ import functools
 from builtin_interfaces.msg import Time
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from rgiwm_common.contract import QosSpec, Topic, split_stamp_ns, stamp_ns
+from rgiwm_common.contract import QosSpec, Topic, split_stamp_ns
 
-__all__ = ['qos_profile', 'topic_qos', 'to_time_msg', 'time_msg_ns', 'header_ns']
+__all__ = ['qos_profile', 'topic_qos', 'to_time_msg']
 
 
 @functools.lru_cache(maxsize=None)
@@ -43,13 +43,3 @@ def to_time_msg(ns: int, out: Time | None = None) -> Time:
     out.sec = sec
     out.nanosec = nanosec
     return out
-
-
-def time_msg_ns(stamp: Time) -> int:
-    """Integer nanoseconds of a ``builtin_interfaces/Time``."""
-    return stamp_ns(stamp.sec, stamp.nanosec)
-
-
-def header_ns(msg) -> int:
-    """Integer nanoseconds of ``msg.header.stamp``."""
-    return stamp_ns(msg.header.stamp.sec, msg.header.stamp.nanosec)
