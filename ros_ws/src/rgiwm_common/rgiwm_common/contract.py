@@ -22,7 +22,7 @@ __all__ = [
     'CONTROLLER_STATE', 'TORQUE_REFERENCE', 'VEHICLE_VELOCITY', 'GEAR_COLLISIONS', 'CLOCK',
     'SIM_DIAGNOSTICS', 'CAN_BRIDGE_DIAGNOSTICS', 'TOPICS', 'WHEEL_TOPICS', 'topic_by_name',
     'motor_joint', 'load_joint', 'encoder_joints', 'reference_joint', 'wheel_of_namespace',
-    'stamp_ns', 'split_stamp_ns', 'time_ns', 'header_stamp_ns', 'seconds_to_ns', 'ns_to_seconds',
+    'stamp_ns', 'split_stamp_ns', 'time_ns', 'header_stamp_ns', 'duration_s', 'seconds_to_ns', 'ns_to_seconds',
     'encoder_subscribers_expected',
 ]
 
@@ -170,6 +170,12 @@ def time_ns(stamp: Any) -> int:
 def header_stamp_ns(msg: Any) -> int:
     """Integer nanoseconds of ``msg.header.stamp`` (rclpy or rosbags message)."""
     return stamp_ns(msg.header.stamp.sec, msg.header.stamp.nanosec)
+
+
+def duration_s(duration: Any) -> float:
+    """Seconds of a ``builtin_interfaces/Duration``-like object (``.sec``, ``.nanosec``), e.g. a
+    trajectory point's ``time_from_start``."""
+    return duration.sec + duration.nanosec * 1e-9
 
 
 def split_stamp_ns(ns: int) -> tuple[int, int]:

@@ -7,13 +7,14 @@ Every node, the recorder and the probes take their QoSProfile objects and their
 from __future__ import annotations
 
 import functools
+import math
 
-from builtin_interfaces.msg import Time
+from builtin_interfaces.msg import Duration, Time
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from rgiwm_common.contract import QosSpec, Topic, split_stamp_ns
 
-__all__ = ['qos_profile', 'topic_qos', 'to_time_msg']
+__all__ = ['qos_profile', 'topic_qos', 'to_time_msg', 'to_duration_msg']
 
 
 @functools.lru_cache(maxsize=None)
@@ -43,3 +44,9 @@ def to_time_msg(ns: int, out: Time | None = None) -> Time:
     out.sec = sec
     out.nanosec = nanosec
     return out
+
+
+def to_duration_msg(seconds: float) -> Duration:
+    """A ``builtin_interfaces/Duration`` of ``seconds`` (>= 0), to the nearest nanosecond."""
+    sec = int(math.floor(seconds))
+    return Duration(sec=sec, nanosec=int(round((seconds - sec) * 1e9)))

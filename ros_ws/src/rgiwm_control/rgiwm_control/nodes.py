@@ -32,40 +32,23 @@ import gc
 import math
 
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from builtin_interfaces.msg import Duration as DurationMsg
 from rgiwm_interfaces.msg import WheelControllerState
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from rgiwm_common import ParameterError
+from rgiwm_common.contract import (CONTROLLER_STATE, ENCODERS, MOTOR_TORQUE_COMMAND,
+                                   TORQUE_REFERENCE, WHEELS, duration_s, reference_joint, time_ns,
+                                   wheel_of_namespace)
+from rgiwm_common.contract_ros import qos_profile, to_duration_msg, to_time_msg
 from rgiwm_common.noderun import SubscriptionWaiter, run_node
 from rgiwm_control.core import ControllerCore
 from rgiwm_control.design import ControllerParams, load_controller_params
 from rgiwm_control.law import make_controller
 from rgiwm_control.reference import Trajectory, load_scenario
 
-__all__ = ['ControllerNode', 'ReferenceNode', 'controller_main', 'reference_main',
-           'STREAM_QOS', 'LATCHED_QOS', 'reference_joint_name']
-
-#: 1 kHz topics: reliable, deep enough that a recorder may fall behind briefly.
-STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
-#: Latched topics (the reference trajectory): late joiners get the last message.
-LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-
-
-def reference_joint_name(wheel: str, method: str) -> str:
-    """Joint name of the reference trajectory: what quantity the reference is, per method."""
-    return f'{wheel}_joint_torque' if method == 'proposed' else f'{wheel}_motor_torque'
-
-
-def _stamp_ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
+__all__ = ['ControllerNode', 'ReferenceNode', 'controller_main', 'reference_main']
 
 
 class ControllerNode(Node):
@@ -82,11 +65,12 @@ class ControllerNode(Node):
         self._expected_recorders = int(self.get_parameter('expected_recorders').value)
         path = self.get_parameter('params_file').value
         method = self.get_parameter('method').value
-        wheel = self.get_parameter('wheel').value or self.get_namespace().strip('/')
-        if not wheel or '/' in wheel:
-            raise ParameterError(f'wheel: cannot tell the wheel from namespace '
-                                 f'{self.get_namespace()!r}; run in /rear_left or /rear_right '
-                                 'or set the parameter "wheel"')
+        try:
+            wheel = wheel_of_namespace(self.get_parameter('wheel').value
+                                       or self.get_namespace())
+        except ValueError as err:
+            raise ParameterError(f'wheel: {err}; run in a wheel namespace or set the '
+                                 'parameter "wheel"') from None
         overrides = {'method': method} if method else {}
         params = (load_controller_params(path, overrides=overrides) if path
                   else ControllerParams(**overrides))
@@ -95,13 +79,15 @@ class ControllerNode(Node):
         self.core = ControllerCore(params, wheel)
         # Load the compiled law kernel now (~0.3 s the first time), not on the first sample.
         make_controller(params).step(0.0, 0.0, 0.0)
-        self.reference_joint = reference_joint_name(wheel, params.method)
+        self.reference_joint = reference_joint(wheel, params.method)
         self._step = 0
-        self._cmd_pub = self.create_publisher(JointState, 'motor_torque_command', STREAM_QOS)
-        self._state_pub = self.create_publisher(WheelControllerState, 'controller_state',
-                                                STREAM_QOS)
-        self._ref_sub = self.create_subscription(JointTrajectory, 'torque_reference',
-                                                 self._on_reference, LATCHED_QOS)
+        self._cmd_pub = self.create_publisher(JointState, MOTOR_TORQUE_COMMAND.name(wheel),
+                                              qos_profile(MOTOR_TORQUE_COMMAND.qos))
+        self._state_pub = self.create_publisher(WheelControllerState, CONTROLLER_STATE.name(wheel),
+                                                qos_profile(CONTROLLER_STATE.qos))
+        self._ref_sub = self.create_subscription(JointTrajectory, TORQUE_REFERENCE.name(wheel),
+                                                 self._on_reference,
+                                                 qos_profile(TORQUE_REFERENCE.qos))
         self._enc_sub = None
         self._arm_timer = None
         self._cmd = JointState()
@@ -111,7 +97,7 @@ class ControllerNode(Node):
         self._state.method = params.method
         self.get_logger().info(
             f'{wheel}: {params.method} controller, T = {params.control_period_s * 1e3:g} ms; '
-            f'waiting for {self.resolve_topic_name("torque_reference")} ({self.reference_joint})')
+            f'waiting for {TORQUE_REFERENCE.name(wheel)} ({self.reference_joint})')
 
     # -- reference ---------------------------------------------------------------------------
     def _on_reference(self, msg: JointTrajectory) -> None:
@@ -122,12 +108,12 @@ class ControllerNode(Node):
             return
         try:
             trajectory = Trajectory(
-                [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in msg.points],
+                [duration_s(p.time_from_start) for p in msg.points],
                 [p.effort[0] if len(p.effort) == 1 else math.nan for p in msg.points])
         except ValueError as err:
             self.get_logger().error(f'reference ignored: {err}')
             return
-        self.core.set_reference(trajectory, _stamp_ns(msg.header.stamp))
+        self.core.set_reference(trajectory, time_ns(msg.header.stamp))
         if self._enc_sub is None and self._arm_timer is None:
             self._arm_timer = self.create_timer(0.01, self._try_arm)
 
@@ -143,22 +129,20 @@ class ControllerNode(Node):
         self._arm_timer = None
         gc.collect()
         gc.freeze()   # start-up objects out of the collector's way on the 1 kHz path
-        self._enc_sub = self.create_subscription(JointState, 'encoders', self._on_encoders,
-                                                 STREAM_QOS)
+        self._enc_sub = self.create_subscription(JointState, ENCODERS.name(self.wheel),
+                                                 self._on_encoders, qos_profile(ENCODERS.qos))
         self.get_logger().info(f'armed: {len(self.core.trajectory.times_s)} reference points, '
-                               f'subscribed to {self.resolve_topic_name("encoders")}')
+                               f'subscribed to {ENCODERS.name(self.wheel)}')
 
     def command_zero(self) -> None:
         """On the way out: a last zero-torque command stamped 1 ns after the last accepted
         sample (never after a rejected one: its stamp may be anything)."""
         if self.core.last_accepted_stamp_ns is not None:
-            from builtin_interfaces.msg import Time
-            ns = self.core.last_accepted_stamp_ns + 1
-            self._publish_command(Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), 0.0)
+            self._publish_command(to_time_msg(self.core.last_accepted_stamp_ns + 1), 0.0)
 
     # -- control step ------------------------------------------------------------------------
     def _on_encoders(self, msg: JointState) -> None:
-        torque_nm, out, fault = self.core.on_sample(_stamp_ns(msg.header.stamp), msg.name,
+        torque_nm, out, fault = self.core.on_sample(time_ns(msg.header.stamp), msg.name,
                                                     msg.position)
         # The answer carries the sample's own stamp, accepted or not (the lockstep pairing).
         self._publish_command(msg.header.stamp, torque_nm)
@@ -200,7 +184,7 @@ class ReferenceNode(Node):
         super().__init__('rgiwm_reference')
         self.declare_parameter('params_file', '')
         self.declare_parameter('method', 'proposed')
-        self.declare_parameter('wheels', ['rear_left', 'rear_right'])
+        self.declare_parameter('wheels', list(WHEELS))
         path = self.get_parameter('params_file').value
         method = self.get_parameter('method').value
         if not path:
@@ -215,20 +199,19 @@ class ReferenceNode(Node):
             trajectory = scenario.trajectory(method, wheel)
             msg = JointTrajectory()
             msg.header.stamp = stamp
-            msg.joint_names = [reference_joint_name(wheel, method)]
+            msg.joint_names = [reference_joint(wheel, method)]
             for t_s, value in zip(trajectory.times_s, trajectory.values_nm):
                 point = JointTrajectoryPoint()
-                sec = int(math.floor(t_s))
-                point.time_from_start = DurationMsg(sec=sec, nanosec=int(round((t_s - sec) * 1e9)))
+                point.time_from_start = to_duration_msg(t_s)
                 point.effort = [value]
                 msg.points.append(point)
-            pub = self.create_publisher(JointTrajectory, f'/{wheel}/torque_reference',
-                                        LATCHED_QOS)
+            pub = self.create_publisher(JointTrajectory, TORQUE_REFERENCE.name(wheel),
+                                        qos_profile(TORQUE_REFERENCE.qos))
             pub.publish(msg)
             self._pubs.append(pub)
             self.get_logger().info(f'{wheel}: {method} reference "{scenario.name}" '
-                                   f'({len(msg.points)} points) from t = {stamp.sec}.'
-                                   f'{stamp.nanosec:09d} s')
+                                   f'({len(msg.points)} points) from t = '
+                                   f'{time_ns(stamp) / 1e9:.9f} s')
 
 
 def _controller_loop(node: ControllerNode, executor, stop) -> int:
