@@ -1,0 +1,139 @@
+"""Start-up checks across the parameter files of a run. No ROS.
+
+Every file is read by its own validating reader (rgiwm_sim.plant.load_plant_params,
+rgiwm_control.design.load_controller_params, rgiwm_control.reference.load_scenario), so a bad
+field in one file is reported as that reader reports it. Then the files are checked against
+each other (issue 9, section 5):
+
+- the plant's ``plant.control_period_s`` equals the controller's ``controller.control_period_s``
+  (the controller's filters are discretised for its period; the simulator holds each command
+  for its own);
+- the scenario's wheels (for every method it names) are the plant's ``plant.wheel_names``, which
+  are also the controllers' namespaces and the recorder's wheels;
+- the scenario has a profile for the method of the run;
+- backlash widths agree wherever two files name one (:func:`check_backlash`; in the ``sim``
+  backend only the plant names one; the ``lab`` backend will add the fake car's plant);
+- the scenario's name is safe as part of a bag's directory name.
+
+A mismatch raises :class:`CheckError` whose message names both files and both fields: the
+launcher prints it as one line and exits 2 before any node starts.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+from rgiwm_common import ParameterError
+
+__all__ = ['CheckError', 'RunFiles', 'load_run_files', 'check_periods', 'check_wheels',
+           'check_backlash', 'check_scenario_name', 'check_run_files', 'BacklashSource']
+
+_SAFE_NAME = re.compile(r'^[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}$')
+
+
+class CheckError(ValueError):
+    """Files of one run disagree (or one is unreadable); the message is the one line to print."""
+
+
+@dataclass(frozen=True)
+class RunFiles:
+    """The three parameter files of a run, read and validated each on its own."""
+
+    scenario_file: Path
+    plant_file: Path
+    controller_file: Path
+    scenario: Any
+    plant: Any
+    controller: Any
+
+
+def load_run_files(scenario_file: Path, plant_file: Path, controller_file: Path) -> RunFiles:
+    """Read all three with their own readers; a ParameterError becomes a CheckError."""
+    from rgiwm_control.design import load_controller_params
+    from rgiwm_control.reference import load_scenario
+    from rgiwm_sim.plant import load_plant_params
+    try:
+        scenario = load_scenario(scenario_file)
+        plant = load_plant_params(plant_file)
+        controller = load_controller_params(controller_file)
+    except ParameterError as err:
+        raise CheckError(str(err)) from err
+    return RunFiles(Path(scenario_file), Path(plant_file), Path(controller_file),
+                    scenario, plant, controller)
+
+
+def check_periods(plant_file: Path, plant_period_s: float, controller_file: Path,
+                  controller_period_s: float) -> None:
+    """The plant's and the controller's control periods must be equal."""
+    if not math.isclose(plant_period_s, controller_period_s, rel_tol=1e-9, abs_tol=0.0):
+        raise CheckError(
+            f'{controller_file}: controller.control_period_s = {controller_period_s:g} s differs '
+            f'from {plant_file}: plant.control_period_s = {plant_period_s:g} s (they must be '
+            f'equal)')
+
+
+def check_wheels(scenario_file: Path, scenario_wheels: Mapping[str, Sequence[str]],
+                 plant_file: Path, plant_wheels: Sequence[str]) -> None:
+    """Every method of the scenario names exactly the plant's wheels (= controller namespaces)."""
+    want = list(plant_wheels)
+    for method, wheels in scenario_wheels.items():
+        if sorted(wheels) != sorted(want):
+            extra = sorted(set(wheels) - set(want))
+            missing = sorted(set(want) - set(wheels))
+            detail = '; '.join(part for part in (
+                f'not in the plant: {", ".join(extra)}' if extra else '',
+                f'missing: {", ".join(missing)}' if missing else '') if part)
+            raise CheckError(
+                f'{scenario_file}: scenario.{method} names wheels [{", ".join(wheels)}], '
+                f'{plant_file}: plant.wheel_names is [{", ".join(want)}] (the controllers\' '
+                f'namespaces); {detail}')
+
+
+@dataclass(frozen=True)
+class BacklashSource:
+    """Backlash widths [rad] per wheel as one file names them (field = the field's path)."""
+
+    file: Path
+    field: str
+    widths_rad: Mapping[str, float]
+
+
+def check_backlash(sources: Sequence[BacklashSource]) -> None:
+    """Where two sources name a width for the same wheel, the widths must be equal."""
+    for i, a in enumerate(sources):
+        for b in sources[i + 1:]:
+            for wheel in sorted(set(a.widths_rad) & set(b.widths_rad)):
+                wa, wb = a.widths_rad[wheel], b.widths_rad[wheel]
+                if not math.isclose(wa, wb, rel_tol=1e-9, abs_tol=0.0):
+                    raise CheckError(
+                        f'{a.file}: {a.field.format(wheel=wheel)} = {wa:g} rad differs from '
+                        f'{b.file}: {b.field.format(wheel=wheel)} = {wb:g} rad (wheel {wheel})')
+
+
+def check_scenario_name(scenario_file: Path, name: str) -> None:
+    """The scenario's name becomes part of the bags' directory names: keep it a plain word."""
+    if not _SAFE_NAME.match(name):
+        raise CheckError(
+            f'{scenario_file}: scenario.name: must be 1..64 characters of letters, digits, '
+            f'"_", ".", "+", "-", starting with a letter or digit, got {name!r}')
+
+
+def check_run_files(files: RunFiles, method: str | None = None) -> None:
+    """All cross-file checks of the ``sim`` backend (see the module doc)."""
+    check_scenario_name(files.scenario_file, files.scenario.name)
+    check_periods(files.plant_file, files.plant.control_period_s, files.controller_file,
+                  files.controller.control_period_s)
+    check_wheels(files.scenario_file,
+                 {m: list(w) for m, w in files.scenario.profiles.items()},
+                 files.plant_file, files.plant.wheel_names)
+    if method is not None and method not in files.scenario.profiles:
+        raise CheckError(f'{files.scenario_file}: scenario.{method}: no profiles for the method '
+                         f'of this run (the file has: '
+                         f'{", ".join(files.scenario.profiles) or "none"})')
+    check_backlash([BacklashSource(
+        files.plant_file, 'plant.{wheel}.backlash_width_rad',
+        {w: files.plant.wheel(w).backlash_width_rad for w in files.plant.wheel_names})])

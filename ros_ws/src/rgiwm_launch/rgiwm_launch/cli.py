@@ -1,0 +1,235 @@
+"""``rgiwm_launch``: the graph launcher's command line.
+
+    rgiwm_launch check --scenario F --plant F --controller F [--duration S] [--methods LIST]
+        validate the arguments and the files against each other; prints
+        "<scenario name> <duration s>" on stdout; exit 2 with one line on any problem
+    rgiwm_launch sim --method M --bag DIR --log-dir DIR [--scenario F] [--plant F]
+                     [--controller F] [--duration S] [--domain-id N] [--dry-run]
+        one run of the lockstep simulator graph (rgiwm_launch.graph.sim_graph); exit codes in
+        rgiwm_launch.policy
+
+Inside the project's network namespace and environment (scripts/env.sh), as every node.
+The backends ``lab`` and ``car`` (issue 11) will be further subcommands of the same shape.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Sequence
+
+from rgiwm_launch.cliargs import (MAX_DURATION_S, ArgumentError, parse_domain_id, parse_duration,
+                                  parse_methods)
+from rgiwm_launch.policy import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK, EXIT_PROCESS_FAILED,
+                                 Failure, bag_problem)
+
+__all__ = ['main']
+
+PROG = 'rgiwm_launch'
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line and exit code 2."""
+
+    def error(self, message: str):  # noqa: D102
+        print(f'{self.prog}: {message} (see --help)', file=sys.stderr)
+        sys.exit(EXIT_BAD_INPUT)
+
+
+def _default(package: str, *parts: str) -> Path:
+    root = Path(os.environ.get('RGIWM_ROOT', Path(__file__).resolve().parents[4]))
+    return root / 'ros_ws' / 'src' / package / Path(*parts)
+
+
+def executable(package: str, name: str) -> str:
+    """Path of an installed ament_python entry point (install/<pkg>/lib/<pkg>/<name>)."""
+    prefixes = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
+    root = os.environ.get('RGIWM_ROOT')
+    if root:
+        prefixes.append(str(Path(root) / 'ros_ws' / 'install' / package))
+    for prefix in prefixes:
+        path = Path(prefix) / 'lib' / package / name
+        if path.is_file():
+            return str(path)
+    raise ArgumentError(f'{package}/{name}: not installed (run scripts/setup.sh)')
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog=PROG, description='Start, watch and stop the rgiwm node graph.')
+    sub = ap.add_subparsers(dest='command', required=True, parser_class=_Parser)
+
+    def files(p: argparse.ArgumentParser) -> None:
+        p.add_argument('--scenario', type=Path,
+                       default=_default('rgiwm_control', 'config', 'paper_start.yaml'))
+        p.add_argument('--plant', type=Path,
+                       default=_default('rgiwm_sim', 'config', 'plant.yaml'))
+        p.add_argument('--controller', type=Path,
+                       default=_default('rgiwm_control', 'config', 'controller.yaml'))
+        p.add_argument('--duration', default=None,
+                       help=f's of simulation time, 0 < S <= {MAX_DURATION_S:g} (default: the '
+                            "scenario's duration_s)")
+
+    check = sub.add_parser('check', help='validate the arguments and the files')
+    files(check)
+    check.add_argument('--methods', default='conventional proposed')
+
+    sim = sub.add_parser('sim', help='one run of the lockstep simulator graph')
+    files(sim)
+    sim.add_argument('--method', required=True)
+    sim.add_argument('--bag', type=Path, required=True, help='bag directory to create')
+    sim.add_argument('--log-dir', type=Path, required=True, help='one <process>.log each')
+    sim.add_argument('--domain-id', default=None,
+                     help='ROS domain ID 0..101 (default: a free one of 60..101, locked)')
+    sim.add_argument('--prefix', default=None, help='prefix of echoed lines (default [METHOD])')
+    sim.add_argument('--ready-timeout', type=float, default=60.0,
+                     help='s to wait for the recorder to subscribe (default 60)')
+    sim.add_argument('--dry-run', action='store_true',
+                     help='print the process table and the expected publishers, start nothing')
+    return ap
+
+
+def _files(args) -> tuple:
+    from rgiwm_launch.checks import check_run_files, load_run_files
+    for flag in ('scenario', 'plant', 'controller'):
+        path = getattr(args, flag)
+        if not path.is_file():
+            raise ArgumentError(f'--{flag}: no such file: {path}')
+    files = load_run_files(args.scenario.resolve(), args.plant.resolve(),
+                           args.controller.resolve())
+    return files, check_run_files
+
+
+def _duration(args, files) -> float:
+    if args.duration is None:
+        d = files.scenario.duration_s
+        if not d <= MAX_DURATION_S:
+            raise ArgumentError(f'{files.scenario_file}: scenario.duration_s: must be <= '
+                                f'{MAX_DURATION_S:g} for a run of the node graph, got {d:g} '
+                                '(or give --duration)')
+        return d
+    return parse_duration(args.duration)
+
+
+def _check(args) -> int:
+    methods = parse_methods(args.methods)
+    files, check_run_files = _files(args)
+    for method in methods:
+        check_run_files(files, method)
+    duration = _duration(args, files)
+    print(f'{files.scenario.name} {duration:g}')
+    return EXIT_OK
+
+
+def _report(failure: Failure, log_dir: Path, later: Sequence[Failure]) -> None:
+    from rgiwm_launch.runner import tail
+    print(f'{PROG}: {failure.line}', file=sys.stderr, flush=True)
+    if failure.process:
+        for line in tail(log_dir / f'{failure.process}.log'):
+            print(f'{PROG}:   | {line}', file=sys.stderr)
+    for f in later:
+        print(f'{PROG}: also: {f.line}', file=sys.stderr)
+
+
+def _sim(args) -> int:
+    from rgiwm_launch import domain
+    from rgiwm_launch.graph import RunConfig, sim_graph
+
+    parse_methods(args.method, '--method')
+    files, check_run_files = _files(args)
+    if len(parse_methods(args.method, '--method')) != 1:
+        raise ArgumentError(f'--method: one method per run, got {args.method!r}')
+    check_run_files(files, args.method)
+    duration = _duration(args, files)
+    if args.domain_id is not None:
+        parse_domain_id(args.domain_id)
+    bag = args.bag.resolve()
+    if bag.exists():
+        raise ArgumentError(f'--bag: {bag} exists already; give a new directory')
+    if not args.ready_timeout > 0:
+        raise ArgumentError(f'--ready-timeout: must be > 0 s, got {args.ready_timeout!r}')
+    run = RunConfig(method=args.method, scenario_file=files.scenario_file,
+                    plant_file=files.plant_file, controller_file=files.controller_file,
+                    duration_s=duration, scenario_name=files.scenario.name,
+                    wheels=tuple(files.plant.wheel_names), bag=bag)
+    graph = sim_graph(run, executable)
+    log_dir = args.log_dir.resolve()
+    if args.dry_run:
+        for p in graph.processes:
+            print(f'{p.name} [{p.node}] stop rank {p.stop_rank}'
+                  f'{" (driver)" if p.driver else ""}: {" ".join(p.argv)}')
+        for topic, nodes in sorted(graph.publishers.items()):
+            print(f'publishers {topic}: {", ".join(sorted(nodes))}')
+        return EXIT_OK
+
+    lease = (domain.claim(parse_domain_id(args.domain_id)) if args.domain_id is not None
+             else domain.allocate())
+    prefix = f'[{args.method}] ' if args.prefix is None else args.prefix
+    how = 'given' if args.domain_id is not None else f'allocated from {domain.FIRST}..{domain.LAST}'
+    print(f'{prefix}[launch] ROS domain {lease.domain_id} ({how}); logs in {log_dir}',
+          file=sys.stderr, flush=True)
+    if lease.held_by:
+        print(f'{prefix}[launch] warning: ROS domain {lease.domain_id} is also in use by '
+              f'another run (pid {lease.held_by}); the foreign-publisher check will stop one '
+              f'of them', file=sys.stderr, flush=True)
+
+    stop = threading.Event()
+
+    def on_signal(signum, _frame) -> None:
+        if not stop.is_set():
+            print(f'{prefix}[launch] {signal.Signals(signum).name}: stopping the graph in order',
+                  file=sys.stderr, flush=True)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(lease.domain_id))
+    os.environ['ROS_DOMAIN_ID'] = str(lease.domain_id)
+
+    from rgiwm_launch.runner import Runner
+    from rgiwm_launch.watcher import RclpyGraphView
+    view = RclpyGraphView(lease.domain_id)
+    try:
+        runner = Runner(graph, log_dir, env, view, lease.domain_id, stop_event=stop,
+                        prefix=prefix, ready_timeout_s=args.ready_timeout)
+        failure = runner.run()
+    finally:
+        view.close()
+        lease.release()
+    if failure is None:
+        import yaml
+        run_yaml = bag / 'run.yaml'
+        info = None
+        if run_yaml.is_file():
+            info = yaml.safe_load(run_yaml.read_text(encoding='utf-8'))
+        problem = bag_problem(info, [f'/{w}/encoders' for w in run.wheels])
+        if problem:
+            failure = Failure(EXIT_PROCESS_FAILED,
+                              f'recorder: the bag {bag} is incomplete: {problem}; log: '
+                              f'{log_dir / "recorder.log"}', 'recorder')
+    if failure is not None:
+        _report(failure, log_dir, runner.later)
+        return failure.code
+    return EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; returns the exit code (rgiwm_launch.policy)."""
+    from rgiwm_launch.checks import CheckError
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == 'check':
+            return _check(args)
+        return _sim(args)
+    except (ArgumentError, CheckError) as err:
+        print(f'{PROG}: {err}', file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
+
+
+if __name__ == '__main__':
+    sys.exit(main())

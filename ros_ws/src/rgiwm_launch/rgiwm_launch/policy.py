@@ -1,0 +1,168 @@
+"""Decisions of the launcher: foreign publishers, the exit code, the one line. No ROS, no I/O.
+
+Exit codes of ``rgiwm_launch`` (and so of scripts/sim.sh):
+
+==== =====================================================================================
+0    the run ended normally: the driver (lockstep simulator) exited 0, every other process
+     stopped cleanly when asked, the recorder closed a complete bag
+2    bad input: an argument, a parameter file, or files that disagree (nothing was started)
+N    the driver exited with code N (1..125): the simulator's own verdict, passed through
+     (3: lockstep start-up failed, a command was missing, or commands were rejected)
+4    another process of the graph ended unexpectedly or failed (recorder killed, ENOSPC, a
+     controller crashed, a process that did not stop when asked, an incomplete bag)
+5    a foreign publisher on one of the graph's topics
+6    start-up failed: the recorder (or a controller) did not become ready in time
+130  interrupted (SIGINT / SIGTERM to the launcher): the graph was stopped in order
+==== =====================================================================================
+
+The first failure decides the code; later ones (processes that fail while being stopped
+because of it) are reported but do not change it.
+"""
+
+from __future__ import annotations
+
+import signal
+from dataclasses import dataclass
+from typing import Iterable, Mapping
+
+__all__ = ['EXIT_OK', 'EXIT_BAD_INPUT', 'EXIT_PROCESS_FAILED', 'EXIT_FOREIGN_PUBLISHER',
+           'EXIT_STARTUP', 'EXIT_INTERRUPTED', 'Failure', 'describe_status',
+           'foreign_publishers', 'ForeignPublisher', 'driver_failure', 'process_failure',
+           'stop_failure', 'foreign_failure', 'startup_failure', 'SEPARATE_RUNS_HINT',
+           'bag_problem']
+
+EXIT_OK = 0
+EXIT_BAD_INPUT = 2
+EXIT_PROCESS_FAILED = 4
+EXIT_FOREIGN_PUBLISHER = 5
+EXIT_STARTUP = 6
+EXIT_INTERRUPTED = 130
+
+SEPARATE_RUNS_HINT = (
+    'separate the runs: give each its own ROS domain (leave --domain-id and '
+    'RGIWM_SIM_DOMAIN_ID unset and the launcher takes a free one) or its own network namespace')
+
+
+@dataclass(frozen=True)
+class Failure:
+    """Why a run failed: the exit code and the one line that says so."""
+
+    code: int
+    line: str
+    #: The process concerned (its log is worth showing), if any.
+    process: str = ''
+
+
+def describe_status(returncode: int) -> str:
+    """'exit code 3' or 'killed by SIGKILL' for a Popen returncode."""
+    if returncode < 0:
+        try:
+            name = signal.Signals(-returncode).name
+        except ValueError:
+            name = f'signal {-returncode}'
+        return f'killed by {name}'
+    return f'exit code {returncode}'
+
+
+def driver_failure(name: str, returncode: int, log: str) -> Failure:
+    """The driver (lockstep simulator) ended with a non-zero status: pass its code through."""
+    code = returncode if 1 <= returncode <= 125 else EXIT_PROCESS_FAILED
+    return Failure(code, f'{name} failed ({describe_status(returncode)}); log: {log}', name)
+
+
+def process_failure(name: str, returncode: int, log: str, phase: str) -> Failure:
+    """A process other than the driver ended on its own (``phase``: 'during start-up', ...)."""
+    return Failure(EXIT_PROCESS_FAILED,
+                   f'{name} ended unexpectedly {phase} ({describe_status(returncode)}); '
+                   f'the run was stopped; log: {log}', name)
+
+
+def stop_failure(name: str, returncode: int | None, log: str, killed: bool) -> Failure:
+    """A process asked to stop (SIGINT) that failed or had to be killed."""
+    if killed:
+        what = 'did not stop after SIGINT and was killed'
+    else:
+        what = f'failed while stopping ({describe_status(returncode or 0)})'
+    return Failure(EXIT_PROCESS_FAILED, f'{name} {what}; log: {log}', name)
+
+
+def startup_failure(what: str, timeout_s: float, log: str, name: str = '') -> Failure:
+    """Something did not become ready within ``timeout_s``."""
+    return Failure(EXIT_STARTUP, f'start-up: {what} within {timeout_s:g} s; log: {log}', name)
+
+
+@dataclass(frozen=True)
+class ForeignPublisher:
+    """A publisher on a graph topic that the graph does not account for."""
+
+    topic: str
+    node: str
+    #: Endpoints of that node on the topic, and how many the graph expects of it (0: foreign).
+    count: int
+    expected: int
+    #: The nodes expected to publish on the topic.
+    expected_nodes: tuple[str, ...]
+
+
+def foreign_publishers(expected: Mapping[str, Mapping[str, int]],
+                       observed: Mapping[str, Iterable[str]],
+                       running: Iterable[str] | None = None) -> list[ForeignPublisher]:
+    """Publishers in ``observed`` (topic -> node of each publisher endpoint) that the graph does
+    not expect: a node not in ``expected[topic]``, or more endpoints of an expected node than it
+    has (a second run with the same node names on this domain).
+
+    ``running``: the graph's nodes started so far; a publisher of an expected node that has not
+    been started yet is foreign too (before the run, every publisher is). None = all started.
+    """
+    started = None if running is None else set(running)
+    out: list[ForeignPublisher] = []
+    for topic in sorted(observed):
+        want = dict(expected.get(topic, {}))
+        if started is not None:
+            want = {n: c for n, c in want.items() if n in started}
+        counts: dict[str, int] = {}
+        for node in observed[topic]:
+            counts[node] = counts.get(node, 0) + 1
+        for node in sorted(counts):
+            if counts[node] > want.get(node, 0):
+                out.append(ForeignPublisher(topic, node, counts[node], want.get(node, 0),
+                                            tuple(sorted(expected.get(topic, {})))))
+    return out
+
+
+def foreign_failure(found: list[ForeignPublisher], domain_id: int) -> Failure:
+    """The one line for the first foreign publisher found."""
+    f = found[0]
+    if f.expected:
+        who = (f'{f.count} publishers from node {f.node} (expected {f.expected}): another run '
+               f'with the same node names is on this domain')
+    else:
+        who = f'node {f.node}'
+        if f.expected_nodes:
+            who += f' (expected only {", ".join(f.expected_nodes)})'
+    more = f' (and {len(found) - 1} more)' if len(found) > 1 else ''
+    return Failure(EXIT_FOREIGN_PUBLISHER,
+                   f'foreign publisher on {f.topic}: {who}, ROS domain {domain_id}{more}; '
+                   f'the run was stopped; {SEPARATE_RUNS_HINT}')
+
+
+def bag_problem(run_info: Mapping | None, required_topics: Iterable[str]) -> str:
+    """What is wrong with a bag as its run.yaml describes it ('' if nothing).
+
+    The recorder writes run.yaml when it closes the bag: ``closed_cleanly``, and per topic
+    ``received`` and ``written``. A bag is complete when it was closed cleanly, every received
+    message was written, and each of ``required_topics`` has at least one message.
+    """
+    if not run_info:
+        return 'no run.yaml (the recorder did not close the bag)'
+    if not run_info.get('closed_cleanly'):
+        return 'run.yaml: closed_cleanly is not true'
+    topics = run_info.get('topics') or {}
+    for name, counts in sorted(topics.items()):
+        received, written = counts.get('received', 0), counts.get('written', 0)
+        if written != received:
+            return f'run.yaml: {name}: received {received} but wrote {written}'
+    for name in required_topics:
+        if not (topics.get(name) or {}).get('written'):
+            return f'run.yaml: {name}: no message written'
+    return ''
