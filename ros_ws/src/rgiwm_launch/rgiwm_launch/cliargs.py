@@ -75,10 +75,12 @@ def parse_domain_id(text: str, name: str = '--domain-id') -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Validate ``--duration S``, ``--methods LIST``, ``--domain-id N`` (each optional)."""
+    """Validate ``--duration S``, ``--methods LIST``, ``--domain-id N`` (each optional;
+    ``--env-domain-id N`` checks N as the value of RGIWM_SIM_DOMAIN_ID)."""
     args = list(sys.argv[1:] if argv is None else argv)
     checks = {'--duration': parse_duration, '--methods': parse_methods,
-              '--domain-id': parse_domain_id}
+              '--domain-id': parse_domain_id,
+              '--env-domain-id': lambda v, _: parse_domain_id(v, 'RGIWM_SIM_DOMAIN_ID')}
     prog = 'sim.sh'
     try:
         while args:

@@ -1,0 +1,425 @@
+"""The launcher's core, in-process: arguments, expected publishers, exit policy, domain
+allocation, cross-file checks, and the runner's supervision with plain (non-ROS) processes and a
+fake graph view."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from rgiwm_bags.bagwriter import default_topics
+from rgiwm_control.design import METHODS as CONTROL_METHODS
+
+from rgiwm_launch import cliargs, domain, policy
+from rgiwm_launch.checks import (BacklashSource, CheckError, check_backlash, check_run_files,
+                                 load_run_files)
+from rgiwm_launch.graph import (RECORDER_NODE, SIM_NODE, Graph, ProcessSpec, RunConfig,
+                                controller_node, sim_graph)
+from rgiwm_launch.runner import Runner
+
+SRC = Path(__file__).resolve().parents[2]
+SCENARIO = SRC / 'rgiwm_control/config/paper_start.yaml'
+PLANT = SRC / 'rgiwm_sim/config/plant.yaml'
+CONTROLLER = SRC / 'rgiwm_control/config/controller.yaml'
+WHEELS = ('rear_left', 'rear_right')
+
+
+# --- arguments ------------------------------------------------------------------------------
+
+@pytest.mark.parametrize('text', ['-1', 'nan', '0', 'inf', '-inf', 'abc', '', '600.001', '1e9'])
+def test_bad_durations_name_the_argument_and_the_range(text):
+    with pytest.raises(cliargs.ArgumentError, match=r'^--duration: .*0 < duration <= 600'):
+        cliargs.parse_duration(text)
+
+
+def test_good_durations():
+    assert cliargs.parse_duration('0.5') == 0.5
+    assert cliargs.parse_duration('600') == 600.0
+
+
+def test_methods_are_the_control_packages_methods():
+    assert set(cliargs.METHODS) == set(CONTROL_METHODS)
+    assert cliargs.parse_methods('conventional proposed') == ('conventional', 'proposed')
+    assert cliargs.parse_methods('proposed,conventional') == ('proposed', 'conventional')
+    for bad in ('bogus', 'proposed bogus', '', 'proposed proposed'):
+        with pytest.raises(cliargs.ArgumentError, match=r'^--methods: .*known: proposed, '
+                                                        r'conventional'):
+            cliargs.parse_methods(bad)
+
+
+def test_cliargs_main_is_one_line_and_exit_2(capsys):
+    assert cliargs.main(['--duration', 'nan', '--methods', 'proposed']) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and err.startswith('sim.sh: --duration:')
+    assert cliargs.main(['--methods', 'proposed', '--duration', '3']) == 0
+    assert cliargs.main(['--env-domain-id', '102']) == 2
+    assert 'RGIWM_SIM_DOMAIN_ID: must be an integer 0..101' in capsys.readouterr().err
+
+
+# --- the graph --------------------------------------------------------------------------------
+
+def _run(tmp_path, **kw) -> RunConfig:
+    values = dict(method='proposed', scenario_file=SCENARIO, plant_file=PLANT,
+                  controller_file=CONTROLLER, duration_s=1.0, scenario_name='paper_start',
+                  wheels=WHEELS, bag=tmp_path / 'bag')
+    values.update(kw)
+    return RunConfig(**values)
+
+
+def test_sim_graph_every_recorded_topic_has_its_publishers(tmp_path):
+    graph = sim_graph(_run(tmp_path), lambda pkg, exe: f'/bin/{pkg}/{exe}')
+    recorded = {t.name for t in default_topics(WHEELS)}
+    assert set(graph.recorder_topics) == recorded
+    assert set(graph.publishers) == recorded
+    nodes = {p.node for p in graph.processes}
+    for topic, pubs in graph.publishers.items():
+        assert pubs and set(pubs) <= nodes, topic
+    assert graph.publishers['/rear_left/motor_torque_command'] == {
+        controller_node('rear_left'): 1}
+    assert graph.publishers['/rear_right/encoders'] == {SIM_NODE: 1}
+    # start order: recorder first, simulator (the driver) last; stop order: simulator first,
+    # controllers before the recorder
+    names = [p.name for p in graph.processes]
+    assert names == ['recorder', 'reference', 'controller_rear_left', 'controller_rear_right',
+                     'sim']
+    rank = {p.name: p.stop_rank for p in graph.processes}
+    assert rank['sim'] < rank['reference'] < rank['controller_rear_left'] < rank['recorder']
+    assert [p.name for p in graph.processes if p.driver] == ['sim']
+    sim = graph.process('sim')
+    assert 'duration_s:=1.0' in sim.argv and 'expected_recorders:=1' in sim.argv
+    ctl = graph.process('controller_rear_right')
+    assert '__ns:=/rear_right' in ctl.argv and 'expected_recorders:=1' in ctl.argv
+
+
+# --- foreign publishers -----------------------------------------------------------------------
+
+EXPECTED = {'/rear_left/motor_torque_command': {'/rear_left/rgiwm_controller': 1},
+            '/clock': {'/rgiwm_sim': 1}}
+
+
+def test_expected_publishers_are_not_foreign():
+    observed = {'/rear_left/motor_torque_command': ['/rear_left/rgiwm_controller'],
+                '/clock': ['/rgiwm_sim']}
+    assert policy.foreign_publishers(EXPECTED, observed) == []
+    # not all up yet: fine
+    assert policy.foreign_publishers(EXPECTED, {'/clock': []}) == []
+
+
+def test_a_foreign_node_is_named_with_the_topic_and_how_to_separate_runs():
+    observed = {'/rear_left/motor_torque_command': ['/rear_left/rgiwm_controller', '/talker']}
+    found = policy.foreign_publishers(EXPECTED, observed)
+    assert [(f.topic, f.node) for f in found] == [('/rear_left/motor_torque_command', '/talker')]
+    failure = policy.foreign_failure(found, 42)
+    assert failure.code == policy.EXIT_FOREIGN_PUBLISHER == 5
+    assert 'foreign publisher on /rear_left/motor_torque_command: node /talker' in failure.line
+    assert 'ROS domain 42' in failure.line and 'own ROS domain' in failure.line
+    assert '\n' not in failure.line
+
+
+def test_a_second_run_with_the_same_node_names_is_foreign():
+    observed = {'/clock': ['/rgiwm_sim', '/rgiwm_sim']}
+    found = policy.foreign_publishers(EXPECTED, observed)
+    assert [(f.node, f.count, f.expected) for f in found] == [('/rgiwm_sim', 2, 1)]
+    assert 'another run with the same node names' in policy.foreign_failure(found, 7).line
+
+
+def test_before_start_every_publisher_is_foreign():
+    observed = {'/clock': ['/rgiwm_sim']}
+    assert policy.foreign_publishers(EXPECTED, observed, running=[])[0].node == '/rgiwm_sim'
+    assert policy.foreign_publishers(EXPECTED, observed, running=['/rgiwm_sim']) == []
+
+
+# --- exit codes -------------------------------------------------------------------------------
+
+def test_exit_policy():
+    f = policy.driver_failure('sim', 3, '/l/sim.log')
+    assert f.code == 3 and f.line == 'sim failed (exit code 3); log: /l/sim.log'
+    assert policy.driver_failure('sim', -signal.SIGKILL, 'x').code == policy.EXIT_PROCESS_FAILED
+    f = policy.process_failure('recorder', -9, '/l/recorder.log', 'during the run')
+    assert f.code == 4
+    assert f.line == ('recorder ended unexpectedly during the run (killed by SIGKILL); the run '
+                      'was stopped; log: /l/recorder.log')
+    assert policy.stop_failure('recorder', 1, 'x', killed=False).code == 4
+    assert 'was killed' in policy.stop_failure('sim', -9, 'x', killed=True).line
+    assert policy.startup_failure('the recorder did not subscribe', 60, 'x').code == 6
+
+
+def test_bag_problem():
+    wrote = {'received': 5, 'written': 5}
+    good = {'closed_cleanly': True, 'topics': {'/rear_left/encoders': wrote}}
+    assert policy.bag_problem(good, ['/rear_left/encoders']) == ''
+    assert 'no run.yaml' in policy.bag_problem(None, [])
+    assert 'closed_cleanly' in policy.bag_problem({'topics': {}}, [])
+    lost = {'closed_cleanly': True, 'topics': {'/a': {'received': 5, 'written': 3}}}
+    assert policy.bag_problem(lost, []) == 'run.yaml: /a: received 5 but wrote 3'
+    empty = {'closed_cleanly': True, 'topics': {'/rear_left/encoders': {'received': 0,
+                                                                        'written': 0}}}
+    assert 'no message written' in policy.bag_problem(empty, ['/rear_left/encoders'])
+
+
+# --- domain per run ---------------------------------------------------------------------------
+
+def test_concurrent_allocations_never_share_a_domain(tmp_path):
+    leases = [domain.allocate(tmp_path) for _ in range(5)]
+    ids = [lease.domain_id for lease in leases]
+    assert ids == list(range(domain.FIRST, domain.FIRST + 5))
+    leases[1].release()
+    again = domain.allocate(tmp_path)
+    assert again.domain_id == domain.FIRST + 1
+    for lease in leases + [again]:
+        lease.release()
+
+
+def test_a_lock_held_by_another_process_is_skipped_and_dies_with_it(tmp_path):
+    holder = subprocess.Popen(
+        [sys.executable, '-c', 'import sys, time\n'
+         'sys.path.insert(0, sys.argv[2])\n'
+         'from rgiwm_launch import domain\n'
+         'from pathlib import Path\n'
+         'lease = domain.allocate(Path(sys.argv[1]))\n'
+         'print(lease.domain_id, flush=True)\n'
+         'time.sleep(60)\n', str(tmp_path), str(Path(__file__).resolve().parents[1])],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert int(holder.stdout.readline()) == domain.FIRST
+        mine = domain.allocate(tmp_path)
+        assert mine.domain_id == domain.FIRST + 1
+        explicit = domain.claim(domain.FIRST, tmp_path)
+        assert explicit.fd is None and explicit.held_by == str(holder.pid)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert domain.allocate(tmp_path).domain_id == domain.FIRST   # the kernel dropped its lock
+    mine.release()
+
+
+def test_no_free_domain(tmp_path):
+    leases = [domain.allocate(tmp_path, first=10, last=11) for _ in range(2)]
+    with pytest.raises(domain.DomainError, match='no free ROS domain ID in 10..11'):
+        domain.allocate(tmp_path, first=10, last=11)
+    for lease in leases:
+        lease.release()
+
+
+# --- cross-file checks ------------------------------------------------------------------------
+
+def _edited(src: Path, dst: Path, section: str, edit) -> Path:
+    doc = yaml.safe_load(src.read_text(encoding='utf-8'))
+    edit(doc[section]['ros__parameters'])
+    dst.write_text(yaml.safe_dump(doc, sort_keys=False), encoding='utf-8')
+    return dst
+
+
+def test_the_shipped_files_agree():
+    check_run_files(load_run_files(SCENARIO, PLANT, CONTROLLER), 'proposed')
+
+
+def test_period_mismatch_names_both_files_and_fields(tmp_path):
+    ctl = _edited(CONTROLLER, tmp_path / 'ctl.yaml', 'rgiwm_controller',
+                  lambda p: p['controller'].update(control_period_s=0.002))
+    with pytest.raises(CheckError) as err:
+        check_run_files(load_run_files(SCENARIO, PLANT, ctl), 'proposed')
+    assert str(err.value) == (f'{ctl}: controller.control_period_s = 0.002 s differs from '
+                              f'{PLANT}: plant.control_period_s = 0.001 s (they must be equal)')
+
+
+def test_misspelled_wheel_names_both_files(tmp_path):
+    def misspell(p):
+        p['scenario']['proposed']['rear_rihgt'] = p['scenario']['proposed'].pop('rear_right')
+    scen = _edited(SCENARIO, tmp_path / 's.yaml', 'rgiwm_reference', misspell)
+    with pytest.raises(CheckError) as err:
+        check_run_files(load_run_files(scen, PLANT, CONTROLLER), 'proposed')
+    msg = str(err.value)
+    assert msg.startswith(f'{scen}: scenario.proposed names wheels [rear_left, rear_rihgt], '
+                          f'{PLANT}: plant.wheel_names is [rear_left, rear_right]')
+    assert 'not in the plant: rear_rihgt; missing: rear_right' in msg
+
+
+def test_scenario_without_the_method(tmp_path):
+    scen = _edited(SCENARIO, tmp_path / 's.yaml', 'rgiwm_reference',
+                   lambda p: p['scenario'].pop('conventional'))
+    files = load_run_files(scen, PLANT, CONTROLLER)
+    check_run_files(files, 'proposed')
+    with pytest.raises(CheckError, match=r'scenario\.conventional: no profiles for the method'):
+        check_run_files(files, 'conventional')
+
+
+def test_scenario_name_that_escapes_the_bags_dir(tmp_path):
+    scen = _edited(SCENARIO, tmp_path / 's.yaml', 'rgiwm_reference',
+                   lambda p: p['scenario'].update(name='../../etc'))
+    with pytest.raises(CheckError, match=r"scenario\.name: must be 1\.\.64 characters"):
+        check_run_files(load_run_files(scen, PLANT, CONTROLLER), 'proposed')
+
+
+def test_backlash_widths_agree_where_two_files_name_one(tmp_path):
+    plant = BacklashSource(Path('plant.yaml'), 'plant.{wheel}.backlash_width_rad',
+                           {'rear_left': 0.0366, 'rear_right': 0.0366})
+    same = BacklashSource(Path('car.yaml'), 'car.{wheel}.backlash_rad', {'rear_left': 0.0366})
+    check_backlash([plant, same])
+    other = BacklashSource(Path('car.yaml'), 'car.{wheel}.backlash_rad', {'rear_right': 0.05})
+    with pytest.raises(CheckError) as err:
+        check_backlash([plant, other])
+    assert str(err.value) == ('plant.yaml: plant.rear_right.backlash_width_rad = 0.0366 rad '
+                              'differs from car.yaml: car.rear_right.backlash_rad = 0.05 rad '
+                              '(wheel rear_right)')
+
+
+def test_a_bad_field_in_one_file_is_reported_by_its_reader(tmp_path):
+    plant = _edited(PLANT, tmp_path / 'p.yaml', 'rgiwm_sim',
+                    lambda p: p['plant'].update(control_period_s=-1.0))
+    with pytest.raises(CheckError, match=r'plant\.control_period_s: must be > 0'):
+        load_run_files(SCENARIO, plant, CONTROLLER)
+
+
+# --- the runner, with plain processes ---------------------------------------------------------
+
+class FakeView:
+    """The recorder subscribes to everything at once; publishers as the test sets them."""
+
+    def __init__(self, graph: Graph) -> None:
+        self.graph = graph
+        self.pubs: dict[str, list[str]] = {}
+
+    def publishers(self, topic):
+        return list(self.pubs.get(topic, []))
+
+    def subscriptions(self, topic):
+        return [RECORDER_NODE]
+
+
+def _proc(name: str, node: str, rank: int, code: str, order: Path, driver: bool = False):
+    """A python process that appends '<name>' to ``order`` on SIGINT and exits 0; it creates
+    ``<order>.<name>.up`` once its handler is in place, and the driver waits for the others'."""
+    up = f'{order}.{name}.up'
+    wait = ''
+    if driver:
+        wait = ('import glob\n'
+                f'while len(glob.glob({str(order)!r} + ".*.up")) < 4:\n    time.sleep(0.01)\n')
+    script = ('import signal, sys, time\n'
+              f'def stop(*_):\n    open({str(order)!r}, "a").write({name!r} + "\\n"); '
+              'sys.exit(0)\n'
+              'signal.signal(signal.SIGINT, stop)\n'
+              f'open({up!r}, "w").close()\n' + wait + code)
+    return ProcessSpec(name, (sys.executable, '-c', script), node, rank, driver=driver,
+                       stop_timeout_s=10.0)
+
+
+_ALL_UP = ('import glob\nwhile len(glob.glob({order!r} + ".*.up")) < 4:\n'
+           '    time.sleep(0.01)\n')
+
+
+def _when_all_up(order: Path, action) -> threading.Thread:
+    """Run ``action`` in a thread once the four fake processes have their handlers."""
+    def run():
+        while len(list(order.parent.glob(order.name + '.*.up'))) < 4:
+            time.sleep(0.01)
+        action()
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    return thread
+
+
+def _graph(order: Path, driver_code: str, recorder_code: str = 'time.sleep(120)') -> Graph:
+    procs = (
+        _proc('recorder', RECORDER_NODE, 3, recorder_code, order),
+        _proc('reference', '/rgiwm_reference', 1, 'time.sleep(120)', order),
+        _proc('controller_rear_left', '/rear_left/rgiwm_controller', 2, 'time.sleep(120)', order),
+        _proc('sim', SIM_NODE, 0, driver_code, order, driver=True),
+    )
+    return Graph('test', procs, EXPECTED, RECORDER_NODE, ('/clock',))
+
+
+def _runner(tmp_path, graph, **kw):
+    view = FakeView(graph)
+    return Runner(graph, tmp_path / 'logs', dict(__import__('os').environ), view, 42,
+                  err=open(tmp_path / 'err.txt', 'w'), check_period_s=0.05, poll_s=0.01,
+                  **kw), view
+
+
+def test_normal_end_stops_in_order_controllers_before_recorder(tmp_path):
+    order = tmp_path / 'order'
+    runner, _ = _runner(tmp_path, _graph(order, 'time.sleep(0.5)'))
+    assert runner.run() is None
+    assert order.read_text().split() == ['reference', 'controller_rear_left', 'recorder']
+    assert (tmp_path / 'logs' / 'sim.log').is_file()
+
+
+def test_driver_code_passes_through(tmp_path):
+    order = tmp_path / 'order'
+    runner, _ = _runner(tmp_path, _graph(order, 'print("error: rejected"); sys.exit(3)'))
+    failure = runner.run()
+    assert failure.code == 3 and failure.process == 'sim'
+    assert failure.line == f'sim failed (exit code 3); log: {tmp_path / "logs" / "sim.log"}'
+    assert 'error: rejected' in (tmp_path / 'logs' / 'sim.log').read_text()
+    assert order.read_text().split() == ['reference', 'controller_rear_left', 'recorder']
+
+
+def test_a_recorder_that_dies_ends_the_run(tmp_path):
+    order = tmp_path / 'order'
+    graph = _graph(order, 'time.sleep(120)',
+                   recorder_code=f'{_ALL_UP.format(order=str(order))}sys.exit(1)')
+    runner, _ = _runner(tmp_path, graph)
+    failure = runner.run()
+    assert failure.code == policy.EXIT_PROCESS_FAILED and failure.process == 'recorder'
+    assert failure.line.startswith('recorder ended unexpectedly')
+    assert '(exit code 1)' in failure.line
+    # the simulator is stopped first, then the rest; the recorder is not stopped twice
+    assert order.read_text().split() == ['sim', 'reference', 'controller_rear_left']
+    assert runner.later == []
+
+
+def test_a_foreign_publisher_ends_the_run(tmp_path):
+    order = tmp_path / 'order'
+    graph = _graph(order, 'time.sleep(120)')
+    runner, view = _runner(tmp_path, graph)
+    timer = _when_all_up(order, lambda: view.pubs.update(
+        {'/rear_left/motor_torque_command': ['/rear_left/rgiwm_controller', '/intruder']}))
+    failure = runner.run()
+    timer.join()
+    assert failure.code == 5
+    assert 'foreign publisher on /rear_left/motor_torque_command: node /intruder' in failure.line
+    assert order.read_text().split() == ['sim', 'reference', 'controller_rear_left', 'recorder']
+
+
+def test_a_foreign_publisher_before_the_start_starts_nothing_but_the_check(tmp_path):
+    order = tmp_path / 'order'
+    graph = _graph(order, 'time.sleep(120)')
+    runner, view = _runner(tmp_path, graph)
+    view.pubs['/clock'] = ['/rgiwm_sim']   # a simulator left running on this domain
+    failure = runner.run()
+    assert failure.code == 5 and 'foreign publisher on /clock: node /rgiwm_sim' in failure.line
+    assert runner.running == [] and not order.exists()
+
+
+def test_interrupt_stops_in_order(tmp_path):
+    order = tmp_path / 'order'
+    runner, _ = _runner(tmp_path, _graph(order, 'time.sleep(120)'))
+    _when_all_up(order, runner.stop_event.set)
+    failure = runner.run()
+    assert failure.code == 130
+    assert order.read_text().split() == ['sim', 'reference', 'controller_rear_left', 'recorder']
+
+
+def test_a_process_that_ignores_sigint_is_killed_and_reported(tmp_path):
+    order = tmp_path / 'order'
+    graph = _graph(order, 'time.sleep(0.3)')
+    stubborn = ProcessSpec('reference', (sys.executable, '-c',
+                                         'import signal, time\n'
+                                         'signal.signal(signal.SIGINT, signal.SIG_IGN)\n'
+                                         f'open({str(order) + ".reference.up"!r}, "w").close()\n'
+                                         'time.sleep(120)'),
+                           '/rgiwm_reference', 1, stop_timeout_s=0.5)
+    graph = Graph('test', (graph.processes[0], stubborn, *graph.processes[2:]), EXPECTED,
+                  RECORDER_NODE, ('/clock',))
+    runner, _ = _runner(tmp_path, graph)
+    failure = runner.run()
+    assert failure.code == 4 and failure.line.startswith(
+        'reference did not stop after SIGINT and was killed')
+    assert order.read_text().split() == ['controller_rear_left', 'recorder']
+

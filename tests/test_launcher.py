@@ -1,0 +1,233 @@
+"""The graph launcher (rgiwm_launch) and scripts/sim.sh as processes: a recorder that dies or
+runs out of disk ends the run with a non-zero exit naming it; a foreign publisher stops the run
+naming the topic; bad arguments and files that disagree stop sim.sh before anything starts.
+
+Inside the private network namespace of scripts/test.sh. Assertions are on exit codes, the
+launcher's lines and their order, never on wall-clock time (the timeouts only keep a hung test
+from hanging the suite).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import threading
+from pathlib import Path
+
+import pytest
+from rgiwm_nodetest import (CONTROLLER_FILE, HELPERS, PLANT_FILE, ROOT, SCENARIO_FILE,
+                            descendants, edited_params)
+from rgiwm_testproc import env_command
+
+HANG_S = 300.0   # only against a hung test
+
+
+class Launched:
+    """A process whose stderr is read line by line while it runs."""
+
+    def __init__(self, argv, env=None) -> None:
+        self.proc = subprocess.Popen(env_command([str(a) for a in argv]), cwd=ROOT,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     env={**os.environ, **(env or {})})
+        self.lines: list[str] = []
+        self.out = ''
+        self._cond = threading.Condition()
+        self._err = threading.Thread(target=self._read, daemon=True)
+        self._err.start()
+        self._out = threading.Thread(target=self._read_out, daemon=True)
+        self._out.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stderr:
+            with self._cond:
+                self.lines.append(line.rstrip('\n'))
+                self._cond.notify_all()
+        with self._cond:
+            self._cond.notify_all()
+
+    def _read_out(self) -> None:
+        self.out = self.proc.stdout.read()
+
+    def wait_line(self, text: str) -> int:
+        """Index of the first stderr line containing ``text``; fails if the process ends first."""
+        with self._cond:
+            while True:
+                for i, line in enumerate(self.lines):
+                    if text in line:
+                        return i
+                if not self._err.is_alive():
+                    pytest.fail(f'ended without a line containing {text!r}:\n' + self.stderr)
+                if not self._cond.wait(timeout=HANG_S):
+                    pytest.fail(f'no line containing {text!r}:\n' + self.stderr)
+
+    def wait(self) -> int:
+        """The exit code (after the output is read)."""
+        try:
+            self.proc.wait(timeout=HANG_S)
+        except subprocess.TimeoutExpired:
+            self.stop()
+            pytest.fail('did not end:\n' + self.stderr)
+        self._err.join()
+        self._out.join()
+        return self.proc.returncode
+
+    def stop(self) -> None:
+        """SIGINT if still running, then wait (teardown)."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+    @property
+    def stderr(self) -> str:
+        return '\n'.join(self.lines)
+
+
+def launcher_argv(tmp: Path, *extra, duration='60', method='proposed') -> list:
+    return ['rgiwm_launch', 'sim', '--method', method, '--duration', duration,
+            '--bag', tmp / 'bag', '--log-dir', tmp / 'logs', *extra]
+
+
+@pytest.fixture
+def launched():
+    started: list[Launched] = []
+
+    def start(argv, env=None) -> Launched:
+        job = Launched(argv, env)
+        started.append(job)
+        return job
+    try:
+        yield start
+    finally:
+        for job in started:
+            job.stop()
+
+
+def _recorder_pid(launcher_pid: int) -> int:
+    pids = [pid for pid, cmd in descendants(launcher_pid).items()
+            if b'rgiwm_bags/recorder' in cmd]
+    assert len(pids) == 1, descendants(launcher_pid)
+    return pids[0]
+
+
+def test_recorder_killed_mid_run_ends_the_run_naming_it(tmp_path, launched):
+    job = launched(launcher_argv(tmp_path))
+    armed = job.wait_line('all controllers armed')
+    os.kill(_recorder_pid(job.proc.pid), signal.SIGKILL)
+    assert job.wait() == 4, job.stderr
+    line = (f'rgiwm_launch: recorder ended unexpectedly during the run (killed by SIGKILL); '
+            f'the run was stopped; log: {tmp_path / "logs" / "recorder.log"}')
+    assert line in job.lines, job.stderr
+    assert job.lines.index(line) > armed
+    # the simulator was stopped (SIGINT) long before its 60 s: no "done: 60000 steps"
+    sim_log = (tmp_path / 'logs' / 'sim.log').read_text()
+    assert 'done: 60000 steps' not in sim_log and 'done:' in sim_log
+    for wheel in ('rear_left', 'rear_right'):
+        assert (tmp_path / 'logs' / f'controller_{wheel}.log').is_file()
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason='a tmpfs of our own needs root (unshare -m)')
+def test_recorder_out_of_disk_ends_the_run_naming_it(tmp_path, launched):
+    full = tmp_path / 'full'
+    full.mkdir()
+    argv = ['unshare', '-m', 'bash', '-c',
+            'mount -t tmpfs -o size=1m tmpfs "$0" && exec "$@"', full,
+            *launcher_argv(tmp_path, duration='60')]
+    argv[argv.index('--bag') + 1] = full / 'bag'
+    job = launched(argv)
+    assert job.wait() == 4, job.stderr
+    assert (f'rgiwm_launch: recorder ended unexpectedly during the run (exit code 1); the run '
+            f'was stopped; log: {tmp_path / "logs" / "recorder.log"}') in job.lines, job.stderr
+    assert 'No space left on device' in (tmp_path / 'logs' / 'recorder.log').read_text()
+    assert job.wait_line('all controllers armed') < job.wait_line('recorder ended unexpectedly')
+
+
+def _talker(launched, domain_id: int) -> Launched:
+    # A publisher that never publishes (first message after 1000 s): only the graph check can
+    # see it, not the simulator's rejection of foreign commands.
+    return launched(['python', HELPERS / 'msg_talker.py', 'sensor_msgs/msg/JointState',
+                     '/rear_left/motor_torque_command', '{}', '--period-s', '1000'],
+                    env={'ROS_DOMAIN_ID': str(domain_id)})
+
+
+def test_foreign_publisher_during_the_run_stops_it(tmp_path, launched):
+    job = launched(launcher_argv(tmp_path, '--domain-id', '31'))
+    armed = job.wait_line('all controllers armed')
+    _talker(launched, 31)
+    assert job.wait() == 5, job.stderr
+    i = job.wait_line('rgiwm_launch: foreign publisher on /rear_left/motor_torque_command: '
+                      'node /msg_talker (expected only /rear_left/rgiwm_controller), ROS domain 31')
+    assert i > armed
+    assert 'own ROS domain' in job.lines[i]
+    # stopped in order: the recorder still closed its bag
+    assert (tmp_path / 'bag' / 'metadata.yaml').is_file()
+
+
+def test_foreign_publisher_before_the_run_stops_it(tmp_path, launched):
+    talker = _talker(launched, 32)
+    job = launched(launcher_argv(tmp_path, '--domain-id', '32'))
+    assert job.wait() == 5, job.stderr
+    assert any(line.startswith('rgiwm_launch: foreign publisher on '
+                               '/rear_left/motor_torque_command: node /msg_talker')
+               for line in job.lines), job.stderr
+    assert talker.proc.poll() is None
+
+
+# --- scripts/sim.sh: bad input ----------------------------------------------------------------
+
+def _sim_sh(*args, env=None) -> subprocess.CompletedProcess:
+    return subprocess.run(['bash', ROOT / 'scripts' / 'sim.sh', *map(str, args)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=HANG_S,
+                          env={**os.environ, **(env or {})})
+
+
+@pytest.mark.parametrize('value', ['-1', 'nan', '0', 'inf', 'ten', '1e9'])
+def test_sim_sh_bad_duration_before_setup(value, tmp_path):
+    done = _sim_sh('--duration', value, '--bags-dir', tmp_path)
+    assert done.returncode == 2
+    assert done.stderr == (f"sim.sh: --duration: must be a number of seconds with 0 < duration "
+                           f"<= 600, got '{value}'\n")
+    assert not any(tmp_path.iterdir())
+
+
+def test_sim_sh_bogus_method_lists_the_known_ones(tmp_path):
+    done = _sim_sh('--methods', 'bogus', '--bags-dir', tmp_path)
+    assert done.returncode == 2
+    assert done.stderr == ("sim.sh: --methods: unknown method 'bogus' (known: proposed, "
+                           "conventional)\n")
+
+
+def test_sim_sh_unknown_argument():
+    done = _sim_sh('--frobnicate')
+    assert done.returncode == 2
+    assert done.stderr == "sim.sh: unknown argument '--frobnicate' (see --help)\n"
+
+
+def test_sim_sh_files_that_disagree_start_nothing(tmp_path):
+    ctl = edited_params(CONTROLLER_FILE, tmp_path / 'ctl.yaml', 'rgiwm_controller',
+                        lambda p: p['controller'].update(control_period_s=0.002))
+    bags = tmp_path / 'bags'
+    # Already inside test.sh's namespace and set up: RGIWM_IN_NETNS=1 skips both.
+    done = _sim_sh('--controller', ctl, '--bags-dir', bags, env={'RGIWM_IN_NETNS': '1'})
+    assert done.returncode == 2, done.stderr
+    assert (f'rgiwm_launch: {ctl}: controller.control_period_s = 0.002 s differs from '
+            f'{PLANT_FILE}: plant.control_period_s = 0.001 s (they must be equal)') \
+        in done.stderr.splitlines(), done.stderr
+    assert not bags.exists()
+
+
+def test_launcher_misspelled_wheel_is_exit_2_before_any_node(tmp_path):
+    def misspell(p):
+        p['scenario']['proposed']['rear_rihgt'] = p['scenario']['proposed'].pop('rear_right')
+    scen = edited_params(SCENARIO_FILE, tmp_path / 's.yaml', 'rgiwm_reference', misspell)
+    done = subprocess.run(env_command(['rgiwm_launch', 'sim', '--method', 'proposed',
+                                       '--scenario', str(scen), '--bag', str(tmp_path / 'bag'),
+                                       '--log-dir', str(tmp_path / 'logs')]),
+                          capture_output=True, text=True, timeout=HANG_S, cwd=ROOT)
+    assert done.returncode == 2
+    assert done.stderr.count('\n') == 1 and 'scenario.proposed names wheels' in done.stderr
+    assert not (tmp_path / 'logs').exists()
