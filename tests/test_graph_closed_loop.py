@@ -1,25 +1,25 @@
 """The whole node graph as processes, closed loop (issue 4, acceptance: "one short closed-loop
 run of the whole graph as processes").
 
-reference_node, one controller_node per rear wheel (proposed method), sim_node in lockstep for
-0.5 s of simulation time, and a recorder probe (tests/helpers/rgiwm_sim_probe.py --respond none)
-that the simulator and the controllers wait for (expected_recorders:=1, the arming handshake of
-docs/topics.md; without it a controller may arm before the probe hears its commands). The graph is run twice, concurrently on two
-ROS domains: lockstep makes the two runs bit-identical. Last, the main job scripts/sim.sh end to
-end, shortened to 0.5 s.
+The graph launcher (rgiwm_launch sim, the one definition of the graph that scripts/sim.sh also
+uses) runs the reference generator, one controller per rear wheel (proposed method), the
+simulator in lockstep for 0.5 s of simulation time and the recorder; the data come from the
+recorder's bag. The graph is run twice, concurrently, each launcher taking a ROS domain of its
+own (issue 9: two runs in one network namespace used to see each other's messages, 103 and 109
+collisions instead of 1): lockstep makes the two runs bit-identical. Last, the main job
+scripts/sim.sh end to end, shortened to 0.5 s.
 """
 
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 from pathlib import Path
 
 import pytest
 from rgiwm_sim.plant import load_plant_params
-from rgiwm_nodetest import (CONTROLLER_FILE, HELPERS, PLANT_FILE, ROOT, SCENARIO_FILE,
-                            Processes, descendants, end_pids, executable, read_json, wait_exit,
-                            wait_for_file)
+from rgiwm_nodetest import (PLANT_FILE, ROOT, Processes, descendants, end_pids, wait_exit)
 
 WHEELS = ('rear_left', 'rear_right')
 DURATION_S = 0.5
@@ -28,60 +28,86 @@ T_NS = 1_000_000
 GAP = 0   # WheelGroundTruth.CONTACT_GAP
 
 
-def start_graph(tmp, procs: Processes, domain_id: int, method: str = 'proposed') -> dict:
-    """Start one graph on ROS domain ``domain_id``; returns its processes by name."""
-    def on_domain(argv):
-        return procs.start(['env', f'ROS_DOMAIN_ID={domain_id}', *argv])
-
-    graph = {'probe': on_domain([
-        'python', HELPERS / 'rgiwm_sim_probe.py', '--respond', 'none',
-        '--out', tmp / 'probe.json', '--ready-file', tmp / 'probe.ready',
-        '--until-steps', str(STEPS),
-        '--record', 'truth,commands,states,vehicle,encoders,collisions',
-        '--max-wall-s', '90'])}
-    graph['reference'] = on_domain([
-        executable('rgiwm_control', 'reference_node'), '--ros-args',
-        '-p', f'params_file:={SCENARIO_FILE}', '-p', f'method:={method}',
-        '-p', 'use_sim_time:=true'])
-    for wheel in WHEELS:
-        graph[wheel] = on_domain([
-            executable('rgiwm_control', 'controller_node'), '--ros-args',
-            '-r', f'__ns:=/{wheel}', '-p', f'params_file:={CONTROLLER_FILE}',
-            '-p', f'method:={method}', '-p', 'expected_recorders:=1'])
-    wait_for_file(tmp / 'probe.ready', list(graph.values()), 20.0, 'graph start')
-    graph['sim'] = on_domain([
-        executable('rgiwm_sim', 'sim_node'), '--ros-args',
-        '-p', f'params_file:={PLANT_FILE}', '-p', 'mode:=lockstep',
-        '-p', f'duration_s:={DURATION_S}', '-p', 'expected_recorders:=1'])
-    return graph
+def start_graph(tmp, procs: Processes, method: str = 'proposed'):
+    """One run of the launcher (domain allocated by the launcher)."""
+    return procs.start(['rgiwm_launch', 'sim', '--method', method,
+                        '--duration', str(DURATION_S), '--bag', tmp / 'bag',
+                        '--log-dir', tmp / 'logs'])
 
 
-def finish_graph(tmp, procs: Processes, graph: dict) -> dict:
-    """Wait for the simulator and the probe to end, stop the rest; the probe's data plus every
-    node's stderr."""
-    sim_end = wait_exit(procs, graph['sim'], 60.0, 'sim_node')
-    assert sim_end.returncode == 0 and not sim_end.killed, sim_end.stderr
-    wait_exit(procs, graph['probe'], 15.0, 'rgiwm_sim_probe (--until-steps)')
-    ends = {name: procs.stop(graph[name]) for name in ('reference', *WHEELS)}
-    for name, end in ends.items():
-        assert end.returncode == 0 and not end.killed, f'{name}:\n{end.stderr}'
-        assert 'error' not in end.stderr.lower(), f'{name}:\n{end.stderr}'
-    data = read_json(tmp / 'probe.json', 'rgiwm_sim_probe')
-    data['stderr'] = {'sim': sim_end.stderr, **{n: e.stderr for n, e in ends.items()}}
+def _stamp_ns(header) -> int:
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
+def bag_data(bag: Path) -> dict:
+    """The run as the tests below read it, from the recorder's bag (arrival order per topic)."""
+    from rosbags.highlevel import AnyReader
+    data = {'truth': {w: {'stamp_ns': [], 'motor_torque_nm': [], 'contact': [],
+                          'joint_torque_nm': [], 'torsion_angle_rad': []} for w in WHEELS},
+            'commands': {w: {'stamp_ns': [], 'effort': []} for w in WHEELS},
+            'states': {w: {'stamp_ns': [], 'step': [], 'method': [],
+                           'motor_torque_command_nm': []} for w in WHEELS},
+            'vehicle': {'speed_mps': []}, 'collisions': []}
+    with AnyReader([bag]) as reader:
+        for conn, _, raw in reader.messages():
+            m = reader.deserialize(raw, conn.msgtype)
+            wheel, _, leaf = conn.topic.strip('/').partition('/')
+            if leaf == 'ground_truth':
+                t = data['truth'][wheel]
+                t['stamp_ns'].append(_stamp_ns(m.header))
+                for key in ('motor_torque_nm', 'contact', 'joint_torque_nm', 'torsion_angle_rad'):
+                    t[key].append(getattr(m, key))
+            elif leaf == 'motor_torque_command':
+                data['commands'][wheel]['stamp_ns'].append(_stamp_ns(m.header))
+                data['commands'][wheel]['effort'].append(list(m.effort))
+            elif leaf == 'controller_state':
+                s = data['states'][wheel]
+                s['stamp_ns'].append(_stamp_ns(m.header))
+                for key in ('step', 'method', 'motor_torque_command_nm'):
+                    s[key].append(getattr(m, key))
+            elif conn.topic == '/vehicle/velocity':
+                data['vehicle']['speed_mps'].append(m.twist.linear.x)
+            elif conn.topic == '/gear_collisions':
+                data['collisions'].append({'wheel': m.wheel, 'index': m.index, 'flank': m.flank,
+                                           'stamp_ns': _stamp_ns(m.header)})
+    return data
+
+
+def finish_graph(tmp, procs: Processes, job) -> dict:
+    """Wait for the launcher to end (exit 0); the bag's data plus every process's log and the
+    launcher's stderr."""
+    end = wait_exit(procs, job, 240.0, 'rgiwm_launch sim')
+    assert end.returncode == 0 and not end.killed, end.stderr
+    logs = {p.stem: p.read_text(encoding='utf-8') for p in (tmp / 'logs').glob('*.log')}
+    for name, text in logs.items():
+        if name != 'sim':
+            assert 'error' not in text.lower(), f'{name}:\n{text}'
+    data = bag_data(tmp / 'bag')
+    data['stderr'] = logs
+    data['launcher'] = end.stderr
     return data
 
 
 @pytest.fixture(scope='module')
 def runs(tmp_path_factory):
-    """The same graph twice, at the same time on two ROS domains (lockstep: however the two
-    compete for the CPU, the results must not differ)."""
+    """The same graph twice, at the same time, each launcher on a domain of its own (lockstep:
+    however the two compete for the CPU, the results must not differ)."""
     procs = Processes()
     try:
         dirs = [tmp_path_factory.mktemp(f'run{i}') for i in range(2)]
-        graphs = [start_graph(d, procs, domain_id) for d, domain_id in zip(dirs, (42, 43))]
-        return [finish_graph(d, procs, g) for d, g in zip(dirs, graphs)]
+        jobs = [start_graph(d, procs) for d in dirs]
+        return [finish_graph(d, procs, j) for d, j in zip(dirs, jobs)]
     finally:
         procs.stop_all()
+
+
+def test_concurrent_runs_take_different_domains(runs):
+    domains = [int(re.search(r'\[launch\] ROS domain (\d+) \(allocated', r['launcher'])[1])
+               for r in runs]
+    assert domains[0] != domains[1], domains
+    for run in runs:
+        for wheel in WHEELS:
+            assert [c['index'] for c in run['collisions'] if c['wheel'] == wheel] == [1], wheel
 
 
 def test_every_step_of_both_wheels_is_closed_by_its_controller(runs):
@@ -90,10 +116,14 @@ def test_every_step_of_both_wheels_is_closed_by_its_controller(runs):
         commands = data['commands'][wheel]
         stamps = commands['stamp_ns']
         # one command per encoder message: steps 0..499 drive the run; the answer to the final
-        # sample (stamp 0.5 s) may or may not arrive before the probe stops listening
+        # sample (stamp 0.5 s) may or may not arrive before the simulator ends; last of all the
+        # controller's zero torque on stopping, stamped 1 ns after its last answer
         assert stamps[:STEPS] == [k * T_NS for k in range(STEPS)], wheel
-        assert stamps[STEPS:] in ([], [STEPS * T_NS]), wheel
+        assert stamps[STEPS:] in ([(STEPS - 1) * T_NS + 1], [STEPS * T_NS, STEPS * T_NS + 1]), \
+            wheel
+        assert commands['effort'][-1] == [0.0], wheel
         assert all(len(e) == 1 for e in commands['effort'])
+        stamps = stamps[:-1]   # the answers: one state each
         # ground truth at (k+1) T carries the torque the controller commanded at step k
         truth = data['truth'][wheel]
         assert truth['stamp_ns'] == [k * T_NS for k in range(STEPS + 1)], wheel
@@ -104,10 +134,10 @@ def test_every_step_of_both_wheels_is_closed_by_its_controller(runs):
         assert states['stamp_ns'] == stamps, wheel
         assert states['step'] == list(range(len(stamps)))
         assert set(states['method']) == {'proposed'}
-        assert states['motor_torque_command_nm'] == [e[0] for e in commands['effort']]
+        assert states['motor_torque_command_nm'] == [e[0] for e in commands['effort'][:-1]]
     assert f'done: {STEPS} steps' in data['stderr']['sim']
     for wheel in WHEELS:
-        assert 'armed' in data['stderr'][wheel], data['stderr'][wheel]
+        assert 'armed' in data['stderr'][f'controller_{wheel}'], data['stderr']
 
 
 def test_proposed_method_collides_once_per_wheel(runs):

@@ -29,7 +29,7 @@ __all__ = ['EXIT_OK', 'EXIT_BAD_INPUT', 'EXIT_PROCESS_FAILED', 'EXIT_FOREIGN_PUB
            'EXIT_STARTUP', 'EXIT_INTERRUPTED', 'Failure', 'describe_status',
            'foreign_publishers', 'ForeignPublisher', 'driver_failure', 'process_failure',
            'stop_failure', 'foreign_failure', 'startup_failure', 'SEPARATE_RUNS_HINT',
-           'bag_problem']
+           'bag_problem', 'UNKNOWN_NODE', 'unidentified_topics', 'unidentified_failure']
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
@@ -91,6 +91,13 @@ def startup_failure(what: str, timeout_s: float, log: str, name: str = '') -> Fa
     return Failure(EXIT_STARTUP, f'start-up: {what} within {timeout_s:g} s; log: {log}', name)
 
 
+#: What a GraphView reports for an endpoint whose node is not known yet. Fast DDS discovers an
+#: endpoint before the node information of its participant (rmw's ros_discovery_info), and for
+#: that moment the graph says "_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_". Such endpoints are
+#: not judged until they have stayed unknown for a grace period (rgiwm_launch.runner).
+UNKNOWN_NODE = '?'
+
+
 @dataclass(frozen=True)
 class ForeignPublisher:
     """A publisher on a graph topic that the graph does not account for."""
@@ -109,7 +116,8 @@ def foreign_publishers(expected: Mapping[str, Mapping[str, int]],
                        running: Iterable[str] | None = None) -> list[ForeignPublisher]:
     """Publishers in ``observed`` (topic -> node of each publisher endpoint) that the graph does
     not expect: a node not in ``expected[topic]``, or more endpoints of an expected node than it
-    has (a second run with the same node names on this domain).
+    has (a second run with the same node names on this domain). Endpoints of a node not
+    identified yet (UNKNOWN_NODE) are left out: see :func:`unidentified_topics`.
 
     ``running``: the graph's nodes started so far; a publisher of an expected node that has not
     been started yet is foreign too (before the run, every publisher is). None = all started.
@@ -122,12 +130,27 @@ def foreign_publishers(expected: Mapping[str, Mapping[str, int]],
             want = {n: c for n, c in want.items() if n in started}
         counts: dict[str, int] = {}
         for node in observed[topic]:
-            counts[node] = counts.get(node, 0) + 1
+            if node != UNKNOWN_NODE:
+                counts[node] = counts.get(node, 0) + 1
         for node in sorted(counts):
             if counts[node] > want.get(node, 0):
                 out.append(ForeignPublisher(topic, node, counts[node], want.get(node, 0),
                                             tuple(sorted(expected.get(topic, {})))))
     return out
+
+
+def unidentified_topics(observed: Mapping[str, Iterable[str]]) -> list[str]:
+    """Topics that have a publisher whose node is not identified (yet)."""
+    return sorted(t for t, nodes in observed.items() if UNKNOWN_NODE in list(nodes))
+
+
+def unidentified_failure(topic: str, grace_s: float, domain_id: int) -> Failure:
+    """A publisher that stayed unidentified for ``grace_s``: a foreign one (not an rclpy/rclcpp
+    node, e.g. a plain DDS writer)."""
+    return Failure(EXIT_FOREIGN_PUBLISHER,
+                   f'foreign publisher on {topic}: a DDS writer whose ROS node stayed unknown for '
+                   f'{grace_s:g} s, ROS domain {domain_id}; the run was stopped; '
+                   f'{SEPARATE_RUNS_HINT}')
 
 
 def foreign_failure(found: list[ForeignPublisher], domain_id: int) -> Failure:

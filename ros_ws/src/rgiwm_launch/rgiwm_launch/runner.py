@@ -31,11 +31,12 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Callable, Protocol, Sequence
+from typing import IO, Protocol, Sequence
 
 from rgiwm_launch.graph import Graph, ProcessSpec
-from rgiwm_launch.policy import (EXIT_INTERRUPTED, Failure, foreign_failure, foreign_publishers,
-                                 driver_failure, process_failure, startup_failure, stop_failure)
+from rgiwm_launch.policy import (EXIT_INTERRUPTED, Failure, driver_failure, foreign_failure,
+                                 foreign_publishers, process_failure, startup_failure,
+                                 stop_failure, unidentified_failure, unidentified_topics)
 
 __all__ = ['GraphView', 'Runner', 'Running']
 
@@ -90,7 +91,10 @@ class Runner:
     #: Failures found after the first (reported, they do not change the exit code).
     later: list[Failure] = field(default_factory=list)
     running: list[Running] = field(default_factory=list)
-    on_event: Callable[[str], None] | None = None
+    #: Seconds a publisher may stay unidentified (node not yet known) before it counts as
+    #: foreign (rgiwm_launch.policy.UNKNOWN_NODE).
+    unknown_grace_s: float = 10.0
+    _unknown_since: dict[str, float] = field(default_factory=dict)
 
     # --- messages -----------------------------------------------------------------------------
     def say(self, text: str) -> None:
@@ -153,7 +157,15 @@ class Runner:
         observed = {t: self.view.publishers(t) for t in self.graph.publishers}
         started = {r.spec.node for r in self.running}
         found = foreign_publishers(self.graph.publishers, observed, started)
-        return foreign_failure(found, self.domain_id) if found else None
+        if found:
+            return foreign_failure(found, self.domain_id)
+        now = time.monotonic()
+        unknown = unidentified_topics(observed)
+        self._unknown_since = {t: self._unknown_since.get(t, now) for t in unknown}
+        for topic, since in sorted(self._unknown_since.items()):
+            if now - since > self.unknown_grace_s:
+                return unidentified_failure(topic, self.unknown_grace_s, self.domain_id)
+        return None
 
     def _recorder_ready(self) -> bool:
         node = self.graph.recorder_node

@@ -7,10 +7,14 @@ a publisher on a graph topic. Graph queries (``get_publishers_info_by_topic``,
 
 from __future__ import annotations
 
+from rgiwm_launch.policy import UNKNOWN_NODE
+
 __all__ = ['RclpyGraphView']
 
 
 def _fqn(info) -> str:
+    if info.node_name == '_NODE_NAME_UNKNOWN_':
+        return UNKNOWN_NODE
     ns = info.node_namespace.rstrip('/')
     return f'{ns}/{info.node_name}'
 

@@ -423,3 +423,29 @@ def test_a_process_that_ignores_sigint_is_killed_and_reported(tmp_path):
         'reference did not stop after SIGINT and was killed')
     assert order.read_text().split() == ['controller_rear_left', 'recorder']
 
+
+
+def test_a_publisher_whose_node_is_not_known_yet_is_not_judged():
+    observed = {'/clock': [policy.UNKNOWN_NODE, '/rgiwm_sim']}
+    assert policy.foreign_publishers(EXPECTED, observed) == []
+    assert policy.unidentified_topics(observed) == ['/clock']
+
+
+def test_a_publisher_that_stays_unidentified_is_foreign(tmp_path):
+    order = tmp_path / 'order'
+    runner, view = _runner(tmp_path, _graph(order, 'time.sleep(120)'), unknown_grace_s=0.3)
+    # appears once every fake process is up, and stays unknown
+    _when_all_up(order, lambda: view.pubs.update({'/clock': ['/rgiwm_sim', policy.UNKNOWN_NODE]}))
+    failure = runner.run()
+    assert failure.code == 5
+    assert failure.line.startswith('foreign publisher on /clock: a DDS writer whose ROS node '
+                                   'stayed unknown for 0.3 s, ROS domain 42')
+
+
+def test_a_publisher_identified_within_the_grace_period_is_fine(tmp_path):
+    order = tmp_path / 'order'
+    graph = _graph(order, f'{_ALL_UP.format(order=str(order))}time.sleep(1.0)')
+    runner, view = _runner(tmp_path, graph, unknown_grace_s=30.0)
+    view.pubs['/clock'] = [policy.UNKNOWN_NODE]
+    _when_all_up(order, lambda: view.pubs.update({'/clock': ['/rgiwm_sim']}))
+    assert runner.run() is None
