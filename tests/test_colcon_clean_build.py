@@ -14,7 +14,7 @@ from pathlib import Path
 from rgiwm_testproc import ROOT
 
 EXPECTED = {'rgiwm_interfaces', 'rgiwm_common', 'rgiwm_sim', 'rgiwm_control', 'rgiwm_can_bridge',
-            'rgiwm_bags', 'rgiwm_batch'}
+            'rgiwm_bags', 'rgiwm_batch', 'rgiwm_launch'}
 
 
 def workspace_packages() -> set[str]:
