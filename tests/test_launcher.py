@@ -231,3 +231,26 @@ def test_launcher_misspelled_wheel_is_exit_2_before_any_node(tmp_path):
     assert done.returncode == 2
     assert done.stderr.count('\n') == 1 and 'scenario.proposed names wheels' in done.stderr
     assert not (tmp_path / 'logs').exists()
+
+
+def test_sim_sh_passes_the_simulators_failure_through(tmp_path, launched):
+    # A controller stopped (SIGSTOP) mid-run: the lockstep simulator gives up waiting for its
+    # command and exits 3; the launcher and sim.sh exit 3 and say so.
+    job = launched(['bash', ROOT / 'scripts' / 'sim.sh', '--methods', 'proposed',
+                    '--duration', '60', '--bags-dir', tmp_path / 'bags'],
+                   env={'RGIWM_IN_NETNS': '1'})
+    job.wait_line('all controllers armed')
+    pids = [pid for pid, cmd in descendants(job.proc.pid).items()
+            if b'controller_node' in cmd and b'__ns:=/rear_left' in cmd]
+    assert len(pids) == 1
+    os.kill(pids[0], signal.SIGSTOP)
+    try:
+        job.wait_line('error: lockstep: no motor-torque command from rear_left')
+    finally:
+        os.kill(pids[0], signal.SIGCONT)
+    assert job.wait() == 3, job.stderr
+    failed = [line for line in job.lines if line.startswith('rgiwm_launch: sim failed')]
+    assert len(failed) == 1 and failed[0].startswith('rgiwm_launch: sim failed (exit code 3); '
+                                                     'log: ') and failed[0].endswith('sim.log')
+    assert job.lines[-1].startswith('sim.sh: the proposed run failed (exit code 3)')
+    assert 'comparison' not in job.out   # no report
