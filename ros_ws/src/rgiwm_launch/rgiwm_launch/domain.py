@@ -1,4 +1,4 @@
-"""A ROS domain ID per run: allocated under an flock so that concurrent runs never share one. No ROS.
+"""A ROS domain ID per run, allocated under an flock: concurrent runs never share one. No ROS.
 
 Every domain ID of the range ``FIRST..LAST`` (60..101) has a lock file
 ``<lock dir>/domain-<id>.lock``; a run holds an exclusive ``flock`` on its file for as long as
