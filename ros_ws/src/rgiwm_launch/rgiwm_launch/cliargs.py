@@ -22,10 +22,11 @@ __all__ = ['METHODS', 'MAX_DURATION_S', 'ArgumentError', 'parse_duration', 'pars
 METHODS = ('proposed', 'conventional')
 
 #: Longest run [s of simulation time] the launcher accepts. A lockstep run of the whole graph
-#: takes about 1.5 s of wall time per simulated second on this 2-core machine, and a bag holds
-#: about 1.2 MB per simulated second (docs/architecture.md): 600 s is ~15 min and ~0.7 GB per
-#: method, which the report still reads into memory at once. Longer studies belong in the
-#: in-process batch runs (rgiwm_batch), not in the node graph.
+#: takes about 1.3 s of wall time per simulated second on this (loaded) 2-core machine, and a
+#: bag holds about 1.4 MB per simulated second (measured: 14 MB for the 10 s of paper_start;
+#: docs/architecture.md): 600 s is ~13 min and ~0.85 GB per method, which the report still
+#: reads into memory at once. Longer studies belong in the in-process batch runs
+#: (rgiwm_batch), not in the node graph.
 MAX_DURATION_S = 600.0
 
 #: Highest ROS domain ID that is safe on Linux (the ports of higher IDs overlap the ephemeral
