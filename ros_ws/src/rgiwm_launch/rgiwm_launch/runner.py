@@ -9,7 +9,8 @@ Sequence of a run:
    (``GraphView.subscriptions``: no log text is read), watching it and the foreign publishers;
 3. the other processes in the Graph's order (the lockstep simulator last: it waits for the
    controllers and the recorder, the controllers arm once it and the recorder listen; the
-   runner reports each controller's arming when its encoder subscription appears);
+   runner reports each controller's arming when its encoder subscription appears, and fails
+   the start-up when one has not armed within ``ready_timeout_s``);
 4. watch: every ``poll_s`` each process's status, every ``check_period_s`` the publishers of
    every topic. The driver's exit 0 is the normal end. Anything else (another process ending,
    the driver failing, a foreign publisher, SIGINT/SIGTERM to the launcher) ends the run;
@@ -232,6 +233,7 @@ class Runner:
     def _watch(self) -> Failure | None:
         armed: set[str] = set()
         next_check = 0.0
+        arm_deadline = time.monotonic() + self.ready_timeout_s
         while True:
             if self.stop_event.is_set():
                 return self._interrupted()
@@ -251,6 +253,14 @@ class Runner:
                             self.say(f'armed: {node} subscribed to {topic}')
                     if len(armed) == len(self.graph.armed_on):
                         self.say('all controllers armed: the run is on')
+                    elif now > arm_deadline:
+                        node, topic = next((n, t) for n, t in self.graph.armed_on.items()
+                                           if n not in armed)
+                        name = next((r.spec.name for r in self.running if r.spec.node == node),
+                                    node)
+                        return startup_failure(
+                            f'{node} did not arm (no subscription on {topic})',
+                            self.ready_timeout_s, str(self.log_of(name)), name)
             time.sleep(self.poll_s)
 
     def _stop_all(self) -> list[Failure]:

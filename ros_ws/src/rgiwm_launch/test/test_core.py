@@ -449,3 +449,17 @@ def test_a_publisher_identified_within_the_grace_period_is_fine(tmp_path):
     view.pubs['/clock'] = [policy.UNKNOWN_NODE]
     _when_all_up(order, lambda: view.pubs.update({'/clock': ['/rgiwm_sim']}))
     assert runner.run() is None
+
+
+def test_a_controller_that_does_not_arm_fails_the_start_up(tmp_path):
+    order = tmp_path / 'order'
+    base = _graph(order, 'time.sleep(120)')
+    graph = Graph('test', base.processes, EXPECTED, RECORDER_NODE, ('/clock',),
+                  armed_on={'/rear_left/rgiwm_controller': '/rear_left/encoders'})
+    runner, _ = _runner(tmp_path, graph, ready_timeout_s=0.3)   # the fake never subscribes
+    failure = runner.run()
+    assert failure.code == policy.EXIT_STARTUP == 6
+    assert failure.line == ('start-up: /rear_left/rgiwm_controller did not arm (no subscription '
+                            'on /rear_left/encoders) within 0.3 s; log: '
+                            f'{tmp_path / "logs" / "controller_rear_left.log"}')
+    assert failure.process == 'controller_rear_left'
