@@ -70,6 +70,7 @@ session=$bags_dir/${stamp}_${scenario_name}_comparison
 mkdir -p "$session/logs"
 
 launcher=
+rejected=
 trap '[ -z "$launcher" ] || kill -INT "$launcher" 2>/dev/null || true' INT TERM
 bags=()
 for method in $methods; do
@@ -81,7 +82,11 @@ for method in $methods; do
     code=0; wait "$launcher" || code=$?
     while kill -0 "$launcher" 2>/dev/null; do code=0; wait "$launcher" || code=$?; done
     launcher=
-    if [ "$code" -ne 0 ]; then
+    if [ "$code" -eq 7 ]; then
+        # The simulator rejected foreign or broken commands but completed the run: the bag is
+        # whole, so the report still runs (it marks the run RUN FAILED); sim.sh then fails.
+        rejected=${rejected:+$rejected, }$method
+    elif [ "$code" -ne 0 ]; then
         echo "sim.sh: the $method run failed (exit code $code); logs in $session/logs/$method" >&2
         exit "$code"
     fi
@@ -98,3 +103,8 @@ echo "table:   $session/report.txt (metrics: $session/metrics.json)"
 echo "figure:  $session/fig7.png"
 echo "rerun:   $session/comparison.rrd  (scripts/view.sh ${bags[*]})"
 echo "logs:    $session/logs"
+if [ -n "$rejected" ]; then
+    echo "sim.sh: FAILED: the simulator rejected foreign or broken motor-torque commands in the" \
+         "$rejected run (see RUN FAILED in the report; logs in $session/logs/$rejected)" >&2
+    exit 7
+fi

@@ -7,7 +7,9 @@ Exit codes of ``rgiwm_launch`` (and so of scripts/sim.sh):
      stopped cleanly when asked, the recorder closed a complete bag
 2    bad input: an argument, a parameter file, or files that disagree (nothing was started)
 N    the driver exited with code N (1..125): the simulator's own verdict, passed through
-     (3: lockstep start-up failed, a command was missing, or commands were rejected)
+     (3: lockstep start-up failed or a command was missing; 7: the run completed but the
+     simulator rejected foreign or broken commands, rgiwm_sim.lockstep.REJECTED_EXIT_CODE:
+     the bag is complete, its physics may be wrong)
 4    another process of the graph ended unexpectedly or failed (recorder killed, ENOSPC, a
      controller crashed, a process that did not stop when asked, an incomplete bag)
 5    a foreign publisher on one of the graph's topics

@@ -32,7 +32,7 @@ REASONS = {
 }
 #: Exit code of sim_node for a run that completed but rejected commands (3: a run that could
 #: not complete, e.g. a lockstep timeout; 2: bad parameters).
-REJECTED_EXIT_CODE = 4
+REJECTED_EXIT_CODE = 7
 
 
 class CommandGate:

@@ -9,7 +9,7 @@ Modes:
   with an error naming the wheel and the step (exit code 3). Any other command (another stamp,
   a second one for the step, a wrong joint, a non-finite effort) is rejected and counted
   (:class:`rgiwm_sim.lockstep.CommandGate`); a run that rejected any ends, once complete, with
-  one line on stderr and exit code 4. Before step 0 the node waits until every wheel's
+  one line on stderr and exit code 7 (REJECTED_EXIT_CODE). Before step 0 the node waits until every wheel's
   encoder topic has ``1 + expected_recorders`` subscribers and the other per-step topics
   ``expected_recorders``, so that nothing is published before a recorder listens.
 - **realtime**: a wall-clock loop at the control period; deadlines are computed from the

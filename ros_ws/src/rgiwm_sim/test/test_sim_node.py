@@ -108,9 +108,9 @@ def ramp_run(tmp_path_factory):
 
 
 def test_lockstep_ramp_run_completes_then_fails_for_its_rejected_commands(ramp_run):
-    # Every step published (the run went on to its end), then exit code 4 and one line.
+    # Every step published (the run went on to its end), then exit code 7 and one line.
     sim, data = ramp_run
-    assert sim.returncode == 4 and not sim.killed, sim.stderr
+    assert sim.returncode == 7 and not sim.killed, sim.stderr
     assert data['extra_sent'] == 2
     lines = sim.stderr.splitlines()
     assert lines.count(REJECTED_LINE) == 1, sim.stderr
