@@ -229,7 +229,8 @@ def test_launcher_misspelled_wheel_is_exit_2_before_any_node(tmp_path):
                                        '--log-dir', str(tmp_path / 'logs')]),
                           capture_output=True, text=True, timeout=HANG_S, cwd=ROOT)
     assert done.returncode == 2
-    assert done.stderr.count('\n') == 1 and 'scenario.proposed names wheels' in done.stderr
+    assert done.stderr.count('\n') == 1, done.stderr
+    assert 'scenario.proposed.rear_rihgt: unknown wheel' in done.stderr
     assert not (tmp_path / 'logs').exists()
 
 

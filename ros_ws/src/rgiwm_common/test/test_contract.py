@@ -17,9 +17,12 @@ ROW = re.compile(r'^\| `(?P<name>[^`]+)` \| `(?P<type>[^`]+)`')
 def doc_topics():
     """{topic name as written (with <wheel>): ROS type pkg/msg/Type} of the doc's tables."""
     out = {}
+    in_topic_table = False
     for line in DOC.read_text(encoding='utf-8').splitlines():
+        if line.startswith('|') and not line.startswith('|-') and '`' not in line:
+            in_topic_table = line.replace(' ', '').startswith('|topic|type|')
         m = ROW.match(line)
-        if m:
+        if m and in_topic_table:
             pkg, _, name = m['type'].partition('/')
             out[m['name']] = f'{pkg}/msg/{name}'
     return out

@@ -15,6 +15,7 @@ import pytest
 import yaml
 from rgiwm_bags.bagwriter import default_topics
 from rgiwm_control.design import METHODS as CONTROL_METHODS
+from rgiwm_common import ParameterError
 
 from rgiwm_launch import cliargs, domain, policy
 from rgiwm_launch.checks import (BacklashSource, CheckError, check_backlash, check_run_files,
@@ -229,16 +230,25 @@ def test_period_mismatch_names_both_files_and_fields(tmp_path):
                               f'{PLANT}: plant.control_period_s = 0.001 s (they must be equal)')
 
 
-def test_misspelled_wheel_names_both_files(tmp_path):
+def test_misspelled_wheel_is_named_by_the_scenario_reader(tmp_path):
     def misspell(p):
         p['scenario']['proposed']['rear_rihgt'] = p['scenario']['proposed'].pop('rear_right')
     scen = _edited(SCENARIO, tmp_path / 's.yaml', 'rgiwm_reference', misspell)
+    with pytest.raises((CheckError, ParameterError)) as err:
+        check_run_files(load_run_files(scen, PLANT, CONTROLLER), 'proposed')
+    assert str(err.value) == (f'{scen}: scenario.proposed.rear_rihgt: unknown wheel '
+                              '(known: rear_left, rear_right)')
+
+
+def test_scenario_without_a_wheel_of_the_plant_names_both_files(tmp_path):
+    scen = _edited(SCENARIO, tmp_path / 's.yaml', 'rgiwm_reference',
+                   lambda p: p['scenario']['proposed'].pop('rear_right'))
     with pytest.raises(CheckError) as err:
         check_run_files(load_run_files(scen, PLANT, CONTROLLER), 'proposed')
     msg = str(err.value)
-    assert msg.startswith(f'{scen}: scenario.proposed names wheels [rear_left, rear_rihgt], '
-                          f'{PLANT}: plant.wheel_names is [rear_left, rear_right]')
-    assert 'not in the plant: rear_rihgt; missing: rear_right' in msg
+    assert msg.startswith(f'{scen}: scenario.proposed names wheels [rear_left], '
+                          f'{PLANT}: plant.wheel_names is [rear_left, rear_right]'), msg
+    assert 'missing: rear_right' in msg
 
 
 def test_scenario_without_the_method(tmp_path):
@@ -253,7 +263,7 @@ def test_scenario_without_the_method(tmp_path):
 def test_scenario_name_that_escapes_the_bags_dir(tmp_path):
     scen = _edited(SCENARIO, tmp_path / 's.yaml', 'rgiwm_reference',
                    lambda p: p['scenario'].update(name='../../etc'))
-    with pytest.raises(CheckError, match=r"scenario\.name: must be 1\.\.64 characters"):
+    with pytest.raises((CheckError, ParameterError), match=r"scenario\.name: must match "):
         check_run_files(load_run_files(scen, PLANT, CONTROLLER), 'proposed')
 
 
