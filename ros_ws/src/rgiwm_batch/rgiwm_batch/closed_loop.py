@@ -22,7 +22,7 @@ from rgiwm_control.design import ControllerParams
 from rgiwm_control.law import N_OUT, N_STATE, O_TM, O_TS_HAT, coefficients, law_step
 from rgiwm_control.reference import Trajectory
 from rgiwm_sim.plant import (B_V, P_G, S_THL, S_THM, S_TM, S_TS, S_WL, S_WM, Plant, PlantParams,
-                             advance, quantise)
+                             advance, encoder_pair)
 
 __all__ = ['RunSpec', 'Traces', 'run_closed_loop', 'metrics_of', 'sample_reference']
 
@@ -73,10 +73,13 @@ def sample_reference(times, values, n, t):
 
 
 @njit(cache=True, parallel=True)
-def _closed_loop(pp, eps, wheel, body, coef, lstate, ref_t, ref_v, ref_n, quantum, n_steps,
-                 substeps, h, period_s, out_dth, out_dw, out_ts, out_tm, out_wl, out_ref,
+def _closed_loop(pp, eps, wheel, body, coef, lstate, ref_t, ref_v, ref_n, quantum, seeds, k0,
+                 n_steps, substeps, h, period_s, out_dth, out_dw, out_ts, out_tm, out_wl, out_ref,
                  out_est, out_v):
-    """The loop over runs (prange) and control periods; arrays as in Plant.kernel_arrays()."""
+    """The loop over runs (prange) and control periods; arrays as in Plant.kernel_arrays().
+
+    ``k0`` is the plant's sample count at the start (the encoder noise is that of sample k0 + k).
+    """
     n_sets = wheel.shape[0]
     n_wheels = wheel.shape[1]
     for s in prange(n_sets):
@@ -88,8 +91,7 @@ def _closed_loop(pp, eps, wheel, body, coef, lstate, ref_t, ref_v, ref_n, quantu
             for w in range(n_wheels):
                 st = wheel[s, w]
                 g = pp[s, w, P_G]
-                thm_q = quantise(st[S_THM], q)
-                thl_q = quantise(st[S_THL], q)
+                thm_q, thl_q = encoder_pair(pp[s, w], st, q, seeds[s], w, k0 + k)
                 ref = sample_reference(ref_t[s, w], ref_v[s, w], ref_n[s, w], t)
                 law_step(coef[s, w], lstate[s, w], thm_q, thl_q, ref, o)
                 torque[0, 0, w] = o[O_TM]
@@ -147,7 +149,7 @@ def run_closed_loop(specs: Sequence[RunSpec], dtype=np.float64) -> Traces:
     out_v = np.empty((n, n_steps + 1), dtype=dtype)
     a = plant.kernel_arrays()
     _closed_loop(a.params, a.slip_epsilon_mps, a.wheel, a.body, coef, lstate, ref_t, ref_v,
-                 ref_n, a.quantum_rad, n_steps, a.substeps, a.step_s, a.control_period_s,
+                 ref_n, a.quantum_rad, a.encoder_noise_seed, plant.step_count, n_steps, a.substeps, a.step_s, a.control_period_s,
                  out['dth'], out['dw'], out['ts'], out['tm'], out['wl'], out['ref'], out['est'],
                  out_v)
     plant.count_steps(n_steps)

@@ -18,11 +18,26 @@ from typing import Any, Mapping
 from rgiwm_common.contract import WHEELS
 from rgiwm_common.params import ParameterError, build_dataclass, flatten, read_ros_parameters
 
-__all__ = ['WheelParams', 'PlantParams', 'WHEEL_NAMES', 'plant_params_from_mapping',
-           'load_plant_params']
+__all__ = ['WheelParams', 'PlantParams', 'WHEEL_NAMES', 'ROAD_SURFACES', 'MAX_DEAD_TIME_PERIODS',
+           'plant_params_from_mapping', 'load_plant_params']
 
 #: The wheel names of a plant file by default: the contract's wheels.
 WHEEL_NAMES = WHEELS
+
+#: Magic-formula presets (B, C, D, E) per road surface, longitudinal, D = peak mu: the widely
+#: quoted presets of MathWorks' "Tire-Road Interaction (Magic Formula)" block
+#: (/work/shared/notes/car-effects.md, docs/model.md). ``custom`` = the magic_b..magic_e fields
+#: (by default the paper's tyre, sec. IV-B).
+ROAD_SURFACES: dict[str, tuple[float, float, float, float] | None] = {
+    'custom': None,
+    'dry_asphalt': (10.0, 1.9, 1.0, 0.97),
+    'wet_asphalt': (12.0, 2.3, 0.82, 1.0),
+    'snow': (5.0, 2.0, 0.3, 1.0),
+    'ice': (4.0, 2.0, 0.1, 1.0),
+}
+
+#: The longest inverter dead time the plant kernel buffers [control periods].
+MAX_DEAD_TIME_PERIODS = 8
 
 
 @dataclass(frozen=True)
@@ -55,6 +70,39 @@ class WheelParams:
     #: Initial position in the gap as a fraction of L/2: -1 = coast flank (paper sec. IV-B), 0 =
     #: middle, +1 = driving flank. The torsion angle starts at initial_gap_position * L/2.
     initial_gap_position: float = field(default=-1.0, metadata={'min': -1.0, 'max': 1.0})
+    # -- what the real car adds (docs/model.md "Car effects"); every one off by default --------
+    #: Road surface of this wheel: ``custom`` uses magic_b..magic_e; a preset of ROAD_SURFACES
+    #: (dry_asphalt, wet_asphalt, snow, ice) replaces them (then magic_* must not be set).
+    road_surface: str = field(default='custom', metadata={'choices': tuple(ROAD_SURFACES)})
+    #: White noise added to the motor-side encoder's angle before the 20-bit count, sigma in
+    #: counts of that encoder (est. 1 count; 0 = off).
+    motor_encoder_noise_counts: float = field(default=0.0, metadata={'min': 0.0, 'max': 1000.0})
+    #: The same for the load-side encoder [counts].
+    load_encoder_noise_counts: float = field(default=0.0, metadata={'min': 0.0, 'max': 1000.0})
+    #: Once-per-revolution eccentricity error of the motor encoder, amplitude [arcsec]
+    #: (error = A sin(theta_m + phase); Heidenhain +-412 e/D: 10-20 arcsec; 0 = off).
+    motor_encoder_eccentricity_arcsec: float = field(default=0.0,
+                                                     metadata={'min': 0.0, 'max': 3600.0})
+    motor_encoder_eccentricity_phase_rad: float = field(
+        default=0.0, metadata={'min': -2.0 * math.pi, 'max': 2.0 * math.pi})
+    #: The same for the load encoder (error = A sin(theta_l + phase)) [arcsec].
+    load_encoder_eccentricity_arcsec: float = field(default=0.0,
+                                                    metadata={'min': 0.0, 'max': 3600.0})
+    load_encoder_eccentricity_phase_rad: float = field(
+        default=0.0, metadata={'min': -2.0 * math.pi, 'max': 2.0 * math.pi})
+    #: Inverter dead time [control periods]: the command of period k acts from period k + n
+    #: (est. 1 for a torque command over CAN; 0 = off).
+    inverter_dead_time_periods: int = field(default=0,
+                                            metadata={'min': 0, 'max': MAX_DEAD_TIME_PERIODS})
+    #: Inverter first-order lag tau [s]: dTm/dt = (Tm_cmd - Tm)/tau (1 kHz current loop:
+    #: 0.16 ms; 0 = off, the torque follows the command at once).
+    inverter_lag_time_constant_s: float = field(default=0.0, metadata={'min': 0.0, 'max': 0.1})
+
+    def tyre_coefficients(self) -> tuple[float, float, float, float]:
+        """(B, C, D, E) of eq. (9) in force: the road surface's preset, or magic_b..magic_e."""
+        preset = ROAD_SURFACES[self.road_surface]
+        return preset if preset is not None else (self.magic_b, self.magic_c, self.magic_d,
+                                                  self.magic_e)
 
 
 @dataclass(frozen=True)
@@ -71,6 +119,10 @@ class PlantParams:
     substeps: int = field(default=10, metadata={'min': 1})
     #: Encoder resolution [bit per revolution], both sides (paper: 20).
     encoder_resolution_bits: int = field(default=20, metadata={'min': 1, 'max': 62})
+    #: Seed of the encoder noise: the noise of (wheel index, side, sample k) is a fixed function
+    #: of it (counter-based, rgiwm_sim.plant.encoder_noise_normal), so a run is reproducible and
+    #: every path (node, fake car, batch) reads the same noise.
+    encoder_noise_seed: int = field(default=0, metadata={'min': 0, 'max': 2**63 - 1})
 
     def __post_init__(self) -> None:
         if len(self.wheels) != len(self.wheel_names) or not self.wheels:
@@ -120,6 +172,15 @@ def plant_params_from_mapping(params: Mapping[str, Any], where: str = '') -> Pla
         if not isinstance(override, dict):
             raise ParameterError(f'{where}{name}: must be a mapping of wheel parameters')
         values = {**flatten(shared), **flatten(override)}
+        # A road-surface preset sets B, C, D, E: magic_* written in its own namespace (or, for
+        # a shared preset, in the wheel's) contradict it; a wheel's preset wins over shared ones.
+        own = flatten(override) if 'road_surface' in flatten(override) else values
+        surface = values.get('road_surface', 'custom')
+        typed = sorted(k for k in own if k.startswith('magic_'))
+        if surface != 'custom' and typed:
+            ns = name if 'road_surface' in flatten(override) else 'wheel'
+            raise ParameterError(f'{where}{ns}.road_surface: the preset {surface!r} sets B, C, D, '
+                                 f'E; remove {", ".join(typed)} there or use road_surface: custom')
         # Report the namespace where the bad key was written.
         for key in values:
             ns = name if key in flatten(override) else 'wheel'
@@ -142,6 +203,7 @@ class _PlantTop:
     control_period_s: float = field(default=1e-3, metadata={'gt': 0.0})
     substeps: int = field(default=10, metadata={'min': 1})
     encoder_resolution_bits: int = field(default=20, metadata={'min': 1, 'max': 62})
+    encoder_noise_seed: int = field(default=0, metadata={'min': 0, 'max': 2**63 - 1})
 
 
 def load_plant_params(path: str | Path, node_name: str = 'rgiwm_sim') -> PlantParams:

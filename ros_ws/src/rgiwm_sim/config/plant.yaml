@@ -17,6 +17,7 @@ rgiwm_sim:
       control_period_s: 0.001       # s, motor torque held over each period, 1 kHz (issue 3)
       substeps: 10                  # 1, integrator steps per control period, h = 0.1 ms (docs/model.md error table)
       encoder_resolution_bits: 20   # bit/rev, motor- and load-side encoders (sec. II-B)
+      encoder_noise_seed: 0         # 1, seed of the encoder noise (used only when a *_encoder_noise_counts > 0)
       wheel:
         motor_inertia_kgm2: 0.3             # kg m^2, Jm (Table III; printed "kgm/s^2", a typo)
         load_inertia_kgm2: 1.13             # kg m^2, Jl (Table III; printed "kgm/s^2", a typo)
@@ -34,6 +35,16 @@ rgiwm_sim:
         tire_enabled: true                  # bool, false removes the tyre (analytic tests only)
         rolling_resistance_coefficient: 0.0 # 1, Fr neglected as in the paper (sec. II-D)
         aero_drag_n_per_mps2: 0.0           # N s^2/m^2, Fr neglected as in the paper (sec. II-D)
+        # What the real car adds (docs/model.md "Car effects"): all off here, the paper's simulation.
+        road_surface: custom                # custom = magic_b..magic_e above | dry_asphalt | wet_asphalt | snow | ice (presets; then remove magic_*)
+        motor_encoder_noise_counts: 0.0     # counts RMS, white noise before the count (car: ~1, est.)
+        load_encoder_noise_counts: 0.0      # counts RMS, white noise before the count (car: ~1, est.)
+        motor_encoder_eccentricity_arcsec: 0.0      # arcsec, once per motor revolution (car: 10-20, Heidenhain 412 e/D)
+        motor_encoder_eccentricity_phase_rad: 0.0   # rad, error = A sin(theta_m + phase)
+        load_encoder_eccentricity_arcsec: 0.0       # arcsec, once per wheel revolution (car: 10-20)
+        load_encoder_eccentricity_phase_rad: 0.0    # rad, error = A sin(theta_l + phase)
+        inverter_dead_time_periods: 0       # control periods, command of k acts from k + n (car: 1, est.; max 8)
+        inverter_lag_time_constant_s: 0.0   # s, first-order torque lag tau (car: 1.6e-4 = 1 kHz current loop, TI SPRACO3)
       rear_left:
         initial_gap_position: -1.0  # 1, in units of L/2: torsion angle -L/2, on the coast flank, at rest (sec. IV-B)
       rear_right:

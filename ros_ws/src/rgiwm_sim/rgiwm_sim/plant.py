@@ -47,15 +47,21 @@ import numpy as np
 from numba import njit
 
 from rgiwm_common.layout import FieldLayout
-from rgiwm_common.plant_params import (WHEEL_NAMES, PlantParams, WheelParams, load_plant_params,
+from rgiwm_common.plant_params import (MAX_DEAD_TIME_PERIODS, ROAD_SURFACES, WHEEL_NAMES,
+                                       PlantParams, WheelParams, load_plant_params,
                                        plant_params_from_mapping)
 
 __all__ = [
     'WheelParams', 'PlantParams', 'Plant', 'load_plant_params', 'plant_params_from_mapping',
     'magic_formula', 'slip_ratio',
     'deadzone', 'encoder_quantise', 'encoder_quantum_rad', 'quantise', 'advance', 'PlantArrays',
-    'PARAM_LAYOUT', 'STATE_LAYOUT', 'BODY_LAYOUT', 'WHEEL_NAMES',
+    'encoder_noise_normal', 'encoder_reading', 'encoder_readings', 'ARCSEC_RAD',
+    'PARAM_LAYOUT', 'STATE_LAYOUT', 'BODY_LAYOUT', 'WHEEL_NAMES', 'ROAD_SURFACES',
+    'MAX_DEAD_TIME_PERIODS',
 ]
+
+#: One arcsecond [rad].
+ARCSEC_RAD = math.pi / (180.0 * 3600.0)
 
 # --------------------------------------------------------------------------------------------
 # Elementary functions, usable from numba and from numpy.
@@ -121,16 +127,28 @@ PARAM_LAYOUT = FieldLayout(
     'motor_inertia_kgm2', 'load_inertia_kgm2', 'joint_stiffness_nm_per_rad', 'half_gap_rad',
     'gear_ratio', 'contact_damping_nms_per_rad', 'tire_radius_m', 'normal_force_n',
     'vehicle_mass_share_kg', 'magic_b', 'magic_c', 'magic_d', 'magic_e', 'tire_enabled',
-    'rolling_resistance_coefficient', 'aero_drag_n_per_mps2')
+    'rolling_resistance_coefficient', 'aero_drag_n_per_mps2',
+    # car effects (docs/model.md), all 0 = off
+    'inverter_dead_time_periods', 'inverter_lag_time_constant_s',
+    'motor_encoder_noise_counts', 'load_encoder_noise_counts',
+    'motor_encoder_eccentricity_rad', 'motor_encoder_eccentricity_phase_rad',
+    'load_encoder_eccentricity_rad', 'load_encoder_eccentricity_phase_rad')
 (P_JM, P_JL, P_K, P_HALF_GAP, P_G, P_DAMP, P_R, P_N, P_MASS, P_B, P_C, P_D, P_E, P_TIRE,
- P_CRR, P_AERO) = PARAM_LAYOUT.indices(PARAM_LAYOUT.names)
+ P_CRR, P_AERO, P_DEAD, P_TAU, P_NOISE_M, P_NOISE_L, P_ECC_M, P_PHASE_M, P_ECC_L,
+ P_PHASE_L) = PARAM_LAYOUT.indices(PARAM_LAYOUT.names)
 N_PARAM = PARAM_LAYOUT.size
 #: Per-wheel state, (n_sets, n_wheels, N_STATE).
 STATE_LAYOUT = FieldLayout(
     'theta_m_rad', 'omega_m_radps', 'theta_l_rad', 'omega_l_radps', 'joint_torque_nm', 'slip',
-    'friction_coefficient', 'driving_force_n', 'motor_torque_nm')
-(S_THM, S_WM, S_THL, S_WL, S_TS, S_SLIP, S_MU, S_FD, S_TM) = \
-    STATE_LAYOUT.indices(STATE_LAYOUT.names)
+    'friction_coefficient', 'driving_force_n',
+    # the inverter: the actual motor torque (the held command when the inverter effects are
+    # off), the command received for this period, the inverter's input after the dead time, and
+    # the dead-time buffer (slot i = the command of i + 1 periods ago)
+    'motor_torque_nm', 'motor_torque_command_nm', 'inverter_input_nm',
+    *(f'inverter_delay_{i}_nm' for i in range(MAX_DEAD_TIME_PERIODS)))
+(S_THM, S_WM, S_THL, S_WL, S_TS, S_SLIP, S_MU, S_FD, S_TM, S_TMC, S_TMI) = \
+    STATE_LAYOUT.indices(STATE_LAYOUT.names[:11])
+S_DELAY = STATE_LAYOUT['inverter_delay_0_nm']
 N_STATE = STATE_LAYOUT.size
 #: Body state, (n_sets, N_BODY).
 BODY_LAYOUT = FieldLayout('vehicle_speed_mps', 'distance_m')
@@ -295,13 +313,34 @@ def _solve_tyres(p, eps, wl_star, v0, mass, h, st, force, res, diag, cross):
     return v_new
 
 
+@njit(cache=True, inline='always')
+def _inverter_input(p, st, command_nm):
+    """Take this period's command: dead time (a shift register of whole periods), then the
+    inverter's input; without a lag the motor torque is that input, held over the period."""
+    st[S_TMC] = command_nm
+    n_dead = int(p[P_DEAD])
+    if n_dead == 0:
+        u = command_nm
+    else:
+        u = st[S_DELAY + n_dead - 1]
+        for i in range(n_dead - 1, 0, -1):
+            st[S_DELAY + i] = st[S_DELAY + i - 1]
+        st[S_DELAY] = command_nm
+    st[S_TMI] = u
+    if p[P_TAU] <= 0.0:
+        st[S_TM] = u
+
+
 @njit(cache=True)
 def advance(params, eps, wheel, body, torque, n_steps, substeps, h):
     """Advance every set by ``n_steps`` control periods of ``substeps`` steps of ``h`` seconds.
 
     params (n_sets, n_wheels, N_PARAM), eps (n_sets,), wheel (n_sets, n_wheels, N_STATE),
-    body (n_sets, N_BODY), torque (n_steps, n_sets, n_wheels) [N m], held over each period.
-    Updates wheel and body in place.
+    body (n_sets, N_BODY), torque (n_steps, n_sets, n_wheels) [N m]: the commands, one per
+    period. The inverter turns them into the motor torque (S_TM): held over the period by
+    default; with ``inverter_dead_time_periods`` n the command of period k acts from period
+    k + n, and with ``inverter_lag_time_constant_s`` tau the motor torque follows it through
+    dTm/dt = (u - Tm)/tau, solved exactly over each substep. Updates wheel and body in place.
     """
     n_sets, n_wheels = wheel.shape[0], wheel.shape[1]
     wl_star = np.empty(n_wheels)
@@ -309,14 +348,19 @@ def advance(params, eps, wheel, body, torque, n_steps, substeps, h):
     res = np.empty(n_wheels)
     diag = np.empty(n_wheels)
     cross = np.empty(n_wheels)
+    decay = np.empty(n_wheels)
     half = 0.5 * h
     for s in range(n_sets):
         mass = 0.0
+        lagged = False
         for w in range(n_wheels):
             mass += params[s, w, P_MASS]
+            tau = params[s, w, P_TAU]
+            decay[w] = math.exp(-h / tau) if tau > 0.0 else 0.0
+            lagged = lagged or tau > 0.0
         for k in range(n_steps):
             for w in range(n_wheels):
-                wheel[s, w, S_TM] = torque[k, s, w]
+                _inverter_input(params[s, w], wheel[s, w], torque[k, s, w])
             for _ in range(substeps):
                 # Kick h/2 with the joint torque at the start of the step, tyres h/2.
                 for w in range(n_wheels):
@@ -325,6 +369,10 @@ def advance(params, eps, wheel, body, torque, n_steps, substeps, h):
                     ts = _joint_torque(p, st[S_THM], st[S_WM], st[S_THL], st[S_WL])
                     st[S_WM] += half * (st[S_TM] - ts) / p[P_JM]
                     wl_star[w] = st[S_WL] + half * p[P_G] * ts / p[P_JL]
+                    if lagged and p[P_TAU] > 0.0:
+                        # First-order lag, exact for the held input over h: the first kick
+                        # used the torque at the step's start, the second uses its end.
+                        st[S_TM] = st[S_TMI] + (st[S_TM] - st[S_TMI]) * decay[w]
                 v_new = _solve_tyres(params[s], eps[s], wl_star, body[s, B_V], mass, half,
                                      wheel[s], force, res, diag, cross)
                 body[s, B_X] += half * v_new
@@ -360,6 +408,11 @@ def _pack(wheel: WheelParams) -> np.ndarray:
               if f.name in PARAM_LAYOUT}
     values['half_gap_rad'] = 0.5 * wheel.backlash_width_rad
     values['tire_enabled'] = 1.0 if wheel.tire_enabled else 0.0
+    (values['magic_b'], values['magic_c'], values['magic_d'],
+     values['magic_e']) = wheel.tyre_coefficients()
+    for side in ('motor', 'load'):
+        values[f'{side}_encoder_eccentricity_rad'] = \
+            getattr(wheel, f'{side}_encoder_eccentricity_arcsec') * ARCSEC_RAD
     return PARAM_LAYOUT.pack(values)
 
 
@@ -383,6 +436,72 @@ def encoder_quantise(angle_rad: np.ndarray, bits: int) -> np.ndarray:
     return quantise(np.asarray(angle_rad, dtype=np.float64), encoder_quantum_rad(bits))
 
 
+# Encoder noise: counter-based, so that the noise of sample k is a fixed function of (seed,
+# stream, k) whoever asks and in whatever order (the node, the fake car, the batch kernel).
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+
+
+@njit(cache=True, inline='always')
+def _mix64(z):
+    """SplitMix64's finaliser (Steele, Lea, Flood 2014): a bijective 64-bit hash."""
+    z = (z ^ (z >> np.uint64(30))) * _M1
+    z = (z ^ (z >> np.uint64(27))) * _M2
+    return z ^ (z >> np.uint64(31))
+
+
+@njit(cache=True)
+def encoder_noise_normal(seed, stream, k):
+    """A standard normal number, a fixed function of (seed, stream, sample k) [1].
+
+    Two uniforms from SplitMix64 outputs at counters 2k and 2k+1 of the stream's key, then
+    Box-Muller. ``stream`` = 2 wheel_index + side (0 motor, 1 load). Called from Python and
+    from the kernels alike (the same compiled code, so the same bits).
+    """
+    key = _mix64(_mix64(np.uint64(seed) + _GOLDEN) + np.uint64(stream) * _GOLDEN)
+    a = _mix64(key + np.uint64(2 * k + 1) * _GOLDEN)
+    b = _mix64(key + np.uint64(2 * k + 2) * _GOLDEN)
+    u1 = (np.float64(a >> np.uint64(11)) + 1.0) * (1.0 / 9007199254740992.0)   # (0, 1]
+    u2 = np.float64(b >> np.uint64(11)) * (1.0 / 9007199254740992.0)           # [0, 1)
+    return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
+
+
+@njit(cache=True, inline='always')
+def encoder_reading(theta_rad, quantum_rad, noise_counts, eccentricity_rad, phase_rad, seed,
+                    stream, k):
+    """One encoder's reading [rad] at sample k: the true angle, plus the once-per-revolution
+    eccentricity error ``eccentricity_rad sin(theta + phase_rad)``, plus white noise of
+    ``noise_counts`` counts RMS, then the count (``quantise``). With both effects at 0 it is
+    ``quantise(theta_rad, quantum_rad)`` bit for bit."""
+    x = theta_rad
+    if eccentricity_rad != 0.0:
+        x += eccentricity_rad * math.sin(theta_rad + phase_rad)
+    if noise_counts != 0.0:
+        x += noise_counts * quantum_rad * encoder_noise_normal(seed, stream, k)
+    return quantise(x, quantum_rad)
+
+
+@njit(cache=True, inline='always')
+def encoder_pair(p, st, quantum_rad, seed, wheel_index, k):
+    """(theta_m, theta_l) readings [rad] of one wheel (params ``p``, state ``st``) at sample k."""
+    thm = encoder_reading(st[S_THM], quantum_rad, p[P_NOISE_M], p[P_ECC_M], p[P_PHASE_M], seed,
+                          2 * wheel_index, k)
+    thl = encoder_reading(st[S_THL], quantum_rad, p[P_NOISE_L], p[P_ECC_L], p[P_PHASE_L], seed,
+                          2 * wheel_index + 1, k)
+    return thm, thl
+
+
+@njit(cache=True)
+def encoder_readings(params, seeds, wheel, quantum, k, out):
+    """Every set's and wheel's readings at sample k into ``out`` (n_sets, n_wheels, 2) [rad]."""
+    for s in range(wheel.shape[0]):
+        for w in range(wheel.shape[1]):
+            thm, thl = encoder_pair(params[s, w], wheel[s, w], quantum[s], seeds[s], w, k)
+            out[s, w, 0] = thm
+            out[s, w, 1] = thl
+
+
 @dataclass(frozen=True)
 class PlantArrays:
     """The kernel's view of a Plant (shared, not copied: ``advance`` updates them in place)."""
@@ -392,6 +511,7 @@ class PlantArrays:
     wheel: np.ndarray        #: (n_sets, n_wheels, N_STATE), STATE_LAYOUT
     body: np.ndarray         #: (n_sets, N_BODY), BODY_LAYOUT
     quantum_rad: np.ndarray  #: (n_sets,) encoder count [rad]
+    encoder_noise_seed: np.ndarray  #: (n_sets,) int64, PlantParams.encoder_noise_seed
     substeps: int
     step_s: float            #: integrator step h [s]
     control_period_s: float
@@ -424,13 +544,15 @@ class Plant:
         self._body = np.zeros((len(sets), N_BODY))
         self._step_count = 0
         self._quantum = np.array([encoder_quantum_rad(s.encoder_resolution_bits) for s in sets])
+        self._seed = np.array([s.encoder_noise_seed for s in sets], dtype=np.int64)
+        self._readings = np.empty((len(sets), len(first.wheels), 2))
         self.reset()
 
     def kernel_arrays(self) -> PlantArrays:
         """The arrays that ``advance`` steps (for in-process loops such as rgiwm_batch)."""
         p = self.params
         return PlantArrays(self._p, self._eps, self._wheel, self._body, self._quantum,
-                           p.substeps, p.step_s, p.control_period_s)
+                           self._seed, p.substeps, p.step_s, p.control_period_s)
 
     def count_steps(self, n_steps: int) -> None:
         """Tell the Plant that an outside loop advanced its kernel arrays by ``n_steps``."""
@@ -484,6 +606,7 @@ class Plant:
     def friction_coefficient(self): return self._view(S_MU)  # noqa: D102,E704
     def driving_force_n(self): return self._view(S_FD)  # noqa: D102,E704
     def motor_torque_nm(self): return self._view(S_TM)  # noqa: D102,E704
+    def motor_torque_command_nm(self): return self._view(S_TMC)  # noqa: D102,E704
 
     def torsion_angle_rad(self) -> np.ndarray:
         """dtheta = theta_m - g theta_l [rad], origin in the middle of the gap."""
@@ -515,10 +638,13 @@ class Plant:
         return e[0] if self._single else e
 
     def encoder_angles_rad(self) -> tuple[np.ndarray, np.ndarray]:
-        """(theta_m, theta_l) as the 20-bit absolute encoders read them [rad]."""
-        q = self._quantum[:, None]
-        m = quantise(self._wheel[:, :, S_THM], q)
-        l_ = quantise(self._wheel[:, :, S_THL], q)
+        """(theta_m, theta_l) as the 20-bit absolute encoders read them at this sample [rad]:
+        with the encoder noise and eccentricity of the parameters (``encoder_reading``; the
+        noise is that of sample ``step_count``), the plain count when they are off."""
+        encoder_readings(self._p, self._seed, self._wheel, self._quantum, self._step_count,
+                         self._readings)
+        m = self._readings[:, :, 0].copy()
+        l_ = self._readings[:, :, 1].copy()
         return (m[0], l_[0]) if self._single else (m, l_)
 
     # -- stepping ----------------------------------------------------------------------------
