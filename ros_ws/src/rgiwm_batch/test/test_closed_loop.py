@@ -1,5 +1,7 @@
 """The in-process closed loop computes what the step-by-step loop (and the node graph) does."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -76,3 +78,26 @@ def test_mismatched_specs_are_refused():
         run_closed_loop([RunSpec(PlantParams.table3(), ControllerParams(), (RAMP['proposed'],))])
     with pytest.raises(ValueError, match='duration'):
         run_closed_loop([spec('proposed'), spec('proposed', duration_s=0.5)])
+
+
+def test_car_effects_equal_the_step_by_step_loop_bit_for_bit():
+    """Encoder noise, eccentricity, inverter dead time and lag, resistance and a road preset per
+    wheel: the batch kernel reads the same noise and applies the same inverter as Plant."""
+    wheel = WheelParams(motor_encoder_noise_counts=2.0, load_encoder_noise_counts=1.0,
+                        motor_encoder_eccentricity_arcsec=15.0, load_encoder_eccentricity_arcsec=15.0,
+                        load_encoder_eccentricity_phase_rad=1.0, inverter_dead_time_periods=1,
+                        inverter_lag_time_constant_s=1.6e-4, rolling_resistance_coefficient=0.007,
+                        aero_drag_n_per_mps2=0.2)
+    plant = PlantParams(wheels=(wheel, dataclasses.replace(wheel, road_surface='wet_asphalt',
+                                                           magic_d=1.0)),
+                        encoder_noise_seed=11)
+    for method in ('proposed', 'conventional'):
+        s = spec(method, plant)
+        ts, est, speed = step_by_step(s)
+        tr = run_closed_loop([s])
+        np.testing.assert_array_equal(tr.joint_torque_nm[0], ts)
+        np.testing.assert_array_equal(tr.joint_torque_estimate_nm[0], est)
+        assert tr.vehicle_speed_mps[0, -1] == speed
+        if method == 'proposed':   # the effects are really on: not the effect-free run
+            clean = run_closed_loop([spec(method)])
+            assert not np.array_equal(clean.joint_torque_estimate_nm[0], est)

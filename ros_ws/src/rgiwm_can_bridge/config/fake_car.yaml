@@ -14,5 +14,6 @@ fake_car:
     status_every_n: 10          # inverter status at 100 Hz
     max_counter_delta: 1
     plant_factory: 'rgiwm_can_bridge.fake_car:table3_plant'
+    plant_file: ''              # '' = Table III; a plant file (rgiwm_sim config/plant.yaml layout, e.g. plant_car.yaml)
     duration_s: 0.0             # 0 = until SIGINT
     max_lag_periods_n: 20

@@ -15,6 +15,11 @@ The schedule is absolute: each deadline is the previous deadline plus the period
 plus the period", which drifts); a period that ends after its deadline is a miss; a lag of more
 than ``max_lag_periods_n`` periods resynchronises the schedule (counted) instead of bursting.
 
+The plant is Table III by default; ``plant_file`` (a plant parameter file of rgiwm_sim's layout,
+such as config/plant_car.yaml) makes the lab car simulate the same car as the simulator, car
+effects included (the encoder frames carry the noisy readings, the inverter's dead time and lag
+act inside the plant).
+
 Run: ``python -m rgiwm_can_bridge.fake_car --params-file config/fake_car.yaml [--duration-s 10]``
 (entry point ``fake_car``); SIGINT ends it and it prints one JSON line of statistics on stdout.
 """
@@ -43,7 +48,8 @@ from rgiwm_can_bridge.codec import (AliveCounters, EncoderFrame, FrameCodec, Fra
                                     angle_to_counts, split_counts)
 from rgiwm_can_bridge.params import FakeCarParams, bus_kwargs, load_fake_car_params
 
-__all__ = ['PlantLike', 'SimPlantAdapter', 'table3_plant', 'load_plant_factory', 'Inverter',
+__all__ = ['PlantLike', 'SimPlantAdapter', 'table3_plant', 'file_plant', 'make_plant',
+           'load_plant_factory', 'Inverter',
            'FakeCar', 'main']
 
 
@@ -97,6 +103,40 @@ def table3_plant(period_s: float, wheels: Sequence[str]) -> PlantLike:
     plant.step(np.zeros(len(params.wheels)))
     plant.reset()
     return SimPlantAdapter(plant, params.wheel_names, wheels)
+
+
+def file_plant(period_s: float, wheels: Sequence[str], plant_file: str | Path) -> PlantLike:
+    """The simulator's plant with the parameters of ``plant_file`` (the one plant reader,
+    rgiwm_common.plant_params; car effects included), stepped at ``period_s``.
+
+    Raises ValueError when the file's control period is not ``period_s`` or it lacks a wheel.
+    """
+    from rgiwm_sim.plant import Plant, load_plant_params
+
+    params = load_plant_params(plant_file)
+    if not math.isclose(params.control_period_s, period_s, rel_tol=1e-12):
+        raise ValueError(f'plant_file {plant_file}: control_period_s {params.control_period_s:g} '
+                         f's differs from period_s {period_s:g} s')
+    missing = [w for w in wheels if w not in params.wheel_names]
+    if missing:
+        raise ValueError(f'plant_file {plant_file}: no wheel {missing[0]!r} '
+                         f'(wheel_names: {list(params.wheel_names)})')
+    plant = Plant(params)
+    plant.step(np.zeros(len(params.wheels)))
+    plant.reset()
+    return SimPlantAdapter(plant, params.wheel_names, wheels)
+
+
+def make_plant(params: FakeCarParams) -> PlantLike:
+    """The plant of ``params``: ``plant_file`` if set (only with the default plant_factory),
+    otherwise ``plant_factory(period_s, wheels)``. Raises ValueError naming the field."""
+    if params.plant_file:
+        default = FakeCarParams.__dataclass_fields__['plant_factory'].default
+        if params.plant_factory != default:
+            raise ValueError(f'plant_file: set either plant_file or plant_factory, not both '
+                             f'(plant_factory {params.plant_factory!r})')
+        return file_plant(params.period_s, params.wheels, params.plant_file)
+    return load_plant_factory(params.plant_factory)(params.period_s, params.wheels)
 
 
 def load_plant_factory(spec: str) -> Callable[[float, Sequence[str]], PlantLike]:
@@ -312,7 +352,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if not (math.isfinite(args.duration_s) and args.duration_s >= 0):
                 raise ValueError(f'--duration-s must be >= 0, got {args.duration_s}')
             params = dataclasses.replace(params, duration_s=args.duration_s)
-        plant = load_plant_factory(params.plant_factory)(params.period_s, params.wheels)
+        plant = make_plant(params)
         codec = FrameCodec(params.dbc_file or None, params.wheels)
     except (ValueError, FileNotFoundError) as err:
         print(f'fake_car: {err}', file=sys.stderr)

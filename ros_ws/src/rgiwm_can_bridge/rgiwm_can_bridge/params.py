@@ -97,6 +97,10 @@ class FakeCarParams:
     #: "module:callable" building the plant: callable(period_s) -> object with step(),
     #: encoder_angles_rad() and time_s (see fake_car.PlantLike)
     plant_factory: str = 'rgiwm_can_bridge.fake_car:table3_plant'
+    #: a plant parameter file (rgiwm_sim config/plant.yaml layout, e.g. plant_car.yaml with the
+    #: car effects): the fake car simulates that car; '' = Table III through plant_factory.
+    #: Only with the default plant_factory; its control_period_s must equal period_s.
+    plant_file: str = ''
     #: run for this long (s) and stop; 0 = until SIGINT
     duration_s: float = dataclasses.field(default=0.0, metadata={'min': 0.0, 'max': 86400.0})
     #: behind by more than this many periods -> resynchronise the schedule (counted)

@@ -229,3 +229,44 @@ def test_adapter_drives_the_simulator_plant():
     assert plant.time_s == pytest.approx(0.025)
     for theta in np.concatenate(plant.encoder_angles_rad()):
         assert math.isclose(theta / RAD_PER_COUNT, round(theta / RAD_PER_COUNT), abs_tol=1e-6)
+
+
+CAR_FILE = Path(__file__).resolve().parents[2] / 'rgiwm_sim' / 'config' / 'plant_car.yaml'
+
+
+@pytest.mark.skipif(importlib.util.find_spec('rgiwm_sim') is None, reason='rgiwm_sim missing')
+def test_plant_file_gives_the_lab_car_the_simulators_car_effects():
+    """plant_file = the simulator's plant_car.yaml: the encoder frames carry the same noisy
+    readings as the simulator's Plant of that file, sample by sample (same seed, same step),
+    and the inverter's dead time acts inside the plant."""
+    from rgiwm_can_bridge.fake_car import make_plant
+    from rgiwm_sim.plant import Plant, load_plant_params
+
+    params = FakeCarParams(plant_file=str(CAR_FILE))
+    car_plant = make_plant(params)
+    sim = Plant(load_plant_params(CAR_FILE))
+    torque = np.array([5.0, -5.0])
+    for k in range(30):
+        m_car, l_car = car_plant.encoder_angles_rad()
+        m_sim, l_sim = sim.encoder_angles_rad()
+        assert np.array_equal(m_car, m_sim) and np.array_equal(l_car, l_sim), k
+        car_plant.step(torque)
+        sim.step(torque)
+    # The noise is on: the readings are not the plain count of the true angle.
+    q = RAD_PER_COUNT
+    assert not np.array_equal(m_sim, np.floor(sim.motor_angle_rad() / q) * q)
+    # Dead time of one period: after one step the motor torque is still zero.
+    one = make_plant(params)
+    one.step(torque)
+    assert np.array_equal(one._plant.motor_torque_nm(), [0.0, 0.0])
+
+
+@pytest.mark.skipif(importlib.util.find_spec('rgiwm_sim') is None, reason='rgiwm_sim missing')
+def test_plant_file_errors_name_the_field(tmp_path):
+    from rgiwm_can_bridge.fake_car import make_plant
+    with pytest.raises(ValueError, match='plant_file: set either plant_file or plant_factory'):
+        make_plant(FakeCarParams(plant_file=str(CAR_FILE), plant_factory='standin_plant:make'))
+    with pytest.raises(ValueError, match='control_period_s 0.001 s differs from period_s 0.002'):
+        make_plant(FakeCarParams(plant_file=str(CAR_FILE), period_s=0.002))
+    with pytest.raises(ValueError, match='nope.yaml'):
+        make_plant(FakeCarParams(plant_file=str(tmp_path / 'nope.yaml')))
