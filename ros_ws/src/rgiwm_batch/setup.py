@@ -22,6 +22,7 @@ setup(
     entry_points={
         'console_scripts': [
             'sweep=rgiwm_batch.sweep:main',
+            'tune=rgiwm_batch.tune:main',
         ],
     },
 )
