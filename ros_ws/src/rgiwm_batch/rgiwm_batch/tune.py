@@ -475,6 +475,15 @@ def parse_args(argv: Sequence[str] | None = None):
     return args
 
 
+def _shown(path: Path) -> str:
+    """``path`` relative to the working directory when it is below it (reports and headers do
+    not carry a checkout's absolute path)."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
 def _fmt(v: float) -> str:
     return f'{v:g}'
 
@@ -484,6 +493,8 @@ def _main(argv: Sequence[str] | None = None) -> int:
     scenario_file = args.scenario or _package_file('rgiwm_control', 'config/paper_start.yaml')
     plant_file = args.plant or _package_file('rgiwm_sim', 'config/plant_car.yaml')
     controller_file = args.controller or _package_file('rgiwm_control', 'config/controller.yaml')
+    scenario_file, plant_file, controller_file = (
+        Path(_shown(p)) for p in (scenario_file, plant_file, controller_file))
     scenario = load_scenario(scenario_file)
     plant = load_plant_params(plant_file)
     base = dataclasses.replace(load_controller_params(controller_file), method='proposed')

@@ -32,6 +32,12 @@ The tyre part is L-stable (backward Euler), so the near-standstill stiffness of 
 constant of about 1e-9 s at V = 0) needs no tiny step and nothing is clipped; with the tyre removed
 the scheme is exactly velocity Verlet (symplectic, energy error O((w h)^2)).
 
+Car effects (docs/model.md "Car effects"; all off by default, and then bit for bit the model
+above): encoder white noise and once-per-revolution eccentricity (``encoder_reading``, the noise
+a counter-based function of seed, stream and sample), the inverter's dead time and first-order
+lag between the command and the actual motor torque (inside ``advance``), driving resistance,
+and a road-surface preset of the tyre per wheel.
+
 The kernel is compiled with numba and vectorised over ``n_sets`` independent parameter sets (for
 batch sweeps) of ``n_wheels`` wheels each. No ROS import.
 """
