@@ -149,7 +149,8 @@ def run_closed_loop(specs: Sequence[RunSpec], dtype=np.float64) -> Traces:
     out_v = np.empty((n, n_steps + 1), dtype=dtype)
     a = plant.kernel_arrays()
     _closed_loop(a.params, a.slip_epsilon_mps, a.wheel, a.body, coef, lstate, ref_t, ref_v,
-                 ref_n, a.quantum_rad, a.encoder_noise_seed, plant.step_count, n_steps, a.substeps, a.step_s, a.control_period_s,
+                 ref_n, a.quantum_rad, a.encoder_noise_seed, plant.step_count, n_steps,
+                 a.substeps, a.step_s, a.control_period_s,
                  out['dth'], out['dw'], out['ts'], out['tm'], out['wl'], out['ref'], out['est'],
                  out_v)
     plant.count_steps(n_steps)

@@ -99,9 +99,9 @@ def estimate_vibration_nm(stamp_ns: np.ndarray, estimate_nm: np.ndarray, from_s:
     The high-frequency part is the estimate minus its own zero-phase low-pass (a Butterworth
     low-pass of ``order`` 2 at ``cutoff_hz`` 20 Hz, run forwards and backwards by
     scipy.signal.filtfilt over the whole run, so it has no phase lag; the ends are padded by
-    odd extension over 10 periods of the cut-off, so a ramp leaves no edge transient); the RMS is over the
-    samples at t >= ``from_s`` (the tuner passes the first collision's time, or 0 without a
-    collision). The paper's Fig. 8(b) effect: noise on the motor angle, differentiated into the
+    odd extension over 10 periods of the cut-off, so a ramp leaves no edge transient); the RMS
+    is over the samples at t >= ``from_s`` (the tuner passes the first collision's time, or 0
+    without a collision). The paper's Fig. 8(b) effect: noise on the motor angle, differentiated into the
     motor speed, makes the estimate vibrate. Returns NaN when the estimate is not finite.
     """
     from scipy.signal import butter, filtfilt

@@ -84,7 +84,8 @@ def test_car_effects_equal_the_step_by_step_loop_bit_for_bit():
     """Encoder noise, eccentricity, inverter dead time and lag, resistance and a road preset per
     wheel: the batch kernel reads the same noise and applies the same inverter as Plant."""
     wheel = WheelParams(motor_encoder_noise_counts=2.0, load_encoder_noise_counts=1.0,
-                        motor_encoder_eccentricity_arcsec=15.0, load_encoder_eccentricity_arcsec=15.0,
+                        motor_encoder_eccentricity_arcsec=15.0,
+                        load_encoder_eccentricity_arcsec=15.0,
                         load_encoder_eccentricity_phase_rad=1.0, inverter_dead_time_periods=1,
                         inverter_lag_time_constant_s=1.6e-4, rolling_resistance_coefficient=0.007,
                         aero_drag_n_per_mps2=0.2)

@@ -1,4 +1,4 @@
-"""What the real car adds to the plant (issue 12; docs/model.md "Car effects"), each option's effect.
+"""What the real car adds to the plant (issue 12; docs/model.md "Car effects"): each effect.
 
 Every effect is off by default (the paper's simulation, bit for bit: test_plant.py and the
 closed-loop tests still hold); here each one is switched on alone and checked against what it
