@@ -20,11 +20,11 @@ from numba import njit, prange
 from rgiwm_common.metrics import RunMetrics, VehicleSeries, WheelSeries, compute_run_metrics
 from rgiwm_control.design import ControllerParams
 from rgiwm_control.law import N_OUT, N_STATE, O_TM, O_TS_HAT, coefficients, law_step
-from rgiwm_control.reference import Trajectory
+from rgiwm_control.reference import Trajectory, interpolate
 from rgiwm_sim.plant import (B_V, P_G, S_THL, S_THM, S_TM, S_TS, S_WL, S_WM, Plant, PlantParams,
                              advance, encoder_pair)
 
-__all__ = ['RunSpec', 'Traces', 'run_closed_loop', 'metrics_of', 'sample_reference']
+__all__ = ['RunSpec', 'Traces', 'run_closed_loop', 'metrics_of']
 
 
 @dataclass(frozen=True)
@@ -55,23 +55,6 @@ class Traces:
     vehicle_speed_mps: np.ndarray
 
 
-@njit(cache=True, inline='always')
-def sample_reference(times, values, n, t):
-    """Trajectory.__call__ in numba: linear between breakpoints, the later of equal times wins,
-    first/last value held outside."""
-    i = np.searchsorted(times[:n], t, side='right')
-    if i == 0:
-        return values[0]
-    if i == n:
-        return values[n - 1]
-    ta = times[i - 1]
-    tb = times[i]
-    if tb == ta:
-        return values[i]
-    w = (t - ta) / (tb - ta)
-    return values[i - 1] + w * (values[i] - values[i - 1])
-
-
 @njit(cache=True, parallel=True)
 def _closed_loop(pp, eps, wheel, body, coef, lstate, ref_t, ref_v, ref_n, quantum, seeds, k0,
                  n_steps, substeps, h, period_s, out_dth, out_dw, out_ts, out_tm, out_wl, out_ref,
@@ -92,7 +75,7 @@ def _closed_loop(pp, eps, wheel, body, coef, lstate, ref_t, ref_v, ref_n, quantu
                 st = wheel[s, w]
                 g = pp[s, w, P_G]
                 thm_q, thl_q = encoder_pair(pp[s, w], st, q, seeds[s], w, k0 + k)
-                ref = sample_reference(ref_t[s, w], ref_v[s, w], ref_n[s, w], t)
+                ref = interpolate(ref_t[s, w], ref_v[s, w], ref_n[s, w], t)
                 law_step(coef[s, w], lstate[s, w], thm_q, thl_q, ref, o)
                 torque[0, 0, w] = o[O_TM]
                 out_dth[s, k, w] = st[S_THM] - g * st[S_THL]

@@ -33,11 +33,13 @@ violation is a ParameterError of one line naming the file and the field):
 
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
+
+import numpy as np
+from numba import njit
 
 from rgiwm_common import (WHEELS, ParameterError, build_dataclass, flatten, read_ros_parameters,
                           short_repr)
@@ -108,6 +110,8 @@ class Trajectory:
             raise ValueError('trajectory times and values must be finite')
         self.times_s = times
         self.values_nm = values
+        self._times = np.array(times, dtype=np.float64)
+        self._values = np.array(values, dtype=np.float64)
 
     @classmethod
     def from_profile(cls, p: Profile) -> 'Trajectory':
@@ -132,18 +136,26 @@ class Trajectory:
         return cls(times, values)
 
     def __call__(self, t_s: float) -> float:
-        """The value [N m] at ``t_s`` seconds after the start."""
-        times, values = self.times_s, self.values_nm
-        i = bisect.bisect_right(times, t_s)
-        if i == 0:
-            return values[0]
-        if i == len(times):
-            return values[-1]
-        t_a, t_b = times[i - 1], times[i]
-        if t_b == t_a:
-            return values[i]
-        w = (t_s - t_a) / (t_b - t_a)
-        return values[i - 1] + w * (values[i] - values[i - 1])
+        """The value [N m] at ``t_s`` seconds after the start (``interpolate``)."""
+        return float(interpolate(self._times, self._values, self._times.size, t_s))
+
+
+@njit(cache=True, inline='always')
+def interpolate(times, values, n, t):
+    """The one reference interpolation, for Python (Trajectory.__call__) and for the numba
+    kernels (rgiwm_batch.closed_loop): the first ``n`` breakpoints ``times`` [s] / ``values``,
+    linear in between, the later of two equal times wins, first/last value held outside."""
+    i = np.searchsorted(times[:n], t, side='right')
+    if i == 0:
+        return values[0]
+    if i == n:
+        return values[n - 1]
+    ta = times[i - 1]
+    tb = times[i]
+    if tb == ta:
+        return values[i]
+    w = (t - ta) / (tb - ta)
+    return values[i - 1] + w * (values[i] - values[i - 1])
 
 
 @dataclass(frozen=True)
