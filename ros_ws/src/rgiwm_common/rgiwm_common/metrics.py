@@ -37,8 +37,9 @@ __all__ = [
     'Collision', 'CollisionDetector', 'Comparison', 'Impact',
     'PAPER_FIG7', 'RunMetrics', 'VehicleSeries', 'WheelComparison', 'WheelMetrics',
     'WheelSeries', 'compare', 'compute_run_metrics', 'compute_wheel_metrics', 'contact_state',
-    'detect_collisions', 'impacts', 'joint_torque_reference_nm', 'rms',
-    'transmitted_joint_torque_nm', 'value_at',
+    'detect_collisions', 'estimate_vibration_rms', 'high_pass_residual', 'impacts',
+    'joint_torque_reference_nm', 'rms', 'transmitted_joint_torque_nm', 'value_at',
+    'VIBRATION_CUTOFF_HZ', 'VIBRATION_FILTER_ORDER',
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -274,6 +275,66 @@ def rms(stamp_ns: ArrayLike, a: ArrayLike, b: ArrayLike, t_from_s: float, t_to_s
     return float(np.sqrt(np.mean(diff[sel] ** 2)))
 
 
+#: Cut-off [Hz] of the zero-phase low-pass that separates the estimate's "vibration" (above it)
+#: from its intended course (below it); docs/metrics.md. Below 20 Hz: the reference (a ramp
+#: over seconds), the joint-torque loop (PI pole 5 Hz) and the drivetrain's torsional
+#: resonance (sqrt(Kn (1/Jm + 1/J_out)) = 7.4 Hz with Table III), real joint-torque motion that
+#: the estimate is meant to follow. Above: what encoder noise, differentiated in the velocity
+#: observer, puts into the estimate through the 50 Hz observer filters (up to 500 Hz at 1 kHz).
+VIBRATION_CUTOFF_HZ = 20.0
+#: Order of the Butterworth low-pass (applied forward and backward: zero phase, order doubled).
+VIBRATION_FILTER_ORDER = 2
+
+
+def high_pass_residual(stamp_ns: ArrayLike, x: ArrayLike, cutoff_hz: float = VIBRATION_CUTOFF_HZ,
+                       order: int = VIBRATION_FILTER_ORDER) -> FloatArray:
+    """``x`` minus its zero-phase Butterworth low-pass at ``cutoff_hz`` (same unit as x).
+
+    The samples are taken as equally spaced at the median step of ``stamp_ns`` (integer ns,
+    increasing); the low-pass is ``scipy.signal.sosfiltfilt`` (forward and backward, so without
+    phase lag; its magnitude response is ``1 / (1 + (f/fc)^(2 order))``), with an odd extension
+    of 0.25 s (at least 5 time constants at 20 Hz) at both ends so that a ramp at the ends
+    leaves no transient. Raises ValueError for fewer than 2 samples, a non-finite value, or a
+    cut-off not in (0, Nyquist).
+    """
+    from scipy.signal import butter, sosfiltfilt
+    stamps = np.asarray(stamp_ns, dtype=np.int64)
+    values = np.asarray(x, dtype=np.float64)
+    if values.ndim != 1 or values.shape != stamps.shape or values.size < 2:
+        raise ValueError('high_pass_residual: stamp_ns and x must be 1-D, of equal length >= 2')
+    if not np.all(np.isfinite(values)):
+        raise ValueError('high_pass_residual: non-finite value')
+    dt_s = float(np.median(np.diff(stamps))) / NS_PER_S
+    if not dt_s > 0.0:
+        raise ValueError('high_pass_residual: stamps must increase')
+    nyquist_hz = 0.5 / dt_s
+    if not (math.isfinite(cutoff_hz) and 0.0 < cutoff_hz < nyquist_hz):
+        raise ValueError(f'cutoff_hz: must be in (0, {nyquist_hz:g}) Hz, got {cutoff_hz!r}')
+    sos = butter(order, cutoff_hz, btype='low', fs=1.0 / dt_s, output='sos')
+    pad = min(values.size - 1, max(1, int(math.ceil(0.25 / dt_s))))
+    return values - sosfiltfilt(sos, values, padtype='odd', padlen=pad)
+
+
+def estimate_vibration_rms(stamp_ns: ArrayLike, estimate_nm: ArrayLike, t_from_s: float,
+                           t_to_s: float, cutoff_hz: float = VIBRATION_CUTOFF_HZ) -> float:
+    """The estimate's vibration [N m]: RMS of :func:`high_pass_residual` of the estimate over
+    the samples with ``t_from_s <= t <= t_to_s`` (the filter runs over the whole signal, so the
+    window's ends are not filter ends). NaN when the estimate has fewer than 2 finite samples
+    (conventional method) or none in the window. Non-finite samples are dropped first.
+    """
+    stamps = np.asarray(stamp_ns, dtype=np.int64)
+    est = np.asarray(estimate_nm, dtype=np.float64)
+    ok = np.isfinite(est)
+    stamps, est = stamps[ok], est[ok]
+    if est.size < 2:
+        return math.nan
+    sel = _window(stamps, t_from_s, t_to_s)
+    if not np.any(sel):
+        return math.nan
+    resid = high_pass_residual(stamps, est, cutoff_hz)
+    return float(np.sqrt(np.mean(resid[sel] ** 2)))
+
+
 def value_at(stamp_ns: ArrayLike, x: ArrayLike, t_s: float) -> float:
     """``x`` linearly interpolated at time ``t_s`` [s]; ValueError outside the sampled span."""
     stamps = np.asarray(stamp_ns, dtype=np.int64)
@@ -370,6 +431,9 @@ class WheelMetrics:
     rms_to_s: float
     tracking_rms_nm: float
     estimate_rms_nm: float
+    #: RMS of the estimate minus its zero-phase 20 Hz low-pass over the RMS window [N m]
+    #: (:func:`estimate_vibration_rms`); NaN without an estimate.
+    estimate_vibration_rms_nm: float = math.nan
 
     @property
     def first_impact_peak_nm(self) -> float:
@@ -419,6 +483,8 @@ def compute_wheel_metrics(series: WheelSeries,
         rms_from_s=t0, rms_to_s=end_s,
         tracking_rms_nm=_rms_or_nan(stamps, series.joint_torque_nm, ref, t0, end_s),
         estimate_rms_nm=_rms_or_nan(stamps, est, series.joint_torque_nm, t0, end_s),
+        estimate_vibration_rms_nm=estimate_vibration_rms(series.cs_stamp_ns,
+                                                         series.cs_estimate_nm, t0, end_s),
     )
 
 

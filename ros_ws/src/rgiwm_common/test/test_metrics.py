@@ -5,10 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from rgiwm_common.metrics import (Collision, CollisionDetector, VehicleSeries, WheelSeries, compare,
-                                  compute_run_metrics, compute_wheel_metrics, contact_state,
-                                  detect_collisions, impacts, rms, transmitted_joint_torque_nm,
-                                  value_at)
+from rgiwm_common.metrics import (VIBRATION_CUTOFF_HZ, Collision, CollisionDetector, VehicleSeries,
+                                  WheelSeries, compare, compute_run_metrics,
+                                  compute_wheel_metrics, contact_state, detect_collisions,
+                                  estimate_vibration_rms, high_pass_residual, impacts, rms,
+                                  transmitted_joint_torque_nm, value_at)
 from rgiwm_common.plant_params import WheelParams
 
 L = 0.0366
@@ -182,6 +183,9 @@ def test_wheel_metrics_and_comparison_on_synthetic_runs():
     assert mp.rms_from_s == 2.0 and mp.rms_to_s == 10.0
     assert mp.tracking_rms_nm == pytest.approx(0.5)
     assert mp.estimate_rms_nm == pytest.approx(0.25)
+    # the estimate is constant in the RMS window (the peak at 1.25 s is 0.75 s before it)
+    assert mp.estimate_vibration_rms_nm == pytest.approx(0.0, abs=1e-9)
+    assert math.isnan(mc.estimate_vibration_rms_nm)
     assert mp.load_velocity_at_end_radps == pytest.approx(30.0)
 
     vc = VehicleSeries(conv.gt_stamp_ns, np.linspace(0.0, 10.0, n))
@@ -204,3 +208,59 @@ def test_short_run_uses_last_stamp():
     m = compute_wheel_metrics(s)
     assert m.end_time_s == pytest.approx(3.0) and m.n_collisions == 0
     assert m.first_impact is None and math.isnan(m.largest_impact_peak_nm)
+
+
+# ---------------------------------------------------------------------------------------------
+# the estimate's vibration: RMS of the part above VIBRATION_CUTOFF_HZ (zero-phase low-pass)
+
+T10 = np.arange(10_001, dtype=np.int64) * MS  # 0..10 s at 1 kHz
+T10_S = T10 / 1e9
+
+
+@pytest.mark.parametrize('freq_hz', [100.0, 200.0, 317.0])
+def test_vibration_of_a_sine_above_the_cutoff_is_its_rms(freq_hz):
+    amp = 0.3
+    # on top of a slow ramp (the reference) that the low-pass keeps
+    x = 2.0 * T10_S + amp * np.sin(2 * np.pi * freq_hz * T10_S + 0.4)
+    v = estimate_vibration_rms(T10, x, 2.0, 10.0)
+    # forward-backward Butterworth, order 2: the low-pass passes |H|^2 = 1/(1 + (f/fc)^4)
+    passed = 1.0 / (1.0 + (freq_hz / VIBRATION_CUTOFF_HZ) ** 4)
+    assert v == pytest.approx(amp / math.sqrt(2) * (1 - passed), rel=2e-3)
+    assert v == pytest.approx(amp / math.sqrt(2), rel=2e-3)
+
+
+def test_vibration_of_slow_signals_is_about_zero():
+    ramp = 6.4 * T10_S  # the paper's 64 N m in 10 s
+    assert estimate_vibration_rms(T10, ramp, 2.0, 10.0) < 1e-6
+    # the window reaches the signal's end: the odd extension keeps the ramp's end clean
+    assert np.max(np.abs(high_pass_residual(T10, ramp))) < 1e-6
+    # a 2 Hz swing, far below the cut-off, is (nearly) all kept by the low-pass:
+    # residual amplitude 1 - 1/(1 + (2/20)^4) = 1e-4 of it
+    slow = 5.0 * np.sin(2 * np.pi * 2.0 * T10_S)
+    assert estimate_vibration_rms(T10, slow, 2.0, 10.0) < 5.0 * 2e-4
+
+
+def test_vibration_grows_with_white_noise():
+    rng = np.random.default_rng(12)
+    base = 6.4 * T10_S
+    sigmas = [0.01, 0.03, 0.1]
+    v = [estimate_vibration_rms(T10, base + s * rng.standard_normal(T10.size), 2.0, 10.0)
+         for s in sigmas]
+    assert v[0] < v[1] < v[2]
+    for s, x in zip(sigmas, v):
+        # white noise: all but the band below ~20 Hz (4 % of the 500 Hz) is above the cut-off
+        assert 0.93 * s < x < 1.0 * s
+
+
+def test_vibration_window_nan_and_bad_input():
+    x = np.sin(2 * np.pi * 100.0 * T10_S)
+    assert math.isnan(estimate_vibration_rms(T10, np.full(T10.size, np.nan), 2.0, 10.0))
+    assert math.isnan(estimate_vibration_rms(T10, x, 11.0, 12.0))  # no sample in the window
+    # non-finite samples are dropped: a NaN hole does not poison the value
+    y = x.copy()
+    y[5000] = np.nan
+    assert estimate_vibration_rms(T10, y, 2.0, 10.0) == pytest.approx(1 / math.sqrt(2), rel=3e-3)
+    with pytest.raises(ValueError, match='cutoff_hz'):
+        high_pass_residual(T10, x, 500.0)
+    with pytest.raises(ValueError, match='non-finite'):
+        high_pass_residual(T10, y)
