@@ -1,9 +1,10 @@
-"""``report``: the run metrics of one or two bags, the paper comparison, Fig. 7 as PNG, JSON, rrd.
+"""``report``: the run metrics of one or two bags, the paper comparison, Fig. 7/8 as PNG, JSON, rrd.
 
 Reads bags (never live topics); every number comes from :mod:`rgiwm_common.metrics`. Usage::
 
-    report BAG [BAG ...] [--compare CONV_BAG PROP_BAG] [--png FILE] [--rrd FILE] [--json FILE|-]
-           [--plant FILE] [--end-time 10] [--rms-start 2] [--window 0.1]
+    report BAG [BAG ...] [--compare CONV_BAG PROP_BAG] [--png FILE] [--fig8 FILE] [--rrd FILE]
+           [--json FILE|-] [--plant FILE] [--end-time 10] [--rms-start 2] [--window 0.1]
+           [--zoom-s 1.5]
 
 Given a conventional and a proposed run (recognised from run.yaml or controller_state.method,
 or given in that order with ``--compare``), it prints the comparison next to the paper's values
@@ -25,11 +26,14 @@ import numpy as np
 from rgiwm_common.cli import ArgumentParser, existing_file, finite_float, output_file, run_cli
 
 from rgiwm_bags.bagdata import BagDataError, RunData, load_run
-from rgiwm_common.metrics import (NS_PER_S, PAPER_FIG7, Comparison, RunMetrics, compare,
-                                compute_run_metrics, joint_torque_reference_nm)
+from rgiwm_bags.panels import (DEFAULT_ZOOM_S, FIG7_PANELS, FIG8_PANELS, MAX_ZOOM_S,
+                               is_experiment, y_range)
+from rgiwm_common.metrics import (NS_PER_S, PAPER_FIG7, VIBRATION_CUTOFF_HZ, Comparison,
+                                RunMetrics, compare, compute_run_metrics,
+                                joint_torque_reference_nm)
 
 __all__ = ['ACCEPTANCE', 'acceptance_checks', 'format_comparison', 'format_run', 'main',
-           'metrics_to_json', 'parse_args', 'write_figure']
+           'make_figure', 'metrics_to_json', 'parse_args', 'write_figure']
 
 #: issue 4's acceptance thresholds for proposed vs conventional under the paper's conditions.
 ACCEPTANCE = {
@@ -89,6 +93,10 @@ def format_run(run: RunData, m: RunMetrics) -> str:
          f'w_l({m.end_time_s:g} s) [rad/s]', 'RMS window [s]', 'tracking RMS [N m]',
          'estimate RMS [N m]'], rows, '    ')
     out.append(f'  vehicle speed at {m.end_time_s:g} s: {_f(m.vehicle_speed_at_end_mps, ".4f")} m/s')
+    vib = {name: w.estimate_vibration_rms_nm for name, w in m.wheels.items()}
+    if any(math.isfinite(v) for v in vib.values()):
+        out.append(f'  estimate vibration RMS (above {VIBRATION_CUTOFF_HZ:g} Hz, zero-phase; RMS '
+                   'window): ' + ', '.join(f'{k} {_f(v, ".4f")} N m' for k, v in vib.items()))
     return '\n'.join(out)
 
 
@@ -134,6 +142,8 @@ def format_comparison(cmp: Comparison, conv: RunMetrics, prop: RunMetrics) -> st
             [f'{name} tracking RMS [N m]', _f(conv.wheels[name].tracking_rms_nm, '.4f'),
              _f(prop.wheels[name].tracking_rms_nm, '.4f'), '', '-'],
             [f'{name} estimate RMS [N m]', 'n/a', _f(prop.wheels[name].estimate_rms_nm, '.4f'), '', '-'],
+            [f'{name} est. vibration [N m]', _f(conv.wheels[name].estimate_vibration_rms_nm, '.4f'),
+             _f(prop.wheels[name].estimate_vibration_rms_nm, '.4f'), '', '-'],
         ]
     rows.append([f'vehicle speed at {prop.end_time_s:g} s [m/s]', _f(cmp.speed_conventional_mps, '.4f'),
                  _f(cmp.speed_proposed_mps, '.4f'), f'{_f(cmp.speed_difference_pct, "+.2f")} (diff)',
@@ -182,62 +192,151 @@ def metrics_to_json(runs: Sequence[RunData], metrics: Sequence[RunMetrics],
 
 
 COLORS = {'conventional': 'tab:blue', 'proposed': 'tab:red'}
+_FALLBACK_COLORS = ['tab:green', 'tab:purple', 'tab:brown', 'tab:pink']
 
 
-def write_figure(runs: Sequence[RunData], metrics: Sequence[RunMetrics], path: str | Path) -> None:
-    """The paper's Fig. 7 panels per wheel (columns), all runs overlaid, as a PNG (matplotlib Agg).
+def _run_colors(runs: Sequence[RunData]) -> list[str]:
+    fallback = iter(_FALLBACK_COLORS)
+    return [COLORS.get(r.method) or next(fallback, 'tab:gray') for r in runs]
 
-    (a) vehicle speed [m/s], (b) motor torque [N m], (c) joint torque true / reference /
-    estimate [N m], (d) torsion angle [rad] with the backlash borders +-L/2 and collisions.
+
+def _draw_panel(ax, layout: str, key: str, wheel: str, runs: Sequence[RunData],
+                metrics: Sequence[RunMetrics], colors: Sequence[str], lw: float
+                ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Draw one panel of Fig. 7 or Fig. 8 for one wheel; returns the (t s, y) series drawn."""
+    drawn: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def plot(t, y, *args, **kw):
+        ax.plot(t, y, *args, **kw)
+        drawn.append((np.asarray(t, dtype=np.float64), np.asarray(y, dtype=np.float64)))
+
+    # Fig. 8: (a) motor torque, (b) Ts* with the estimate, (c) torsion angle
+    kind = {'fig7': {'a': 'speed', 'b': 'motor', 'c': 'joint', 'd': 'torsion'},
+            'fig8': {'a': 'motor', 'b': 'estimate', 'c': 'torsion'}}[layout][key]
+    halves = []
+    for run, m, color in zip(runs, metrics, colors):
+        if wheel not in run.wheels:
+            continue
+        s = run.wheels[wheel]
+        t = s.gt_stamp_ns / NS_PER_S
+        has_est = bool(np.any(np.isfinite(s.cs_estimate_nm)))
+        if kind == 'speed' and run.vehicle is not None:
+            plot(run.vehicle.stamp_ns / NS_PER_S, run.vehicle.speed_mps, color=color, lw=lw + 0.4,
+                 label=f'{run.label}: V')
+        elif kind == 'motor':
+            plot(t, s.motor_torque_nm, color=color, lw=lw, label=f'{run.label}: Tm')
+        elif kind == 'joint':
+            plot(t, s.joint_torque_nm, color=color, lw=lw, label=f'{run.label}: Ts')
+            ref = joint_torque_reference_nm(s, run.drivetrain.get(wheel))
+            ref_label = 'Ts*' if run.method != 'conventional' else 'Ts transmitted by Tm*'
+            plot(t, ref, color=color, lw=lw + 0.3, ls='--', alpha=0.8,
+                 label=f'{run.label}: {ref_label}')
+            if has_est:
+                plot(s.cs_stamp_ns / NS_PER_S, s.cs_estimate_nm, color='k', lw=lw, ls=':',
+                     label=f'{run.label}: Ts estimate')
+            imps = m.wheels[wheel].impacts
+            if imps:
+                ax.plot([i.peak_time_s for i in imps], [i.peak_joint_torque_nm for i in imps],
+                        ls='none', marker='o', ms=5, mfc='none', mec=color, mew=1.2,
+                        label=f'{run.label}: impact peaks')
+        elif kind == 'estimate' and has_est:
+            ref = joint_torque_reference_nm(s, run.drivetrain.get(wheel))
+            plot(s.cs_stamp_ns / NS_PER_S, s.cs_estimate_nm, color=color, lw=lw,
+                 label=f'{run.label}: Ts estimate')
+            plot(t, ref, color='k', lw=lw + 0.4, ls='--', label=f'{run.label}: Ts*')
+        elif kind == 'torsion':
+            plot(t, s.torsion_angle_rad, color=color, lw=lw, label=f'{run.label}: dtheta')
+            halves.append(0.5 * float(np.nanmax(s.backlash_width_rad)))
+            cols = m.wheels[wheel].collisions
+            if cols:
+                ct = np.array([c.stamp_ns for c in cols]) / NS_PER_S
+                ax.plot(ct, np.interp(ct, t, s.torsion_angle_rad), ls='none', marker='x', ms=7,
+                        mew=1.5, color=color, label=f'{run.label}: gear collisions')
+    if halves:
+        half = max(halves)
+        for y in (half, -half):
+            ax.axhline(y, color='k', ls=':', lw=1.2, label='backlash borders ±L/2')
+        drawn.append((np.array([0.0]), np.array([-half])))
+        drawn.append((np.array([0.0]), np.array([half])))
+    return drawn
+
+
+def make_figure(runs: Sequence[RunData], metrics: Sequence[RunMetrics], layout: str = 'fig7',
+                zoom_s: float = DEFAULT_ZOOM_S):  # -> matplotlib.figure.Figure
+    """The paper's panels, all runs overlaid, as a matplotlib Figure (Agg).
+
+    ``layout`` 'fig7': (a) vehicle speed [m/s], (b) motor torque [N m], (c) joint torque true /
+    reference / estimate with the impact peaks [N m], (d) torsion angle [rad] with the
+    backlash borders ±L/2 and the collisions; 'fig8': (a) motor torque, (b) the proposed run's
+    Ts* and estimate, (c) the torsion angle. Per wheel a column over the whole run (the zoom
+    range shaded) and, for ``zoom_s`` > 0, a column over [0, zoom_s] s with its own y range;
+    the legends, one per row, sit in a column of their own to the right of the data.
     """
     import matplotlib
     matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
+    panels = FIG8_PANELS if layout == 'fig8' else FIG7_PANELS
     wheels = sorted({w for r in runs for w in r.wheels})
-    fig, axes = plt.subplots(4, len(wheels), figsize=(6.5 * len(wheels), 11), sharex=True,
-                             squeeze=False)
-    for col, wheel in enumerate(wheels):
-        ax = axes[:, col]
-        for run, m in zip(runs, metrics):
-            if wheel not in run.wheels:
-                continue
-            s = run.wheels[wheel]
-            color = COLORS.get(run.method, None)
-            t = s.gt_stamp_ns / NS_PER_S
-            if run.vehicle is not None:
-                ax[0].plot(run.vehicle.stamp_ns / NS_PER_S, run.vehicle.speed_mps, color=color,
-                           label=run.label)
-            ax[1].plot(t, s.motor_torque_nm, color=color, lw=0.8, label=run.label)
-            ax[2].plot(t, s.joint_torque_nm, color=color, lw=0.8, label=f'{run.label}: Ts')
-            ref = joint_torque_reference_nm(s, run.drivetrain.get(wheel))
-            ref_label = 'Ts*' if run.method != 'conventional' else 'Ts transmitted by Tm*'
-            ax[2].plot(t, ref, color=color, lw=1.0, ls='--', label=f'{run.label}: {ref_label}')
-            if np.any(np.isfinite(s.cs_estimate_nm)):
-                ax[2].plot(s.cs_stamp_ns / NS_PER_S, s.cs_estimate_nm, color='k', lw=0.7, ls=':',
-                           label=f'{run.label}: estimate')
-            ax[3].plot(t, s.torsion_angle_rad, color=color, lw=0.8, label=run.label)
-            wm = m.wheels[wheel]
-            if wm.collisions:
-                ct = np.array([c.stamp_ns for c in wm.collisions]) / NS_PER_S
-                cy = np.interp(ct, t, s.torsion_angle_rad)
-                ax[3].plot(ct, cy, ls='none', marker='x', ms=7, color=color,
-                           label=f'{run.label}: {len(wm.collisions)} collisions')
-        half = 0.5 * np.nanmax([np.nanmax(r.wheels[wheel].backlash_width_rad)
-                                for r in runs if wheel in r.wheels])
-        for y in (half, -half):
-            ax[3].axhline(y, color='k', ls=':', lw=1.0)
-        ax[0].set_title(f'{wheel}')
-        for a, label in zip(ax, ('(a) vehicle speed [m/s]', '(b) motor torque [N m]',
-                                 '(c) joint torque [N m]', '(d) torsion angle [rad]')):
-            a.set_ylabel(label)
-            a.grid(True, alpha=0.3)
-            a.legend(fontsize=7, loc='best')
-        ax[-1].set_xlabel('time [s]')
-    fig.suptitle('rgiwm: paper Fig. 7 panels (dotted in (d): backlash borders +-L/2)')
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    colors = _run_colors(runs)
+    parts = [(w, z) for w in wheels for z in ((False, True) if zoom_s > 0 else (False,))]
+    ratios = [2.0 if z else 3.0 for _, z in parts] + [1.45]
+    width = 2.0 + sum(ratios[:-1]) * 1.55 + 2.6
+    fig = Figure(figsize=(width, 2.75 * len(panels) + 1.1))
+    gs = fig.add_gridspec(len(panels), len(parts) + 1, width_ratios=ratios)
+    first_full = {}
+    axes: dict[tuple[str, bool, str], Any] = {}
+    for row, (key, (title, unit)) in enumerate(panels.items()):
+        handles: dict[str, Any] = {}
+        for col, (wheel, zoom) in enumerate(parts):
+            share = first_full.get(zoom)
+            ax = fig.add_subplot(gs[row, col], sharex=share)
+            first_full.setdefault(zoom, ax)
+            axes[(wheel, zoom, key)] = ax
+            drawn = _draw_panel(ax, layout, key, wheel, runs, metrics, colors,
+                                1.0 if zoom else 0.8)
+            ax.grid(True, alpha=0.3)
+            ax.tick_params(labelsize=8)
+            if zoom:
+                ax.set_xlim(0.0, zoom_s)
+                lim = y_range(drawn, (0.0, zoom_s), margin=0.06)
+                if lim is not None:
+                    ax.set_ylim(*lim)
+            else:
+                ax.set_ylabel(f'{title}\n[{unit}]', fontsize=9)
+                if zoom_s > 0:
+                    ax.axvspan(0.0, zoom_s, color='0.9', zorder=0, lw=0)
+            if row == 0:
+                n = {r.label: len(m.wheels[wheel].collisions) for r, m in zip(runs, metrics)
+                     if wheel in m.wheels}
+                counts = ', '.join(f'{k} {v}' for k, v in n.items())
+                ax.set_title(f'{wheel}, zoom 0-{zoom_s:g} s' if zoom else
+                             f'{wheel} (gear collisions: {counts})', fontsize=10)
+            if row == len(panels) - 1:
+                ax.set_xlabel('time [s]', fontsize=9)
+            else:
+                ax.tick_params(labelbottom=False)
+            for h, lab in zip(*ax.get_legend_handles_labels()):
+                handles.setdefault(lab, h)
+        lax = fig.add_subplot(gs[row, len(parts)])
+        lax.axis('off')
+        lax.legend(list(handles.values()), list(handles.keys()), loc='center left', fontsize=8,
+                   frameon=True, borderaxespad=0.0)
+        axes[('legend', False, key)] = lax
+    which = 'Fig. 8 (experiment)' if layout == 'fig8' else 'Fig. 7 (simulation)'
+    zoom_text = f'; grey band: the zoom range 0-{zoom_s:g} s' if zoom_s > 0 else ''
+    fig.suptitle(f"rgiwm: the paper's {which} panels; conventional (blue) vs proposed (red); "
+                 f'dotted black: backlash borders ±L/2{zoom_text}', fontsize=11)
+    fig.set_layout_engine('constrained')
+    fig.rgiwm_axes = axes  # (wheel, zoom, panel) -> Axes, for the tests
+    return fig
+
+
+def write_figure(runs: Sequence[RunData], metrics: Sequence[RunMetrics], path: str | Path,
+                 layout: str = 'fig7', zoom_s: float = DEFAULT_ZOOM_S) -> None:
+    """:func:`make_figure` saved as a PNG."""
+    fig = make_figure(runs, metrics, layout, zoom_s)
+    fig.savefig(path, dpi=100)
 
 
 def _pair(runs: Sequence[RunData]) -> tuple[int, int] | None:
@@ -260,7 +359,13 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     ap.add_argument('bags', nargs='*', type=Path, help='bag directories')
     ap.add_argument('--compare', nargs=2, type=Path, metavar=('CONV_BAG', 'PROP_BAG'),
                     help='conventional and proposed bag, in this order')
-    ap.add_argument('--png', type=output_file, help='write the Fig. 7 panels here')
+    ap.add_argument('--png', type=output_file, help='write the Fig. 7 panels here (for '
+                    'experiment scenarios also Fig. 8, as <name>_fig8<suffix>, unless --fig8)')
+    ap.add_argument('--fig8', type=output_file, help="write the Fig. 8 panels (experiment: motor "
+                    "torque, Ts* and estimate, torsion angle) here")
+    ap.add_argument('--zoom-s', type=finite_float(0.0, MAX_ZOOM_S, unit='s'),
+                    default=DEFAULT_ZOOM_S, help=f's, zoom panels (PNG) and views (rrd) on [0, '
+                    f'this], in [0, {MAX_ZOOM_S:g}], 0: none (default {DEFAULT_ZOOM_S:g})')
     ap.add_argument('--rrd', type=output_file, help='also write the rerun recording (rerun_export)')
     ap.add_argument('--json', type=output_file,
                     help="write all metrics as JSON to this file ('-': stdout)")
@@ -298,12 +403,18 @@ def _main(argv: Sequence[str] | None = None) -> int:
     if pair:
         cmp = compare(metrics[pair[0]], metrics[pair[1]])
         print(format_comparison(cmp, metrics[pair[0]], metrics[pair[1]]), file=text_out)
+    fig8 = args.fig8
+    if fig8 is None and args.png and is_experiment(r.scenario for r in runs):
+        fig8 = Path(args.png).with_name(f'{Path(args.png).stem}_fig8{Path(args.png).suffix}')
     if args.png:
-        write_figure(runs, metrics, args.png)
+        write_figure(runs, metrics, args.png, 'fig7', args.zoom_s)
         print(f'report: figure {args.png}', file=text_out)
+    if fig8:
+        write_figure(runs, metrics, fig8, 'fig8', args.zoom_s)
+        print(f'report: figure {fig8}', file=text_out)
     if args.rrd:
         from rgiwm_bags.rerun_export import export
-        export(runs, metrics, args.rrd)
+        export(runs, metrics, args.rrd, zoom_s=args.zoom_s)
         print(f'report: rerun recording {args.rrd}', file=text_out)
     if json_out:
         doc = json.dumps(metrics_to_json(runs, metrics, cmp,

@@ -1,4 +1,4 @@
-"""``rerun_export``: bags -> one rerun recording (.rrd) with the paper's Fig. 7 panels per wheel.
+"""``rerun_export``: bags -> one rerun recording (.rrd) with the paper's Fig. 7 (or Fig. 8) panels.
 
 Every run goes under its own entity root (``/conventional/...``, ``/proposed/...``, else the
 bag's name), so two runs overlay in the same views as in the paper. Time line ``sim_time``:
@@ -14,37 +14,62 @@ the messages' header stamps (a duration; simulation time in the simulator). Enti
     /<run>/<wheel>/collisions                              (d) collision events (points at dtheta)
 
 Scalars are sent with ``send_columns`` (one call per series, not per sample). The default
-blueprint lays out one column per wheel with the four time-series views (a)-(d). Usage::
+blueprint (:func:`view_specs`, :func:`blueprint`): per wheel a column with the whole run and a
+column zoomed on the collision phase ``[0, --zoom-s]`` (fixed visible time range); Fig. 7's
+views (a)-(d), or with ``--layout fig8`` (default for experiment scenarios) Fig. 8's
+(a) motor torque, (b) Ts* and the estimate of the proposed run, (c) torsion angle. Every view
+has a fixed y range from its data, and its legend sits in a corner that holds no sample
+(checked on the data; a whole-run view without a free corner gets headroom at the top for it,
+a zoom view without one hides its legend: its colours are those of the view beside it). Usage::
 
-    rerun_export BAG [BAG ...] -o FILE.rrd [--plant FILE]
+    rerun_export BAG [BAG ...] -o FILE.rrd [--plant FILE] [--zoom-s 1.5] [--layout auto|fig7|fig8]
 """
 
 from __future__ import annotations
 
 import sys
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from rgiwm_bags.bagdata import BagDataError, RunData, load_run
-from rgiwm_common.metrics import RunMetrics, compute_run_metrics, joint_torque_reference_nm
+from rgiwm_bags.panels import (DEFAULT_ZOOM_S, FIG7_PANELS, FIG8_PANELS, LEGEND_BOX, MAX_ZOOM_S,
+                               corner_box, free_corner, is_experiment, y_range)
+from rgiwm_common.metrics import NS_PER_S, RunMetrics, compute_run_metrics, joint_torque_reference_nm
 
-__all__ = ['PANELS', 'blueprint', 'entity_roots', 'export', 'main']
+__all__ = ['LAYOUTS', 'PANELS', 'ViewSpec', 'blueprint', 'choose_layout', 'entity_roots',
+           'export', 'main', 'view_specs']
 
 TIMELINE = 'sim_time'
+LAYOUTS = ('auto', 'fig7', 'fig8')
 
 #: run label -> RGB; other labels get the fallback colours in order.
 RUN_COLORS = {'conventional': (31, 119, 180), 'proposed': (214, 39, 40)}
 _FALLBACK = [(44, 160, 44), (148, 103, 189), (140, 86, 75), (227, 119, 194)]
 
-#: panel key -> (title, y unit)
-PANELS = {
-    'a': ('(a) vehicle speed', 'm/s'),
-    'b': ('(b) motor torque', 'N m'),
-    'c': ('(c) joint torque', 'N m'),
-    'd': ('(d) torsion angle', 'rad'),
-}
+#: panel key -> (title, y unit) of Fig. 7 (kept under its old name).
+PANELS = FIG7_PANELS
+
+
+@dataclass(frozen=True)
+class ViewSpec:
+    """One TimeSeriesView of the blueprint, in plain values (what :func:`blueprint` builds).
+
+    time_range_s: the visible time range [s] (None: the whole run, auto); y_range: fixed y
+    range in the panel's unit (None: auto); legend: a :data:`rgiwm_bags.panels.CORNERS` name,
+    or None for a hidden legend.
+    """
+
+    name: str
+    wheel: str
+    panel: str
+    zoom: bool
+    contents: tuple[str, ...]
+    time_range_s: tuple[float, float] | None
+    y_range: tuple[float, float] | None
+    legend: str | None
 
 
 def entity_roots(runs: Sequence[RunData]) -> list[str]:
@@ -59,27 +84,107 @@ def entity_roots(runs: Sequence[RunData]) -> list[str]:
     return roots
 
 
-def blueprint(roots: Sequence[str], wheels: Sequence[str]):  # -> rrb.Blueprint
-    """One column per wheel, views (a)-(d) each showing every run."""
-    import rerun.blueprint as rrb
-    # the curves rise to the right (start-up): the legend goes where they are not
-    legend = rrb.Corner2D.LeftTop
-    columns = []
+def choose_layout(layout: str, runs: Sequence[RunData]) -> str:
+    """'fig7' or 'fig8': ``layout`` itself, or for 'auto' fig8 when every run is an experiment
+    scenario (rgiwm_bags.panels.is_experiment), else fig7."""
+    if layout != 'auto':
+        return layout
+    return 'fig8' if is_experiment(r.scenario for r in runs) else 'fig7'
+
+
+def _contents(layout: str, panel: str, roots: Sequence[str], wheel: str,
+              estimate_roots: Sequence[str]) -> list[str]:
+    w = wheel
+    if layout == 'fig8':
+        if panel == 'a':
+            return [f'/{r}/{w}/motor_torque_nm' for r in roots]
+        if panel == 'b':
+            return [e for r in estimate_roots for e in (f'/{r}/{w}/joint_torque/reference_nm',
+                                                        f'/{r}/{w}/joint_torque/estimate_nm')]
+        return [e for r in roots for e in (f'/{r}/{w}/torsion_angle_rad', f'/{r}/{w}/backlash_rad',
+                                           f'/{r}/{w}/collisions')]
+    if panel == 'a':
+        return [f'/{r}/vehicle/speed_mps' for r in roots]
+    if panel == 'b':
+        return [f'/{r}/{w}/motor_torque_nm' for r in roots]
+    if panel == 'c':
+        return [f'/{r}/{w}/joint_torque/{leaf}' for r in roots
+                for leaf in ('true_nm', 'reference_nm', 'estimate_nm')]
+    return [e for r in roots for e in (f'/{r}/{w}/torsion_angle_rad', f'/{r}/{w}/backlash_rad',
+                                       f'/{r}/{w}/collisions')]
+
+
+def view_specs(roots: Sequence[str], wheels: Sequence[str], layout: str = 'fig7',
+               zoom_s: float = DEFAULT_ZOOM_S,
+               data: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+               estimate_roots: Sequence[str] | None = None) -> list[ViewSpec]:
+    """Every view of the blueprint, per wheel the whole-run views then the zoom views.
+
+    ``data``: entity path -> (t s, values) of what was logged; it gives the fixed y ranges and
+    the legend corners (without it: auto ranges, legend bottom right). ``estimate_roots``: the
+    runs with a joint-torque estimate (Fig. 8 (b)); default: the roots named 'proposed'.
+    """
+    panels = FIG8_PANELS if layout == 'fig8' else FIG7_PANELS
+    if estimate_roots is None:
+        estimate_roots = [r for r in roots if r == 'proposed']
+    data = data or {}
+    t_end = max((float(np.max(t)) for t, _ in data.values() if len(t)), default=None)
+    out: list[ViewSpec] = []
     for w in wheels:
-        views = [
-            rrb.TimeSeriesView(name=f'{PANELS["a"][0]} [{PANELS["a"][1]}], {w}', origin='/', plot_legend=legend,
-                               contents=[f'/{r}/vehicle/speed_mps' for r in roots]),
-            rrb.TimeSeriesView(name=f'{PANELS["b"][0]} [{PANELS["b"][1]}], {w}', origin='/', plot_legend=legend,
-                               contents=[f'/{r}/{w}/motor_torque_nm' for r in roots]),
-            rrb.TimeSeriesView(name=f'{PANELS["c"][0]} [{PANELS["c"][1]}], {w}', origin='/', plot_legend=legend,
-                               contents=[f'/{r}/{w}/joint_torque/**' for r in roots]),
-            rrb.TimeSeriesView(name=f'{PANELS["d"][0]} [{PANELS["d"][1]}], {w}', origin='/', plot_legend=legend,
-                               contents=[e for r in roots for e in (
-                                   f'/{r}/{w}/torsion_angle_rad', f'/{r}/{w}/backlash_rad',
-                                   f'/{r}/{w}/collisions')]),
-        ]
-        columns.append(rrb.Vertical(*views, name=w))
-    return rrb.Blueprint(rrb.Horizontal(*columns), collapse_panels=True)
+        for zoom in ((False, True) if zoom_s > 0 else (False,)):
+            for key, (title, unit) in panels.items():
+                contents = _contents(layout, key, roots, w, estimate_roots)
+                series = [data[c] for c in contents if c in data]
+                name = f'{title} [{unit}], {w}'
+                if zoom:
+                    name += f', zoom 0-{zoom_s:g} s'
+                t_range = (0.0, zoom_s) if zoom else None
+                y_lim, legend = None, 'RightBottom'
+                if series:
+                    t_span = t_range or (0.0, t_end)
+                    y_lim = y_range(series, t_span)
+                    if y_lim is not None:
+                        legend = free_corner(series, t_span, y_lim)
+                        if legend is None and not zoom:
+                            # headroom: the data in the lower part, the legend above it
+                            h = LEGEND_BOX[1]
+                            y_lim = (y_lim[0], y_lim[1] + (y_lim[1] - y_lim[0]) * h / (1 - h))
+                            legend = free_corner(series, t_span, y_lim)
+                out.append(ViewSpec(name, w, key, zoom, tuple(contents), t_range, y_lim, legend))
+    return out
+
+
+def blueprint(roots: Sequence[str], wheels: Sequence[str], layout: str = 'fig7',
+              zoom_s: float = DEFAULT_ZOOM_S,
+              data: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+              estimate_roots: Sequence[str] | None = None):  # -> rrb.Blueprint
+    """The rerun blueprint of :func:`view_specs`: per wheel a column of whole-run views and,
+    with a zoom, a narrower column of zoom views with a fixed visible time range."""
+    import rerun.blueprint as rrb
+    specs = view_specs(roots, wheels, layout, zoom_s, data, estimate_roots)
+
+    def view(s: ViewSpec):
+        kw = {}
+        if s.time_range_s is not None:
+            t0 = rrb.TimeRangeBoundary.absolute(seconds=s.time_range_s[0])
+            t1 = rrb.TimeRangeBoundary.absolute(seconds=s.time_range_s[1])
+            kw['time_ranges'] = rrb.VisibleTimeRange(TIMELINE, start=t0, end=t1)
+            kw['axis_x'] = rrb.TimeAxis(view_range=rrb.TimeRange(start=t0, end=t1))
+        if s.y_range is not None:
+            kw['axis_y'] = rrb.ScalarAxis(range=s.y_range)
+        legend = (rrb.PlotLegend(getattr(rrb.Corner2D, s.legend), visible=True)
+                  if s.legend else rrb.PlotLegend(visible=False))
+        return rrb.TimeSeriesView(name=s.name, origin='/', contents=list(s.contents),
+                                  plot_legend=legend, **kw)
+
+    columns, shares = [], []
+    for w in wheels:
+        for zoom in (False, True):
+            views = [view(s) for s in specs if s.wheel == w and s.zoom == zoom]
+            if views:
+                columns.append(rrb.Vertical(*views, name=f'{w}, zoom' if zoom else w))
+                shares.append(2 if zoom else 3)
+    return rrb.Blueprint(rrb.Horizontal(*columns, column_shares=shares), collapse_panels=True)
 
 
 def _series(rec, path: str, stamps_ns: np.ndarray, values: np.ndarray) -> None:
@@ -91,15 +196,10 @@ def _series(rec, path: str, stamps_ns: np.ndarray, values: np.ndarray) -> None:
                     columns=rr.Scalars.columns(scalars=values[keep]), recording=rec)
 
 
-def export(runs: Sequence[RunData], metrics: Sequence[RunMetrics], path: str | Path,
-           application_id: str = 'rgiwm') -> Path:
-    """Write the runs (with their metrics, for the collisions) to ``path`` (.rrd)."""
-    import rerun as rr
-    path = Path(path)
-    roots = entity_roots(runs)
-    wheels = sorted({w for r in runs for w in r.wheels})
-    rec = rr.RecordingStream(application_id, recording_id=f'rgiwm-{"-".join(roots)}')
-    rec.save(str(path), default_blueprint=blueprint(roots, wheels))
+def _entities(runs: Sequence[RunData], metrics: Sequence[RunMetrics], roots: Sequence[str]):
+    """What the recording holds: [(path, 'line'|'points', colours, widths, names, stamps_ns,
+    values)] in logging order."""
+    out = []
     fallback = iter(_FALLBACK)
     drawn_borders: dict[str, list[np.ndarray]] = {}
     for run, m, root in zip(runs, metrics, roots):
@@ -108,9 +208,8 @@ def export(runs: Sequence[RunData], metrics: Sequence[RunMetrics], path: str | P
         light = [int(c + (255 - c) * 0.45) for c in rgb] + [255]
         dark = [int(c * 0.55) for c in rgb] + [255]
         if run.vehicle is not None:
-            p = f'/{root}/vehicle/speed_mps'
-            rec.log(p, rr.SeriesLines(colors=[color], names=[f'{root}: V [m/s]']), static=True)
-            _series(rec, p, run.vehicle.stamp_ns, run.vehicle.speed_mps)
+            out.append((f'/{root}/vehicle/speed_mps', 'line', [color], None, [f'{root}: V [m/s]'],
+                        run.vehicle.stamp_ns, run.vehicle.speed_mps))
         for wheel, s in run.wheels.items():
             base = f'/{root}/{wheel}'
             ref = joint_torque_reference_nm(s, run.drivetrain.get(wheel))
@@ -126,45 +225,76 @@ def export(runs: Sequence[RunData], metrics: Sequence[RunMetrics], path: str | P
             for leaf, c, name, st, val in lines:
                 if not np.any(np.isfinite(val)):
                     continue  # e.g. no estimate in the conventional method
-                rec.log(f'{base}/{leaf}', rr.SeriesLines(colors=[c], names=[f'{root}: {name}']),
-                        static=True)
-                _series(rec, f'{base}/{leaf}', st, val)
+                out.append((f'{base}/{leaf}', 'line', [c], None, [f'{root}: {name}'], st, val))
             # backlash borders +-L/2 per sample, one entity with two series; drawn once per
             # wheel when the runs share the same L (the paper's case), else per run
             half = 0.5 * s.backlash_width_rad
             if not any(np.array_equal(half, h) for h in drawn_borders.setdefault(wheel, [])):
                 drawn_borders[wheel].append(half)
-                rec.log(f'{base}/backlash_rad', rr.SeriesLines(
-                    colors=[[0, 0, 0, 255]] * 2, widths=[1.0] * 2,
-                    names=[f'{root}: +L/2 [rad]', f'{root}: -L/2 [rad]']), static=True)
-                _series(rec, f'{base}/backlash_rad', s.gt_stamp_ns, np.column_stack([half, -half]))
+                out.append((f'{base}/backlash_rad', 'line', [[0, 0, 0, 255]] * 2, [1.0] * 2,
+                            [f'{root}: +L/2 [rad]', f'{root}: -L/2 [rad]'], s.gt_stamp_ns,
+                            np.column_stack([half, -half])))
             cols = m.wheels[wheel].collisions
-            rec.log(f'{base}/collisions', rr.SeriesPoints(
-                colors=[dark], markers=['cross'], marker_sizes=[6.0],
-                names=[f'{root}: gear collision']), static=True)
-            if cols:
-                ct = np.array([c.stamp_ns for c in cols], dtype=np.int64)
-                cy = np.interp(ct.astype(np.float64), s.gt_stamp_ns.astype(np.float64),
-                               s.torsion_angle_rad)
-                _series(rec, f'{base}/collisions', ct, cy)
+            ct = np.array([c.stamp_ns for c in cols], dtype=np.int64)
+            cy = np.interp(ct.astype(np.float64), s.gt_stamp_ns.astype(np.float64),
+                           s.torsion_angle_rad)
+            out.append((f'{base}/collisions', 'points', [dark], None,
+                        [f'{root}: gear collision'], ct, cy))
+    return out
+
+
+def export(runs: Sequence[RunData], metrics: Sequence[RunMetrics], path: str | Path,
+           application_id: str = 'rgiwm', layout: str = 'auto',
+           zoom_s: float = DEFAULT_ZOOM_S) -> Path:
+    """Write the runs (with their metrics, for the collisions) to ``path`` (.rrd), with the
+    blueprint of ``layout`` ('auto': :func:`choose_layout`) and a zoom on [0, zoom_s] s
+    (0: none)."""
+    import rerun as rr
+    path = Path(path)
+    roots = entity_roots(runs)
+    wheels = sorted({w for r in runs for w in r.wheels})
+    entities = _entities(runs, metrics, roots)
+    data = {p: (np.asarray(st, dtype=np.float64) / NS_PER_S, np.asarray(v, dtype=np.float64))
+            for p, *_, st, v in entities}
+    est_roots = [root for run, root in zip(runs, roots)
+                 if any(np.any(np.isfinite(s.cs_estimate_nm)) for s in run.wheels.values())]
+    rec = rr.RecordingStream(application_id, recording_id=f'rgiwm-{"-".join(roots)}')
+    rec.save(str(path), default_blueprint=blueprint(roots, wheels, choose_layout(layout, runs),
+                                                    zoom_s, data, est_roots))
+    for p, kind, colors, widths, names, st, val in entities:
+        if kind == 'points':
+            rec.log(p, rr.SeriesPoints(colors=colors, markers=['cross'], marker_sizes=[6.0],
+                                       names=names), static=True)
+            if len(st):
+                _series(rec, p, st, val)
+            continue
+        kw = {'widths': widths} if widths else {}
+        rec.log(p, rr.SeriesLines(colors=colors, names=names, **kw), static=True)
+        _series(rec, p, st, val)
     rec.flush()
     rec.disconnect()
     return path
 
 
 def _main(argv: Sequence[str] | None = None) -> int:
-    from rgiwm_common.cli import ArgumentParser, existing_file, output_file
+    from rgiwm_common.cli import ArgumentParser, existing_file, finite_float, output_file
     ap = ArgumentParser(prog='rerun_export', description='rgiwm bags -> rerun .rrd '
                         'with the Fig. 7 panels (docs/bags.md)')
     ap.add_argument('bags', nargs='+', type=Path)
     ap.add_argument('-o', '--output', type=output_file, required=True, help='.rrd file to write')
     ap.add_argument('--plant', type=existing_file,
                     help='plant file for the conventional reference')
+    ap.add_argument('--zoom-s', type=finite_float(0.0, MAX_ZOOM_S, unit='s'),
+                    default=DEFAULT_ZOOM_S, help=f's, zoom views on [0, this], in [0, '
+                    f'{MAX_ZOOM_S:g}], 0: none (default {DEFAULT_ZOOM_S:g})')
+    ap.add_argument('--layout', choices=LAYOUTS, default='auto',
+                    help='fig7, fig8, or auto: fig8 for experiment scenarios (default auto)')
     args = ap.parse_args(argv)
     runs = [load_run(b, args.plant) for b in args.bags]
     metrics = [compute_run_metrics(list(r.wheels.values()), r.vehicle, r.drivetrain) for r in runs]
-    export(runs, metrics, args.output)
-    print(f'rerun_export: wrote {args.output} ({", ".join(entity_roots(runs))})')
+    export(runs, metrics, args.output, layout=args.layout, zoom_s=args.zoom_s)
+    print(f'rerun_export: wrote {args.output} ({", ".join(entity_roots(runs))}; '
+          f'{choose_layout(args.layout, runs)} layout)')
     return 0
 
 
