@@ -30,7 +30,7 @@ FIG7_PANELS = {
 #: the backlash borders.
 FIG8_PANELS = {
     'a': ('(a) motor torque', 'N m'),
-    'b': ('(b) joint torque reference and estimate (proposed)', 'N m'),
+    'b': ('(b) joint torque Ts*, estimate', 'N m'),
     'c': ('(c) torsion angle', 'rad'),
 }
 

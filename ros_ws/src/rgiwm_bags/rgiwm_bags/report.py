@@ -274,6 +274,7 @@ def make_figure(runs: Sequence[RunData], metrics: Sequence[RunMetrics], layout: 
     """
     import matplotlib
     matplotlib.use('Agg')
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     panels = FIG8_PANELS if layout == 'fig8' else FIG7_PANELS
@@ -283,6 +284,7 @@ def make_figure(runs: Sequence[RunData], metrics: Sequence[RunMetrics], layout: 
     ratios = [2.0 if z else 3.0 for _, z in parts] + [1.45]
     width = 2.0 + sum(ratios[:-1]) * 1.55 + 2.6
     fig = Figure(figsize=(width, 2.75 * len(panels) + 1.1))
+    FigureCanvasAgg(fig)
     gs = fig.add_gridspec(len(panels), len(parts) + 1, width_ratios=ratios)
     first_full = {}
     axes: dict[tuple[str, bool, str], Any] = {}
