@@ -10,7 +10,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 __all__ = ['CORNERS', 'DEFAULT_ZOOM_S', 'EXPERIMENT_MARK', 'FIG7_PANELS', 'FIG8_PANELS',
-           'LEGEND_BOX', 'MAX_ZOOM_S', 'corner_box', 'free_corner', 'is_experiment',
+           'LEGEND_BOX', 'LEGEND_PX', 'MAX_ZOOM_S', 'corner_box', 'legend_box', 'free_corner', 'is_experiment',
            'samples_in_box', 'y_range']
 
 #: s, default end of the collision-phase zoom (the paper's start: collisions in the first ~1.2 s).
@@ -40,9 +40,26 @@ EXPERIMENT_MARK = 'experiment'
 
 #: The four legend corners, in the order they are tried.
 CORNERS = ('RightBottom', 'RightTop', 'LeftTop', 'LeftBottom')
-#: Fractions (of the view's width, height) a legend is assumed to cover in its corner: a rerun
-#: legend of up to 7 entries of ~18 px in a ~300 px high view, ~300 px wide in a ~800 px view.
+#: Fractions (of the view's width, height) a legend is assumed to cover in its corner when its
+#: size is not known (:func:`legend_box` gives it from the entries).
 LEGEND_BOX = (0.4, 0.45)
+#: The rerun web viewer's legend, measured on a 1900 x 1100 px screenshot of the 4-row Fig. 7
+#: blueprint (views of ~570 x 210 px): ~30 px + 6 px per character wide, ~10 px + 20 px per
+#: entry high; times a 15 % margin.
+LEGEND_PX = {'view_w': 570.0, 'view_h': 210.0, 'w0': 30.0, 'w_char': 6.0, 'h0': 10.0,
+             'h_entry': 20.0, 'margin': 1.15}
+
+
+def legend_box(names: Sequence[str], rows: int = 4) -> tuple[float, float]:
+    """(width, height) fractions of a view that a rerun legend with these entry names covers
+    (:data:`LEGEND_PX`; a layout of ``rows`` rows instead of 4 has taller views)."""
+    p = LEGEND_PX
+    if not names:
+        return (0.0, 0.0)
+    view_h = p['view_h'] * 4.0 / max(rows, 1)
+    w = p['margin'] * (p['w0'] + p['w_char'] * max(len(n) for n in names)) / p['view_w']
+    h = p['margin'] * (p['h0'] + p['h_entry'] * len(names)) / view_h
+    return (min(w, 1.0), min(h, 1.0))
 
 
 def is_experiment(scenarios: Iterable[str]) -> bool:

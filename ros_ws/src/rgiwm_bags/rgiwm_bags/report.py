@@ -281,8 +281,8 @@ def make_figure(runs: Sequence[RunData], metrics: Sequence[RunMetrics], layout: 
     wheels = sorted({w for r in runs for w in r.wheels})
     colors = _run_colors(runs)
     parts = [(w, z) for w in wheels for z in ((False, True) if zoom_s > 0 else (False,))]
-    ratios = [2.0 if z else 3.0 for _, z in parts] + [1.45]
-    width = 2.0 + sum(ratios[:-1]) * 1.55 + 2.6
+    ratios = [2.0 if z else 3.0 for _, z in parts] + [1.9]  # the last: the legends, ~2.9 in
+    width = 1.5 + sum(ratios) * 1.55
     fig = Figure(figsize=(width, 2.75 * len(panels) + 1.1))
     FigureCanvasAgg(fig)
     gs = fig.add_gridspec(len(panels), len(parts) + 1, width_ratios=ratios)

@@ -19,8 +19,10 @@ column zoomed on the collision phase ``[0, --zoom-s]`` (fixed visible time range
 views (a)-(d), or with ``--layout fig8`` (default for experiment scenarios) Fig. 8's
 (a) motor torque, (b) Ts* and the estimate of the proposed run, (c) torsion angle. Every view
 has a fixed y range from its data, and its legend sits in a corner that holds no sample
-(checked on the data; a whole-run view without a free corner gets headroom at the top for it,
-a zoom view without one hides its legend: its colours are those of the view beside it). Usage::
+(checked on the data, for the legend's size from its entries); a view without such a corner
+hides its legend. A text view above the plots gives the colour key (conventional blue,
+proposed red, lighter: reference, darker: estimate and collisions, black: +-L/2), so that no
+legend is needed to tell the methods apart. Usage::
 
     rerun_export BAG [BAG ...] -o FILE.rrd [--plant FILE] [--zoom-s 1.5] [--layout auto|fig7|fig8]
 """
@@ -35,12 +37,12 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from rgiwm_bags.bagdata import BagDataError, RunData, load_run
-from rgiwm_bags.panels import (DEFAULT_ZOOM_S, FIG7_PANELS, FIG8_PANELS, LEGEND_BOX, MAX_ZOOM_S,
-                               corner_box, free_corner, is_experiment, y_range)
+from rgiwm_bags.panels import (DEFAULT_ZOOM_S, FIG7_PANELS, FIG8_PANELS, MAX_ZOOM_S, free_corner,
+                               is_experiment, legend_box, y_range)
 from rgiwm_common.metrics import NS_PER_S, RunMetrics, compute_run_metrics, joint_torque_reference_nm
 
-__all__ = ['LAYOUTS', 'PANELS', 'ViewSpec', 'blueprint', 'choose_layout', 'entity_roots',
-           'export', 'main', 'view_specs']
+__all__ = ['KEY_ENTITY', 'LAYOUTS', 'PANELS', 'ViewSpec', 'blueprint', 'choose_layout',
+           'entity_roots', 'export', 'key_text', 'main', 'view_specs']
 
 TIMELINE = 'sim_time'
 LAYOUTS = ('auto', 'fig7', 'fig8')
@@ -59,7 +61,8 @@ class ViewSpec:
 
     time_range_s: the visible time range [s] (None: the whole run, auto); y_range: fixed y
     range in the panel's unit (None: auto); legend: a :data:`rgiwm_bags.panels.CORNERS` name,
-    or None for a hidden legend.
+    or None for a hidden legend; legend_box: the (width, height) fractions the legend was
+    assumed to cover (rgiwm_bags.panels.legend_box).
     """
 
     name: str
@@ -70,6 +73,7 @@ class ViewSpec:
     time_range_s: tuple[float, float] | None
     y_range: tuple[float, float] | None
     legend: str | None
+    legend_box: tuple[float, float] = (0.0, 0.0)
 
 
 def entity_roots(runs: Sequence[RunData]) -> list[str]:
@@ -117,17 +121,20 @@ def _contents(layout: str, panel: str, roots: Sequence[str], wheel: str,
 def view_specs(roots: Sequence[str], wheels: Sequence[str], layout: str = 'fig7',
                zoom_s: float = DEFAULT_ZOOM_S,
                data: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
-               estimate_roots: Sequence[str] | None = None) -> list[ViewSpec]:
+               estimate_roots: Sequence[str] | None = None,
+               names: Mapping[str, Sequence[str]] | None = None) -> list[ViewSpec]:
     """Every view of the blueprint, per wheel the whole-run views then the zoom views.
 
-    ``data``: entity path -> (t s, values) of what was logged; it gives the fixed y ranges and
-    the legend corners (without it: auto ranges, legend bottom right). ``estimate_roots``: the
-    runs with a joint-torque estimate (Fig. 8 (b)); default: the roots named 'proposed'.
+    ``data``: entity path -> (t s, values) of what was logged, ``names``: entity path -> its
+    series names (the legend entries); they give the fixed y ranges and the legend corners
+    (without data: auto ranges, legend bottom right). ``estimate_roots``: the runs with a
+    joint-torque estimate (Fig. 8 (b)); default: the roots named 'proposed'.
     """
     panels = FIG8_PANELS if layout == 'fig8' else FIG7_PANELS
     if estimate_roots is None:
         estimate_roots = [r for r in roots if r == 'proposed']
     data = data or {}
+    names = names or {}
     t_end = max((float(np.max(t)) for t, _ in data.values() if len(t)), default=None)
     out: list[ViewSpec] = []
     for w in wheels:
@@ -135,33 +142,47 @@ def view_specs(roots: Sequence[str], wheels: Sequence[str], layout: str = 'fig7'
             for key, (title, unit) in panels.items():
                 contents = _contents(layout, key, roots, w, estimate_roots)
                 series = [data[c] for c in contents if c in data]
+                entries = [n for c in contents if c in data for n in names.get(c, [c])]
                 name = f'{title} [{unit}], {w}'
                 if zoom:
                     name += f', zoom 0-{zoom_s:g} s'
                 t_range = (0.0, zoom_s) if zoom else None
-                y_lim, legend = None, 'RightBottom'
+                y_lim, legend, box = None, 'RightBottom', (0.0, 0.0)
                 if series:
                     t_span = t_range or (0.0, t_end)
                     y_lim = y_range(series, t_span)
+                    box = legend_box(entries, len(panels))
+                    if zoom:  # the zoom column is 2/3 as wide as the whole-run column
+                        box = (min(1.0, 1.5 * box[0]), box[1])
                     if y_lim is not None:
-                        legend = free_corner(series, t_span, y_lim)
-                        if legend is None and not zoom:
-                            # headroom: the data in the lower part, the legend above it
-                            h = LEGEND_BOX[1]
-                            y_lim = (y_lim[0], y_lim[1] + (y_lim[1] - y_lim[0]) * h / (1 - h))
-                            legend = free_corner(series, t_span, y_lim)
-                out.append(ViewSpec(name, w, key, zoom, tuple(contents), t_range, y_lim, legend))
+                        legend = free_corner(series, t_span, y_lim, box)
+                out.append(ViewSpec(name, w, key, zoom, tuple(contents), t_range, y_lim, legend,
+                                    box))
     return out
+
+
+KEY_ENTITY = '/key'
+
+
+def key_text(roots: Sequence[str]) -> str:
+    """The colour key shown above the plots (markdown)."""
+    names = {'conventional': 'conventional **blue**', 'proposed': 'proposed **red**'}
+    runs = ', '.join(names.get(r, r) for r in roots)
+    return (f'{runs}; lighter: the reference (Ts*, or the Ts that Tm* transmits), darker: the '
+            'estimate and the gear collisions (crosses); black: the backlash borders ±L/2. '
+            'Right-hand columns: the collision phase. Hover a curve for its name.')
 
 
 def blueprint(roots: Sequence[str], wheels: Sequence[str], layout: str = 'fig7',
               zoom_s: float = DEFAULT_ZOOM_S,
               data: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
-              estimate_roots: Sequence[str] | None = None):  # -> rrb.Blueprint
-    """The rerun blueprint of :func:`view_specs`: per wheel a column of whole-run views and,
-    with a zoom, a narrower column of zoom views with a fixed visible time range."""
+              estimate_roots: Sequence[str] | None = None,
+              names: Mapping[str, Sequence[str]] | None = None):  # -> rrb.Blueprint
+    """The rerun blueprint of :func:`view_specs`: the colour key on top; per wheel a column of
+    whole-run views and, with a zoom, a narrower column of zoom views with a fixed visible
+    time range."""
     import rerun.blueprint as rrb
-    specs = view_specs(roots, wheels, layout, zoom_s, data, estimate_roots)
+    specs = view_specs(roots, wheels, layout, zoom_s, data, estimate_roots, names)
 
     def view(s: ViewSpec):
         kw = {}
@@ -184,7 +205,9 @@ def blueprint(roots: Sequence[str], wheels: Sequence[str], layout: str = 'fig7',
             if views:
                 columns.append(rrb.Vertical(*views, name=f'{w}, zoom' if zoom else w))
                 shares.append(2 if zoom else 3)
-    return rrb.Blueprint(rrb.Horizontal(*columns, column_shares=shares), collapse_panels=True)
+    key = rrb.TextDocumentView(origin=KEY_ENTITY, name='key')
+    return rrb.Blueprint(rrb.Vertical(key, rrb.Horizontal(*columns, column_shares=shares),
+                                      row_shares=[1, 16]), collapse_panels=True)
 
 
 def _series(rec, path: str, stamps_ns: np.ndarray, values: np.ndarray) -> None:
@@ -256,11 +279,14 @@ def export(runs: Sequence[RunData], metrics: Sequence[RunMetrics], path: str | P
     entities = _entities(runs, metrics, roots)
     data = {p: (np.asarray(st, dtype=np.float64) / NS_PER_S, np.asarray(v, dtype=np.float64))
             for p, *_, st, v in entities}
+    names = {p: n for p, _, _, _, n, _, _ in entities}
     est_roots = [root for run, root in zip(runs, roots)
                  if any(np.any(np.isfinite(s.cs_estimate_nm)) for s in run.wheels.values())]
     rec = rr.RecordingStream(application_id, recording_id=f'rgiwm-{"-".join(roots)}')
     rec.save(str(path), default_blueprint=blueprint(roots, wheels, choose_layout(layout, runs),
-                                                    zoom_s, data, est_roots))
+                                                    zoom_s, data, est_roots, names))
+    rec.log(KEY_ENTITY, rr.TextDocument(key_text(roots), media_type=rr.MediaType.MARKDOWN),
+            static=True)
     for p, kind, colors, widths, names, st, val in entities:
         if kind == 'points':
             rec.log(p, rr.SeriesPoints(colors=colors, markers=['cross'], marker_sizes=[6.0],

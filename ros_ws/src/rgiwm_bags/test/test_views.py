@@ -130,15 +130,15 @@ def _data(runs, metrics):
     roots = rx.entity_roots(runs)
     ents = rx._entities(runs, metrics, roots)
     return roots, {p: (np.asarray(st, dtype=np.float64) / NS_PER_S, np.asarray(v, dtype=np.float64))
-                   for p, *_, st, v in ents}
+                   for p, *_, st, v in ents}, {p: n for p, _, _, _, n, _, _ in ents}
 
 
 @pytest.mark.parametrize('layout', ['fig7', 'fig8'])
 def test_rerun_blueprint_zoom_views_and_legend_corners(loaded, layout):
     runs, metrics = loaded
-    roots, data = _data(runs, metrics)
+    roots, data, names = _data(runs, metrics)
     wheels = ['rear_left', 'rear_right']
-    specs = rx.view_specs(roots, wheels, layout, ZOOM_S, data)
+    specs = rx.view_specs(roots, wheels, layout, ZOOM_S, data, names=names)
     n_panels = 4 if layout == 'fig7' else 3
     assert len(specs) == 2 * 2 * n_panels
     zoom = [s for s in specs if s.zoom]
@@ -149,15 +149,20 @@ def test_rerun_blueprint_zoom_views_and_legend_corners(loaded, layout):
         series = [data[c] for c in s.contents if c in data]
         assert series, s.name
         span = s.time_range_s or (0.0, t_end)
+        # the legend box grows with the entries (and their length)
+        entries = [n for c in s.contents if c in data for n in names[c]]
+        assert s.legend_box[1] > 0.075 * len(entries) and s.legend_box[0] > 0.2
         if s.legend is not None:
-            box = corner_box(s.legend, span, s.y_range)
+            box = corner_box(s.legend, span, s.y_range, s.legend_box)
             assert samples_in_box(series, box) == 0, s.name
-        else:
-            assert s.zoom  # only a zoom view may go without a legend
+        else:  # hidden only when every corner would cover data
+            assert all(samples_in_box(series, corner_box(c, span, s.y_range, s.legend_box))
+                       for c in CORNERS), s.name
         # the old top-left legend would have covered data in the torque / torsion views
-        old = samples_in_box(series, corner_box('LeftTop', span, s.y_range))
+        old = samples_in_box(series, corner_box('LeftTop', span, s.y_range, s.legend_box))
         moved += old > 0 and s.legend != 'LeftTop'
     assert moved > 0
+    assert any(s.legend for s in zoom) and any(s.legend for s in specs if not s.zoom)
     torsion = [s for s in zoom if s.panel == ('d' if layout == 'fig7' else 'c')]
     for s in torsion:  # borders and collision markers of both methods in the zoom views
         assert {f'/{r}/{s.wheel}/collisions' for r in roots} <= set(s.contents)
@@ -170,13 +175,20 @@ def test_rerun_blueprint_zoom_views_and_legend_corners(loaded, layout):
 
     # the rerun objects carry the same ranges and corners
     import rerun.blueprint as rrb
-    bp = rx.blueprint(roots, wheels, layout, ZOOM_S, data)
-    views = []
+    bp = rx.blueprint(roots, wheels, layout, ZOOM_S, data, names=names)
+    views, texts = [], []
 
     def walk(c):
         for x in getattr(c, 'contents', []) or []:
-            (views.append(x) if isinstance(x, rrb.TimeSeriesView) else walk(x))
+            if isinstance(x, rrb.TimeSeriesView):
+                views.append(x)
+            elif isinstance(x, rrb.TextDocumentView):
+                texts.append(x)
+            else:
+                walk(x)
     walk(bp.root_container)
+    assert [t.origin for t in texts] == [rx.KEY_ENTITY]  # the colour key, outside every plot
+    assert 'conventional **blue**' in rx.key_text(roots) and 'proposed **red**' in rx.key_text(roots)
     assert [v.name for v in views] == [s.name for s in specs if s.wheel == 'rear_left'] + \
         [s.name for s in specs if s.wheel == 'rear_right']
     by_name = {s.name: s for s in specs}
