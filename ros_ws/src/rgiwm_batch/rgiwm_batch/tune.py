@@ -50,6 +50,7 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
+from rgiwm_common.metrics import estimate_vibration_rms
 from rgiwm_control.design import ControllerParams, design, load_controller_params
 from rgiwm_control.reference import Scenario, load_scenario
 from rgiwm_sim.plant import PlantParams, load_plant_params
@@ -77,10 +78,6 @@ DEFAULT_GRID: dict[str, tuple[float, ...]] = {
     'sigmoid_similarity_per_rad': (2500.0, 5000.0, 10000.0, 20000.0, 40000.0),
 }
 
-#: Vibration: the estimate minus its own zero-phase low-pass at this cut-off [Hz], this order.
-VIBRATION_CUTOFF_HZ = 20.0
-VIBRATION_ORDER = 2
-
 #: Robustness spread: factor ranges of the car's uncertain parameters, and the roads.
 SPREAD_FACTORS: dict[str, tuple[float, float]] = {
     'backlash_width_rad': (0.8, 1.2),
@@ -91,29 +88,18 @@ SPREAD_FACTORS: dict[str, tuple[float, float]] = {
 SPREAD_ROADS = ('file', 'dry_asphalt', 'wet_asphalt')
 
 
-def estimate_vibration_nm(stamp_ns: np.ndarray, estimate_nm: np.ndarray, from_s: float,
-                          cutoff_hz: float = VIBRATION_CUTOFF_HZ,
-                          order: int = VIBRATION_ORDER) -> float:
-    """Vibration of the joint-torque estimate [N m]: the RMS of its high-frequency part.
-
-    The high-frequency part is the estimate minus its own zero-phase low-pass (a Butterworth
-    low-pass of ``order`` 2 at ``cutoff_hz`` 20 Hz, run forwards and backwards by
-    scipy.signal.filtfilt over the whole run, so it has no phase lag; the ends are padded by
-    odd extension over 10 periods of the cut-off, so a ramp leaves no edge transient); the RMS
-    is over the samples at t >= ``from_s`` (the tuner passes the first collision's time, or 0
-    without a collision). The paper's Fig. 8(b) effect: noise on the motor angle, differentiated into the
-    motor speed, makes the estimate vibrate. Returns NaN when the estimate is not finite.
+def estimate_vibration_nm(stamp_ns: np.ndarray, estimate_nm: np.ndarray, from_s: float) -> float:
+    """Vibration of the joint-torque estimate [N m] from ``from_s`` to the end of the run: the
+    one definition, rgiwm_common.metrics.estimate_vibration_rms (RMS of the estimate minus its
+    zero-phase 20 Hz low-pass; docs/metrics.md). The tuner passes the first collision's time
+    (0 without one), so the vibration after the impact counts, not only after 2 s as in the
+    report's RMS window. NaN when the estimate is not finite.
     """
-    from scipy.signal import butter, filtfilt
     est = np.asarray(estimate_nm, dtype=np.float64)
     if est.size < 16 or not np.all(np.isfinite(est)):
         return math.nan
-    fs_hz = 1e9 / float(stamp_ns[1] - stamp_ns[0])
-    b, a = butter(order, cutoff_hz, fs=fs_hz)
-    padlen = min(est.size - 1, int(round(10.0 * fs_hz / cutoff_hz)))
-    high = est - filtfilt(b, a, est, padtype='odd', padlen=padlen)
-    sel = np.asarray(stamp_ns) >= from_s * 1e9
-    return float(np.sqrt(np.mean(high[sel] ** 2))) if np.any(sel) else math.nan
+    end_s = float(stamp_ns[-1]) / 1e9
+    return estimate_vibration_rms(stamp_ns, est, from_s, end_s)
 
 
 @dataclass(frozen=True)
