@@ -97,6 +97,20 @@ class SubscriptionWaiter:
                     n += 1
         return n
 
+    def take_all(self) -> int:
+        """Without waiting: take every message already queued on the subscriptions, in order
+        per subscription, and run the callbacks (the real-time loop at its tick). Returns how
+        many were taken."""
+        n = 0
+        for sub in self._subs:
+            while True:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is None:
+                    break
+                sub.callback(taken[0])
+                n += 1
+        return n
+
 
 def make_executor():
     """The executor of rgiwm's nodes: ``RGIWM_EXECUTOR=events`` takes rclpy's experimental

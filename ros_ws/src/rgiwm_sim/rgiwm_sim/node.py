@@ -30,26 +30,25 @@ from pathlib import Path
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
 from rgiwm_interfaces.msg import GearCollision, WheelGroundTruth
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from rgiwm_common.metrics import CollisionDetector
 from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
+from rgiwm_common.contract import (CLOCK, ENCODERS, GEAR_COLLISIONS, GROUND_TRUTH,
+                                   MOTOR_TORQUE_COMMAND, SIM_DIAGNOSTICS, VEHICLE_VELOCITY,
+                                   encoder_joints, seconds_to_ns, time_ns)
+from rgiwm_common.contract_ros import qos_profile, to_time_msg
+from rgiwm_common.metrics import CollisionDetector
 from rgiwm_common.noderun import SubscriptionWaiter, drain_publishers, run_node
 from rgiwm_sim.lockstep import REASONS, REJECTED_EXIT_CODE, CommandGate
-from rgiwm_sim.plant import Plant, PlantParams, plant_params_from_mapping
+from rgiwm_sim.plant import Plant, PlantParams, load_plant_params
 
 __all__ = ['SimSettings', 'SimNode', 'load_sim_config', 'main']
 
-STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
 MODES = ('lockstep', 'realtime')
 
 
@@ -77,20 +76,15 @@ def load_sim_config(path: str | Path | None) -> tuple[PlantParams, SimSettings]:
     if not path:
         return PlantParams.table3(), SimSettings()
     params = read_ros_parameters(path, 'rgiwm_sim')
-    plant = params.get('plant')
-    if not isinstance(plant, dict):
-        raise ParameterError(f'{path}: plant: missing the "plant" parameter namespace')
     unknown = sorted(set(params) - {'plant', 'sim'})
     if unknown:
         raise ParameterError(f'{path}: {unknown[0]}: unknown parameter namespace '
                              '(expected plant, sim)')
+    # The plant namespace through the one plant reader; the sim namespace is the node's own.
+    plant = load_plant_params(path, 'rgiwm_sim')
     settings = build_dataclass(SimSettings, flatten(params.get('sim') or {}),
                                where=f'{path}: sim.')
-    return plant_params_from_mapping(plant, where=f'{path}: plant.'), settings
-
-
-def _time_msg(ns: int) -> TimeMsg:
-    return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    return plant, settings
 
 
 class SimNode(Node):
@@ -120,20 +114,22 @@ class SimNode(Node):
         self.settings = settings
         self.plant = Plant(plant_params)
         self.wheels = plant_params.wheel_names
-        self.period_ns = int(round(plant_params.control_period_s * 1e9))
+        self.period_ns = seconds_to_ns(plant_params.control_period_s)
         self.clock_every = max(1, int(round(settings.clock_period_s / plant_params.control_period_s)))
         n = len(self.wheels)
-        self._encoder_pubs = [self.create_publisher(JointState, f'/{w}/encoders', STREAM_QOS)
-                              for w in self.wheels]
-        self._truth_pubs = [self.create_publisher(WheelGroundTruth, f'/{w}/ground_truth',
-                                                  STREAM_QOS) for w in self.wheels]
-        self._vehicle_pub = self.create_publisher(TwistStamped, '/vehicle/velocity', STREAM_QOS)
-        self._collision_pub = self.create_publisher(GearCollision, '/gear_collisions', STREAM_QOS)
-        self._clock_pub = self.create_publisher(Clock, '/clock', STREAM_QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, '/sim/diagnostics', 10)
-        for i, w in enumerate(self.wheels):
-            self.create_subscription(JointState, f'/{w}/motor_torque_command',
-                                     lambda msg, i=i: self._on_command(i, msg), STREAM_QOS)
+        def pub(msg_type, topic, wheel=None):
+            return self.create_publisher(msg_type, topic.name(wheel), qos_profile(topic.qos))
+        self._encoder_pubs = [pub(JointState, ENCODERS, w) for w in self.wheels]
+        self._truth_pubs = [pub(WheelGroundTruth, GROUND_TRUTH, w) for w in self.wheels]
+        self._vehicle_pub = pub(TwistStamped, VEHICLE_VELOCITY)
+        self._collision_pub = pub(GearCollision, GEAR_COLLISIONS)
+        self._clock_pub = pub(Clock, CLOCK)
+        self._diag_pub = pub(DiagnosticArray, SIM_DIAGNOSTICS)
+        self._command_subs = [
+            self.create_subscription(JointState, MOTOR_TORQUE_COMMAND.name(w),
+                                     lambda msg, i=i: self._on_command(i, msg),
+                                     qos_profile(MOTOR_TORQUE_COMMAND.qos))
+            for i, w in enumerate(self.wheels)]
         self._detectors = [CollisionDetector(wp.backlash_width_rad) for wp in plant_params.wheels]
         self._backlash = [wp.backlash_width_rad for wp in plant_params.wheels]
         self._gear = [wp.gear_ratio for wp in plant_params.wheels]
@@ -146,7 +142,7 @@ class SimNode(Node):
         self._truths = []
         for w, wp in zip(self.wheels, plant_params.wheels):
             msg = JointState()
-            msg.name = [f'{w}_motor', f'{w}_wheel']
+            msg.name = list(encoder_joints(w))
             self._encoders.append(msg)
             truth = WheelGroundTruth()
             truth.header.frame_id = w
@@ -161,7 +157,7 @@ class SimNode(Node):
 
     # -- inputs ------------------------------------------------------------------------------
     def _on_command(self, i: int, msg: JointState) -> None:
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        stamp = time_ns(msg.header.stamp)
         reason = self.gate.on_command(i, stamp, msg.name, msg.effort)
         if reason is None or reason in ('stale', 'closed'):
             return
@@ -178,7 +174,7 @@ class SimNode(Node):
     def _publish_step(self, k: int) -> None:
         """Encoders of the current state (stamp k T), then ground truth of the same instant."""
         stamp_ns = k * self.period_ns
-        stamp = _time_msg(stamp_ns)
+        stamp = to_time_msg(stamp_ns)
         thm_q, thl_q = self.plant.encoder_angles_rad()
         for i, pub in enumerate(self._encoder_pubs):
             msg = self._encoders[i]
@@ -231,7 +227,7 @@ class SimNode(Node):
     def publish_diagnostics(self, k: int, wall_s: float) -> None:
         """Counters on /sim/diagnostics."""
         arr = DiagnosticArray()
-        arr.header.stamp = _time_msg(k * self.period_ns)
+        arr.header.stamp = to_time_msg(k * self.period_ns)
         for i, w in enumerate(self.wheels):
             st = DiagnosticStatus()
             st.name = f'rgiwm_sim/{w}'
@@ -253,11 +249,11 @@ class SimNode(Node):
     # -- loops -------------------------------------------------------------------------------
     def _n_steps(self) -> int:
         d = self.settings.duration_s
-        return int(round(d * 1e9 / self.period_ns)) if d > 0 else sys.maxsize
+        return int(round(seconds_to_ns(d) / self.period_ns)) if d > 0 else sys.maxsize
 
     def _progress(self, k: int, t0: float) -> None:
         per = self.settings.progress_period_s
-        if per > 0 and k % max(1, int(round(per * 1e9 / self.period_ns))) == 0 and k > 0:
+        if per > 0 and k % max(1, int(round(seconds_to_ns(per) / self.period_ns))) == 0 and k > 0:
             wall = time.monotonic() - t0
             t_sim = k * self.period_ns * 1e-9
             total = self.settings.duration_s
@@ -270,17 +266,14 @@ class SimNode(Node):
         need_rec = self.settings.expected_recorders
         deadline = time.monotonic() + self.settings.startup_timeout_s
         while True:
-            missing = [f'/{w}/encoders' for w, pub in zip(self.wheels, self._encoder_pubs)
+            missing = [pub.topic_name for pub in self._encoder_pubs
                        if pub.get_subscription_count() < need_enc]
             # Matched on our side (not just discovered): the first command cannot be lost.
-            missing += [sub.topic_name for sub in self.subscriptions
-                        if sub.topic_name.endswith('/motor_torque_command')
-                        and sub.get_publisher_count() < 1]
+            missing += [sub.topic_name for sub in self._command_subs
+                        if sub.get_publisher_count() < 1]
             if need_rec:
-                missing += [f'/{w}/ground_truth' for w, pub in zip(self.wheels, self._truth_pubs)
+                missing += [pub.topic_name for pub in (*self._truth_pubs, self._vehicle_pub)
                             if pub.get_subscription_count() < need_rec]
-                if self._vehicle_pub.get_subscription_count() < need_rec:
-                    missing.append('/vehicle/velocity')
             if not missing or stop:
                 break
             if time.monotonic() > deadline:
@@ -297,8 +290,7 @@ class SimNode(Node):
         self.wait_for_graph(executor, stop)
         # The commands come through a wait set of their own (SubscriptionWaiter): the executor
         # would cost more than the rest of the step; it still runs every 100 steps.
-        waiter = SubscriptionWaiter(self, [sub for sub in self.subscriptions
-                                           if sub.topic_name.endswith('/motor_torque_command')])
+        waiter = SubscriptionWaiter(self, self._command_subs)
         n_steps = self._n_steps()
         t0 = time.monotonic()
         k = 0
@@ -374,19 +366,7 @@ class SimNode(Node):
         service_every = 100
         n_steps = self._n_steps()
         period_s = self.period_ns * 1e-9
-        takers = []
-        for i, w in enumerate(self.wheels):
-            topic = f'/{w}/motor_torque_command'
-            sub = next(s for s in self.subscriptions if s.topic_name == topic)
-            takers.append((i, sub.handle, sub.msg_type))
-
-        def take_commands() -> None:
-            for i, handle, msg_type in takers:
-                while True:
-                    taken = handle.take_message(msg_type, False)
-                    if taken is None:
-                        break
-                    self._on_command(i, taken[0])
+        take_commands = SubscriptionWaiter(self, self._command_subs).take_all
 
         def spread(values_us: np.ndarray, name: str) -> list[tuple[str, str]]:
             p50, p99 = np.percentile(values_us, [50, 99])
@@ -406,7 +386,7 @@ class SimNode(Node):
                 values += spread(np.abs(np.diff(late_us)), 'period_jitter')
             st.values = [KeyValue(key=key, value=value) for key, value in values]
             arr = DiagnosticArray(status=[st])
-            arr.header.stamp = _time_msg(k * self.period_ns)
+            arr.header.stamp = to_time_msg(k * self.period_ns)
             self._diag_pub.publish(arr)
 
         Plant(self.plant.params).step(np.zeros(len(self.wheels)))   # numba kernel loaded
