@@ -61,26 +61,27 @@ PROFILE_DIR: Path | None = None
 def _pingpong(role: str, duration_s: float, period_s: float) -> int:
     """``ping``: the simulator's loop without physics; ``pong``: the controller without a law."""
     import rclpy
-    from builtin_interfaces.msg import Time
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
     from sensor_msgs.msg import JointState
+
+    from rgiwm_common.contract import (ENCODERS, MOTOR_TORQUE_COMMAND, encoder_joints,
+                                       motor_joint)
+    from rgiwm_common.contract_ros import to_time_msg, topic_qos
 
     stop = {'flag': False}
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.update(flag=True))
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+    qos = topic_qos(ENCODERS)      # the contract's 1 kHz QoS (the same for the commands)
     node = rclpy.create_node(f'bench_{role}')
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    enc_topic, cmd_topic = f'/{REF_WHEEL}/encoders', f'/{REF_WHEEL}/motor_torque_command'
+    enc_topic, cmd_topic = ENCODERS.name_in(REF_WHEEL), MOTOR_TORQUE_COMMAND.name_in(REF_WHEEL)
     try:
         if role == 'pong':
             pub = node.create_publisher(JointState, cmd_topic, qos)
-            cmd = JointState(name=[f'{REF_WHEEL}_motor'])
+            cmd = JointState(name=[motor_joint(REF_WHEEL)])
 
             def answer(msg: JointState) -> None:
                 cmd.header.stamp = msg.header.stamp
@@ -101,7 +102,7 @@ def _pingpong(role: str, duration_s: float, period_s: float) -> int:
                 return 3
             executor.spin_once(timeout_sec=0.05)
         time.sleep(0.5)
-        msg = JointState(name=[f'{REF_WHEEL}_motor', f'{REF_WHEEL}_wheel'])
+        msg = JointState(name=list(encoder_joints(REF_WHEEL)))
         period_ns = int(round(period_s * 1e9))
         n = int(round(duration_s / period_s))
         late = []
@@ -112,7 +113,7 @@ def _pingpong(role: str, duration_s: float, period_s: float) -> int:
             if stop['flag']:
                 break
             stamp = k * period_ns
-            msg.header.stamp = Time(sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000)
+            msg.header.stamp = to_time_msg(stamp)
             msg.position = [float(k), 0.0]
             pub.publish(msg)
             deadline += period_s
@@ -331,11 +332,13 @@ def run_graph(args, logdir: Path) -> dict:
     scenario = cfg / 'rgiwm_control/config/paper_start.yaml'
     controller = cfg / 'rgiwm_control/config/controller.yaml'
     plant = cfg / 'rgiwm_sim/config/plant.yaml'
-    wheels = ['rear_left', 'rear_right']
+    _cli()   # rgiwm_common importable, also before scripts/env.sh
+    from rgiwm_common.contract import SIM_DIAGNOSTICS, WHEELS
+    wheels = list(WHEELS)
     run = Run(logdir)
     try:
         probe = run.start('probe', _probe_argv(args, wheels, logdir / 'probe.json',
-                                               '--diagnostics', '/sim/diagnostics'))
+                                               '--diagnostics', SIM_DIAGNOSTICS.name()))
         probe.wait_line(r'latency_probe: ready', 30)
         run.start('reference', [_exe('rgiwm_control', 'reference_node'), '--ros-args',
                                 '-p', f'params_file:={scenario}', '-p', 'method:=proposed',

@@ -40,26 +40,19 @@ import time
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from builtin_interfaces.msg import Duration, Time
 from rgiwm_interfaces.msg import WheelControllerState
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
-LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+from rgiwm_common.contract import (CONTROLLER_STATE, ENCODERS, MOTOR_TORQUE_COMMAND,
+                                   TORQUE_REFERENCE, WHEELS, encoder_joints, header_stamp_ns,
+                                   reference_joint)
+from rgiwm_common.contract_ros import to_duration_msg, to_time_msg, topic_qos
+
 PERIOD_NS = 1_000_000
 BOGUS_STAMP_NS = 30 * 365 * 86400 * 1_000_000_000
 QUANTUM_RAD = 2.0 * math.pi / 2 ** 20
-
-
-def _ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 def _point(item: str) -> tuple[float, float]:
@@ -70,7 +63,7 @@ def _point(item: str) -> tuple[float, float]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--out', required=True)
-    parser.add_argument('--wheel', default='rear_left')
+    parser.add_argument('--wheel', default=WHEELS[0], choices=WHEELS)
     parser.add_argument('--joint', action='append', default=[])
     parser.add_argument('--points', nargs='+', type=_point, default=[(0.0, 0.0), (10.0, 70.0)])
     parser.add_argument('--steps', type=int, default=200)
@@ -81,7 +74,7 @@ def main() -> int:
     parser.add_argument('--discovery-timeout-s', type=float, default=20.0)
     args = parser.parse_args()
     wheel = args.wheel
-    joints = args.joint or [f'{wheel}_motor_torque']
+    joints = args.joint or [reference_joint(wheel, 'conventional')]
 
     rclpy.init()
     node = rclpy.create_node('rgiwm_controller_probe')
@@ -89,20 +82,22 @@ def main() -> int:
                  'commands': [], 'states': [], 'missing_answer': None}
 
     def on_command(msg: JointState) -> None:
-        rec['commands'].append({'stamp_ns': _ns(msg.header.stamp), 'name': list(msg.name),
+        rec['commands'].append({'stamp_ns': header_stamp_ns(msg), 'name': list(msg.name),
                                 'effort': list(msg.effort)})
 
     def on_state(msg: WheelControllerState) -> None:
-        rec['states'].append({'stamp_ns': _ns(msg.header.stamp), 'step': msg.step,
+        rec['states'].append({'stamp_ns': header_stamp_ns(msg), 'step': msg.step,
                               'method': msg.method, 'frame_id': msg.header.frame_id,
                               'reference_nm': msg.reference_nm,
                               'motor_torque_command_nm': msg.motor_torque_command_nm})
 
-    node.create_subscription(JointState, f'/{wheel}/motor_torque_command', on_command, STREAM_QOS)
-    node.create_subscription(WheelControllerState, f'/{wheel}/controller_state', on_state,
-                             STREAM_QOS)
-    ref_pub = node.create_publisher(JointTrajectory, f'/{wheel}/torque_reference', LATCHED_QOS)
-    enc_pub = node.create_publisher(JointState, f'/{wheel}/encoders', STREAM_QOS)
+    node.create_subscription(JointState, MOTOR_TORQUE_COMMAND.name(wheel), on_command,
+                             topic_qos(MOTOR_TORQUE_COMMAND))
+    node.create_subscription(WheelControllerState, CONTROLLER_STATE.name(wheel), on_state,
+                             topic_qos(CONTROLLER_STATE))
+    ref_pub = node.create_publisher(JointTrajectory, TORQUE_REFERENCE.name(wheel),
+                                    topic_qos(TORQUE_REFERENCE))
+    enc_pub = node.create_publisher(JointState, ENCODERS.name(wheel), topic_qos(ENCODERS))
 
     def spin_until(condition, timeout_s: float) -> bool:
         end = time.monotonic() + timeout_s
@@ -122,13 +117,11 @@ def main() -> int:
         armed = False
         for joint in (joints if rec['reference_matched'] else []):
             ref = JointTrajectory()
-            ref.header.stamp = Time(sec=0, nanosec=0)
+            ref.header.stamp = to_time_msg(0)
             ref.joint_names = [joint]
             for t_s, value in args.points:
-                sec = int(math.floor(t_s))
                 ref.points.append(JointTrajectoryPoint(
-                    time_from_start=Duration(sec=sec, nanosec=int(round((t_s - sec) * 1e9))),
-                    effort=[value]))
+                    time_from_start=to_duration_msg(t_s), effort=[value]))
             ref_pub.publish(ref)
             t0 = time.monotonic()
             armed = spin_until(lambda: enc_pub.get_subscription_count() > 0, args.arm_timeout_s)
@@ -153,9 +146,8 @@ def main() -> int:
                     samples.append((BOGUS_STAMP_NS, thm, thl))
             for stamp_ns, thm, thl in samples:
                 msg = JointState()
-                msg.header.stamp = Time(sec=stamp_ns // 1_000_000_000,
-                                        nanosec=stamp_ns % 1_000_000_000)
-                msg.name = [f'{wheel}_motor', f'{wheel}_wheel']
+                msg.header.stamp = to_time_msg(stamp_ns)
+                msg.name = list(encoder_joints(wheel))
                 msg.position = [thm, thl]
                 enc_pub.publish(msg)
                 rec['sent']['stamp_ns'].append(stamp_ns)

@@ -37,7 +37,6 @@ import time
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
@@ -45,16 +44,12 @@ from rgiwm_interfaces.msg import GearCollision, WheelControllerState, WheelGroun
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-#: docs/topics.md: reliable, depth 1000 on the 1 kHz topics.
-STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
-WHEELS = ('rear_left', 'rear_right')
+from rgiwm_common.contract import (CLOCK, CONTROLLER_STATE, ENCODERS, GEAR_COLLISIONS,
+                                   GROUND_TRUTH, MOTOR_TORQUE_COMMAND, SIM_DIAGNOSTICS,
+                                   VEHICLE_VELOCITY, WHEELS, motor_joint, seconds_to_ns, time_ns)
+from rgiwm_common.contract_ros import to_time_msg, topic_qos
+
 PERIOD_NS = 1_000_000
-
-
-def _ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 def _wheel_steps(items: list[str], what: str) -> dict[str, set[int]]:
@@ -91,7 +86,7 @@ def main() -> int:
         wheel, step, stamp_s, effort = item.split(':')
         if wheel not in WHEELS:
             raise SystemExit(f'--extra: WHEEL must be one of {WHEELS}, got {item!r}')
-        extra.setdefault((wheel, int(step)), []).append((int(round(float(stamp_s) * 1e9)),
+        extra.setdefault((wheel, int(step)), []).append((seconds_to_ns(float(stamp_s)),
                                                           float(effort)))
 
     groups = {'truth', 'commands', 'states', 'vehicle', 'encoders', 'clock', 'collisions'}
@@ -118,7 +113,7 @@ def main() -> int:
 
     def on_collision(msg: GearCollision) -> None:
         rec['collisions'].append({'wheel': msg.wheel, 'frame_id': msg.header.frame_id,
-                                  'stamp_ns': _ns(msg.header.stamp), 'index': msg.index,
+                                  'stamp_ns': time_ns(msg.header.stamp), 'index': msg.index,
                                   'flank': msg.flank,
                                   'torsional_velocity_radps': msg.torsional_velocity_radps})
 
@@ -130,25 +125,29 @@ def main() -> int:
             done['diag'] = True
 
     if 'collisions' in record:
-        node.create_subscription(GearCollision, '/gear_collisions', on_collision, STREAM_QOS)
+        node.create_subscription(GearCollision, GEAR_COLLISIONS.name(), on_collision,
+                                 topic_qos(GEAR_COLLISIONS))
     if 'clock' in record:
-        node.create_subscription(Clock, '/clock', lambda m: rec['clock_ns'].append(_ns(m.clock)),
-                                 STREAM_QOS)
-    node.create_subscription(DiagnosticArray, '/sim/diagnostics', on_diag, 10)
+        node.create_subscription(Clock, CLOCK.name(),
+                                 lambda m: rec['clock_ns'].append(time_ns(m.clock)),
+                                 topic_qos(CLOCK))
+    node.create_subscription(DiagnosticArray, SIM_DIAGNOSTICS.name(), on_diag,
+                             topic_qos(SIM_DIAGNOSTICS))
 
     def on_vehicle(msg: TwistStamped) -> None:
-        rec['vehicle']['stamp_ns'].append(_ns(msg.header.stamp))
+        rec['vehicle']['stamp_ns'].append(time_ns(msg.header.stamp))
         rec['vehicle']['speed_mps'].append(msg.twist.linear.x)
 
     if 'vehicle' in record:
-        node.create_subscription(TwistStamped, '/vehicle/velocity', on_vehicle, STREAM_QOS)
+        node.create_subscription(TwistStamped, VEHICLE_VELOCITY.name(), on_vehicle,
+                                 topic_qos(VEHICLE_VELOCITY))
 
     for wheel in WHEELS:
         truth, enc, cmds = rec['truth'][wheel], rec['encoders'][wheel], rec['commands'][wheel]
         states = rec['states'][wheel]
 
         def on_truth(msg: WheelGroundTruth, truth=truth) -> None:
-            truth['stamp_ns'].append(_ns(msg.header.stamp))
+            truth['stamp_ns'].append(time_ns(msg.header.stamp))
             truth['contact'].append(msg.contact)
             truth['motor_torque_nm'].append(msg.motor_torque_nm)
             truth['joint_torque_nm'].append(msg.joint_torque_nm)
@@ -158,11 +157,11 @@ def main() -> int:
             truth['load_angle_rad'].append(msg.load_angle_rad)
 
         def on_command(msg: JointState, cmds=cmds) -> None:
-            cmds['stamp_ns'].append(_ns(msg.header.stamp))
+            cmds['stamp_ns'].append(time_ns(msg.header.stamp))
             cmds['effort'].append(list(msg.effort))
 
         def on_state(msg: WheelControllerState, states=states) -> None:
-            states['stamp_ns'].append(_ns(msg.header.stamp))
+            states['stamp_ns'].append(time_ns(msg.header.stamp))
             states['step'].append(msg.step)
             states['method'].append(msg.method)
             states['motor_torque_command_nm'].append(msg.motor_torque_command_nm)
@@ -170,50 +169,52 @@ def main() -> int:
 
         def on_encoders(msg: JointState, enc=enc) -> None:
             enc['arrival_s'].append(time.monotonic())
-            enc['stamp_ns'].append(_ns(msg.header.stamp))
+            enc['stamp_ns'].append(time_ns(msg.header.stamp))
             enc['name'] = list(msg.name)
             enc['position'].append(list(msg.position))
             enc['velocity_len'] = max(enc['velocity_len'], len(msg.velocity))
             enc['effort_len'] = max(enc['effort_len'], len(msg.effort))
 
         if 'truth' in record:
-            node.create_subscription(WheelGroundTruth, f'/{wheel}/ground_truth', on_truth,
-                                     STREAM_QOS)
+            node.create_subscription(WheelGroundTruth, GROUND_TRUTH.name(wheel), on_truth,
+                                     topic_qos(GROUND_TRUTH))
         if 'commands' in record:
-            node.create_subscription(JointState, f'/{wheel}/motor_torque_command', on_command,
-                                     STREAM_QOS)
+            node.create_subscription(JointState, MOTOR_TORQUE_COMMAND.name(wheel), on_command,
+                                     topic_qos(MOTOR_TORQUE_COMMAND))
         if 'states' in record:
-            node.create_subscription(WheelControllerState, f'/{wheel}/controller_state',
-                                     on_state, STREAM_QOS)
+            node.create_subscription(WheelControllerState, CONTROLLER_STATE.name(wheel),
+                                     on_state, topic_qos(CONTROLLER_STATE))
         if 'encoders' in record:
-            node.create_subscription(JointState, f'/{wheel}/encoders', on_encoders, STREAM_QOS)
+            node.create_subscription(JointState, ENCODERS.name(wheel), on_encoders,
+                                     topic_qos(ENCODERS))
 
     if args.respond == 'ramp':
         for wheel in WHEELS:
-            pub = node.create_publisher(JointState, f'/{wheel}/motor_torque_command', STREAM_QOS)
+            pub = node.create_publisher(JointState, MOTOR_TORQUE_COMMAND.name(wheel),
+                                        topic_qos(MOTOR_TORQUE_COMMAND))
 
             def respond(msg: JointState, wheel=wheel, pub=pub) -> None:
-                stamp_ns = _ns(msg.header.stamp)
+                stamp_ns = time_ns(msg.header.stamp)
                 step = stamp_ns // PERIOD_NS
                 if stop_at[wheel] is not None and step >= stop_at[wheel]:
                     return
                 for stray_ns, effort in extra.get((wheel, step), []):
                     stray = JointState()
-                    stray.header.stamp.sec, stray.header.stamp.nanosec = divmod(stray_ns,
-                                                                                1_000_000_000)
-                    stray.name = [f'{wheel}_motor']
+                    to_time_msg(stray_ns, out=stray.header.stamp)
+                    stray.name = [motor_joint(wheel)]
                     stray.effort = [effort]
                     pub.publish(stray)
                     rec['extra_sent'] += 1
                 cmd = JointState()
                 cmd.header.stamp = msg.header.stamp
-                cmd.name = [f'{wheel}_motor']
+                cmd.name = [motor_joint(wheel)]
                 cmd.effort = [math.nan if step in nan_at[wheel]
                               else args.slope_nm_per_s * stamp_ns * 1e-9]
                 pub.publish(cmd)
                 rec['sent'][wheel] += 1
 
-            node.create_subscription(JointState, f'/{wheel}/encoders', respond, STREAM_QOS)
+            node.create_subscription(JointState, ENCODERS.name(wheel), respond,
+                                     topic_qos(ENCODERS))
 
     print('probe: ready', flush=True)
     if args.ready_file:

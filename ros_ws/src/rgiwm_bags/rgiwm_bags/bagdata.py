@@ -17,6 +17,9 @@ import numpy as np
 from rosbags.highlevel import AnyReader
 
 from rgiwm_common import WHEELS, ParameterError, read_yaml
+from rgiwm_common.contract import (CONTROLLER_STATE, GEAR_COLLISIONS, GROUND_TRUTH,
+                                   SIM_DIAGNOSTICS, TORQUE_REFERENCE, VEHICLE_VELOCITY,
+                                   duration_ns, time_ns)
 from rgiwm_common.metrics import Collision, VehicleSeries, WheelSeries
 from rgiwm_common.plant_params import WheelParams, load_plant_params
 
@@ -62,7 +65,7 @@ class RunData:
 
 
 def _stamp_ns(header: Any) -> int:
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+    return time_ns(header.stamp)
 
 
 def drivetrain_from_plant_file(path: str | Path, wheels: Iterable[str] = WHEELS,
@@ -151,8 +154,9 @@ def load_run(bag: str | Path, plant_file: str | Path | None = None) -> RunData:
             for c in reader.connections:
                 counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
             wanted = [c for c in reader.connections if c.topic.rsplit('/', 1)[-1] in (
-                'ground_truth', 'controller_state', 'torque_reference')
-                or c.topic in ('/vehicle/velocity', '/gear_collisions', '/sim/diagnostics')]
+                GROUND_TRUTH.leaf, CONTROLLER_STATE.leaf, TORQUE_REFERENCE.leaf)
+                or c.topic in (VEHICLE_VELOCITY.name(), GEAR_COLLISIONS.name(),
+                               SIM_DIAGNOSTICS.name())]
             for conn, _, raw in reader.messages(connections=wanted):
                 m = reader.deserialize(raw, conn.msgtype)
                 leaf = conn.topic.rsplit('/', 1)[-1]
@@ -169,13 +173,13 @@ def load_run(bag: str | Path, plant_file: str | Path | None = None) -> RunData:
                         m.joint_torque_reference_filtered_nm))
                 elif leaf == 'torque_reference':
                     t0 = _stamp_ns(m.header)
-                    times = np.array([(t0 + p.time_from_start.sec * 1_000_000_000
-                                       + p.time_from_start.nanosec) / 1e9 for p in m.points])
+                    times = np.array([(t0 + duration_ns(p.time_from_start)) / 1e9
+                                      for p in m.points])
                     eff = np.array([p.effort[0] if len(p.effort) else math.nan for p in m.points])
                     refs[wheel] = (m.joint_names[0] if len(m.joint_names) else '', times, eff)
-                elif conn.topic == '/vehicle/velocity':
+                elif conn.topic == VEHICLE_VELOCITY.name():
                     vel.append((_stamp_ns(m.header), m.twist.linear.x))
-                elif conn.topic == '/sim/diagnostics':
+                elif conn.topic == SIM_DIAGNOSTICS.name():
                     for st in m.status:   # the newest counts win (they only grow)
                         values = {kv.key: kv.value for kv in st.values}
                         if st.name.startswith('rgiwm_sim/') and 'rejected_commands' in values:
@@ -183,7 +187,7 @@ def load_run(bag: str | Path, plant_file: str | Path | None = None) -> RunData:
                                 k[len('rejected_'):]: int(v) for k, v in values.items()
                                 if k.startswith('rejected_') and k != 'rejected_commands'
                                 and v.isdigit() and int(v)}
-                elif conn.topic == '/gear_collisions':
+                elif conn.topic == GEAR_COLLISIONS.name():
                     cols.setdefault(m.wheel, []).append((
                         _stamp_ns(m.header), int(m.index), int(m.flank),
                         float(m.torsional_velocity_radps)))

@@ -36,7 +36,8 @@ from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-from rgiwm_common.contract import WHEELS
+from rgiwm_common.contract import (LATCHED_QOS, RECORDER_DEPTH, STREAM_QOS, WHEELS,
+                                   recorded_topics)
 
 __all__ = [
     'WHEELS', 'BagWriter', 'BagWriterError', 'TopicSpec', 'default_output_dir', 'default_topics',
@@ -54,34 +55,23 @@ class TopicSpec:
     """One recorded topic: absolute name, ROS type (``pkg/msg/Type``), QoS of the contract.
 
     latched: transient-local durability (the publisher latches, depth 1); depth: history depth
-    of the recorder's subscription (docs/topics.md asks publishers for 1000 on 1 kHz topics).
+    of the recorder's subscription (the recorder's ``--depth`` overrides it for the volatile
+    ones; docs/topics.md asks publishers for 1000 on 1 kHz topics).
     """
 
     name: str
     msgtype: str
     latched: bool = False
-    depth: int = 10000
+    depth: int = RECORDER_DEPTH
 
 
 def default_topics(wheels: Sequence[str] = WHEELS) -> tuple[TopicSpec, ...]:
-    """All topics of docs/topics.md, for every wheel."""
-    out: list[TopicSpec] = []
-    for w in wheels:
-        out += [
-            TopicSpec(f'/{w}/encoders', 'sensor_msgs/msg/JointState'),
-            TopicSpec(f'/{w}/motor_torque_command', 'sensor_msgs/msg/JointState'),
-            TopicSpec(f'/{w}/ground_truth', 'rgiwm_interfaces/msg/WheelGroundTruth'),
-            TopicSpec(f'/{w}/controller_state', 'rgiwm_interfaces/msg/WheelControllerState'),
-            TopicSpec(f'/{w}/torque_reference', 'trajectory_msgs/msg/JointTrajectory',
-                      latched=True, depth=1),
-        ]
-    out += [
-        TopicSpec('/vehicle/velocity', 'geometry_msgs/msg/TwistStamped'),
-        TopicSpec('/gear_collisions', 'rgiwm_interfaces/msg/GearCollision', depth=1000),
-        TopicSpec('/clock', 'rosgraph_msgs/msg/Clock', depth=1000),
-        TopicSpec('/sim/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', depth=100),
-    ]
-    return tuple(out)
+    """What the recorder records by default: the contract's ``recorded_topics(wheels)``
+    (rgiwm_common.contract), in its order."""
+    return tuple(TopicSpec(name, topic.msgtype, latched=topic.qos.transient_local,
+                           depth=LATCHED_QOS.depth if topic.qos.transient_local
+                           else RECORDER_DEPTH)
+                 for name, topic in recorded_topics(wheels))
 
 
 def parse_topic_args(args: Iterable[str], latched: Iterable[str] = (),
@@ -110,7 +100,7 @@ def parse_topic_args(args: Iterable[str], latched: Iterable[str] = (),
             raise BagWriterError(f'{name}: not a topic of docs/topics.md; give its type as '
                                  f'{name}=pkg/msg/Type')
         if name in latched_set:
-            spec = TopicSpec(spec.name, spec.msgtype, latched=True, depth=1)
+            spec = TopicSpec(spec.name, spec.msgtype, latched=True, depth=LATCHED_QOS.depth)
         out.append(spec)
     if len({t.name for t in out}) != len(out):
         raise BagWriterError('a topic is listed twice')
@@ -118,10 +108,12 @@ def parse_topic_args(args: Iterable[str], latched: Iterable[str] = (),
 
 
 def topic_qos(spec: TopicSpec) -> Qos:
-    """The QoS the contract's publisher offers on this topic (stored in the bag's metadata)."""
+    """The QoS the contract's publisher offers on this topic (stored in the bag's metadata):
+    rosbags' form of the contract's LATCHED_QOS or STREAM_QOS."""
     zero = QosTime(0, 0)  # rmw's "unspecified" (the default: no deadline, no lifespan)
     return Qos(
-        history=QosHistory.KEEP_LAST, depth=1 if spec.latched else 1000,
+        history=QosHistory.KEEP_LAST,
+        depth=LATCHED_QOS.depth if spec.latched else STREAM_QOS.depth,
         reliability=QosReliability.RELIABLE,
         durability=QosDurability.TRANSIENT_LOCAL if spec.latched else QosDurability.VOLATILE,
         deadline=zero, lifespan=zero, liveliness=QosLiveliness.AUTOMATIC,

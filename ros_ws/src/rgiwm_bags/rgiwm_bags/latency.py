@@ -46,6 +46,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from rgiwm_common.contract import ENCODERS, MOTOR_TORQUE_COMMAND, WHEELS, header_stamp_ns, stamp_ns
+
 __all__ = ['CLOCKS', 'Spread', 'WheelLatency', 'LatencyRecorder', 'wheel_latency', 'spread_us',
            'format_report', 'stamp_from_cdr', 'parse_args', 'main']
 
@@ -306,7 +308,7 @@ def stamp_from_cdr(data: bytes) -> int:
     if len(data) < 12 or data[:2] != _CDR_LE:
         raise ValueError(f'not a little-endian CDR message with a header ({data[:4]!r}...)')
     sec, nanosec = _STAMP.unpack_from(data, 4)
-    return sec * 1_000_000_000 + nanosec
+    return stamp_ns(sec, nanosec)
 
 
 #: Bounds of the probe's arguments.
@@ -336,8 +338,8 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     from rgiwm_common.cli import ArgumentParser, finite_float, int_range, output_file
     ap = ArgumentParser(prog='latency_probe', description=__doc__.splitlines()[0])
     ap.add_argument('--wheels', nargs='+', type=_wheel_namespace,
-                    default=['rear_left', 'rear_right'],
-                    help='wheel namespaces (default: rear_left rear_right)')
+                    default=list(WHEELS),
+                    help=f'wheel namespaces (default: {" ".join(WHEELS)})')
     ap.add_argument('--period-s', type=finite_float(0.0, MAX_PERIOD_S, lo_open=True, unit='s'),
                     default=0.001, help=f'control period T and deadline [s], in (0, '
                     f'{MAX_PERIOD_S:g}] (default 0.001)')
@@ -376,7 +378,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.serialization import deserialize_message
     from rclpy.signals import SignalHandlerOptions
     from rclpy.utilities import remove_ros_args
@@ -398,8 +399,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     node = rclpy.create_node('latency_probe')
-    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+    from rgiwm_common.contract_ros import topic_qos
+    qos = topic_qos(ENCODERS)
     clock = time.monotonic_ns
     last_enc = [0]
 
@@ -408,7 +409,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return stamp_from_cdr(data)
         except ValueError:
             msg = deserialize_message(data, JointState)
-            return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            return header_stamp_ns(msg)
 
     def subscribe(wheel: str) -> tuple:
         add_enc, add_cmd = notes.add_encoder, notes.add_command
@@ -423,10 +424,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             now = clock()
             add_cmd(wheel, stamp_of(data), now, info['received_timestamp'])
 
-        return (node.create_subscription(JointState, f'/{wheel}/encoders', on_encoder, qos,
+        return (node.create_subscription(JointState, ENCODERS.name_in(wheel), on_encoder, qos,
                                          raw=True),
-                node.create_subscription(JointState, f'/{wheel}/motor_torque_command',
-                                         on_command, qos, raw=True))
+                node.create_subscription(JointState, MOTOR_TORQUE_COMMAND.name_in(wheel),
+                                         on_command, topic_qos(MOTOR_TORQUE_COMMAND), raw=True))
 
     subs = [sub for wheel in args.wheels for sub in subscribe(wheel)]
     diagnostics = []
@@ -436,7 +437,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         def on_diagnostics(msg: DiagnosticArray, info: dict) -> None:
             del info
             diagnostics.append({
-                'stamp_ns': msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
+                'stamp_ns': header_stamp_ns(msg),
                 'probe_ns': clock(),
                 'status': {st.name: {kv.key: kv.value for kv in st.values} for st in msg.status}})
         subs.append(node.create_subscription(DiagnosticArray, args.diagnostics, on_diagnostics,

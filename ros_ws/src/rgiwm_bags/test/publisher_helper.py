@@ -20,20 +20,21 @@ import time
 
 import rclpy
 from rclpy.duration import Duration
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from geometry_msgs.msg import TwistStamped
 from rgiwm_interfaces.msg import WheelControllerState, WheelGroundTruth
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from rgiwm_common.contract import LATCHED_QOS, QosSpec
+from rgiwm_common.contract_ros import qos_profile, to_time_msg
+
 
 def fill(kind, msg, k, wall_ns):
-    sec, nsec = divmod(k * 1_000_000, 1_000_000_000)
     if kind == 'clock':
-        msg.clock.sec, msg.clock.nanosec = sec, nsec
+        to_time_msg(k * 1_000_000, out=msg.clock)
         return msg
-    msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nsec
+    to_time_msg(k * 1_000_000, out=msg.header.stamp)
     msg.header.frame_id = str(wall_ns)
     if kind == 'joint_state':
         msg.position = [float(k), -0.5 * k]
@@ -69,10 +70,7 @@ def main():
     for spec in args.spec:
         parts = spec.split(':')
         topic, kind, latched = parts[0], parts[1], 'latched' in parts[2:]
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1 if latched else args.depth,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
-                                     else DurabilityPolicy.VOLATILE))
+        qos = qos_profile(LATCHED_QOS if latched else QosSpec(depth=args.depth))
         pubs.append((kind, node.create_publisher(types[kind], topic, qos), types[kind]()))
     deadline = time.monotonic() + 10.0
     while time.monotonic() < deadline and not all(

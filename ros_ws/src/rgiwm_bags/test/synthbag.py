@@ -9,6 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
+from rgiwm_common.contract import (CONTROLLER_STATE, GEAR_COLLISIONS, GROUND_TRUTH,
+                                   SIM_DIAGNOSTICS, TORQUE_REFERENCE, VEHICLE_VELOCITY, WHEELS,
+                                   reference_joint, split_stamp_ns)
+
 from rgiwm_bags.bagwriter import BagWriter, TopicSpec, default_topics, make_typestore
 
 L = 0.0366
@@ -79,32 +83,30 @@ def write_run(path, method, plant_file=None, scenario='synthetic', diagnostics=(
                   attach=[plant_file] if plant_file else [])
 
     def hdr(k, frame=''):
-        sec, nsec = divmod(k * DT_NS, 1_000_000_000)
-        return Hd(T(sec, nsec), frame)
+        return Hd(T(*split_stamp_ns(k * DT_NS)), frame)
 
     def put(topic, msg, k):
         w.write(idx[topic], 1_700_000_000_000_000_000 + k * DT_NS,
                 store.serialize_cdr(msg, msg.__msgtype__))
 
-    joint = 'joint_torque' if method == 'proposed' else 'motor_torque'
     ramp = TS_RAMP_NM_PER_S if method == 'proposed' else TM_RAMP_NM_PER_S
-    for wheel in ('rear_left', 'rear_right'):
+    for wheel in WHEELS:
         pts = [JTP(np.array([], float), np.array([], float), np.array([], float),
                    np.array([e], float), D(s, 0)) for s, e in ((0, 0.0), (10, 10 * ramp))]
-        put(f'/{wheel}/torque_reference', JT(hdr(0), [f'{wheel}_{joint}'], pts), 0)
-    sig = {wh: signals(method, wh) for wh in ('rear_left', 'rear_right')}
+        put(TORQUE_REFERENCE.name(wheel), JT(hdr(0), [reference_joint(wheel, method)], pts), 0)
+    sig = {wh: signals(method, wh) for wh in WHEELS}
     index = {wh: 0 for wh in sig}
     for k in range(N):
         for wheel, (t, dth, ts, ref, est) in sig.items():
             contact = 1 if dth[k] > H else (2 if dth[k] < -H else 0)
-            put(f'/{wheel}/ground_truth', G(
+            put(GROUND_TRUTH.name(wheel), G(
                 hdr(k), motor_angle_rad=0.0, load_angle_rad=0.0, motor_velocity_radps=0.0,
                 load_velocity_radps=10.0 * t[k], torsion_angle_rad=float(dth[k]),
                 torsional_velocity_radps=float(k), joint_torque_nm=float(ts[k]),
                 motor_torque_nm=float(ref[k]) if method == 'conventional' else float(ts[k]) + 1,
                 slip_ratio=0.0, friction_coefficient=0.0, driving_force_n=0.0,
                 backlash_width_rad=L, contact=contact), k)
-            put(f'/{wheel}/controller_state', C(
+            put(CONTROLLER_STATE.name(wheel), C(
                 hdr(k), method=method, step=k, reference_nm=float(ref[k]),
                 joint_torque_reference_filtered_nm=float(ref[k]) if method == 'proposed'
                 else float('nan'),
@@ -114,9 +116,9 @@ def write_run(path, method, plant_file=None, scenario='synthetic', diagnostics=(
                 motor_torque_unlimited_nm=0.0, motor_torque_command_nm=0.0, limited=False), k)
             if k and dth[k] != dth[k - 1] and abs(dth[k]) > H:
                 index[wheel] += 1
-                put('/gear_collisions', GC(hdr(k), wheel, index[wheel],
+                put(GEAR_COLLISIONS.name(), GC(hdr(k), wheel, index[wheel],
                                            1 if dth[k] > 0 else -1, float(k)), k)
-        put('/vehicle/velocity', TW(hdr(k, 'base_link'), Tw(
+        put(VEHICLE_VELOCITY.name(), TW(hdr(k, 'base_link'), Tw(
             V3(SPEED_MPS_PER_S[method] * k / 1000.0, 0.0, 0.0), V3(0.0, 0.0, 0.0))), k)
     DA = store.types['diagnostic_msgs/msg/DiagnosticArray']
     DS = store.types['diagnostic_msgs/msg/DiagnosticStatus']
@@ -125,7 +127,7 @@ def write_run(path, method, plant_file=None, scenario='synthetic', diagnostics=(
         status = [DS(level=0, name=f'rgiwm_sim/{wheel}', message='', hardware_id=wheel,
                      values=[KV(k, str(v)) for k, v in values.items()])
                   for wheel, values in entry.items()]
-        put('/sim/diagnostics', DA(hdr(N - 1), status), N - 1 + n)
+        put(SIM_DIAGNOSTICS.name(), DA(hdr(N - 1), status), N - 1 + n)
     w.close()
     return Path(path)
 

@@ -30,6 +30,8 @@ import can
 import cantools
 from crccheck.crc import Crc8SaeJ1850
 
+from rgiwm_common.contract import WHEELS as CONTRACT_WHEELS
+
 from rgiwm_can_bridge.errors import (ChecksumError, CodecError, CounterJumpError, DlcError,
                                      EncodeError, FrameFormatError, RepeatedCounterError,
                                      SignalValueError, UnknownFrameError)
@@ -45,8 +47,9 @@ __all__ = [
 
 #: ROS wheel name -> the code used in the DBC frame names.
 WHEEL_CODES: dict[str, str] = {'rear_left': 'RL', 'rear_right': 'RR'}
-#: The wheels of the car, in the order of every two-element array of the project.
-WHEELS: tuple[str, ...] = ('rear_left', 'rear_right')
+#: The wheels of the car, in the order of every two-element array of the project (the
+#: contract's, re-exported).
+WHEELS: tuple[str, ...] = CONTRACT_WHEELS
 #: Encoder resolution: 20 bit per revolution.
 COUNTS_PER_REV: int = 1 << 20
 #: One encoder count in rad (2 pi / 2^20 = 5.99 urad).

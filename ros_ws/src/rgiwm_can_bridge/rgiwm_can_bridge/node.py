@@ -37,10 +37,8 @@ from pathlib import Path
 import can
 import numpy as np
 import rclpy
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from rgiwm_can_bridge.codec import (EncoderFrame, FrameCodec, FrameKind, FrameReceiver,
@@ -49,13 +47,15 @@ from rgiwm_can_bridge.errors import CodecError
 from rgiwm_can_bridge.params import BridgeParams, ParameterError, bus_kwargs, load_bridge_params
 from rgiwm_can_bridge.safety import (BusActivity, CommandWatchdog, EncoderAssembler,
                                      FaultReason, TorqueDecision)
+from rgiwm_common.contract import (CAN_BRIDGE_DIAGNOSTICS, ENCODERS, MOTOR_TORQUE_COMMAND,
+                                   encoder_joints, header_stamp_ns, motor_joint)
+from rgiwm_common.contract_ros import topic_qos, to_time_msg
 from rgiwm_common.noderun import run_node
 
 __all__ = ['CanBridge', 'main', 'DATA_QOS']
 
-#: The 1 kHz topics: reliable, depth 1000 (docs/topics.md).
-DATA_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                      depth=1000, durability=DurabilityPolicy.VOLATILE)
+#: The 1 kHz topics: reliable, depth 1000 (the contract's, docs/topics.md).
+DATA_QOS = topic_qos(ENCODERS)
 #: A bus timestamp further than this from the car's clock is not used as the sample time (ns).
 _STAMP_PLAUSIBLE_NS = 1_000_000_000
 
@@ -67,10 +67,6 @@ def _default_params_file() -> Path:
             'can_bridge.yaml'
     except PackageNotFoundError:
         return Path(__file__).resolve().parents[1] / 'config' / 'can_bridge.yaml'
-
-
-def _to_time(ns: int) -> Time:
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 @dataclasses.dataclass
@@ -106,7 +102,7 @@ class CanBridge(Node):
             _Wheel(name=w, cmd_id=self.codec.arbitration_id(FrameKind.TORQUE_COMMAND, w),
                    watchdog=CommandWatchdog(p.safety, now_mono),
                    assembler=EncoderAssembler(w, p.safety.encoder_timeout_s),
-                   joint_names=[f'{w}_motor', f'{w}_wheel'])
+                   joint_names=list(encoder_joints(w)))
             for w in p.wheels]
         self._by_name = {w.name: w for w in self.wheels}
         rx_ids = [self.codec.arbitration_id(FrameKind.ENCODER, w, s)
@@ -125,12 +121,13 @@ class CanBridge(Node):
         self._idle = False
         self._last_errors = 0
         for wheel in self.wheels:
-            wheel.publisher = self.create_publisher(JointState, f'{wheel.name}/encoders',
-                                                    DATA_QOS)
+            wheel.publisher = self.create_publisher(JointState, ENCODERS.name(wheel.name),
+                                                    topic_qos(ENCODERS))
             wheel.subscription = self.create_subscription(
-                JointState, f'{wheel.name}/motor_torque_command',
-                lambda msg, w=wheel: self._on_command(w, msg), DATA_QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, '/can_bridge/diagnostics', 10)
+                JointState, MOTOR_TORQUE_COMMAND.name(wheel.name),
+                lambda msg, w=wheel: self._on_command(w, msg), topic_qos(MOTOR_TORQUE_COMMAND))
+        self._diag_pub = self.create_publisher(DiagnosticArray, CAN_BRIDGE_DIAGNOSTICS.name(),
+                                               topic_qos(CAN_BRIDGE_DIAGNOSTICS))
         self._diag_timer = self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
         self._stop = threading.Event()
         self._closed = False
@@ -175,9 +172,9 @@ class CanBridge(Node):
     def _on_command(self, wheel: _Wheel, msg: JointState) -> None:
         now_mono = time.monotonic_ns()
         malformed = len(msg.effort) != 1 or (len(msg.name) > 0
-                                             and list(msg.name) != [f'{wheel.name}_motor'])
+                                             and list(msg.name) != [motor_joint(wheel.name)])
         torque = float(msg.effort[0]) if len(msg.effort) >= 1 else math.nan
-        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        stamp_ns = header_stamp_ns(msg)
         wheel.ages_ns.append(time.time_ns() - stamp_ns)
         with self._state_lock:
             decision = wheel.watchdog.on_command(torque, stamp_ns, now_mono, malformed)
@@ -233,7 +230,7 @@ class CanBridge(Node):
             sample = wheel.assembler.add(frame, stamp_ns, now_wall)
             if sample is not None:
                 out = JointState()
-                out.header.stamp = _to_time(sample.stamp_ns)
+                out.header.stamp = to_time_msg(sample.stamp_ns)
                 out.name = wheel.joint_names
                 out.position = [sample.theta_m_rad, sample.theta_l_rad]
                 with self._state_lock:     # recorded before it leaves: no answer overtakes it

@@ -22,11 +22,13 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                 depth=1000)
+from rgiwm_common.contract import (CAN_BRIDGE_DIAGNOSTICS, ENCODERS, MOTOR_TORQUE_COMMAND, WHEELS,
+                                   header_stamp_ns, motor_joint)
+from rgiwm_common.contract_ros import topic_qos
+
+QOS = topic_qos(MOTOR_TORQUE_COMMAND)
 
 
 def emit(**kwargs):
@@ -41,13 +43,14 @@ class CommandPublisher(Node):
         self.nan_pending = False
         signal.signal(signal.SIGUSR1, self.toggle_nan)
         self.counts = {w: 0 for w in wheels}
-        self.pubs = {w: self.create_publisher(JointState, f'{w}/motor_torque_command', QOS)
+        self.pubs = {w: self.create_publisher(JointState, MOTOR_TORQUE_COMMAND.name(w), QOS)
                      for w in wheels}
-        self.subs = [self.create_subscription(JointState, f'{w}/encoders',
+        self.subs = [self.create_subscription(JointState, ENCODERS.name(w),
                                               lambda m, w=w: self.on_encoder(w, m), QOS)
                      for w in wheels]
-        self.diag = self.create_subscription(DiagnosticArray, '/can_bridge/diagnostics',
-                                             self.on_diagnostics, 10)
+        self.diag = self.create_subscription(DiagnosticArray, CAN_BRIDGE_DIAGNOSTICS.name(),
+                                             self.on_diagnostics,
+                                             topic_qos(CAN_BRIDGE_DIAGNOSTICS))
         self.timer = self.create_timer(0.5, lambda: emit(event='counts', counts=self.counts))
         if free_running_hz > 0:
             self.free = self.create_timer(1.0 / free_running_hz, self.publish_free)
@@ -65,7 +68,7 @@ class CommandPublisher(Node):
         for wheel, pub in self.pubs.items():
             out = JointState()
             out.header.stamp = self.get_clock().now().to_msg()     # "the current time"
-            out.name = [f'{wheel}_motor']
+            out.name = [motor_joint(wheel)]
             out.effort = [self.torque_nm]
             pub.publish(out)
             self.counts[wheel] += 1
@@ -76,11 +79,11 @@ class CommandPublisher(Node):
             emit(event='encoder', wheel=wheel, name=list(msg.name),
                  position=list(msg.position), velocity=list(msg.velocity),
                  effort=list(msg.effort),
-                 stamp_ns=msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
+                 stamp_ns=header_stamp_ns(msg))
         self.counts[wheel] += 1
         out = JointState()
         out.header.stamp = msg.header.stamp
-        out.name = [f'{wheel}_motor']
+        out.name = [motor_joint(wheel)]
         out.effort = [math.nan if self.nan else self.torque_nm]
         self.pubs[wheel].publish(out)
 
@@ -95,7 +98,7 @@ class CommandPublisher(Node):
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument('--torque-nm', type=float, default=5.0)
-    parser.add_argument('--wheels', nargs='+', default=['rear_left', 'rear_right'])
+    parser.add_argument('--wheels', nargs='+', default=list(WHEELS))
     parser.add_argument('--free-running-hz', type=float, default=0.0)
     args, ros_args = parser.parse_known_args()
     rclpy.init(args=[sys.argv[0]] + ros_args)

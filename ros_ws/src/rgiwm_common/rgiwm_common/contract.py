@@ -22,8 +22,10 @@ __all__ = [
     'CONTROLLER_STATE', 'TORQUE_REFERENCE', 'VEHICLE_VELOCITY', 'GEAR_COLLISIONS', 'CLOCK',
     'SIM_DIAGNOSTICS', 'CAN_BRIDGE_DIAGNOSTICS', 'TOPICS', 'WHEEL_TOPICS', 'topic_by_name',
     'motor_joint', 'load_joint', 'encoder_joints', 'reference_joint', 'wheel_of_namespace',
-    'stamp_ns', 'split_stamp_ns', 'time_ns', 'header_stamp_ns', 'duration_s', 'seconds_to_ns', 'ns_to_seconds',
-    'encoder_subscribers_expected',
+    'stamp_ns', 'split_stamp_ns', 'time_ns', 'header_stamp_ns', 'duration_s', 'duration_ns',
+    'seconds_to_ns', 'ns_to_seconds', 'encoder_subscribers_expected', 'HARDWARE_SIDES',
+    'topic_publishers', 'graph_topics', 'RECORDED_BY_DEFAULT', 'RECORDER_DEPTH',
+    'recorded_topics',
 ]
 
 #: The driven wheels, each a namespace (``/rear_left/...``).
@@ -75,6 +77,16 @@ class Topic:
             raise ValueError(f'{self.leaf} is not a per-wheel topic')
         return self.leaf
 
+    def name_in(self, namespace: str) -> str:
+        """The absolute name of this per-wheel topic in any namespace (one name part, not
+        necessarily a wheel: a stand-in such as the real-time bench's ``bench_ref``)."""
+        if not self.per_wheel:
+            raise ValueError(f'{self.leaf} is not a per-wheel topic')
+        part = namespace.strip('/')
+        if not part or '/' in part:
+            raise ValueError(f'{self.leaf}: namespace {namespace!r} is not one name part')
+        return f'/{part}/{self.leaf}'
+
     def names(self, wheels: Iterable[str] = WHEELS) -> tuple[str, ...]:
         """Every absolute name of this topic (one per wheel, or the one global name)."""
         return tuple(self.name(w) for w in wheels) if self.per_wheel else (self.leaf,)
@@ -107,6 +119,45 @@ TOPICS: tuple[Topic, ...] = (ENCODERS, MOTOR_TORQUE_COMMAND, GROUND_TRUTH, VEHIC
                              TORQUE_REFERENCE, CONTROLLER_STATE)
 #: The per-wheel ones.
 WHEEL_TOPICS: tuple[Topic, ...] = tuple(t for t in TOPICS if t.per_wheel)
+
+
+#: The node kinds that can be the hardware side of a run (exactly one of them per run).
+HARDWARE_SIDES: tuple[str, ...] = ('sim', 'can_bridge')
+
+
+def topic_publishers(topic: Topic, hardware: str) -> tuple[str, ...]:
+    """The node kinds publishing ``topic`` in a run whose hardware side is ``hardware`` (one
+    of HARDWARE_SIDES): ``topic.publishers`` without the other hardware side. Empty: the topic
+    does not exist in such a run (ground truth on the car)."""
+    if hardware not in HARDWARE_SIDES:
+        raise ValueError(f'hardware: {hardware!r} is not a hardware side (known: '
+                         f'{", ".join(HARDWARE_SIDES)})')
+    return tuple(k for k in topic.publishers if k not in HARDWARE_SIDES or k == hardware)
+
+
+def graph_topics(hardware: str) -> tuple[Topic, ...]:
+    """The topics of a run whose hardware side is ``hardware``, in the order of TOPICS."""
+    return tuple(t for t in TOPICS if topic_publishers(t, hardware))
+
+
+#: What the recorder records by default, in its order (per-wheel topics wheel by wheel, then
+#: the global ones): every topic of a simulator run. (``/can_bridge/diagnostics`` is recorded
+#: only when asked for with the recorder's ``--topics``.)
+RECORDED_BY_DEFAULT: tuple[Topic, ...] = (
+    ENCODERS, MOTOR_TORQUE_COMMAND, GROUND_TRUTH, CONTROLLER_STATE, TORQUE_REFERENCE,
+    VEHICLE_VELOCITY, GEAR_COLLISIONS, CLOCK, SIM_DIAGNOSTICS)
+#: History depth of the recorder's volatile subscriptions (10 s at 1 kHz: it may fall behind
+#: that long without losing a message); latched topics are recorded at their own depth 1.
+RECORDER_DEPTH = 10_000
+
+
+def recorded_topics(wheels: Iterable[str] = WHEELS) -> tuple[tuple[str, Topic], ...]:
+    """(absolute name, Topic) of everything the recorder records by default for ``wheels``:
+    the per-wheel topics of RECORDED_BY_DEFAULT for each wheel in turn, then its global ones."""
+    wheels = tuple(wheels)
+    out = [(t.name(w), t) for w in wheels for t in RECORDED_BY_DEFAULT if t.per_wheel]
+    out += [(t.name(), t) for t in RECORDED_BY_DEFAULT if not t.per_wheel]
+    return tuple(out)
 
 
 def topic_by_name(name: str) -> tuple[Topic, str | None]:
@@ -176,6 +227,11 @@ def duration_s(duration: Any) -> float:
     """Seconds of a ``builtin_interfaces/Duration``-like object (``.sec``, ``.nanosec``), e.g. a
     trajectory point's ``time_from_start``."""
     return duration.sec + duration.nanosec * 1e-9
+
+
+def duration_ns(duration: Any) -> int:
+    """Integer nanoseconds of a ``builtin_interfaces/Duration``-like object."""
+    return stamp_ns(duration.sec, duration.nanosec)
 
 
 def split_stamp_ns(ns: int) -> tuple[int, int]:

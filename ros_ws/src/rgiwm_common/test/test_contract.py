@@ -11,7 +11,9 @@ from rgiwm_common.contract import (ENCODERS, MOTOR_TORQUE_COMMAND, TOPICS, TORQU
                                    split_stamp_ns, stamp_ns, topic_by_name, wheel_of_namespace)
 
 DOC = Path(__file__).resolve().parents[4] / 'docs' / 'topics.md'
-ROW = re.compile(r'^\| `(?P<name>[^`]+)` \| `(?P<type>[^`]+)`')
+#: A row of a topic table: name, then a ROS type ``pkg/Type`` (other tables of the doc, such as
+#: the rejection reasons, have no type in their second column).
+ROW = re.compile(r'^\| `(?P<name>[^`]+)` \| `(?P<type>[a-z][a-z0-9_]*/[A-Z][A-Za-z0-9]*)`')
 
 
 def doc_topics():
@@ -74,3 +76,41 @@ def test_arming_expectations():
     assert contract.encoder_subscribers_expected(1) == 2
     with pytest.raises(ValueError):
         contract.encoder_subscribers_expected(-1)
+
+
+def test_publishers_per_hardware_side():
+    from rgiwm_common.contract import (CAN_BRIDGE_DIAGNOSTICS, GROUND_TRUTH, graph_topics,
+                                       topic_publishers)
+    assert topic_publishers(ENCODERS, 'sim') == ('sim',)
+    assert topic_publishers(ENCODERS, 'can_bridge') == ('can_bridge',)
+    assert topic_publishers(MOTOR_TORQUE_COMMAND, 'can_bridge') == ('controller',)
+    assert topic_publishers(GROUND_TRUTH, 'can_bridge') == ()
+    sim = graph_topics('sim')
+    car = graph_topics('can_bridge')
+    assert CAN_BRIDGE_DIAGNOSTICS not in sim and CAN_BRIDGE_DIAGNOSTICS in car
+    assert GROUND_TRUTH in sim and GROUND_TRUTH not in car
+    assert set(sim) | set(car) == set(TOPICS)
+    with pytest.raises(ValueError, match='not a hardware side'):
+        topic_publishers(ENCODERS, 'controller')
+
+
+def test_recorded_topics_wheel_by_wheel_then_global():
+    from rgiwm_common.contract import RECORDED_BY_DEFAULT, recorded_topics
+    names = [name for name, _ in recorded_topics()]
+    per_wheel = [t for t in RECORDED_BY_DEFAULT if t.per_wheel]
+    assert names[:len(per_wheel)] == [t.name(WHEELS[0]) for t in per_wheel]
+    assert names[len(per_wheel):2 * len(per_wheel)] == [t.name(WHEELS[1]) for t in per_wheel]
+    assert names[-4:] == ['/vehicle/velocity', '/gear_collisions', '/clock', '/sim/diagnostics']
+    assert [n for n, _ in recorded_topics(['rear_right'])][0] == '/rear_right/encoders'
+    assert all(topic_by_name(n)[0] is t for n, t in recorded_topics())
+
+
+def test_name_in_any_namespace_and_duration_ns():
+    from types import SimpleNamespace
+    assert ENCODERS.name_in('bench_ref') == '/bench_ref/encoders'
+    assert ENCODERS.name_in('/rear_left') == ENCODERS.name('rear_left')
+    with pytest.raises(ValueError, match='one name part'):
+        ENCODERS.name_in('a/b')
+    with pytest.raises(ValueError, match='not a per-wheel topic'):
+        VEHICLE_VELOCITY.name_in('rear_left')
+    assert contract.duration_ns(SimpleNamespace(sec=10, nanosec=5)) == 10_000_000_005

@@ -22,6 +22,8 @@ import threading
 from pathlib import Path
 from typing import Sequence
 
+from rgiwm_common.contract import ENCODERS
+
 from rgiwm_launch.cliargs import (MAX_DURATION_S, ArgumentError, parse_domain_id, parse_duration,
                                   parse_methods)
 from rgiwm_launch.policy import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK, EXIT_PROCESS_FAILED,
@@ -205,7 +207,7 @@ def _sim(args) -> int:
         info = None
         if run_yaml.is_file():
             info = yaml.safe_load(run_yaml.read_text(encoding='utf-8'))
-        problem = bag_problem(info, [f'/{w}/encoders' for w in run.wheels])
+        problem = bag_problem(info, list(ENCODERS.names(run.wheels)))
         if problem:
             failure = Failure(EXIT_PROCESS_FAILED,
                               f'recorder: the bag {bag} is incomplete: {problem}; log: '

@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Mapping
 
+from rgiwm_common.contract import ENCODERS, Topic, graph_topics, recorded_topics, topic_publishers
+
 __all__ = ['ProcessSpec', 'Graph', 'RunConfig', 'sim_graph', 'BACKENDS', 'recorder_topics',
            'SIM_NODE', 'REFERENCE_NODE', 'RECORDER_NODE', 'controller_node']
 
@@ -31,6 +33,15 @@ RECORDER_NODE = '/recorder'
 def controller_node(wheel: str) -> str:
     """Fully qualified name of the controller of ``wheel`` (node rgiwm_controller in /<wheel>)."""
     return f'/{wheel}/rgiwm_controller'
+
+
+#: The simulator graph's node of each publishing node kind of the contract (Topic.publishers),
+#: by wheel (None for a global topic).
+SIM_NODES: dict[str, Callable[[str | None], str]] = {
+    'sim': lambda wheel: SIM_NODE,
+    'controller': lambda wheel: controller_node(str(wheel)),
+    'reference': lambda wheel: REFERENCE_NODE,
+}
 
 
 @dataclass(frozen=True)
@@ -89,23 +100,28 @@ class RunConfig:
 
 
 def recorder_topics(wheels: tuple[str, ...]) -> tuple[str, ...]:
-    """The topics the recorder records by default (rgiwm_bags.bagwriter.default_topics)."""
-    from rgiwm_bags.bagwriter import default_topics  # rosbags only, no ROS
-    return tuple(t.name for t in default_topics(wheels))
+    """The topics the recorder records by default (rgiwm_common.contract.recorded_topics, what
+    rgiwm_bags.bagwriter.default_topics gives the recorder)."""
+    return tuple(name for name, _ in recorded_topics(wheels))
+
+
+def expected_publishers(hardware: str, nodes: Mapping[str, Callable[[str | None], str]],
+                        wheels: tuple[str, ...]) -> dict[str, dict[str, int]]:
+    """topic -> {node: 1} for every topic of a graph whose hardware side is ``hardware``: the
+    contract's publishers of each topic (rgiwm_common.contract.topic_publishers), each node kind
+    mapped to its node by ``nodes[kind](wheel)``."""
+    table: dict[str, dict[str, int]] = {}
+    topics: tuple[Topic, ...] = graph_topics(hardware)
+    for topic in topics:
+        for w in (wheels if topic.per_wheel else (None,)):
+            table[topic.name(w)] = {nodes[kind](w): 1
+                                    for kind in topic_publishers(topic, hardware)}
+    return table
 
 
 def sim_publishers(wheels: tuple[str, ...]) -> dict[str, dict[str, int]]:
-    """Expected publishers of the simulator graph (docs/topics.md)."""
-    table: dict[str, dict[str, int]] = {}
-    for w in wheels:
-        table[f'/{w}/encoders'] = {SIM_NODE: 1}
-        table[f'/{w}/ground_truth'] = {SIM_NODE: 1}
-        table[f'/{w}/motor_torque_command'] = {controller_node(w): 1}
-        table[f'/{w}/controller_state'] = {controller_node(w): 1}
-        table[f'/{w}/torque_reference'] = {REFERENCE_NODE: 1}
-    for topic in ('/vehicle/velocity', '/gear_collisions', '/clock', '/sim/diagnostics'):
-        table[topic] = {SIM_NODE: 1}
-    return table
+    """Expected publishers of the simulator graph (docs/topics.md, from the contract)."""
+    return expected_publishers('sim', SIM_NODES, wheels)
 
 
 def sim_graph(run: RunConfig, executable: Callable[[str, str], str]) -> Graph:
@@ -150,7 +166,7 @@ def sim_graph(run: RunConfig, executable: Callable[[str, str], str]) -> Graph:
     return Graph(
         backend='sim', processes=tuple(procs), publishers=sim_publishers(wheels),
         recorder_node=RECORDER_NODE, recorder_topics=recorder_topics(wheels),
-        armed_on={controller_node(w): f'/{w}/encoders' for w in wheels})
+        armed_on={controller_node(w): ENCODERS.name(w) for w in wheels})
 
 
 #: backend name -> graph builder. issue 11 adds 'lab' (can_bridge_node + fake car) and 'car'.

@@ -20,6 +20,8 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
+from rgiwm_common.contract import motor_joint
+
 __all__ = ['CommandGate', 'REASONS', 'REJECTED_EXIT_CODE']
 
 #: Why a command was rejected, and how the summary line says it.
@@ -43,7 +45,7 @@ class CommandGate:
         self.period_ns = int(period_ns)
         self.lockstep = lockstep
         n = len(self.wheels)
-        self._joint = [[f'{w}_motor'] for w in self.wheels]
+        self._joint = [[motor_joint(w)] for w in self.wheels]
         self.step = 0
         self._expected_ns = 0
         #: The torque [N m] each wheel gets over the current step.
