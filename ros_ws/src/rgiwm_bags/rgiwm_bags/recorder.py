@@ -9,10 +9,13 @@ Thin wrapper around :class:`rgiwm_bags.bagwriter.BagWriter`:
   so that it may fall behind for a while without losing a message; transient-local depth 1
   on the latched ``<wheel>/torque_reference``;
 - prints ``recorder: ready`` (stdout, flushed) once every subscription exists;
-- SIGINT / SIGTERM: stops taking new work, drains what is already queued (until nothing came
-  for ``--drain-idle`` s, at most ``--drain-timeout`` s), closes the bag (MCAP summary,
-  metadata.yaml, run.yaml with the counts) and prints per-topic counts; a second signal skips
-  the drain;
+- runs and stops like every rgiwm node (``rgiwm_common.noderun.run_node``: SIGINT/SIGTERM set
+  a flag that the loop checks); on the first signal it drains what is already queued (until
+  nothing came for ``--drain-idle`` s, at most ``--drain-timeout`` s: :class:`Drain`), closes
+  the bag (MCAP summary, metadata.yaml, run.yaml with the counts) and prints per-topic counts;
+  a second signal skips the drain (the bag is still closed). Exit code 0 after a clean close,
+  1 when the loop failed (the bag is closed all the same), 2 for bad arguments or a bag that
+  cannot be created;
 - flushes the bag every ``--flush-period`` s (0.5): a SIGKILL loses at most that, and
   ``bag_reindex BAG`` makes the bag readable again.
 
@@ -28,21 +31,20 @@ import argparse
 import importlib
 import os
 import re
-import signal
 import sys
 import time
 from pathlib import Path
-from types import FrameType
 from typing import Any, Sequence
 
 from rgiwm_common import ParameterError
 from rgiwm_common.cli import (SAFE_NAME_PATTERN, ArgumentParser, existing_file, finite_float,
                               int_range, one_line, safe_name)
+from rgiwm_common.contract import LATCHED_QOS, RECORDER_DEPTH, QosSpec, topic_by_name
 
 from rgiwm_bags.bagwriter import (WHEELS, BagWriter, BagWriterError, TopicSpec, default_output_dir,
                                   default_topics, git_info, make_typestore, parse_topic_args)
 
-__all__ = ['main', 'parse_args']
+__all__ = ['Drain', 'main', 'parse_args']
 
 
 #: ROS node names: a letter or '_', then letters, digits and '_'.
@@ -90,9 +92,9 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
                     help='of --topics, those to record transient-local')
     ap.add_argument('--wheels', nargs='*', type=_wheel, default=list(WHEELS),
                     help=f'wheel namespaces, of {", ".join(WHEELS)}')
-    ap.add_argument('--depth', type=int_range(1, MAX_DEPTH), default=10000,
+    ap.add_argument('--depth', type=int_range(1, MAX_DEPTH), default=RECORDER_DEPTH,
                     help=f'history depth of the volatile subscriptions, 1..{MAX_DEPTH} '
-                         '(default 10000)')
+                         f'(default {RECORDER_DEPTH})')
     ap.add_argument('--flush-period', type=finite_float(0.0, MAX_PERIOD_S, lo_open=True, unit='s'),
                     default=0.5, help=f'seconds between flushes, in (0, {MAX_PERIOD_S:g}]')
     ap.add_argument('--drain-idle', type=finite_float(0.0, MAX_PERIOD_S, lo_open=True, unit='s'),
@@ -130,22 +132,55 @@ def _message_class(msgtype: str) -> Any:
 
 
 def _qos(spec: TopicSpec, depth: int) -> Any:
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    if spec.latched:
-        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                          reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
+    """The subscription QoS of ``spec``: the contract's (contract_ros.topic_qos), ``depth``
+    deep if volatile; a topic outside the contract, or one recorded latched against the
+    contract (``--latched``), gets the contract's latched QoS or a volatile one ``depth`` deep."""
+    from rgiwm_common.contract_ros import qos_profile, topic_qos
+    try:
+        topic, _ = topic_by_name(spec.name)
+    except KeyError:
+        topic = None
+    if topic is not None and topic.qos.transient_local == spec.latched:
+        return topic_qos(topic, depth)
+    return qos_profile(LATCHED_QOS if spec.latched else QosSpec(depth=depth))
+
+
+class Drain:
+    """When the recorder closes its bag after a stop request (ROS-free; times in s of one
+    monotonic clock, given by the caller).
+
+    ``poll(received_total, now_s)`` after every spin notes when the last message came;
+    ``done(now_s, signals, stop_at_s)`` is True once ``signals`` (stop requests so far) is 2 or
+    more, or since the first one (at ``stop_at_s``) nothing came for ``idle_s``, or
+    ``timeout_s`` have passed.
+    """
+
+    def __init__(self, idle_s: float, timeout_s: float, now_s: float) -> None:
+        self.idle_s = idle_s
+        self.timeout_s = timeout_s
+        self.last_message_s = now_s
+        self._seen = 0
+
+    def poll(self, received_total: int, now_s: float) -> None:
+        """The count of messages received so far, at ``now_s``."""
+        if received_total != self._seen:
+            self._seen = received_total
+            self.last_message_s = now_s
+
+    def done(self, now_s: float, signals: int, stop_at_s: float) -> bool:
+        """Whether to close now (see the class doc); False while no stop was requested."""
+        if signals < 1:
+            return False
+        return (signals > 1 or now_s - self.last_message_s >= self.idle_s
+                or now_s - stop_at_s >= self.timeout_s)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the recorder until SIGINT or SIGTERM; returns the exit code."""
-    import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
     from rclpy.utilities import remove_ros_args
+
+    from rgiwm_common.noderun import StopFlag, run_node
 
     argv = list(sys.argv if argv is None else ['recorder', *argv])
     args = parse_args(remove_ros_args(argv)[1:])
@@ -166,73 +201,64 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'recorder: error: {one_line(err)}', file=sys.stderr)
         return 2
 
-    # Our own signal handling: the first signal starts the drain, the second stops at once.
-    stop = {'signals': 0, 'at': 0.0}
+    def make_node() -> Any:
+        import rclpy
+        node = rclpy.create_node(args.node_name)
+        write = writer.write
+        for i, (spec, cls) in enumerate(zip(topics, classes)):
+            def callback(data: bytes, i: int = i) -> None:
+                write(i, time.time_ns(), data)
+            node.create_subscription(cls, spec.name, callback, _qos(spec, args.depth),
+                                     raw=True)
+        return node
 
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        del frame
-        stop['signals'] += 1
-        if stop['signals'] == 1:
-            stop['at'] = time.monotonic()
-            print(f'recorder: {signal.Signals(signum).name}: draining and closing the bag',
-                  file=sys.stderr, flush=True)
+    def make_executor() -> Any:
+        if args.executor == 'events':
+            from rclpy.experimental import EventsExecutor
+            return EventsExecutor()
+        return SingleThreadedExecutor()
 
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    node = rclpy.create_node(args.node_name)
-    last_msg = [time.monotonic()]
-    write = writer.write
-    subs = []
-    for i, (spec, cls) in enumerate(zip(topics, classes)):
-        def callback(data: bytes, i: int = i) -> None:
-            write(i, time.time_ns(), data)
-        subs.append(node.create_subscription(cls, spec.name, callback, _qos(spec, args.depth),
-                                             raw=True))
-    if args.executor == 'events':
-        from rclpy.experimental import EventsExecutor
-        executor = EventsExecutor()
-    else:
-        executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    print(f'recorder: recording {len(topics)} topics into {writer.path}', file=sys.stderr)
-    print('recorder: ready', flush=True)
-    cpu0 = time.process_time()
-    t_start = time.monotonic()
-    rc = 0
-    try:
-        total_seen = 0
-        while True:
-            executor.spin_once(timeout_sec=0.05)
-            now = time.monotonic()
-            total = sum(writer.received)
-            if total != total_seen:
-                total_seen = total
-                last_msg[0] = now
-            writer.maybe_flush()
-            if stop['signals']:
-                if stop['signals'] > 1 or now - last_msg[0] >= args.drain_idle \
-                        or now - stop['at'] >= args.drain_timeout:
+    def record(node: Any, executor: Any, stop: StopFlag) -> int:
+        del node
+        print(f'recorder: recording {len(topics)} topics into {writer.path}', file=sys.stderr)
+        print('recorder: ready', flush=True)
+        cpu0 = time.process_time()
+        t_start = time.monotonic()
+        drain = Drain(args.drain_idle, args.drain_timeout, t_start)
+        rc = 0
+        announced = False
+        try:
+            while True:
+                executor.spin_once(timeout_sec=0.05)
+                now = time.monotonic()
+                drain.poll(sum(writer.received), now)
+                writer.maybe_flush()
+                if stop and not announced:
+                    announced = True
+                    print(f'recorder: {stop.signal_name}: draining and closing the bag',
+                          file=sys.stderr, flush=True)
+                if drain.done(now, stop.signals, stop.at_monotonic_s):
                     break
-    except Exception as err:  # noqa: BLE001 - close the bag whatever happened
-        print(f'recorder: error: {err!r}', file=sys.stderr)
-        rc = 1
-    finally:
-        wall = time.monotonic() - t_start
-        cpu = time.process_time() - cpu0
-        writer.close()
-        executor.remove_node(node)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    n = sum(writer.written)
-    print(f'recorder: closed {writer.path}: {n} messages in {wall:.1f} s '
-          f'({cpu:.1f} s CPU, {1e6 * cpu / n if n else 0:.0f} us/message)', file=sys.stderr)
-    for name, c in writer.counts().items():
-        if c['received']:
-            print(f'recorder:   {name}: received {c["received"]}, written {c["written"]}',
-                  file=sys.stderr)
-    print(f'recorder: closed {writer.path}', flush=True)
-    return rc
+        except Exception as err:  # noqa: BLE001 - close the bag whatever happened
+            print(f'recorder: error: {err!r}', file=sys.stderr)
+            rc = 1
+        finally:
+            wall = time.monotonic() - t_start
+            cpu = time.process_time() - cpu0
+            writer.close()
+        n = sum(writer.written)
+        print(f'recorder: closed {writer.path}: {n} messages in {wall:.1f} s '
+              f'({cpu:.1f} s CPU, {1e6 * cpu / n if n else 0:.0f} us/message)', file=sys.stderr)
+        for name, c in writer.counts().items():
+            if c['received']:
+                print(f'recorder:   {name}: received {c["received"]}, written {c["written"]}',
+                      file=sys.stderr)
+        print(f'recorder: closed {writer.path}', flush=True)
+        return rc
+
+    # A second signal skips the drain (Drain.done) but the bag is still closed: no exit on it.
+    return run_node(make_node, main=record, args=argv, executor_factory=make_executor,
+                    stop=StopFlag(exit_on_second=False))
 
 
 if __name__ == '__main__':

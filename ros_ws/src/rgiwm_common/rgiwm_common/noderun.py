@@ -16,7 +16,8 @@ import os
 import signal
 import sys
 import threading
-from typing import Callable
+import time
+from typing import Callable, Sequence
 
 import rclpy
 from rclpy.duration import Duration
@@ -29,11 +30,19 @@ __all__ = ['StopFlag', 'run_node', 'drain_publishers', 'make_executor', 'Subscri
 
 
 class StopFlag:
-    """Set by SIGINT/SIGTERM; a second signal while stopping exits at once."""
+    """Set by SIGINT/SIGTERM; a second signal while stopping exits at once (``sys.exit(128 +
+    signal)``), unless ``exit_on_second`` is False: then it is only counted (``signals``), and
+    the loop decides (the recorder skips its drain but still closes the bag).
 
-    def __init__(self) -> None:
+    ``signals``: how many arrived; ``at_monotonic_s``: ``time.monotonic()`` of the first one.
+    """
+
+    def __init__(self, exit_on_second: bool = True) -> None:
         self.event = threading.Event()
         self.signal_name = ''
+        self.exit_on_second = exit_on_second
+        self.signals = 0
+        self.at_monotonic_s = 0.0
 
     def install(self) -> None:
         """Take over SIGINT and SIGTERM for this process."""
@@ -41,8 +50,12 @@ class StopFlag:
             signal.signal(sig, self._handle)
 
     def _handle(self, signum, _frame) -> None:
+        self.signals += 1
         if self.event.is_set():
-            sys.exit(128 + signum)
+            if self.exit_on_second:
+                sys.exit(128 + signum)
+            return
+        self.at_monotonic_s = time.monotonic()
         self.signal_name = signal.Signals(signum).name
         self.event.set()
 
@@ -122,22 +135,27 @@ def make_executor():
 
 
 def run_node(factory: Callable[[], object], main: Callable | None = None,
-             on_stop: Callable | None = None) -> int:
+             on_stop: Callable | None = None, *, args: Sequence[str] | None = None,
+             executor_factory: Callable[[], object] | None = None,
+             stop: StopFlag | None = None) -> int:
     """Create the node with ``factory()`` and run it until SIGINT/SIGTERM (or ``main`` returns).
 
     ``main(node, executor, stop)``, if given, runs instead of plain spinning (the lockstep
-    simulator drives its own loop) and returns the exit code. ``on_stop(node)`` runs before the
-    teardown. A ParameterError at start-up prints ``error: ...`` and returns 2.
+    simulator drives its own loop, the recorder its drain) and returns the exit code.
+    ``on_stop(node)`` runs before the teardown. A ParameterError at start-up prints
+    ``error: ...`` and returns 2. ``args``: rclpy's arguments (default ``sys.argv``);
+    ``executor_factory``: default make_executor; ``stop``: default ``StopFlag()``.
     """
-    stop = StopFlag()
+    stop = StopFlag() if stop is None else stop
     stop.install()
-    rclpy.init(args=sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=list(sys.argv if args is None else args),
+               signal_handler_options=SignalHandlerOptions.NO)
     node = None
     executor = None
     code = 0
     try:
         node = factory()
-        executor = make_executor()
+        executor = (executor_factory or make_executor)()
         executor.add_node(node)
         if main is not None:
             code = main(node, executor, stop) or 0
