@@ -46,6 +46,7 @@ from rgiwm_common.metrics import CollisionDetector
 from rgiwm_common.noderun import SubscriptionWaiter, drain_publishers, run_node
 from rgiwm_sim.lockstep import REASONS, REJECTED_EXIT_CODE, CommandGate
 from rgiwm_sim.plant import Plant, PlantParams, load_plant_params
+from rgiwm_sim.schedule import TickSchedule, busy_wait_s_for_policy
 
 __all__ = ['SimSettings', 'SimNode', 'load_sim_config', 'main']
 
@@ -335,56 +336,36 @@ class SimNode(Node):
     def run_realtime(self, executor, stop) -> None:
         """Wall-clock loop at the control period (see the module doc).
 
-        Deadlines come from the previous deadline (no drift). Before each deadline the loop
-        sleeps (``time.sleep``) until ``busy_wait_s`` before it and busy-waits the rest on the
-        monotonic clock (a sleep alone wakes 0.1-1 ms late here): 0.3 ms, or 0.1 ms when the
-        process runs at a real-time priority (checked every second). At the deadline it takes every
-        command waiting on the command subscriptions directly (a take costs ~10 us, an executor
-        round ~150 us of Python), applies the newest one stamped with the previous step or holds
-        the last one and counts a late command, steps the plant and publishes the encoders
-        first. The executor still runs every 100 ms for everything else (services). Before t0
-        the plant kernel is loaded on a scratch plant, the garbage collector's old objects are
-        frozen and step 0 is published (the first publish takes tens of ms), so none of these
-        stalls the first ticks (the no-drift deadlines would replay a stall back to back).
-        Timing: the tick lateness (wake-up after the
-        deadline) and the period jitter |dt - T| between ticks [us], p50/p99/max over each
-        second on /sim/diagnostics (status ``rgiwm_sim/loop``) and over the run (the last 10
-        minutes at most) in the log.
+        The schedule is :class:`rgiwm_sim.schedule.TickSchedule` (ROS-free): deadlines from
+        the previous deadline (no drift), a sleep then a busy-wait of 0.3 ms before each (0.1
+        ms at a real-time priority, checked every second), the tick lateness and period jitter
+        statistics. At the deadline the loop takes every command waiting on the command
+        subscriptions directly (a take costs ~10 us, an executor round ~150 us of Python),
+        applies the newest one stamped with the previous step or holds the last one and counts
+        a late command, steps the plant and publishes the encoders first. The executor still
+        runs every 100 ticks for everything else (services). Before t0 the plant kernel is
+        loaded on a scratch plant, the garbage collector's old objects are frozen and step 0 is
+        published (the first publish takes tens of ms), so none of these stalls the first
+        ticks (the no-drift deadlines would replay a stall back to back). Timing: the tick
+        lateness (wake-up after the deadline) and the period jitter |dt - T| between ticks
+        [us], p50/p99/max over each second on /sim/diagnostics (status ``rgiwm_sim/loop``) and
+        over the run (the last 10 minutes at most) in the log.
         """
         import gc
 
         import os
 
-        def busy_wait_for_policy() -> float:
-            # At a real-time priority the sleep wakes within ~0.15 ms (p99) here, so 0.1 ms
-            # of busy-waiting is enough and leaves the CPU to the answering side (and keeps
-            # real-time tasks under the kernel's RT throttling limit); else 0.3 ms.
-            rt = os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR)
-            return 0.0001 if rt else 0.0003
-
-        busy_wait_s = busy_wait_for_policy()
-        service_every = 100
         n_steps = self._n_steps()
-        period_s = self.period_ns * 1e-9
         take_commands = SubscriptionWaiter(self, self._command_subs).take_all
 
-        def spread(values_us: np.ndarray, name: str) -> list[tuple[str, str]]:
-            p50, p99 = np.percentile(values_us, [50, 99])
-            return [(f'{name}_p50_us', f'{p50:.0f}'), (f'{name}_p99_us', f'{p99:.0f}'),
-                    (f'{name}_max_us', f'{values_us.max():.0f}')]
-
-        def publish_loop_stats(k: int, late_us: np.ndarray) -> None:
-            """Timing of the last ``late_us`` ticks on /sim/diagnostics (status rgiwm_sim/loop),
+        def publish_loop_stats(k: int) -> None:
+            """Timing of the last window of ticks on /sim/diagnostics (status rgiwm_sim/loop),
             published before the per-wheel counters."""
+            stats = sched.window_stats(k)
             st = DiagnosticStatus(name='rgiwm_sim/loop', hardware_id='rgiwm_sim')
-            late_ok = late_us.max() < period_s * 1e6
-            st.level = DiagnosticStatus.OK if late_ok else DiagnosticStatus.WARN
-            st.message = 'on time' if late_ok else 'a tick came more than a period late'
-            values = [('steps', str(k)), ('window_ticks', str(late_us.size))]
-            values += spread(late_us, 'tick_lateness')
-            if late_us.size > 1:
-                values += spread(np.abs(np.diff(late_us)), 'period_jitter')
-            st.values = [KeyValue(key=key, value=value) for key, value in values]
+            st.level = DiagnosticStatus.OK if stats.on_time else DiagnosticStatus.WARN
+            st.message = stats.message
+            st.values = [KeyValue(key=key, value=value) for key, value in stats.values]
             arr = DiagnosticArray(status=[st])
             arr.header.stamp = to_time_msg(k * self.period_ns)
             self._diag_pub.publish(arr)
@@ -393,28 +374,20 @@ class SimNode(Node):
         gc.collect()
         gc.freeze()
         clock = time.monotonic
-        # Tick lateness [s] in a ring of the last 10 minutes; the tick after k is at k % size.
-        lateness = np.zeros(min(n_steps, 600_000))
-        size = lateness.size
         executor.spin_once(timeout_sec=0.0)
         gate = self.gate
         gate.open_step(0)
         self._publish_step(0)   # the first publish is slow (tens of ms): before t0
-        t0 = clock()
-        next_deadline = t0
+        sched = TickSchedule(self.period_ns * 1e-9, n_steps, clock(),
+                             busy_wait_s_for_policy(os.sched_getscheduler(0)))
+        t0 = sched.t0_s
         k = 0
         try:
             while k < n_steps and not stop:
-                next_deadline += period_s
-                if k % service_every == 0 and next_deadline - clock() > 2 * busy_wait_s:
+                sched.advance()
+                if sched.service_due(k, clock()):
                     executor.spin_once(timeout_sec=0.0)
-                pause = next_deadline - busy_wait_s - clock()
-                if pause > 0:
-                    time.sleep(pause)
-                tick = clock()
-                while tick < next_deadline:
-                    tick = clock()
-                lateness[k % size] = tick - next_deadline
+                sched.record(k, sched.wait(clock, time.sleep))
                 take_commands()
                 gate.count_late()   # a wheel without its answer of step k: last command held
                 self.plant.step(np.array(gate.torque_nm))
@@ -422,27 +395,26 @@ class SimNode(Node):
                 gate.open_step(k)
                 self._publish_step(k)
                 self._progress(k, t0)
-                if k % 1000 == 0:
-                    last = np.arange(k - 1000, k) % size
-                    publish_loop_stats(k, lateness[last] * 1e6)
+                if sched.window_due(k):
+                    publish_loop_stats(k)
                     self.publish_diagnostics(k, clock() - t0)
-                    busy_wait_s = busy_wait_for_policy()   # priorities may change while running
+                    # priorities may change while running
+                    sched.busy_wait_s = busy_wait_s_for_policy(os.sched_getscheduler(0))
         finally:
             gc.unfreeze()
-        if k % 1000:
-            last = np.arange(max(0, k - 1000), k) % size
-            publish_loop_stats(k, lateness[last] * 1e6)
+        if not sched.window_due(k):
+            publish_loop_stats(k)
         gate.close()
         self.publish_diagnostics(k, clock() - t0)
         if k:
-            j = lateness[np.arange(max(0, k - size), k) % size] * 1e6
-            dj = np.abs(np.diff(j)) if k > 1 else np.zeros(1)
+            r = sched.run_summary(k)
             self.get_logger().info(
-                f'done: {k} steps; tick lateness p50 {np.percentile(j, 50):.0f} us, p99 '
-                f'{np.percentile(j, 99):.0f} us, max {j.max():.0f} us; late commands '
+                f'done: {k} steps; tick lateness p50 {r["tick_lateness_p50_us"]:.0f} us, p99 '
+                f'{r["tick_lateness_p99_us"]:.0f} us, max {r["tick_lateness_max_us"]:.0f} us; '
+                'late commands '
                 + ', '.join(f'{w} {c}' for w, c in zip(self.wheels, self.gate.late))
-                + f'; period jitter |dt - T| p50 {np.percentile(dj, 50):.0f} us, p99 '
-                f'{np.percentile(dj, 99):.0f} us, max {dj.max():.0f} us')
+                + f'; period jitter |dt - T| p50 {r["period_jitter_p50_us"]:.0f} us, p99 '
+                f'{r["period_jitter_p99_us"]:.0f} us, max {r["period_jitter_max_us"]:.0f} us')
 
 
 def _drive(node: SimNode, executor, stop) -> int:
