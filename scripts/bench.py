@@ -46,13 +46,14 @@ def figure1(repeats: int) -> float:
     import numpy as np
 
     from rgiwm_batch.closed_loop import RunSpec, run_closed_loop
+    from rgiwm_common.contract import WHEELS
     from rgiwm_control.design import ControllerParams
     from rgiwm_control.law import N_OUT, N_STATE, coefficients, law_step
     from rgiwm_control.reference import load_scenario
     from rgiwm_sim.plant import Plant, PlantParams
 
     scenario = load_scenario(ROOT / 'ros_ws/src/rgiwm_control/config/paper_start.yaml')
-    wheels = ('rear_left', 'rear_right')
+    wheels = WHEELS
     print('\n== 1. in-process core (plant + both controllers, no ROS, 10 s, both wheels) ==')
     print(f'   load average {load():.2f} (2 cores)')
     rtf = {}

@@ -68,6 +68,7 @@ def _pingpong(role: str, duration_s: float, period_s: float) -> int:
     from rgiwm_common.contract import (ENCODERS, MOTOR_TORQUE_COMMAND, encoder_joints,
                                        motor_joint)
     from rgiwm_common.contract_ros import to_time_msg, topic_qos
+    from rgiwm_sim.schedule import BUSY_WAIT_S, TickSchedule
 
     stop = {'flag': False}
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -106,9 +107,10 @@ def _pingpong(role: str, duration_s: float, period_s: float) -> int:
         period_ns = int(round(period_s * 1e9))
         n = int(round(duration_s / period_s))
         late = []
-        # The simulator's loop timing without the physics: sleep, busy-wait the last 0.3 ms,
-        # take the answers at the tick, the executor every 100 ticks.
-        deadline = time.monotonic()
+        # The simulator's loop timing without the physics (its schedule, rgiwm_sim.schedule):
+        # sleep, busy-wait the last 0.3 ms, take the answers at the tick, the executor every
+        # 100 ticks.
+        sched = TickSchedule(period_s, max(n, 1), time.monotonic(), busy_wait_s=BUSY_WAIT_S)
         for k in range(n):
             if stop['flag']:
                 break
@@ -116,16 +118,11 @@ def _pingpong(role: str, duration_s: float, period_s: float) -> int:
             msg.header.stamp = to_time_msg(stamp)
             msg.position = [float(k), 0.0]
             pub.publish(msg)
-            deadline += period_s
+            sched.advance()
             if k % 100 == 0:
                 executor.spin_once(timeout_sec=0.0)
-            pause = deadline - 0.0003 - time.monotonic()
-            if pause > 0:
-                time.sleep(pause)
-            tick = time.monotonic()
-            while tick < deadline:
-                tick = time.monotonic()
-            late.append(tick - deadline)
+            tick = sched.wait(time.monotonic, time.sleep)
+            late.append(tick - sched.deadline_s)
             while sub.handle.take_message(sub.msg_type, False) is not None:
                 pass
         late.sort()
