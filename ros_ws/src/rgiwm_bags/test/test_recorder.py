@@ -99,6 +99,36 @@ def test_sigterm_closes_the_bag(tmp_path):
     assert [k for k, _ in _read(bag, '/rear_right/encoders')] == list(range(500))
 
 
+def test_a_second_signal_skips_the_drain_and_still_closes_the_bag(tmp_path):
+    """While messages keep coming the drain would last --drain-timeout (600 s): the first
+    SIGINT starts it, the second signal ends it; the bag is closed cleanly, exit code 0."""
+    bag = tmp_path / 'bag'
+    rec = start_recorder('-o', bag, '--topics', '/rear_left/encoders', '--drain-idle', 60,
+                         '--drain-timeout', 600)
+    pub = None
+    try:
+        rec.wait_line('recorder: ready')
+        pub = start_publisher('--spec', '/rear_left/encoders:joint_state', '--count', 100000,
+                              '--rate', 200)
+        pub.wait_line('publisher: start', 30)
+        rec.p.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + 20.0
+        while not any('draining and closing the bag' in line for line in rec.err_lines):
+            assert time.monotonic() < deadline, '\n'.join(rec.err_lines)
+            time.sleep(0.02)
+        assert rec.p.poll() is None          # still draining: messages keep coming
+        assert rec.stop(signal.SIGTERM) == 0
+    finally:
+        for p in (pub, rec):
+            if p:
+                p.ensure_dead()
+    assert any(line.startswith('recorder: closed') for line in rec.lines)
+    assert bag_is_readable(bag)
+    run = yaml.safe_load((bag / 'run.yaml').read_text())
+    assert run['closed_cleanly'] is True
+    assert run['topics']['/rear_left/encoders']['written'] > 0
+
+
 def test_sigkill_loses_at_most_the_last_second(tmp_path):
     """Killed hard while messages arrive at 1 kHz: after bag_reindex, everything up to 1 s before."""
     bag = tmp_path / 'bag'
