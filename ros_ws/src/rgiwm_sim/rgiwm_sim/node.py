@@ -30,26 +30,26 @@ from pathlib import Path
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
 from rgiwm_interfaces.msg import GearCollision, WheelGroundTruth
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from rgiwm_common.metrics import CollisionDetector
 from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
+from rgiwm_common.contract import (CLOCK, ENCODERS, GEAR_COLLISIONS, GROUND_TRUTH,
+                                   MOTOR_TORQUE_COMMAND, SIM_DIAGNOSTICS, VEHICLE_VELOCITY,
+                                   encoder_joints, seconds_to_ns, time_ns)
+from rgiwm_common.contract_ros import qos_profile, to_time_msg
+from rgiwm_common.metrics import CollisionDetector
 from rgiwm_common.noderun import SubscriptionWaiter, drain_publishers, run_node
 from rgiwm_sim.lockstep import REASONS, REJECTED_EXIT_CODE, CommandGate
-from rgiwm_sim.plant import Plant, PlantParams, plant_params_from_mapping
+from rgiwm_sim.plant import Plant, PlantParams, load_plant_params
+from rgiwm_sim.schedule import TickSchedule, busy_wait_s_for_policy
 
 __all__ = ['SimSettings', 'SimNode', 'load_sim_config', 'main']
 
-STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
 MODES = ('lockstep', 'realtime')
 
 
@@ -77,20 +77,15 @@ def load_sim_config(path: str | Path | None) -> tuple[PlantParams, SimSettings]:
     if not path:
         return PlantParams.table3(), SimSettings()
     params = read_ros_parameters(path, 'rgiwm_sim')
-    plant = params.get('plant')
-    if not isinstance(plant, dict):
-        raise ParameterError(f'{path}: plant: missing the "plant" parameter namespace')
     unknown = sorted(set(params) - {'plant', 'sim'})
     if unknown:
         raise ParameterError(f'{path}: {unknown[0]}: unknown parameter namespace '
                              '(expected plant, sim)')
+    # The plant namespace through the one plant reader; the sim namespace is the node's own.
+    plant = load_plant_params(path, 'rgiwm_sim')
     settings = build_dataclass(SimSettings, flatten(params.get('sim') or {}),
                                where=f'{path}: sim.')
-    return plant_params_from_mapping(plant, where=f'{path}: plant.'), settings
-
-
-def _time_msg(ns: int) -> TimeMsg:
-    return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    return plant, settings
 
 
 class SimNode(Node):
@@ -120,20 +115,22 @@ class SimNode(Node):
         self.settings = settings
         self.plant = Plant(plant_params)
         self.wheels = plant_params.wheel_names
-        self.period_ns = int(round(plant_params.control_period_s * 1e9))
+        self.period_ns = seconds_to_ns(plant_params.control_period_s)
         self.clock_every = max(1, int(round(settings.clock_period_s / plant_params.control_period_s)))
         n = len(self.wheels)
-        self._encoder_pubs = [self.create_publisher(JointState, f'/{w}/encoders', STREAM_QOS)
-                              for w in self.wheels]
-        self._truth_pubs = [self.create_publisher(WheelGroundTruth, f'/{w}/ground_truth',
-                                                  STREAM_QOS) for w in self.wheels]
-        self._vehicle_pub = self.create_publisher(TwistStamped, '/vehicle/velocity', STREAM_QOS)
-        self._collision_pub = self.create_publisher(GearCollision, '/gear_collisions', STREAM_QOS)
-        self._clock_pub = self.create_publisher(Clock, '/clock', STREAM_QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, '/sim/diagnostics', 10)
-        for i, w in enumerate(self.wheels):
-            self.create_subscription(JointState, f'/{w}/motor_torque_command',
-                                     lambda msg, i=i: self._on_command(i, msg), STREAM_QOS)
+        def pub(msg_type, topic, wheel=None):
+            return self.create_publisher(msg_type, topic.name(wheel), qos_profile(topic.qos))
+        self._encoder_pubs = [pub(JointState, ENCODERS, w) for w in self.wheels]
+        self._truth_pubs = [pub(WheelGroundTruth, GROUND_TRUTH, w) for w in self.wheels]
+        self._vehicle_pub = pub(TwistStamped, VEHICLE_VELOCITY)
+        self._collision_pub = pub(GearCollision, GEAR_COLLISIONS)
+        self._clock_pub = pub(Clock, CLOCK)
+        self._diag_pub = pub(DiagnosticArray, SIM_DIAGNOSTICS)
+        self._command_subs = [
+            self.create_subscription(JointState, MOTOR_TORQUE_COMMAND.name(w),
+                                     lambda msg, i=i: self._on_command(i, msg),
+                                     qos_profile(MOTOR_TORQUE_COMMAND.qos))
+            for i, w in enumerate(self.wheels)]
         self._detectors = [CollisionDetector(wp.backlash_width_rad) for wp in plant_params.wheels]
         self._backlash = [wp.backlash_width_rad for wp in plant_params.wheels]
         self._gear = [wp.gear_ratio for wp in plant_params.wheels]
@@ -146,7 +143,7 @@ class SimNode(Node):
         self._truths = []
         for w, wp in zip(self.wheels, plant_params.wheels):
             msg = JointState()
-            msg.name = [f'{w}_motor', f'{w}_wheel']
+            msg.name = list(encoder_joints(w))
             self._encoders.append(msg)
             truth = WheelGroundTruth()
             truth.header.frame_id = w
@@ -161,7 +158,7 @@ class SimNode(Node):
 
     # -- inputs ------------------------------------------------------------------------------
     def _on_command(self, i: int, msg: JointState) -> None:
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        stamp = time_ns(msg.header.stamp)
         reason = self.gate.on_command(i, stamp, msg.name, msg.effort)
         if reason is None or reason in ('stale', 'closed'):
             return
@@ -178,7 +175,7 @@ class SimNode(Node):
     def _publish_step(self, k: int) -> None:
         """Encoders of the current state (stamp k T), then ground truth of the same instant."""
         stamp_ns = k * self.period_ns
-        stamp = _time_msg(stamp_ns)
+        stamp = to_time_msg(stamp_ns)
         thm_q, thl_q = self.plant.encoder_angles_rad()
         for i, pub in enumerate(self._encoder_pubs):
             msg = self._encoders[i]
@@ -231,7 +228,7 @@ class SimNode(Node):
     def publish_diagnostics(self, k: int, wall_s: float) -> None:
         """Counters on /sim/diagnostics."""
         arr = DiagnosticArray()
-        arr.header.stamp = _time_msg(k * self.period_ns)
+        arr.header.stamp = to_time_msg(k * self.period_ns)
         for i, w in enumerate(self.wheels):
             st = DiagnosticStatus()
             st.name = f'rgiwm_sim/{w}'
@@ -253,11 +250,11 @@ class SimNode(Node):
     # -- loops -------------------------------------------------------------------------------
     def _n_steps(self) -> int:
         d = self.settings.duration_s
-        return int(round(d * 1e9 / self.period_ns)) if d > 0 else sys.maxsize
+        return int(round(seconds_to_ns(d) / self.period_ns)) if d > 0 else sys.maxsize
 
     def _progress(self, k: int, t0: float) -> None:
         per = self.settings.progress_period_s
-        if per > 0 and k % max(1, int(round(per * 1e9 / self.period_ns))) == 0 and k > 0:
+        if per > 0 and k % max(1, int(round(seconds_to_ns(per) / self.period_ns))) == 0 and k > 0:
             wall = time.monotonic() - t0
             t_sim = k * self.period_ns * 1e-9
             total = self.settings.duration_s
@@ -270,17 +267,14 @@ class SimNode(Node):
         need_rec = self.settings.expected_recorders
         deadline = time.monotonic() + self.settings.startup_timeout_s
         while True:
-            missing = [f'/{w}/encoders' for w, pub in zip(self.wheels, self._encoder_pubs)
+            missing = [pub.topic_name for pub in self._encoder_pubs
                        if pub.get_subscription_count() < need_enc]
             # Matched on our side (not just discovered): the first command cannot be lost.
-            missing += [sub.topic_name for sub in self.subscriptions
-                        if sub.topic_name.endswith('/motor_torque_command')
-                        and sub.get_publisher_count() < 1]
+            missing += [sub.topic_name for sub in self._command_subs
+                        if sub.get_publisher_count() < 1]
             if need_rec:
-                missing += [f'/{w}/ground_truth' for w, pub in zip(self.wheels, self._truth_pubs)
+                missing += [pub.topic_name for pub in (*self._truth_pubs, self._vehicle_pub)
                             if pub.get_subscription_count() < need_rec]
-                if self._vehicle_pub.get_subscription_count() < need_rec:
-                    missing.append('/vehicle/velocity')
             if not missing or stop:
                 break
             if time.monotonic() > deadline:
@@ -297,8 +291,7 @@ class SimNode(Node):
         self.wait_for_graph(executor, stop)
         # The commands come through a wait set of their own (SubscriptionWaiter): the executor
         # would cost more than the rest of the step; it still runs every 100 steps.
-        waiter = SubscriptionWaiter(self, [sub for sub in self.subscriptions
-                                           if sub.topic_name.endswith('/motor_torque_command')])
+        waiter = SubscriptionWaiter(self, self._command_subs)
         n_steps = self._n_steps()
         t0 = time.monotonic()
         k = 0
@@ -343,98 +336,58 @@ class SimNode(Node):
     def run_realtime(self, executor, stop) -> None:
         """Wall-clock loop at the control period (see the module doc).
 
-        Deadlines come from the previous deadline (no drift). Before each deadline the loop
-        sleeps (``time.sleep``) until ``busy_wait_s`` before it and busy-waits the rest on the
-        monotonic clock (a sleep alone wakes 0.1-1 ms late here): 0.3 ms, or 0.1 ms when the
-        process runs at a real-time priority (checked every second). At the deadline it takes every
-        command waiting on the command subscriptions directly (a take costs ~10 us, an executor
-        round ~150 us of Python), applies the newest one stamped with the previous step or holds
-        the last one and counts a late command, steps the plant and publishes the encoders
-        first. The executor still runs every 100 ms for everything else (services). Before t0
-        the plant kernel is loaded on a scratch plant, the garbage collector's old objects are
-        frozen and step 0 is published (the first publish takes tens of ms), so none of these
-        stalls the first ticks (the no-drift deadlines would replay a stall back to back).
-        Timing: the tick lateness (wake-up after the
-        deadline) and the period jitter |dt - T| between ticks [us], p50/p99/max over each
-        second on /sim/diagnostics (status ``rgiwm_sim/loop``) and over the run (the last 10
-        minutes at most) in the log.
+        The schedule is :class:`rgiwm_sim.schedule.TickSchedule` (ROS-free): deadlines from
+        the previous deadline (no drift), a sleep then a busy-wait of 0.3 ms before each (0.1
+        ms at a real-time priority, checked every second), the tick lateness and period jitter
+        statistics. At the deadline the loop takes every command waiting on the command
+        subscriptions directly (a take costs ~10 us, an executor round ~150 us of Python),
+        applies the newest one stamped with the previous step or holds the last one and counts
+        a late command, steps the plant and publishes the encoders first. The executor still
+        runs every 100 ticks for everything else (services). Before t0 the plant kernel is
+        loaded on a scratch plant, the garbage collector's old objects are frozen and step 0 is
+        published (the first publish takes tens of ms), so none of these stalls the first
+        ticks (the no-drift deadlines would replay a stall back to back). Timing: the tick
+        lateness (wake-up after the deadline) and the period jitter |dt - T| between ticks
+        [us], p50/p99/max over each second on /sim/diagnostics (status ``rgiwm_sim/loop``) and
+        over the run (the last 10 minutes at most) in the log.
         """
         import gc
 
         import os
 
-        def busy_wait_for_policy() -> float:
-            # At a real-time priority the sleep wakes within ~0.15 ms (p99) here, so 0.1 ms
-            # of busy-waiting is enough and leaves the CPU to the answering side (and keeps
-            # real-time tasks under the kernel's RT throttling limit); else 0.3 ms.
-            rt = os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR)
-            return 0.0001 if rt else 0.0003
-
-        busy_wait_s = busy_wait_for_policy()
-        service_every = 100
         n_steps = self._n_steps()
-        period_s = self.period_ns * 1e-9
-        takers = []
-        for i, w in enumerate(self.wheels):
-            topic = f'/{w}/motor_torque_command'
-            sub = next(s for s in self.subscriptions if s.topic_name == topic)
-            takers.append((i, sub.handle, sub.msg_type))
+        take_commands = SubscriptionWaiter(self, self._command_subs).take_all
 
-        def take_commands() -> None:
-            for i, handle, msg_type in takers:
-                while True:
-                    taken = handle.take_message(msg_type, False)
-                    if taken is None:
-                        break
-                    self._on_command(i, taken[0])
-
-        def spread(values_us: np.ndarray, name: str) -> list[tuple[str, str]]:
-            p50, p99 = np.percentile(values_us, [50, 99])
-            return [(f'{name}_p50_us', f'{p50:.0f}'), (f'{name}_p99_us', f'{p99:.0f}'),
-                    (f'{name}_max_us', f'{values_us.max():.0f}')]
-
-        def publish_loop_stats(k: int, late_us: np.ndarray) -> None:
-            """Timing of the last ``late_us`` ticks on /sim/diagnostics (status rgiwm_sim/loop),
+        def publish_loop_stats(k: int) -> None:
+            """Timing of the last window of ticks on /sim/diagnostics (status rgiwm_sim/loop),
             published before the per-wheel counters."""
+            stats = sched.window_stats(k)
             st = DiagnosticStatus(name='rgiwm_sim/loop', hardware_id='rgiwm_sim')
-            late_ok = late_us.max() < period_s * 1e6
-            st.level = DiagnosticStatus.OK if late_ok else DiagnosticStatus.WARN
-            st.message = 'on time' if late_ok else 'a tick came more than a period late'
-            values = [('steps', str(k)), ('window_ticks', str(late_us.size))]
-            values += spread(late_us, 'tick_lateness')
-            if late_us.size > 1:
-                values += spread(np.abs(np.diff(late_us)), 'period_jitter')
-            st.values = [KeyValue(key=key, value=value) for key, value in values]
+            st.level = DiagnosticStatus.OK if stats.on_time else DiagnosticStatus.WARN
+            st.message = stats.message
+            st.values = [KeyValue(key=key, value=value) for key, value in stats.values]
             arr = DiagnosticArray(status=[st])
-            arr.header.stamp = _time_msg(k * self.period_ns)
+            arr.header.stamp = to_time_msg(k * self.period_ns)
             self._diag_pub.publish(arr)
 
         Plant(self.plant.params).step(np.zeros(len(self.wheels)))   # numba kernel loaded
         gc.collect()
         gc.freeze()
         clock = time.monotonic
-        # Tick lateness [s] in a ring of the last 10 minutes; the tick after k is at k % size.
-        lateness = np.zeros(min(n_steps, 600_000))
-        size = lateness.size
         executor.spin_once(timeout_sec=0.0)
         gate = self.gate
         gate.open_step(0)
         self._publish_step(0)   # the first publish is slow (tens of ms): before t0
-        t0 = clock()
-        next_deadline = t0
+        sched = TickSchedule(self.period_ns * 1e-9, n_steps, clock(),
+                             busy_wait_s_for_policy(os.sched_getscheduler(0)))
+        t0 = sched.t0_s
         k = 0
         try:
             while k < n_steps and not stop:
-                next_deadline += period_s
-                if k % service_every == 0 and next_deadline - clock() > 2 * busy_wait_s:
+                sched.advance()
+                if sched.service_due(k, clock()):
                     executor.spin_once(timeout_sec=0.0)
-                pause = next_deadline - busy_wait_s - clock()
-                if pause > 0:
-                    time.sleep(pause)
-                tick = clock()
-                while tick < next_deadline:
-                    tick = clock()
-                lateness[k % size] = tick - next_deadline
+                sched.record(k, sched.wait(clock, time.sleep))
                 take_commands()
                 gate.count_late()   # a wheel without its answer of step k: last command held
                 self.plant.step(np.array(gate.torque_nm))
@@ -442,27 +395,26 @@ class SimNode(Node):
                 gate.open_step(k)
                 self._publish_step(k)
                 self._progress(k, t0)
-                if k % 1000 == 0:
-                    last = np.arange(k - 1000, k) % size
-                    publish_loop_stats(k, lateness[last] * 1e6)
+                if sched.window_due(k):
+                    publish_loop_stats(k)
                     self.publish_diagnostics(k, clock() - t0)
-                    busy_wait_s = busy_wait_for_policy()   # priorities may change while running
+                    # priorities may change while running
+                    sched.busy_wait_s = busy_wait_s_for_policy(os.sched_getscheduler(0))
         finally:
             gc.unfreeze()
-        if k % 1000:
-            last = np.arange(max(0, k - 1000), k) % size
-            publish_loop_stats(k, lateness[last] * 1e6)
+        if not sched.window_due(k):
+            publish_loop_stats(k)
         gate.close()
         self.publish_diagnostics(k, clock() - t0)
         if k:
-            j = lateness[np.arange(max(0, k - size), k) % size] * 1e6
-            dj = np.abs(np.diff(j)) if k > 1 else np.zeros(1)
+            r = sched.run_summary(k)
             self.get_logger().info(
-                f'done: {k} steps; tick lateness p50 {np.percentile(j, 50):.0f} us, p99 '
-                f'{np.percentile(j, 99):.0f} us, max {j.max():.0f} us; late commands '
+                f'done: {k} steps; tick lateness p50 {r["tick_lateness_p50_us"]:.0f} us, p99 '
+                f'{r["tick_lateness_p99_us"]:.0f} us, max {r["tick_lateness_max_us"]:.0f} us; '
+                'late commands '
                 + ', '.join(f'{w} {c}' for w, c in zip(self.wheels, self.gate.late))
-                + f'; period jitter |dt - T| p50 {np.percentile(dj, 50):.0f} us, p99 '
-                f'{np.percentile(dj, 99):.0f} us, max {dj.max():.0f} us')
+                + f'; period jitter |dt - T| p50 {r["period_jitter_p50_us"]:.0f} us, p99 '
+                f'{r["period_jitter_p99_us"]:.0f} us, max {r["period_jitter_max_us"]:.0f} us')
 
 
 def _drive(node: SimNode, executor, stop) -> int:
