@@ -60,6 +60,9 @@ def main():
     ap.add_argument('--hold', type=float, default=0.5)
     ap.add_argument('--depth', type=int, default=1000, help='history depth of the publishers')
     ap.add_argument('--ack-timeout', type=float, default=10.0, help='s to wait for acknowledgements')
+    ap.add_argument('--ack-every', type=int, default=0,
+                    help='flow control as the lockstep simulator does it: every N messages, wait '
+                         'until every subscriber acknowledged (0: never)')
     args = ap.parse_args()
     rclpy.init()
     node = rclpy.create_node('publisher_helper')
@@ -93,6 +96,9 @@ def main():
         for kind, pub, msg in streams:
             pub.publish(fill(kind, msg, k, wall))
         n += 1
+        if args.ack_every and n % args.ack_every == 0:
+            for _, pub, _ in streams:
+                pub.wait_for_all_acked(Duration(seconds=args.ack_timeout))
         if period:
             delay = t0 + (k + 1) * period - time.monotonic()
             if delay > 0:

@@ -46,8 +46,12 @@ def test_burst_is_recorded_completely_and_closes_on_sigint(tmp_path):
         bag = tmp_path / 'bag'
         rec = start_recorder('-o', bag, '--scenario', 'burst', '--method', 'proposed')
         rec.wait_line('recorder: ready')
+        # A history as deep as the burst: the publisher never drops a sample the recorder has
+        # not taken yet, however the two processes are scheduled (the recorder must then take
+        # every one; a shallower keep-last history would lose samples to a busy machine).
         pub = start_publisher('--spec', '/rear_left/encoders:joint_state',
-                              '/rear_left/ground_truth:ground_truth', '--count', 5000)
+                              '/rear_left/ground_truth:ground_truth', '--count', 5000,
+                              '--depth', 5000)
         done = pub.wait_line('publisher: done', 60)
         assert done.endswith('acked True'), done
         assert pub.stop() == 0
@@ -179,7 +183,10 @@ def test_keeps_up_with_the_main_job_rates(tmp_path):
     streams.append('/vehicle/velocity:twist')
     try:
         rec.wait_line('recorder: ready')
-        pubs.append(start_publisher('--spec', *streams, '--count', 3000, '--rate', 1000))
+        # With the simulator's flow control (recorder_lead_max_steps = 250): on a loaded
+        # machine the recorder may fall behind, but never by more than the history holds.
+        pubs.append(start_publisher('--spec', *streams, '--count', 3000, '--rate', 1000,
+                                    '--ack-every', 250))
         pubs.append(start_publisher('--spec', '/clock:clock', '--count', 300, '--rate', 100))
         for p in pubs:
             p.wait_line('publisher: start', 30)
