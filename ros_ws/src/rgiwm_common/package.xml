@@ -10,6 +10,11 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <test_depend>python3-pytest</test_depend>
+  <!-- test_cdr.py: round trips against the serializer of the per-step messages -->
+  <test_depend>sensor_msgs</test_depend>
+  <test_depend>geometry_msgs</test_depend>
+  <test_depend>rosgraph_msgs</test_depend>
+  <test_depend>rgiwm_interfaces</test_depend>
   <export>
     <build_type>ament_python</build_type>
   </export>
