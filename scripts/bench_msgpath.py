@@ -640,14 +640,15 @@ def ratios(res: dict) -> str:
 
 
 #: Messages per lockstep step of the graph (2 wheels, /clock every 10th step), by who reads them:
-#: (label, messages per step, codec row, readers: 'message'/'raw' per matched subscriber).
+#: (label, messages per step, codec row, readers: 'node' (a node of ours: message or raw by
+#: the path), 'rclpy' (always a message: the reference node's time source), 'raw' (recorder)).
 STEP_MESSAGES = (
     ('encoders (sim -> controller, recorder)', 2.0, 'JointState encoders', ('node', 'raw')),
     ('commands (controller -> sim, recorder)', 2.0, 'JointState command', ('node', 'raw')),
     ('ground truth (sim -> recorder)', 2.0, 'WheelGroundTruth', ('raw',)),
     ('controller state (controller -> recorder)', 2.0, 'WheelControllerState', ('raw',)),
     ('vehicle velocity (sim -> recorder)', 1.0, 'TwistStamped', ('raw',)),
-    ('clock (sim -> reference, recorder)', 0.1, 'Clock', ('node', 'raw')),
+    ('clock (sim -> reference, recorder)', 0.1, 'Clock', ('rclpy', 'raw')),
 )
 
 
@@ -675,9 +676,11 @@ def prediction(res: dict) -> str:
                '(200 us per step) |')
     out.append('|---|---|---|---|---|---|')
     for mode, w in res['modes'].items():
-        for path in ('message', 'serialized'):
+        for path, batch in (('message', 1), ('serialized', 1), ('serialized', 10)):
             total = 0.0
             for _label, per_step, row, readers in STEP_MESSAGES:
+                if readers == ('raw',):
+                    per_step /= batch   # recorder-only topics batched (a contract change)
                 subs = '2 message + raw' if len(readers) == 2 else '1 raw'
                 variant = 'message' if path == 'message' else 'bytes'
                 pub = _pub(w, subs, variant)['cpu_us_per_publish']
@@ -690,13 +693,15 @@ def prediction(res: dict) -> str:
                 for r in readers:
                     if r == 'raw':
                         read += _sub_cpu(w, subs, 'raw')
-                    elif path == 'message':
+                    elif path == 'message' or r == 'rclpy':   # rclpy's time source: messages
                         read += _sub_cpu(w, subs, 'message')
                     else:
                         read += _sub_cpu(w, '2 message + raw', 'raw')
                 total += per_step * (pub + read)
             bound = 1000.0 / (total / 2)
-            out.append(f'| {mode} | {path} | {total:.0f} us | {total / 2:.0f} us | '
+            label = path if batch == 1 else (f'{path}, recorder-only topics batched '
+                                              f'{batch}:1 (what if)')
+            out.append(f'| {mode} | {label} | {total:.0f} us | {total / 2:.0f} us | '
                        f'<= {bound:.1f}x | {bound / 5:.2f} |')
     return '\n'.join(out)
 

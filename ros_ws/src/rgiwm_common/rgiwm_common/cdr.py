@@ -190,6 +190,8 @@ class FixedCodec:
     def __init__(self, msgtype: str, builder: _Builder, *,
                  trailing_slack: int = DEFAULT_TRAILING_SLACK) -> None:
         self.msgtype = msgtype
+        #: JointState codecs: the fixed joint names (None for the other types).
+        self.joint_names: tuple[str, ...] | None = None
         segs = builder.segments
         variables = [s for s in segs if s[0] == 'var']
         if [s[1] for s in variables[:2]] != ['stamp.sec', 'stamp.nanosec']:
@@ -404,7 +406,10 @@ def joint_state(names: Sequence[str], *, position: int = 0, velocity: int = 0, e
         b.const_u32(n)
         for j in range(n):
             b.var(f'{key}[{j}]', 'd', 8)
-    return FixedCodec('sensor_msgs/msg/JointState', b, trailing_slack=trailing_slack)
+    codec = FixedCodec('sensor_msgs/msg/JointState', b, trailing_slack=trailing_slack)
+    #: The fixed ``name`` of every message this codec reads or writes.
+    codec.joint_names = tuple(names)
+    return codec
 
 
 def encoder_codec(wheel: str, frame_id: str = '') -> FixedCodec:

@@ -380,6 +380,7 @@ def test_fuzz_joint_state_layouts_of_random_names_round_trip():
         data = codec.pack(stamp, *values)
         msg = deserialize_message(data, JointState)
         assert list(msg.name) == names and msg.header.frame_id == frame
+        assert codec.joint_names == tuple(names)
         assert stamp_of(msg) == stamp
         assert same_seq(tuple(getattr(msg, field)), values)
         assert all(len(getattr(msg, f)) == 0 for f in ('position', 'velocity', 'effort')
