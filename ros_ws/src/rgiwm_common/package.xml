@@ -9,9 +9,10 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <!-- cdr_ros.py: the raw JointState reader -->
+  <exec_depend>sensor_msgs</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <!-- test_cdr.py: round trips against the serializer of the per-step messages -->
-  <test_depend>sensor_msgs</test_depend>
   <test_depend>geometry_msgs</test_depend>
   <test_depend>rosgraph_msgs</test_depend>
   <test_depend>rgiwm_interfaces</test_depend>

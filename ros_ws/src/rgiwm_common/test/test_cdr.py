@@ -505,3 +505,56 @@ def test_raw_takes_of_published_messages_are_accepted():
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+# -- the rclpy-side reader: fast path, general path, unreadable ---------------------------------
+
+def test_joint_state_reader_gives_the_same_sample_either_way():
+    from rgiwm_common.cdr_ros import JointStateReader
+
+    rng = random.Random(RNG_SEED + 8)
+    reader = JointStateReader(cdr.command_codec('rear_left'), 'effort')
+    ours = JointState()
+    set_stamp(ours.header.stamp, 7 * NS + 3)
+    ours.name = ['rear_left_motor']
+    ours.effort = [2.5]
+    got = reader.read(serialize_message(ours))
+    assert got == (7 * NS + 3, ['rear_left_motor'], (2.5,)) and reader.fast == 1
+    # Foreign shapes go through rclpy and come out as rclpy reads them (the gate then rejects).
+    for names, effort, position in ((['rear_left_motor', 'x'], [1.0], []),
+                                    (['rear_left_motor'], [1.0, 2.0], []),
+                                    (['rear_left_motor'], [1.0], [3.0]),
+                                    (['rear_right_motor'], [1.0], []), ([], [], [])):
+        m = JointState()
+        set_stamp(m.header.stamp, 9 * NS)
+        m.name, m.effort, m.position = names, effort, position
+        got = reader.read(serialize_message(m))
+        assert got == (9 * NS, names, effort)
+    assert reader.general == 5
+    # Bytes that are no JointState: None, never an exception.
+    base = cdr.command_codec('rear_left').pack(NS, 1.0)
+    n_none = 0
+    for _ in range(300):
+        bad = bytearray(base[:rng.randint(0, len(base))])
+        for _ in range(rng.randint(0, 3)):
+            if bad:
+                bad[rng.randrange(len(bad))] = rng.getrandbits(8)
+        got = reader.read(bytes(bad))
+        if got is None:
+            n_none += 1
+        else:   # still a JointState: then exactly what rclpy reads
+            m = deserialize_message(bytes(bad), JointState)
+            assert got[0] == stamp_of(m) and list(got[1]) == list(m.name)
+            assert same_seq(tuple(got[2]), tuple(m.effort))
+    assert n_none == reader.unreadable and n_none > 100
+
+
+def test_joint_state_reader_refuses_a_mismatched_codec():
+    from rgiwm_common.cdr_ros import JointStateReader
+
+    with pytest.raises(ValueError, match='not effort'):
+        JointStateReader(cdr.encoder_codec('rear_left'), 'effort')
+    with pytest.raises(ValueError, match='not a JointState'):
+        JointStateReader(cdr.clock(), 'effort')
+    with pytest.raises(ValueError, match='field'):
+        JointStateReader(cdr.encoder_codec('rear_left'), 'positions')
