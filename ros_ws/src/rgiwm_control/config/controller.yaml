@@ -18,6 +18,8 @@ rgiwm_controller:
       nominal_motor_inertia_kgm2: 0.3             # kg m^2, Jmn (Table III)
       nominal_joint_stiffness_nm_per_rad: 600.0   # N m/rad, Kn (Table III)
       nominal_gear_ratio: 4.1739                  # 1, g in w_m* = dw* + g w_l, eq. (15) (Table III)
+      nominal_backlash_width_rad: 0.0366          # rad, L_n, motor side (Table III); pre-meshing detects dtheta <= -L_n/2 + tolerance; the launcher checks it against the plant's
+      torsion_angle_offset_rad: 0.0               # rad, theta_m - g_n theta_l in the middle of the gap: 0 in the simulator (theta_m = theta_l = 0 there); a car's calibration
       motor_velocity_p_gain_nm_per_radps: 10.0    # N m/(rad/s), Cp, P gain of the w_m minor loop (Table III "Gain of P controller")
       joint_torque_pi_pole_hz: 5.0                # Hz, double pole of the joint-torque PI loop: Kp = 2 w/Kn, Ki = w^2/Kn (Table III)
       joint_torque_reference_filter_hz: 50.0      # Hz, Q_TsOB, applied to the joint-torque reference (Table III, sec. III)

@@ -33,12 +33,14 @@ is controlled.
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import dataclass
 from typing import Sequence
 
 from rgiwm_control.design import ControllerParams
 from rgiwm_control.law import (C_GN, C_JW, X_RFU, X_RFY, X_STARTED, X_THL, X_THM, X_WFU, X_WL,
-                               X_WM, ControlOutput, make_controller)
+                               X_INT, X_WM, ControlOutput, make_controller)
+from rgiwm_control.premesh import PHASE_REFERENCE, PreMesh, PreMeshConfig
 from rgiwm_control.reference import Trajectory
 
 __all__ = ['SampleRules', 'ControllerCore', 'FAULTS']
@@ -94,8 +96,16 @@ class ControllerCore:
     out. Time is the samples' own stamps [ns]; nothing here reads a clock."""
 
     def __init__(self, params: ControllerParams, wheel: str,
-                 rules: SampleRules | None = None) -> None:
+                 rules: SampleRules | None = None,
+                 pre_mesh: PreMeshConfig | None = None) -> None:
         self.params = params
+        #: The pre-meshing start (None: none, the run is exactly as without it).
+        self.premesh: PreMesh | None = None
+        if pre_mesh is not None and pre_mesh.enabled:
+            self.premesh = PreMesh(pre_mesh, 0.5 * params.nominal_backlash_width_rad,
+                                   params.motor_torque_limit_nm)
+        #: The torsion angle of the last accepted sample, theta_m - g_n theta_l - offset [rad].
+        self.torsion_angle_rad = math.nan
         self.wheel = wheel
         self.rules = rules or SampleRules(period_ns=int(round(params.control_period_s * 1e9)))
         self.law = make_controller(params)
@@ -137,7 +147,28 @@ class ControllerCore:
         """The reference trajectory (None until one is in)."""
         return self._trajectory
 
+    @property
+    def phase(self) -> int:
+        """The phase (rgiwm_control.premesh PHASE_*; PHASE_REFERENCE without pre-meshing)."""
+        return PHASE_REFERENCE if self.premesh is None else self.premesh.phase
+
+    def reference_time_s(self, stamp_ns: int) -> float:
+        """The reference's own time at ``stamp_ns`` [s]: from the generator's start stamp, or
+        with pre-meshing from the phase end (NaN before the detection, < 0 in the hold)."""
+        pm = self.premesh
+        if pm is None:
+            return (stamp_ns - self._reference_start_ns) * 1e-9
+        if pm.reference_origin_ns is None:
+            return math.nan
+        return (stamp_ns - pm.reference_origin_ns) * 1e-9
+
     def _reference_at(self, stamp_ns: int) -> float:
+        if self.premesh is not None:
+            # Pre-meshing: t = 0 is the phase end; before it the initial value is held.
+            origin = self.premesh.reference_origin_ns
+            if origin is None or stamp_ns < origin:
+                return self._trajectory.values_nm[0]
+            return self._trajectory((stamp_ns - origin) * 1e-9)
         t_ref_s = (stamp_ns - self._reference_start_ns) * 1e-9
         if t_ref_s < -1.0 and not self._warned_clock:
             self._warned_clock = True
@@ -261,7 +292,17 @@ class ControllerCore:
                          self._reference_at(last + int(round(w * (stamp_ns - last)))))
                 law.tm_prev = held
             self.bridged_samples += missed
+        self.torsion_angle_rad = (thm - self.params.nominal_gear_ratio * thl
+                                  - self.params.torsion_angle_offset_rad)
+        pm = self.premesh
+        if pm is not None and pm.phase != PHASE_REFERENCE:
+            if pm.on_sample(stamp_ns, self.torsion_angle_rad) == PHASE_REFERENCE:
+                # The phase ends at this sample: the law takes over with the PI integral at
+                # zero (it was not allowed to wind up against the pre-meshing torque).
+                law._x[X_INT] = 0.0  # noqa: SLF001 - the law's own package
         out = law.step(thm, thl, self._reference_at(stamp_ns))
+        if pm is not None and pm.phase != PHASE_REFERENCE:
+            out = self._phase_output(out, pm)
         self.last_accepted_stamp_ns = stamp_ns
         self._ref_thm = thm
         self._ref_thl = thl
@@ -271,7 +312,20 @@ class ControllerCore:
         self.last_answer_nm = torque
         return torque, out, None
 
+    def _phase_output(self, out: ControlOutput, pm: PreMesh) -> ControlOutput:
+        """PRE_MESH / HOLD / FAULT: the law was stepped (its velocity estimates and observer
+        stay current), but the phase's torque is the command and the one the law is told was
+        applied; the PI integral is held at zero."""
+        torque = pm.torque_nm(out.motor_velocity_estimate_radps)
+        self.law.tm_prev = torque
+        self.law._x[X_INT] = 0.0  # noqa: SLF001 - the law's own package
+        unlimited = pm.unlimited_nm
+        return dataclasses.replace(out, motor_torque_command_nm=torque,
+                                   motor_torque_unlimited_nm=unlimited, limited=torque != unlimited)
+
     def _reject(self, reason: str, detail: str) -> tuple[float, ControlOutput | None, str | None]:
+        if self.premesh is not None:
+            self.premesh.reject()
         if reason in ('malformed', 'nonfinite', 'no_reference'):
             self._chain_n = 0
         self.faults += 1

@@ -36,6 +36,14 @@ class ControllerParams:
     nominal_motor_inertia_kgm2: float = field(default=0.3, metadata={'gt': 0.0})
     nominal_joint_stiffness_nm_per_rad: float = field(default=600.0, metadata={'gt': 0.0})
     nominal_gear_ratio: float = field(default=4.1739, metadata={'gt': 0.0})
+    #: L_n: nominal backlash width, motor side [rad] (Table III: 0.0366); the pre-meshing start
+    #: detects contact at dtheta <= -L_n/2 + tolerance (rgiwm_control.premesh). The launcher
+    #: checks it against the plant's backlash_width_rad.
+    nominal_backlash_width_rad: float = field(default=0.0366, metadata={'gt': 0.0, 'max': 1.0})
+    #: Calibration of the torsion angle from the two absolute encoders [rad]: the value of
+    #: theta_m - g_n theta_l in the middle of the gap (0 in the simulator, where theta_m =
+    #: theta_l = 0 is the middle; on a car it is measured once, see docs/control.md).
+    torsion_angle_offset_rad: float = field(default=0.0, metadata={'min': -100.0, 'max': 100.0})
     #: Cp: P gain of the motor angular-velocity minor loop [N m per rad/s] (Table III: 10).
     motor_velocity_p_gain_nm_per_radps: float = field(default=10.0, metadata={'gt': 0.0})
     #: Double pole of the joint-torque PI loop [Hz] (Table III: 5 Hz).

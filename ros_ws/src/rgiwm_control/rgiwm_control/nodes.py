@@ -18,7 +18,10 @@ stamp, computed and published in the same callback, followed by the controller s
 decision about a sample (which samples
 are used, the reference at the stamp, zero torque for a rejected one) is
 :class:`rgiwm_control.core.ControllerCore`'s; a rejected sample gets a zero-torque command,
-stamped with its own stamp, no controller state, and a log line (docs/control.md).
+stamped with its own stamp, no controller state, and a log line (docs/control.md). With
+``-p scenario_file:=FILE`` (the launcher passes the run's scenario) the scenario's ``pre_mesh``
+namespace adds the pre-meshing start (rgiwm_control.premesh); a pre-meshing timeout answers
+zero torque for the rest of the run and the node exits with code 8 when stopped.
 
 Reference generator::
 
@@ -30,6 +33,7 @@ from __future__ import annotations
 
 import gc
 import math
+import sys
 
 from rclpy.node import Node
 
@@ -46,6 +50,7 @@ from rgiwm_common.noderun import SubscriptionWaiter, run_node
 from rgiwm_control.core import ControllerCore
 from rgiwm_control.design import ControllerParams, load_controller_params
 from rgiwm_control.law import make_controller
+from rgiwm_control.premesh import PHASE_FAULT, PRE_MESH_FAULT_EXIT_CODE
 from rgiwm_control.reference import Trajectory, load_scenario
 
 __all__ = ['ControllerNode', 'ReferenceNode', 'controller_main', 'reference_main']
@@ -62,6 +67,8 @@ class ControllerNode(Node):
         # Recorders that must be connected to the command and state topics before the
         # controller arms (so that even the first sample of a run is recorded).
         self.declare_parameter('expected_recorders', 0)
+        # The scenario file, for its pre-meshing phase only (the reference comes on the topic).
+        self.declare_parameter('scenario_file', '')
         self._expected_recorders = int(self.get_parameter('expected_recorders').value)
         path = self.get_parameter('params_file').value
         method = self.get_parameter('method').value
@@ -76,7 +83,15 @@ class ControllerNode(Node):
                   else ControllerParams(**overrides))
         self.wheel = wheel
         self.params = params
-        self.core = ControllerCore(params, wheel)
+        scenario_file = self.get_parameter('scenario_file').value
+        pre_mesh = load_scenario(scenario_file).pre_mesh if scenario_file else None
+        self.core = ControllerCore(params, wheel, pre_mesh=pre_mesh)
+        if self.core.premesh is not None:
+            pm = self.core.premesh
+            self.get_logger().info(
+                f'{wheel}: pre-meshing: {pm.command_nm:g} N m (|Tm| <= {pm.limit_nm:g} N m) until '
+                f'dtheta <= {pm.threshold_rad:.6f} rad for {pm.cfg.debounce_samples} samples, '
+                f'hold {pm.cfg.hold_s:g} s, timeout {pm.cfg.timeout_s:g} s')
         # Load the compiled law kernel now (~0.3 s the first time), not on the first sample.
         make_controller(params).step(0.0, 0.0, 0.0)
         self.reference_joint = reference_joint(wheel, params.method)
@@ -154,6 +169,7 @@ class ControllerNode(Node):
                                     throttle_duration_sec=1.0)
             return
         state = self._state     # reused: only the values change from step to step
+        self._fill_phase(state, time_ns(msg.header.stamp))
         state.header.stamp = msg.header.stamp
         state.step = self._step
         state.reference_nm = out.reference_nm
@@ -169,6 +185,27 @@ class ControllerNode(Node):
         state.limited = out.limited
         self._state_pub.publish(state)
         self._step += 1
+
+    def _fill_phase(self, state: WheelControllerState, stamp_ns: int) -> None:
+        """The pre-meshing fields of the state (and its log lines, once per phase change)."""
+        core = self.core
+        pm = core.premesh
+        state.phase = core.phase
+        state.reference_time_s = core.reference_time_s(stamp_ns)
+        state.torsion_angle_measured_rad = core.torsion_angle_rad
+        if pm is None:
+            state.mesh_detected_time_s = math.nan
+            state.torsion_angle_at_mesh_rad = math.nan
+            return
+        state.mesh_detected_time_s = (math.nan if pm.detected_ns is None
+                                      else pm.detected_ns * 1e-9)
+        state.torsion_angle_at_mesh_rad = pm.detected_dtheta_rad
+        if pm.event is not None:
+            if pm.phase == PHASE_FAULT:
+                self.get_logger().error(f'{self.wheel}: {pm.event}')
+            else:
+                self.get_logger().info(f'{self.wheel}: {pm.event}')
+            pm.event = None
 
     def _publish_command(self, stamp, torque_nm: float) -> None:
         cmd = self._cmd
@@ -229,6 +266,11 @@ def _controller_loop(node: ControllerNode, executor, stop) -> int:
         if n >= 100:
             n = 0
             executor.spin_once(timeout_sec=0.0)
+    if node.core.phase == PHASE_FAULT:
+        # The pre-meshing timed out: zero torque was answered since; say so in the exit code.
+        print(f'error: {node.wheel}: pre-meshing timed out; exit code {PRE_MESH_FAULT_EXIT_CODE}',
+              file=sys.stderr)
+        return PRE_MESH_FAULT_EXIT_CODE
     return 0
 
 

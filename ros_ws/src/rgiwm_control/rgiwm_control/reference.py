@@ -27,6 +27,10 @@ violation is a ParameterError of one line naming the file and the field):
 - sine: ``sample_period_s`` at least ``duration_s / MAX_POINTS`` (at most ``MAX_POINTS`` =
   100 000 breakpoints, 10 s at 0.1 ms) and ``frequency_hz`` at most ``0.5 / sample_period_s``
   (no aliasing);
+- ``pre_mesh`` (optional; rgiwm_control.premesh): ``motor_torque_nm`` in [-20, 0) and
+  |x| <= ``max_abs_torque_nm`` in (0, 20] N m, ``tolerance_rad`` in [0, 0.01] (and below L_n/2,
+  checked by the controller and the launcher), ``debounce_samples`` 1..100, ``hold_s`` in
+  [0, 10] s, ``timeout_s`` in (0, 60] s;
 - the wheel names under each method are among rgiwm_common.WHEELS (``rear_left``,
   ``rear_right``), methods among rgiwm_control.design.METHODS.
 """
@@ -44,6 +48,7 @@ from rgiwm_common import (WHEELS, ParameterError, build_dataclass, flatten, read
 from rgiwm_common.cli import check_safe_name
 
 from rgiwm_control.design import METHODS
+from rgiwm_control.premesh import PreMeshConfig, check_pre_mesh
 
 __all__ = ['Profile', 'Scenario', 'Trajectory', 'load_scenario', 'scenario_from_mapping',
            'check_profile', 'PROFILES', 'MAX_POINTS', 'MAX_TIME_S', 'MAX_ABS_TORQUE_NM']
@@ -154,6 +159,9 @@ class Scenario:
     duration_s: float
     #: profiles[method][wheel]: joint torque for "proposed", motor torque for "conventional".
     profiles: Mapping[str, Mapping[str, Profile]]
+    #: The pre-meshing start (rgiwm_control.premesh), both methods; disabled when the file has
+    #: no ``pre_mesh`` namespace. With it enabled the profiles' t = 0 is the end of its hold.
+    pre_mesh: PreMeshConfig = PreMeshConfig()
 
     def trajectory(self, method: str, wheel: str) -> Trajectory:
         """The reference trajectory of ``wheel`` for ``method``."""
@@ -176,11 +184,12 @@ def scenario_from_mapping(values: Mapping[str, Any], where: str = '') -> Scenari
             or not 0 < duration <= MAX_TIME_S:
         raise ParameterError(f'{where}duration_s: must be a number in (0, {MAX_TIME_S:g}] s, '
                              f'got {short_repr(duration)}')
+    pre_mesh = _pre_mesh_from(values.pop('pre_mesh', None), where)
     profiles: dict[str, dict[str, Profile]] = {}
     for method, wheels in values.items():
         if method not in METHODS:
             raise ParameterError(f'{where}{short_repr(method)}: unknown key (expected name, '
-                                 f'duration_s, {", ".join(METHODS)})')
+                                 f'duration_s, pre_mesh, {", ".join(METHODS)})')
         if not isinstance(wheels, dict) or not wheels:
             raise ParameterError(f'{where}{method}: expected a mapping of wheel names to profiles')
         profiles[method] = {}
@@ -194,7 +203,20 @@ def scenario_from_mapping(values: Mapping[str, Any], where: str = '') -> Scenari
             profile = build_dataclass(Profile, flatten(prof), where=f'{where}{method}.{wheel}.')
             check_profile(profile, where=f'{where}{method}.{wheel}.')
             profiles[method][wheel] = profile
-    return Scenario(name=name, duration_s=float(duration), profiles=profiles)
+    return Scenario(name=name, duration_s=float(duration), profiles=profiles, pre_mesh=pre_mesh)
+
+
+def _pre_mesh_from(section: Any, where: str) -> PreMeshConfig:
+    """The ``pre_mesh`` namespace (absent: disabled), bounds checked, one line per error."""
+    if section is None:
+        return PreMeshConfig()
+    if not isinstance(section, dict):
+        raise ParameterError(f'{where}pre_mesh: expected a mapping (enabled, motor_torque_nm, '
+                             'max_abs_torque_nm, tolerance_rad, debounce_samples, hold_s, '
+                             'timeout_s)')
+    cfg = build_dataclass(PreMeshConfig, flatten(section), where=f'{where}pre_mesh.')
+    check_pre_mesh(cfg, where=f'{where}pre_mesh.')
+    return cfg
 
 
 def load_scenario(path: str | Path, node_name: str = 'rgiwm_reference') -> Scenario:

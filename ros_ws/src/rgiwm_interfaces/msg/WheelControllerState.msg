@@ -38,3 +38,21 @@ float64 motor_torque_unlimited_nm
 float64 motor_torque_command_nm
 # True when the torque limit or the rate limit changed the command at this step.
 bool limited
+
+# Phase of the run (rgiwm_control.premesh; docs/control.md "The pre-meshing start"). Without a
+# pre-meshing phase in the scenario every step is PHASE_REFERENCE.
+uint8 PHASE_REFERENCE=0
+uint8 PHASE_PRE_MESH=1
+uint8 PHASE_HOLD=2
+uint8 PHASE_FAULT=3
+uint8 phase
+# Time of this stamp on the reference's own axis [s]: from the generator's start stamp, or with
+# pre-meshing from the phase end (t = 0 = detection + hold_s); NaN before the detection, < 0 in
+# the hold.
+float64 reference_time_s
+# Torsion angle from the two encoders, theta_m - g_n theta_l - torsion_angle_offset_rad [rad].
+float64 torsion_angle_measured_rad
+# Stamp of the pre-meshing detection [s] and the measured torsion angle then [rad]; NaN until
+# the detection (and always without pre-meshing).
+float64 mesh_detected_time_s
+float64 torsion_angle_at_mesh_rad

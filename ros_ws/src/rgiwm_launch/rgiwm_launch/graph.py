@@ -139,6 +139,9 @@ def sim_graph(run: RunConfig, executable: Callable[[str, str], str]) -> Graph:
             f'controller_{w}',
             (executable('rgiwm_control', 'controller_node'), '--ros-args', '-r', f'__ns:=/{w}',
              '-p', f'params_file:={run.controller_file}', '-p', f'method:={run.method}',
+             # the scenario's pre_mesh namespace (rgiwm_control.premesh); the reference
+             # itself comes on the topic
+             '-p', f'scenario_file:={run.scenario_file}',
              '-p', 'expected_recorders:=1'),
             controller_node(w), stop_rank=2))
     procs.append(ProcessSpec(

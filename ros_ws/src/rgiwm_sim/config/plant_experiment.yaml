@@ -1,0 +1,53 @@
+# The experiment plant (issue 12, paper sec. V): the paper's car (plant.yaml, Table III) with
+# the teeth at rest in the MIDDLE of the backlash gap (initial_gap_position: 0, torsion angle 0),
+# as a real car stands before its pre-meshing start (scenario experiment.yaml): the controller's
+# pre-meshing torque has to close the gap on the negative flank before the ramps begin.
+# In the middle of the gap theta_m = theta_l = 0, the zero of the controllers' torsion angle
+# (controller.torsion_angle_offset_rad: 0).
+#
+# The car's effects (encoder noise, inverter dead time and lag) are being added to the plant by
+# another change (helper "effects", docs/model.md); they are switched on below, where marked,
+# when it is merged.
+rgiwm_sim:
+  ros__parameters:
+    plant:
+      wheel_names: [rear_left, rear_right]  # the two driven rear wheels (docs/topics.md namespaces)
+      slip_epsilon_mps: 1.0e-5      # m/s, epsilon of eq. (8), the smallest slip denominator (sec. IV-B)
+      control_period_s: 0.001       # s, motor torque held over each period, 1 kHz (issue 3)
+      substeps: 10                  # 1, integrator steps per control period, h = 0.1 ms (docs/model.md error table)
+      encoder_resolution_bits: 20   # bit/rev, motor- and load-side encoders (sec. II-B)
+      wheel:
+        motor_inertia_kgm2: 0.3             # kg m^2, Jm (Table III; printed "kgm/s^2", a typo)
+        load_inertia_kgm2: 1.13             # kg m^2, Jl (Table III; printed "kgm/s^2", a typo)
+        joint_stiffness_nm_per_rad: 600.0   # N m/rad, K, joint elasticity (Table III)
+        backlash_width_rad: 0.0366          # rad, L, motor-side torsion angle (Table III, eq. 6)
+        gear_ratio: 4.1739                  # 1, g (Table III)
+        contact_damping_nms_per_rad: 0.0    # N m s/rad, 0 = the paper's undamped contact (eq. 3)
+        tire_radius_m: 0.3                  # m, r (Table III)
+        normal_force_n: 6370.0              # N, N, half of the vehicle normal force (Table III)
+        vehicle_mass_share_kg: 650.0        # kg, M, half of the vehicle mass (Table III)
+        magic_b: 11.43                      # 1, B of eq. (9) (sec. IV-B)
+        magic_c: 1.314                      # 1, C of eq. (9) (sec. IV-B)
+        magic_d: 1.0                        # 1, D of eq. (9), peak friction, dry road (sec. IV-B)
+        magic_e: -0.225                     # 1, E of eq. (9) (sec. IV-B)
+        tire_enabled: true                  # bool, false removes the tyre (analytic tests only)
+        rolling_resistance_coefficient: 0.0 # 1, Fr neglected as in the paper (sec. II-D)
+        aero_drag_n_per_mps2: 0.0           # N s^2/m^2, Fr neglected as in the paper (sec. II-D)
+        # --- EXPERIMENT EFFECTS (issue 12; to be switched on when helper "effects" is merged) ---
+        # encoder noise (white, per-revolution eccentricity) and the inverter torque response
+        # (dead time, first-order lag): their fields go here, values from docs/model.md.
+        # --- end of EXPERIMENT EFFECTS ---
+      rear_left:
+        initial_gap_position: 0.0   # 1, in units of L/2: torsion angle 0, the middle of the gap (before pre-meshing)
+      rear_right:
+        initial_gap_position: 0.0   # 1, in units of L/2: torsion angle 0, the middle of the gap (before pre-meshing)
+    # Scheduling of the simulator node (rgiwm_sim.node.SimSettings); -p mode:=..., -p
+    # duration_s:=..., -p expected_recorders:=... on the command line override these.
+    sim:
+      mode: lockstep                # lockstep (deterministic, as fast as the graph) | realtime (wall clock)
+      duration_s: 10.0              # s of simulation time, then the node ends the run; 0 = run until stopped
+      lockstep_timeout_s: 5.0       # s wall time to wait for a wheel's command before ending the run with an error
+      startup_timeout_s: 30.0       # s wall time to wait for controllers (and recorders) before step 0
+      expected_recorders: 0         # recorders that must listen before step 0 (scripts/sim.sh sets 1)
+      clock_period_s: 0.01          # s of simulation time between /clock messages (100 Hz)
+      progress_period_s: 1.0        # s of simulation time between progress lines on stderr; 0 = none
