@@ -12,7 +12,9 @@ each other (issue 9, section 5):
   are also the controllers' namespaces and the recorder's wheels;
 - the scenario has a profile for the method of the run;
 - backlash widths agree wherever two files name one (:func:`check_backlash`; in the ``sim``
-  backend only the plant names one; the ``lab`` backend will add the fake car's plant);
+  backend the plant names one, and the controller's ``nominal_backlash_width_rad`` joins it
+  when the scenario enables pre-meshing, the only user of that width; the ``lab`` backend will
+  add the fake car's plant); the pre-meshing tolerance lies inside the nominal half gap;
 - the scenario's name is safe as part of a bag's directory name.
 
 A mismatch raises :class:`CheckError` whose message names both files and both fields: the
@@ -136,4 +138,32 @@ def check_run_files(files: RunFiles, method: str | None = None) -> None:
                          f'{", ".join(files.scenario.profiles) or "none"})')
     check_backlash([BacklashSource(
         files.plant_file, 'plant.{wheel}.backlash_width_rad',
-        {w: files.plant.wheel(w).backlash_width_rad for w in files.plant.wheel_names})])
+        {w: files.plant.wheel(w).backlash_width_rad for w in files.plant.wheel_names}),
+        *controller_backlash_sources(files)])
+    check_pre_mesh_tolerance(files)
+
+
+# -- pre-meshing (issue 12): the controller's nominal backlash width -------------------------
+def controller_backlash_sources(files: RunFiles) -> list[BacklashSource]:
+    """The controller's ``nominal_backlash_width_rad`` (every wheel), when the scenario's
+    pre-meshing uses it (without pre-meshing nothing reads it, and a plant study with another
+    backlash than the nominal one stays possible)."""
+    pre_mesh = getattr(files.scenario, 'pre_mesh', None)
+    if pre_mesh is None or not pre_mesh.enabled:
+        return []
+    width = files.controller.nominal_backlash_width_rad
+    return [BacklashSource(files.controller_file, 'controller.nominal_backlash_width_rad',
+                           {w: width for w in files.plant.wheel_names})]
+
+
+def check_pre_mesh_tolerance(files: RunFiles) -> None:
+    """The pre-meshing tolerance must lie inside the nominal half gap."""
+    pre_mesh = getattr(files.scenario, 'pre_mesh', None)
+    if pre_mesh is None or not pre_mesh.enabled:
+        return
+    half = 0.5 * files.controller.nominal_backlash_width_rad
+    if not pre_mesh.tolerance_rad < half:
+        raise CheckError(
+            f'{files.scenario_file}: scenario.pre_mesh.tolerance_rad = '
+            f'{pre_mesh.tolerance_rad:g} rad is not below half of {files.controller_file}: '
+            f'controller.nominal_backlash_width_rad = {half:g} rad')
