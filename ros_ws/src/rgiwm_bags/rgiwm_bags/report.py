@@ -25,6 +25,7 @@ import numpy as np
 from rgiwm_common.cli import ArgumentParser, existing_file, finite_float, output_file, run_cli
 
 from rgiwm_bags.bagdata import BagDataError, RunData, load_run
+from rgiwm_bags.premesh_data import pre_mesh_report_lines
 from rgiwm_common.metrics import (NS_PER_S, PAPER_FIG7, Comparison, RunMetrics, compare,
                                 compute_run_metrics, joint_torque_reference_nm)
 
@@ -300,6 +301,8 @@ def _main(argv: Sequence[str] | None = None) -> int:
     text_out = sys.stderr if json_out == '-' else sys.stdout
     for r, m in zip(runs, metrics):
         print(format_run(r, m), file=text_out)
+        for line in pre_mesh_report_lines(r):   # issue 12 (rgiwm_bags.premesh_data)
+            print(line, file=text_out)
         print(file=text_out)
     cmp = None
     if pair:

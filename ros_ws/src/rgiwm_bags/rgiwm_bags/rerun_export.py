@@ -28,6 +28,7 @@ from typing import Sequence
 import numpy as np
 
 from rgiwm_bags.bagdata import BagDataError, RunData, load_run
+from rgiwm_bags.premesh_data import load_pre_mesh, log_pre_mesh_rerun
 from rgiwm_common.metrics import RunMetrics, compute_run_metrics, joint_torque_reference_nm
 
 __all__ = ['PANELS', 'blueprint', 'entity_roots', 'export', 'main']
@@ -59,8 +60,10 @@ def entity_roots(runs: Sequence[RunData]) -> list[str]:
     return roots
 
 
-def blueprint(roots: Sequence[str], wheels: Sequence[str]):  # -> rrb.Blueprint
-    """One column per wheel, views (a)-(d) each showing every run."""
+def blueprint(roots: Sequence[str], wheels: Sequence[str],
+              phase_panel: bool = False):  # -> rrb.Blueprint
+    """One column per wheel, views (a)-(d) each showing every run (and the pre-meshing phase
+    when ``phase_panel``)."""
     import rerun.blueprint as rrb
     # the curves rise to the right (start-up): the legend goes where they are not
     legend = rrb.Corner2D.LeftTop
@@ -78,6 +81,10 @@ def blueprint(roots: Sequence[str], wheels: Sequence[str]):  # -> rrb.Blueprint
                                    f'/{r}/{w}/torsion_angle_rad', f'/{r}/{w}/backlash_rad',
                                    f'/{r}/{w}/collisions')]),
         ]
+        if phase_panel:   # issue 12: the pre-meshing phase (rgiwm_bags.premesh_data)
+            views.append(rrb.TimeSeriesView(
+                name=f'phase (0 ref, 1 pre-mesh, 2 hold, 3 fault), {w}', origin='/',
+                plot_legend=legend, contents=[f'/{r}/{w}/phase' for r in roots]))
         columns.append(rrb.Vertical(*views, name=w))
     return rrb.Blueprint(rrb.Horizontal(*columns), collapse_panels=True)
 
@@ -99,7 +106,8 @@ def export(runs: Sequence[RunData], metrics: Sequence[RunMetrics], path: str | P
     roots = entity_roots(runs)
     wheels = sorted({w for r in runs for w in r.wheels})
     rec = rr.RecordingStream(application_id, recording_id=f'rgiwm-{"-".join(roots)}')
-    rec.save(str(path), default_blueprint=blueprint(roots, wheels))
+    phase_panel = any(load_pre_mesh(r.path) for r in runs)
+    rec.save(str(path), default_blueprint=blueprint(roots, wheels, phase_panel))
     fallback = iter(_FALLBACK)
     drawn_borders: dict[str, list[np.ndarray]] = {}
     for run, m, root in zip(runs, metrics, roots):
@@ -147,6 +155,7 @@ def export(runs: Sequence[RunData], metrics: Sequence[RunMetrics], path: str | P
                 cy = np.interp(ct.astype(np.float64), s.gt_stamp_ns.astype(np.float64),
                                s.torsion_angle_rad)
                 _series(rec, f'{base}/collisions', ct, cy)
+        log_pre_mesh_rerun(rec, run, root, TIMELINE)   # issue 12 (rgiwm_bags.premesh_data)
     rec.flush()
     rec.disconnect()
     return path
