@@ -56,7 +56,7 @@ class PreMeshSummary:
 
 def summarise(wheel: str, rows: list[tuple]) -> PreMeshSummary | None:
     """Rows (stamp_ns, phase, command_nm, detected_s, dtheta_at_mesh_rad) -> a summary, or None
-    when the run had no pre-meshing (every phase 0 and no detection)."""
+    when the run had no pre-meshing (every phase 0)."""
     if not rows:
         return None
     rows = sorted(rows)
@@ -65,7 +65,7 @@ def summarise(wheel: str, rows: list[tuple]) -> PreMeshSummary | None:
     cmd = np.array([r[2] for r in rows], dtype=np.float64)
     det = np.array([r[3] for r in rows], dtype=np.float64)
     dth = np.array([r[4] for r in rows], dtype=np.float64)
-    if not np.any(ph != PHASE_REFERENCE) and not np.any(np.isfinite(det)):
+    if not np.any(ph != PHASE_REFERENCE):
         return None
     known = np.flatnonzero(np.isfinite(det))
     detected_s = float(det[known[0]]) if known.size else math.nan

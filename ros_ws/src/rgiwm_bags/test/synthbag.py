@@ -111,7 +111,10 @@ def write_run(path, method, plant_file=None, scenario='synthetic', diagnostics=(
                 joint_torque_estimate_nm=float(est[k]), torsional_velocity_feedforward_radps=0.0,
                 torsional_velocity_reference_radps=0.0, motor_velocity_reference_radps=0.0,
                 motor_velocity_estimate_radps=0.0, load_velocity_estimate_radps=0.0,
-                motor_torque_unlimited_nm=0.0, motor_torque_command_nm=0.0, limited=False), k)
+                motor_torque_unlimited_nm=0.0, motor_torque_command_nm=0.0, limited=False,
+                # the pre-meshing fields (issue 12): a run without it
+                phase=0, reference_time_s=t[k], torsion_angle_measured_rad=float(dth[k]),
+                mesh_detected_time_s=float('nan'), torsion_angle_at_mesh_rad=float('nan')), k)
             if k and dth[k] != dth[k - 1] and abs(dth[k]) > H:
                 index[wheel] += 1
                 put('/gear_collisions', GC(hdr(k), wheel, index[wheel],

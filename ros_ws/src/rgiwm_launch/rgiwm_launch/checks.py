@@ -166,4 +166,4 @@ def check_pre_mesh_tolerance(files: RunFiles) -> None:
         raise CheckError(
             f'{files.scenario_file}: scenario.pre_mesh.tolerance_rad = '
             f'{pre_mesh.tolerance_rad:g} rad is not below half of {files.controller_file}: '
-            f'controller.nominal_backlash_width_rad = {half:g} rad')
+            f'controller.nominal_backlash_width_rad = {2 * half:g} rad ({half:g} rad)')
