@@ -32,8 +32,8 @@ is controlled.
 
 from __future__ import annotations
 
-import math
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Sequence
 

@@ -7,13 +7,13 @@ other" before each run: a small negative motor torque closes the backlash gap on
 ``PRE_MESH``
     from the first sample on: the configured torque ``motor_torque_nm`` (< 0) with a motor
     velocity damping, Tm = ``motor_torque_nm`` - D w^_m (w^_m the law's pseudo-derivative of
-    theta_m), clamped to +-``max_abs_torque_nm`` (and to the controller's own limit), until the torsion angle from the
-    two encoders, dtheta = theta_m - g_n theta_l - offset, has been at or below the coast flank
-    plus the tolerance, dtheta <= -L_n/2 + ``tolerance_rad``, for ``debounce_samples``
+    theta_m), clamped to +-``max_abs_torque_nm`` (and to the controller's own limit), until
+    the torsion angle from the two encoders, dtheta = theta_m - g_n theta_l - offset, has been
+    at or below the coast flank plus the tolerance, dtheta <= -L_n/2 + ``tolerance_rad``, for ``debounce_samples``
     consecutive accepted samples. The detection is the last of them (its stamp and dtheta are
     kept).
 ``HOLD``
-    the same torque for ``hold_s`` after the detection stamp.
+    the same torque law for ``hold_s`` after the detection stamp.
 ``REFERENCE``
     the method's law with its reference; the reference's t = 0 is the *phase end*, the
     detection stamp + ``hold_s`` (the reference generator's own start stamp is not used): the
@@ -24,8 +24,8 @@ other" before each run: a small negative motor torque closes the backlash gap on
     with PRE_MESH_FAULT_EXIT_CODE when stopped).
 
 Time is the samples' stamps [ns]; nothing here reads a clock. The torque depends on the
-angles only through the damping term, and the clamp is applied last, so no encoder noise can raise it
-beyond +-``max_abs_torque_nm``.
+angles only through the damping term, and the clamp is applied last, so no encoder noise can
+raise it beyond +-``max_abs_torque_nm``.
 """
 
 from __future__ import annotations
