@@ -39,6 +39,7 @@ import numpy as np
 from rgiwm_bags.bagdata import BagDataError, RunData, load_run
 from rgiwm_bags.panels import (DEFAULT_ZOOM_S, FIG7_PANELS, FIG8_PANELS, MAX_ZOOM_S, free_corner,
                                is_experiment, legend_box, y_range)
+from rgiwm_bags.premesh_data import log_pre_mesh_rerun
 from rgiwm_common.metrics import NS_PER_S, RunMetrics, compute_run_metrics, joint_torque_reference_nm
 
 __all__ = ['KEY_ENTITY', 'LAYOUTS', 'PANELS', 'ViewSpec', 'blueprint', 'choose_layout',
@@ -297,6 +298,8 @@ def export(runs: Sequence[RunData], metrics: Sequence[RunMetrics], path: str | P
         kw = {'widths': widths} if widths else {}
         rec.log(p, rr.SeriesLines(colors=colors, names=names, **kw), static=True)
         _series(rec, p, st, val)
+    for run, root in zip(runs, roots):
+        log_pre_mesh_rerun(rec, run, root, TIMELINE)   # issue 12 (rgiwm_bags.premesh_data)
     rec.flush()
     rec.disconnect()
     return path
