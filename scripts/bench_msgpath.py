@@ -48,8 +48,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 NETNS_MARK = 'RGIWM_BENCH_MSGPATH_IN_NETNS'
 WHEEL = 'rear_left'   # the joint names of the encoder message measured (its real layout)
-ENC_TOPIC = '/bench_msgpath/encoders'
-CMD_TOPIC = '/bench_msgpath/motor_torque_command'
+BENCH_NS = 'bench_msgpath'   # the topics' namespace, apart from a running graph's
 VARIANTS = ('message', 'bytes', 'bytearray')   # publish(msg), publish(bytes), publish_raw(buf)
 PATHS = ('message', 'serialized')              # the lockstep ping-pong's two paths
 MODES = {'sync': None, 'async': 'ASYNCHRONOUS'}
@@ -82,11 +81,20 @@ def batch_stats(fn, batches: int = 200, size: int = 50) -> dict:
 
 # -- the rclpy side (roles run as processes by the bench) --------------------------------------
 
+def _enc_topic() -> str:
+    from rgiwm_common.contract import ENCODERS
+    return ENCODERS.name_in(BENCH_NS)
+
+
+def _cmd_topic() -> str:
+    from rgiwm_common.contract import MOTOR_TORQUE_COMMAND
+    return MOTOR_TORQUE_COMMAND.name_in(BENCH_NS)
+
+
 def _qos():
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
+    from rgiwm_common.contract import STREAM_QOS
+    from rgiwm_common.contract_ros import qos_profile
+    return qos_profile(STREAM_QOS)
 
 
 def _stop_flag() -> dict:
@@ -201,9 +209,9 @@ def role_pong() -> int:
     stop = _stop_flag()
     rclpy, node = _init(f'bench_msgpath_pong_{os.getpid()}')
     qos = _qos()
-    subs = {p: node.create_subscription(JointState, f'{ENC_TOPIC}_{p}', lambda _m: None, qos,
+    subs = {p: node.create_subscription(JointState, f'{_enc_topic()}_{p}', lambda _m: None, qos,
                                         raw=p == 'serialized') for p in PATHS}
-    pubs = {p: node.create_publisher(JointState, f'{CMD_TOPIC}_{p}', qos) for p in PATHS}
+    pubs = {p: node.create_publisher(JointState, f'{_cmd_topic()}_{p}', qos) for p in PATHS}
     enc = cdr.encoder_codec(WHEEL)
     cmd_codec = cdr.command_codec(WHEEL)
     cmd = JointState(name=[f'{WHEEL}_motor'])
@@ -296,7 +304,8 @@ def _wait_matched(pub, n: int, timeout_s: float = 30.0) -> None:
 def role_worker(count: int, period_us: float, pingpong: int) -> int:
     """One publication mode (the environment's): the publish phases with 0, 1, 2 subscribers,
     then the lockstep ping-pong. Prints one JSON line."""
-    from builtin_interfaces.msg import Time
+    from rgiwm_common.contract import header_stamp_ns
+    from rgiwm_common.contract_ros import to_time_msg
     from rclpy.duration import Duration
     from rgiwm_common import cdr
     from sensor_msgs.msg import JointState
@@ -304,7 +313,7 @@ def role_worker(count: int, period_us: float, pingpong: int) -> int:
     stop = _stop_flag()
     rclpy, node = _init(f'bench_msgpath_worker_{os.getpid()}')
     qos = _qos()
-    pub = node.create_publisher(JointState, ENC_TOPIC, qos)
+    pub = node.create_publisher(JointState, _enc_topic(), qos)
     enc = cdr.encoder_codec(WHEEL)
     msg = JointState(name=[f'{WHEEL}_motor', f'{WHEEL}_wheel'])
     buf = enc.new_buffer()
@@ -316,7 +325,7 @@ def role_worker(count: int, period_us: float, pingpong: int) -> int:
               ('2 message + raw', ['message', 'raw'])]
     try:
         for label, takes in phases:
-            children = [Child('--role', 'sub', '--take', t, '--topics', ENC_TOPIC)
+            children = [Child('--role', 'sub', '--take', t, '--topics', _enc_topic())
                         for t in takes]
             for c in children:
                 c.wait_ready()
@@ -338,8 +347,7 @@ def role_worker(count: int, period_us: float, pingpong: int) -> int:
                 c0 = time.process_time()
                 t0 = clock()
                 if variant == 'message':
-                    msg.header.stamp = Time(sec=stamp // 1_000_000_000,
-                                            nanosec=stamp % 1_000_000_000)
+                    to_time_msg(stamp, msg.header.stamp)
                     msg.position = [x, y]
                     t1 = clock()
                     pub.publish(msg)
@@ -372,12 +380,12 @@ def role_worker(count: int, period_us: float, pingpong: int) -> int:
         # Lockstep ping-pong: the message path and the serialized path take turns, exchange
         # by exchange, through one pong process; then again with a recorder-like raw reader on
         # all four topics.
-        pubs = {p: node.create_publisher(JointState, f'{ENC_TOPIC}_{p}', qos) for p in PATHS}
-        subs = {p: node.create_subscription(JointState, f'{CMD_TOPIC}_{p}', lambda _m: None,
+        pubs = {p: node.create_publisher(JointState, f'{_enc_topic()}_{p}', qos) for p in PATHS}
+        subs = {p: node.create_subscription(JointState, f'{_cmd_topic()}_{p}', lambda _m: None,
                                             qos, raw=p == 'serialized') for p in PATHS}
         wait = _wait_set(node, list(subs.values()))
         cmd_codec = cdr.command_codec(WHEEL)
-        every = ','.join(f'{t}_{p}' for p in PATHS for t in (ENC_TOPIC, CMD_TOPIC))
+        every = ','.join(f'{t}_{p}' for p in PATHS for t in (_enc_topic(), _cmd_topic()))
         for recorder in (False, True):
             children = [Child('--role', 'pong')]
             if recorder:
@@ -398,8 +406,7 @@ def role_worker(count: int, period_us: float, pingpong: int) -> int:
                 if serialized:
                     pubs[path].publish(enc.pack(stamp, k * 1e-6, 0.0))
                 else:
-                    msg.header.stamp = Time(sec=stamp // 1_000_000_000,
-                                            nanosec=stamp % 1_000_000_000)
+                    to_time_msg(stamp, msg.header.stamp)
                     msg.position = [k * 1e-6, 0.0]
                     pubs[path].publish(msg)
                 answered = False
@@ -416,8 +423,7 @@ def role_worker(count: int, period_us: float, pingpong: int) -> int:
                         answered = got is not None and got[0] == stamp
                     else:
                         m = taken[0]
-                        answered = (m.header.stamp.sec * 1_000_000_000
-                                    + m.header.stamp.nanosec) == stamp
+                        answered = header_stamp_ns(m) == stamp
                     if not answered:
                         raise RuntimeError(f'ping-pong: unexpected answer on {path}')
                 rtt[path].append(clock() - t0)
@@ -444,7 +450,7 @@ def role_worker(count: int, period_us: float, pingpong: int) -> int:
 
 def bench_codec() -> list[dict]:
     """rclpy serialize/deserialize vs the fixed-layout codec, per message type."""
-    from builtin_interfaces.msg import Time
+    from rgiwm_common.contract_ros import to_time_msg
     from geometry_msgs.msg import TwistStamped
     from rclpy.serialization import deserialize_message, serialize_message
     from rgiwm_interfaces.msg import WheelControllerState, WheelGroundTruth
@@ -486,7 +492,7 @@ def bench_codec() -> list[dict]:
         rows.append(row)
     # The nodes' refill of a reused message (stamp object + one list), for the encoders.
     def refill():
-        enc_msg.header.stamp = Time(sec=1234, nanosec=567891011)
+        to_time_msg(1234_567891011, enc_msg.header.stamp)
         enc_msg.position = [0.1, 0.2]
     rows[0]['refill_message'] = batch_stats(refill)
     return rows
@@ -734,7 +740,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     ap.add_argument('--role', choices=('worker', 'sub', 'pong'), help=argparse.SUPPRESS)
     ap.add_argument('--take', choices=('message', 'raw'), default='message',
                     help=argparse.SUPPRESS)
-    ap.add_argument('--topics', default=ENC_TOPIC, help=argparse.SUPPRESS)
+    ap.add_argument('--topics', default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     modes = [m.strip() for m in args.modes.split(',') if m.strip()]
     bad = [m for m in modes if m not in MODES]
@@ -772,7 +778,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = parse_args(argv)
     if args.role == 'sub':
-        return role_sub(args.take, args.topics.split(','))
+        return role_sub(args.take, (args.topics or _enc_topic()).split(','))
     if args.role == 'pong':
         return role_pong()
     if args.role == 'worker':

@@ -25,6 +25,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from rgiwm_common.contract import CONTROLLER_STATE, WHEELS, header_stamp_ns, topic_by_name
+
 __all__ = ['PreMeshSummary', 'load_pre_mesh', 'summarise', 'format_pre_mesh',
            'log_pre_mesh_rerun', 'pre_mesh_report_lines', 'PHASE_NAMES']
 
@@ -102,14 +104,15 @@ def _load(bag: str) -> dict[str, PreMeshSummary]:
     from rosbags.highlevel import AnyReader
     rows: dict[str, list[tuple]] = {}
     with AnyReader([Path(bag)]) as reader:
-        conns = [c for c in reader.connections if c.topic.endswith('/controller_state')]
+        conns = [c for c in reader.connections
+                 if c.topic in CONTROLLER_STATE.names(WHEELS)]
         for conn, _, raw in reader.messages(connections=conns):
             m = reader.deserialize(raw, conn.msgtype)
             if not hasattr(m, 'phase'):
                 return {}
-            wheel = conn.topic.strip('/').split('/')[0]
+            _, wheel = topic_by_name(conn.topic)
             rows.setdefault(wheel, []).append((
-                m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec, int(m.phase),
+                header_stamp_ns(m), int(m.phase),
                 float(m.motor_torque_command_nm), float(m.mesh_detected_time_s),
                 float(m.torsion_angle_at_mesh_rad)))
     out = {}

@@ -37,6 +37,7 @@ import math
 from dataclasses import dataclass
 from typing import Sequence
 
+from rgiwm_common.contract import encoder_joints
 from rgiwm_control.design import ControllerParams
 from rgiwm_control.law import (C_GN, C_JW, X_RFU, X_RFY, X_STARTED, X_THL, X_THM, X_WFU, X_WL,
                                X_INT, X_WM, ControlOutput, make_controller)
@@ -109,8 +110,7 @@ class ControllerCore:
         self.wheel = wheel
         self.rules = rules or SampleRules(period_ns=int(round(params.control_period_s * 1e9)))
         self.law = make_controller(params)
-        self.motor_joint = f'{wheel}_motor'
-        self.load_joint = f'{wheel}_wheel'
+        self.motor_joint, self.load_joint = encoder_joints(wheel)
         self._trajectory: Trajectory | None = None
         self._reference_start_ns = 0
         self._names: list[str] | None = None
