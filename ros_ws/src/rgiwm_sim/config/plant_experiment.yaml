@@ -5,9 +5,9 @@
 # In the middle of the gap theta_m = theta_l = 0, the zero of the controllers' torsion angle
 # (controller.torsion_angle_offset_rad: 0).
 #
-# The car's effects (encoder noise, inverter dead time and lag) are being added to the plant by
-# another change (helper "effects", docs/model.md); they are switched on below, where marked,
-# when it is merged.
+# The car's effects the paper's sec. V meets (docs/model.md, "Car effects"): encoder noise and
+# eccentricity on both encoders and the inverter's dead time and lag, as in plant_car.yaml; the
+# driving resistance stays off here (the paper neglects it at start, sec. II-D).
 rgiwm_sim:
   ros__parameters:
     plant:
@@ -16,6 +16,7 @@ rgiwm_sim:
       control_period_s: 0.001       # s, motor torque held over each period, 1 kHz (issue 3)
       substeps: 10                  # 1, integrator steps per control period, h = 0.1 ms (docs/model.md error table)
       encoder_resolution_bits: 20   # bit/rev, motor- and load-side encoders (sec. II-B)
+      encoder_noise_seed: 1         # 1, seed of the encoder noise (a run is reproducible)
       wheel:
         motor_inertia_kgm2: 0.3             # kg m^2, Jm (Table III; printed "kgm/s^2", a typo)
         load_inertia_kgm2: 1.13             # kg m^2, Jl (Table III; printed "kgm/s^2", a typo)
@@ -33,9 +34,15 @@ rgiwm_sim:
         tire_enabled: true                  # bool, false removes the tyre (analytic tests only)
         rolling_resistance_coefficient: 0.0 # 1, Fr neglected as in the paper (sec. II-D)
         aero_drag_n_per_mps2: 0.0           # N s^2/m^2, Fr neglected as in the paper (sec. II-D)
-        # --- EXPERIMENT EFFECTS (issue 12; to be switched on when helper "effects" is merged) ---
-        # encoder noise (white, per-revolution eccentricity) and the inverter torque response
-        # (dead time, first-order lag): their fields go here, values from docs/model.md.
+        # --- EXPERIMENT EFFECTS (issue 12): the values of plant_car.yaml, sources in docs/model.md ---
+        motor_encoder_noise_counts: 1.0 # counts RMS, white (est.: no datasheet figure found)
+        load_encoder_noise_counts: 1.0 # counts RMS, white (est.)
+        motor_encoder_eccentricity_arcsec: 15.0 # arcsec, once per motor revolution (Heidenhain 412 e/D, 1 um on 25-38 mm: 11-17)
+        motor_encoder_eccentricity_phase_rad: 0.0   # rad, error = A sin(theta_m + phase)
+        load_encoder_eccentricity_arcsec: 15.0 # arcsec, once per wheel revolution (same rule)
+        load_encoder_eccentricity_phase_rad: 1.0 # rad, error = A sin(theta_l + phase); any phase
+        inverter_dead_time_periods: 1 # control periods, torque command over CAN (est.)
+        inverter_lag_time_constant_s: 1.59e-4 # s, 1 kHz first-order current loop, tau = 1/(2 pi 1 kHz) (TI SPRACO3: f_s/18..f_s/6)
         # --- end of EXPERIMENT EFFECTS ---
       rear_left:
         initial_gap_position: 0.0   # 1, in units of L/2: torsion angle 0, the middle of the gap (before pre-meshing)
