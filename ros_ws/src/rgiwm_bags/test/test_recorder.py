@@ -183,10 +183,11 @@ def test_keeps_up_with_the_main_job_rates(tmp_path):
     streams.append('/vehicle/velocity:twist')
     try:
         rec.wait_line('recorder: ready')
-        # With the simulator's flow control (recorder_lead_max_steps = 250): on a loaded
-        # machine the recorder may fall behind, but never by more than the history holds.
+        # A history as deep as the run: on a loaded machine the recorder may fall behind by
+        # more than the graph's 1 s (docs/bags.md); here it must take every message that
+        # reaches it. (The graph's own defence is the launcher's count check.)
         pubs.append(start_publisher('--spec', *streams, '--count', 3000, '--rate', 1000,
-                                    '--ack-every', 250))
+                                    '--depth', 3000))
         pubs.append(start_publisher('--spec', '/clock:clock', '--count', 300, '--rate', 100))
         for p in pubs:
             p.wait_line('publisher: start', 30)

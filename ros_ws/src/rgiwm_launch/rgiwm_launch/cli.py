@@ -22,7 +22,8 @@ import threading
 from pathlib import Path
 from typing import Sequence
 
-from rgiwm_common.contract import ENCODERS
+from rgiwm_common.contract import ENCODERS, GROUND_TRUTH
+from rgiwm_common.plant_params import load_plant_params
 
 from rgiwm_launch.cliargs import (MAX_DURATION_S, ArgumentError, parse_domain_id, parse_duration,
                                   parse_methods)
@@ -207,7 +208,8 @@ def _sim(args) -> int:
         info = None
         if run_yaml.is_file():
             info = yaml.safe_load(run_yaml.read_text(encoding='utf-8'))
-        problem = bag_problem(info, list(ENCODERS.names(run.wheels)))
+        problem = bag_problem(info, list(ENCODERS.names(run.wheels)),
+                              lockstep_counts(run))
         if problem:
             failure = Failure(EXIT_PROCESS_FAILED,
                               f'recorder: the bag {bag} is incomplete: {problem}; log: '
@@ -216,6 +218,14 @@ def _sim(args) -> int:
         _report(failure, log_dir, runner.later)
         return failure.code
     return EXIT_OK
+
+
+def lockstep_counts(run) -> dict[str, int]:
+    """Messages a complete lockstep run of ``run`` has on each per-step topic of the simulator
+    (steps 0 .. duration/T: one encoder and one ground-truth message per wheel and step)."""
+    period_s = load_plant_params(run.plant_file).control_period_s
+    n = int(round(run.duration_s / period_s)) + 1
+    return {name: n for w in run.wheels for name in (ENCODERS.name(w), GROUND_TRUTH.name(w))}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

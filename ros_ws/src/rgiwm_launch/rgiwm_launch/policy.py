@@ -171,12 +171,15 @@ def foreign_failure(found: list[ForeignPublisher], domain_id: int) -> Failure:
                    f'the run was stopped; {SEPARATE_RUNS_HINT}')
 
 
-def bag_problem(run_info: Mapping | None, required_topics: Iterable[str]) -> str:
+def bag_problem(run_info: Mapping | None, required_topics: Iterable[str],
+                expected_counts: Mapping[str, int] | None = None) -> str:
     """What is wrong with a bag as its run.yaml describes it ('' if nothing).
 
     The recorder writes run.yaml when it closes the bag: ``closed_cleanly``, and per topic
     ``received`` and ``written``. A bag is complete when it was closed cleanly, every received
-    message was written, and each of ``required_topics`` has at least one message.
+    message was written, each of ``required_topics`` has at least one message, and each topic
+    of ``expected_counts`` exactly that many (a lockstep run's per-step topics: one message
+    per step; fewer means the recorder fell more than the publishers' history behind).
     """
     if not run_info:
         return 'no run.yaml (the recorder did not close the bag)'
@@ -190,4 +193,9 @@ def bag_problem(run_info: Mapping | None, required_topics: Iterable[str]) -> str
     for name in required_topics:
         if not (topics.get(name) or {}).get('written'):
             return f'run.yaml: {name}: no message written'
+    for name, n in sorted((expected_counts or {}).items()):
+        written = (topics.get(name) or {}).get('written', 0)
+        if written != n:
+            lost = f' ({n - written} lost samples)' if written < n else ''
+            return f'run.yaml: {name}: {written} messages written, the run had {n} steps{lost}'
     return ''

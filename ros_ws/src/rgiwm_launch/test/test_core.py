@@ -473,3 +473,15 @@ def test_a_controller_that_does_not_arm_fails_the_start_up(tmp_path):
                             'on /rear_left/encoders) within 0.3 s; log: '
                             f'{tmp_path / "logs" / "controller_rear_left.log"}')
     assert failure.process == 'controller_rear_left'
+
+
+def test_a_lockstep_bag_that_lost_samples_is_incomplete():
+    info = {'closed_cleanly': True,
+            'topics': {'/rear_left/encoders': {'received': 9998, 'written': 9998},
+                       '/rear_left/ground_truth': {'received': 10001, 'written': 10001}}}
+    expected = {'/rear_left/encoders': 10001, '/rear_left/ground_truth': 10001}
+    problem = policy.bag_problem(info, ['/rear_left/encoders'], expected)
+    assert problem == ('run.yaml: /rear_left/encoders: 9998 messages written, the run had '
+                       '10001 steps (3 lost samples)')
+    info['topics']['/rear_left/encoders'] = {'received': 10001, 'written': 10001}
+    assert policy.bag_problem(info, ['/rear_left/encoders'], expected) == ''

@@ -50,7 +50,6 @@ rgiwm_sim:
       mode: lockstep                # lockstep (deterministic, as fast as the graph) | realtime (wall clock)
       duration_s: 10.0              # s of simulation time, then the node ends the run; 0 = run until stopped
       lockstep_timeout_s: 5.0       # s wall time to wait for a wheel's command before ending the run with an error
-      recorder_lead_max_steps: 250  # lockstep: at most this many steps ahead of the slowest subscriber (the recorder), < the history depth 1000
       startup_timeout_s: 30.0       # s wall time to wait for controllers (and recorders) before step 0
       expected_recorders: 0         # recorders that must listen before step 0 (scripts/sim.sh sets 1)
       clock_period_s: 0.01          # s of simulation time between /clock messages (100 Hz)

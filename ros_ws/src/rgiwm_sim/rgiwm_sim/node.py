@@ -29,7 +29,6 @@ from pathlib import Path
 
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.duration import Duration
 from rclpy.node import Node
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -63,11 +62,6 @@ class SimSettings:
     duration_s: float = field(default=10.0, metadata={'min': 0.0})
     #: Lockstep: wall time to wait for a wheel's command before ending the run [s].
     lockstep_timeout_s: float = field(default=5.0, metadata={'gt': 0.0})
-    #: Lockstep flow control: every this many steps the simulator waits until every reliable
-    #: subscriber (the recorder) has acknowledged what it published, so it never runs more
-    #: than this far ahead of a slow recorder. Below the publishers' history depth (1000),
-    #: so a keep-last history never drops a sample a subscriber has not taken yet.
-    recorder_lead_max_steps: int = field(default=250, metadata={'min': 1, 'max': 900})
     #: Lockstep: wall time to wait for the subscribers before step 0 [s].
     startup_timeout_s: float = field(default=30.0, metadata={'gt': 0.0})
     #: Recorders that must be listening before step 0 (0 or 1 in the scripts).
@@ -132,9 +126,6 @@ class SimNode(Node):
         self._collision_pub = pub(GearCollision, GEAR_COLLISIONS)
         self._clock_pub = pub(Clock, CLOCK)
         self._diag_pub = pub(DiagnosticArray, SIM_DIAGNOSTICS)
-        #: the per-step publishers whose history the flow control protects
-        self._step_pubs = [*self._encoder_pubs, *self._truth_pubs, self._vehicle_pub,
-                           self._collision_pub, self._clock_pub]
         self._command_subs = [
             self.create_subscription(JointState, MOTOR_TORQUE_COMMAND.name(w),
                                      lambda msg, i=i: self._on_command(i, msg),
@@ -334,8 +325,6 @@ class SimNode(Node):
                 executor.spin_once(timeout_sec=0.0)
             if k % 1000 == 0:
                 self.publish_diagnostics(k, time.monotonic() - t0)
-            if k % self.settings.recorder_lead_max_steps == 0:
-                self._wait_for_acks(k)
         gate.close()   # the counts are final: what the last diagnostics say
         self.publish_diagnostics(k, time.monotonic() - t0)
         wall = time.monotonic() - t0
@@ -343,18 +332,6 @@ class SimNode(Node):
             f'done: {k} steps, {k * self.period_ns * 1e-9:g} s simulated in {wall:.2f} s wall '
             f'(real-time factor {k * self.period_ns * 1e-9 / wall:.2f}x); collisions '
             + ', '.join(f'{w} {c}' for w, c in zip(self.wheels, self.collisions)))
-
-    def _wait_for_acks(self, k: int) -> None:
-        """Lockstep flow control (``recorder_lead_max_steps``): block until every subscriber
-        of the per-step topics acknowledged all samples so far; a recorder that does not within
-        ``lockstep_timeout_s`` ends the run (its bag would otherwise silently lose samples)."""
-        timeout = Duration(seconds=self.settings.lockstep_timeout_s)
-        for pub in self._step_pubs:
-            if not pub.wait_for_all_acked(timeout):
-                raise RuntimeError(
-                    f'lockstep: the subscribers of {pub.topic_name} did not acknowledge the '
-                    f'samples up to step {k} within {self.settings.lockstep_timeout_s:g} s '
-                    '(a recorder that cannot keep up would lose them)')
 
     def run_realtime(self, executor, stop) -> None:
         """Wall-clock loop at the control period (see the module doc).
