@@ -15,7 +15,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / 'helpers'))
 
-from rgiwm_testproc import Processes, interface_names  # noqa: E402
+from rgiwm_testproc import Processes, interface_names
 
 
 @pytest.fixture(scope='session', autouse=True)

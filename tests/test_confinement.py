@@ -13,7 +13,6 @@ from __future__ import annotations
 import subprocess
 import sys
 
-import pytest
 from rgiwm_testproc import HELPERS, last_json_line
 
 DURATION_S = 3.0

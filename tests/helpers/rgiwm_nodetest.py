@@ -20,7 +20,7 @@ from typing import Any
 import pytest
 import yaml
 
-from rgiwm_testproc import HELPERS, ROOT, Finished, Processes, interface_names, start, stop
+from rgiwm_testproc import HELPERS, ROOT, Finished, Processes, interface_names
 
 __all__ = ['ROOT', 'HELPERS', 'PLANT_FILE', 'CONTROLLER_FILE', 'SCENARIO_FILE', 'executable',
            'require_confined', 'Processes', 'edited_params', 'wait_for_file', 'wait_exit',

@@ -16,14 +16,13 @@ power cut) leaves an MCAP without summary and footer and no ``metadata.yaml``. T
 
 from __future__ import annotations
 
-import argparse
 import datetime as _dt
 import shutil
 import struct
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from collections.abc import Sequence
 
 import yaml
 from mcap.exceptions import McapError
@@ -183,7 +182,7 @@ def _note_in_run_yaml(bag: Path, kept: int, dropped: int, messages: list[Message
         'messages_kept': kept,
         'dropped_tail_bytes': dropped,
         'last_log_time': None if last is None else _dt.datetime.fromtimestamp(
-            last / 1e9, _dt.timezone.utc).astimezone().isoformat(timespec='milliseconds'),
+            last / 1e9, _dt.UTC).astimezone().isoformat(timespec='milliseconds'),
     }
     run.write_text(yaml.safe_dump(info, sort_keys=False), encoding='utf-8')
 

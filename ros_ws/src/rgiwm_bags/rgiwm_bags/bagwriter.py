@@ -27,7 +27,8 @@ import subprocess
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
+from collections.abc import Iterable, Sequence
 
 import yaml
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
@@ -175,7 +176,7 @@ def default_output_dir(bags_dir: str | Path, scenario: str, method: str,
 def _iso(t: float | None) -> str | None:
     if t is None:
         return None
-    return _dt.datetime.fromtimestamp(t, _dt.timezone.utc).astimezone().isoformat(timespec='milliseconds')
+    return _dt.datetime.fromtimestamp(t, _dt.UTC).astimezone().isoformat(timespec='milliseconds')
 
 
 class BagWriter:

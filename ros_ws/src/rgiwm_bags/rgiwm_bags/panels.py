@@ -5,7 +5,7 @@ legend corner is free of data. No ROS, no matplotlib, no rerun import.
 
 from __future__ import annotations
 
-from typing import Iterable, Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 

@@ -12,7 +12,7 @@ are independent and spread over the cores (numba prange). No ROS import.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from numba import njit, prange

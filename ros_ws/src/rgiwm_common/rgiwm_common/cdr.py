@@ -49,7 +49,7 @@ node, so the codec follows the .msg), and the declared defaults here are checked
 from __future__ import annotations
 
 import struct
-from typing import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 
 from rgiwm_common.contract import NS_PER_S, encoder_joints, motor_joint
 

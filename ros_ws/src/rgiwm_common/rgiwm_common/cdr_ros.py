@@ -11,7 +11,7 @@ malformed sample.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState

@@ -21,7 +21,8 @@ import math
 import re
 import sys
 from pathlib import Path
-from typing import Callable, NoReturn, Sequence
+from typing import NoReturn
+from collections.abc import Callable, Sequence
 
 from rgiwm_common.params import ParameterError, short_repr
 

@@ -17,7 +17,7 @@ from rgiwm_common.contract import QosSpec, Topic, split_stamp_ns
 __all__ = ['qos_profile', 'topic_qos', 'to_time_msg', 'to_duration_msg']
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def qos_profile(spec: QosSpec) -> QoSProfile:
     """The QoSProfile of a contract QosSpec (reliable, keep-last)."""
     return QoSProfile(

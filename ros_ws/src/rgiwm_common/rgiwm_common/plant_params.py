@@ -13,7 +13,8 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
+from collections.abc import Mapping
 
 from rgiwm_common.contract import WHEELS
 from rgiwm_common.params import ParameterError, build_dataclass, flatten, read_ros_parameters
@@ -130,7 +131,7 @@ class PlantParams:
                 f'wheel_names: {len(self.wheel_names)} names for {len(self.wheels)} wheels')
 
     @classmethod
-    def table3(cls) -> 'PlantParams':
+    def table3(cls) -> PlantParams:
         """The paper's simulation parameters (Table III) for both rear wheels."""
         return cls()
 

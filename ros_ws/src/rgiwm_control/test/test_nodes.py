@@ -16,12 +16,12 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[4] / 'tests' / 'helpers'))
 
-from rgiwm_nodetest import (CONTROLLER_FILE, HELPERS, Processes, edited_params,  # noqa: E402
+from rgiwm_nodetest import (CONTROLLER_FILE, HELPERS, Processes, edited_params,
                             executable, read_json, require_confined, wait_exit)
 
-from rgiwm_control.core import ControllerCore  # noqa: E402
-from rgiwm_control.design import load_controller_params  # noqa: E402
-from rgiwm_control.reference import Trajectory  # noqa: E402
+from rgiwm_control.core import ControllerCore
+from rgiwm_control.design import load_controller_params
+from rgiwm_control.reference import Trajectory
 
 WHEEL = 'rear_left'
 T_NS = 1_000_000

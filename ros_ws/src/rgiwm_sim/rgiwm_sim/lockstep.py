@@ -18,7 +18,7 @@ not a rejection).
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 from rgiwm_common.contract import motor_joint
 

@@ -47,7 +47,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from numba import njit
@@ -603,16 +603,16 @@ class Plant:
         out = self._wheel[:, :, index].copy()
         return out[0] if self._single else out
 
-    def motor_angle_rad(self): return self._view(S_THM)  # noqa: D102,E704
-    def motor_velocity_radps(self): return self._view(S_WM)  # noqa: D102,E704
-    def load_angle_rad(self): return self._view(S_THL)  # noqa: D102,E704
-    def load_velocity_radps(self): return self._view(S_WL)  # noqa: D102,E704
-    def joint_torque_nm(self): return self._view(S_TS)  # noqa: D102,E704
-    def slip(self): return self._view(S_SLIP)  # noqa: D102,E704
-    def friction_coefficient(self): return self._view(S_MU)  # noqa: D102,E704
-    def driving_force_n(self): return self._view(S_FD)  # noqa: D102,E704
-    def motor_torque_nm(self): return self._view(S_TM)  # noqa: D102,E704
-    def motor_torque_command_nm(self): return self._view(S_TMC)  # noqa: D102,E704
+    def motor_angle_rad(self): return self._view(S_THM)
+    def motor_velocity_radps(self): return self._view(S_WM)
+    def load_angle_rad(self): return self._view(S_THL)
+    def load_velocity_radps(self): return self._view(S_WL)
+    def joint_torque_nm(self): return self._view(S_TS)
+    def slip(self): return self._view(S_SLIP)
+    def friction_coefficient(self): return self._view(S_MU)
+    def driving_force_n(self): return self._view(S_FD)
+    def motor_torque_nm(self): return self._view(S_TM)
+    def motor_torque_command_nm(self): return self._view(S_TMC)
 
     def torsion_angle_rad(self) -> np.ndarray:
         """dtheta = theta_m - g theta_l [rad], origin in the middle of the gap."""

@@ -19,10 +19,10 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[4] / 'tests' / 'helpers'))
 
-from rgiwm_nodetest import (HELPERS, PLANT_FILE, Processes, edited_params,  # noqa: E402
+from rgiwm_nodetest import (HELPERS, PLANT_FILE, Processes, edited_params,
                             executable, read_json, require_confined, wait_exit, wait_for_file)
 
-from rgiwm_sim.node import load_sim_config  # noqa: E402
+from rgiwm_sim.node import load_sim_config
 
 WHEELS = ('rear_left', 'rear_right')
 PLANT, SETTINGS = load_sim_config(PLANT_FILE)
