@@ -31,6 +31,18 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
+from rgiwm_batch.closed_loop import RunSpec, run_closed_loop
+from rgiwm_batch.sweep import make_cases, run_cases
+from rgiwm_common import read_yaml
+from rgiwm_common.cli import ArgumentParser
+from rgiwm_common.contract import WHEELS
+from rgiwm_control.design import ControllerParams
+from rgiwm_control.law import N_OUT, N_STATE, coefficients, law_step
+from rgiwm_control.reference import load_scenario
+from rgiwm_sim.plant import Plant, PlantParams
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -43,15 +55,6 @@ def load():
 
 
 def figure1(repeats: int) -> float:
-    import numpy as np
-
-    from rgiwm_batch.closed_loop import RunSpec, run_closed_loop
-    from rgiwm_common.contract import WHEELS
-    from rgiwm_control.design import ControllerParams
-    from rgiwm_control.law import N_OUT, N_STATE, coefficients, law_step
-    from rgiwm_control.reference import load_scenario
-    from rgiwm_sim.plant import Plant, PlantParams
-
     scenario = load_scenario(ROOT / 'ros_ws/src/rgiwm_control/config/paper_start.yaml')
     wheels = WHEELS
     print('\n== 1. in-process core (plant + both controllers, no ROS, 10 s, both wheels) ==')
@@ -115,7 +118,6 @@ def figure2(core_rtf: float, duration: float) -> None:
         text = logs[0].read_text() if logs else ''
         m = re.search(r'simulated in ([0-9.]+) s wall \(real-time factor ([0-9.]+)x\)', text)
         bag = next(Path(tmp).glob('*_proposed'))
-        from rgiwm_common import read_yaml
         info = read_yaml(bag / 'run.yaml', 'run.yaml')
         received = sum(t['received'] for t in info['topics'].values())
         written = sum(t['written'] for t in info['topics'].values())
@@ -140,7 +142,6 @@ def figure3(duration: float) -> None:
 
 
 def figure4(sizes: list[int]) -> None:
-    from rgiwm_batch.sweep import make_cases, run_cases
     print('\n== 4. batch sweeps (Monte-Carlo cars x both methods x 10 s) ==')
     print(f'   load average {load():.2f} (2 cores); numba threads {os.environ.get("NUMBA_NUM_THREADS", "all")}')
     run_cases(make_cases('monte-carlo', 2), chunk=2, duration_s=1.0, substeps=5)  # compile
@@ -156,7 +157,6 @@ def figure4(sizes: list[int]) -> None:
 
 def parse_args(argv=None) -> argparse.Namespace:
     """The command line (flags only); an unknown argument exits 2 with one line."""
-    from rgiwm_common.cli import ArgumentParser
     ap = ArgumentParser(prog='bench.py', description=__doc__.split('\n\n')[0])
     ap.add_argument('--quick', action='store_true', help='shorter runs (a smoke test)')
     ap.add_argument('--skip-graph', action='store_true')

@@ -164,11 +164,11 @@ def role_sub(take: str, topics: list[str]) -> int:
                     decoded = enc.unpack(data) or cmd_codec.unpack(data)
                     t2 = clock()
                     stamp = decoded[0] if decoded else -1
-                    values = decoded[1] if decoded else ()
+                    _values = decoded[1] if decoded else ()   # read to be timed, not kept
                 else:
                     stamp = time_ns(data.header.stamp)
-                    values = (tuple(data.position) if len(data.name) == 2
-                              else tuple(data.effort))
+                    _values = (tuple(data.position) if len(data.name) == 2
+                               else tuple(data.effort))
                     t2 = clock()
                 variant = stamp // 1_000_000_000
                 takes.setdefault(variant, []).append(t1 - t0)
@@ -472,9 +472,9 @@ def bench_codec() -> list[dict]:
         ('TwistStamped', tw, TwistStamped, cdr.twist_stamped(), (1.0,) + (0.0,) * 5),
         ('Clock', Clock(), Clock, cdr.clock(), ()),
     ]
-    rows = []
     stamp = 1_234_567_891_011
-    for label, msg, cls, codec, values in cases:
+
+    def codec_row(label, msg, cls, codec, values) -> dict:
         data = serialize_message(msg)
         buf = codec.new_buffer()
         row = {'message': label, 'size_bytes': codec.size}
@@ -483,7 +483,9 @@ def bench_codec() -> list[dict]:
         row['cdr_pack'] = batch_stats(lambda: codec.pack(stamp, *values))
         row['cdr_pack_into'] = batch_stats(lambda: codec.pack_into(buf, stamp, *values))
         row['cdr_unpack'] = batch_stats(lambda: codec.unpack(data))
-        rows.append(row)
+        return row
+
+    rows = [codec_row(*case) for case in cases]
     # The nodes' refill of a reused message (stamp object + one list), for the encoders.
     def refill():
         enc_msg.header.stamp = Time(sec=1234, nanosec=567891011)

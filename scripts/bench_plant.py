@@ -37,6 +37,11 @@ except ImportError:  # not built yet: use the sources directly
 
 import numpy as np  # noqa: E402
 
+# after the sys.path fallback above
+from rgiwm_common.cli import ArgumentParser, finite_float, int_range  # noqa: E402
+from rgiwm_common.metrics import detect_collisions, impacts  # noqa: E402
+from rgiwm_sim.plant import Plant, PlantParams  # noqa: E402
+
 T_RAMP_NM_PER_S = 7.0
 T_MAX_NM = 70.0
 
@@ -78,7 +83,6 @@ def _since(start: tuple[float, float]) -> tuple[float, float]:
 
 def time_batched(params, duration_s: float, repeats: int) -> list[tuple[float, float]]:
     """(wall, CPU) seconds of one Plant.run call over the whole scenario, per repeat."""
-    from rgiwm_sim.plant import Plant
     n = int(round(duration_s / params.control_period_s))
     torque = ramp_nm(n, params.control_period_s)
     out = []
@@ -94,7 +98,6 @@ def time_stepped(params, duration_s: float, repeats: int,
                  read: bool) -> list[tuple[float, float]]:
     """Plant.step once per control period from Python; ``read`` also reads what the node
     publishes each period (encoders, joint torque, slip, vehicle speed)."""
-    from rgiwm_sim.plant import Plant
     n = int(round(duration_s / params.control_period_s))
     torque = ramp_nm(n, params.control_period_s)
     out = []
@@ -138,7 +141,6 @@ def compile_times_s() -> tuple[float, float]:
 
 
 def speed(args) -> None:
-    from rgiwm_sim.plant import Plant, PlantParams
     base = PlantParams.table3()
     d = args.duration
     print(f'# plant benchmark: conventional ramp, 2 wheels, {d:g} s simulated, '
@@ -185,7 +187,7 @@ def speed(args) -> None:
 # accuracy against Radau (the same equations as ros_ws/src/rgiwm_sim/test/test_plant_radau.py)
 
 def _radau(duration_s: float, params, rtol: float) -> np.ndarray:
-    from scipy.integrate import solve_ivp
+    from scipy.integrate import solve_ivp  # noqa: PLC0415 - scipy only for --accuracy
     w = params.wheels[0]
     jm, jl, k_s, half, g = (w.motor_inertia_kgm2, w.load_inertia_kgm2,
                             w.joint_stiffness_nm_per_rad, w.backlash_width_rad / 2, w.gear_ratio)
@@ -214,8 +216,6 @@ def _radau(duration_s: float, params, rtol: float) -> np.ndarray:
 
 
 def accuracy(args) -> None:
-    from rgiwm_common.metrics import detect_collisions, impacts
-    from rgiwm_sim.plant import Plant, PlantParams
     base = PlantParams.table3()
     w = base.wheels[0]
     half, g, k_s = w.backlash_width_rad / 2, w.gear_ratio, w.joint_stiffness_nm_per_rad
@@ -226,8 +226,10 @@ def accuracy(args) -> None:
     ref = _radau(d, base, 1e-8)
     t_ref = time.perf_counter() - t0
     tighter = _radau(min(d, 1.5), base, 1e-10)
-    ts_of = (lambda dth: k_s * np.where(dth > half, dth - half,
-                                        np.where(dth < -half, dth + half, 0.0)))
+
+    def ts_of(dth: np.ndarray) -> np.ndarray:
+        return k_s * np.where(dth > half, dth - half, np.where(dth < -half, dth + half, 0.0))
+
     ref_dth = ref[0] - g * ref[2]
     ref_ts = ts_of(ref_dth)
     self_err = np.max(np.abs(ts_of(tighter[0] - g * tighter[2]) - ref_ts[:tighter.shape[1]]))
@@ -271,7 +273,6 @@ def accuracy(args) -> None:
 
 def parse_args(argv=None):
     """The command line; a bad value exits 2 with one line naming the argument."""
-    from rgiwm_common.cli import ArgumentParser, finite_float, int_range
     parser = ArgumentParser(prog='bench_plant.py', description=__doc__.split('\n')[0])
     parser.add_argument('--repeats', type=int_range(1, 1000), default=5,
                         help='timed runs per figure, 1..1000 (5)')

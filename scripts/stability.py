@@ -28,6 +28,7 @@ import sys
 
 import numpy as np
 
+from rgiwm_common.cli import ArgumentParser, finite_float
 from rgiwm_common.metrics import (PAPER_FIG7, VehicleSeries, WheelSeries, compare,
                                   compute_run_metrics)
 from rgiwm_control.analysis import analyse, closed_loop_jacobian, run_to
@@ -273,7 +274,6 @@ MAX_POINTS = 50
 
 def parse_args(argv=None):
     """The command line; a bad value exits 2 with one line (rgiwm_common.cli)."""
-    from rgiwm_common.cli import ArgumentParser, finite_float
     ap = ArgumentParser(prog='stability.py', description=__doc__.split('\n\n')[0])
     ap.add_argument('--points', type=finite_float(0.0, MAX_POINT_S, lo_open=True, unit='s'),
                     nargs='+', default=[0.5, 1.0, 3.0, 6.0, 9.0, 12.0], metavar='T_S',

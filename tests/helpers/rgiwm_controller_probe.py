@@ -153,8 +153,8 @@ def main() -> int:
                 rec['sent']['stamp_ns'].append(stamp_ns)
                 rec['sent']['position'].append([thm, thl])
                 t_sent = time.monotonic()
-                if not spin_until(lambda: any(c['stamp_ns'] == stamp_ns
-                                              for c in rec['commands'][-3:]),
+                if not spin_until(lambda stamp_ns=stamp_ns: any(c['stamp_ns'] == stamp_ns
+                                                                for c in rec['commands'][-3:]),
                                   args.answer_timeout_s):
                     rec['missing_answer'] = stamp_ns
                     break

@@ -25,7 +25,7 @@ setup(
             'report=rgiwm_bags.report:main',
             'rerun_export=rgiwm_bags.rerun_export:main',
             'bag_reindex=rgiwm_bags.bagindex:main',
-            'latency_probe=rgiwm_bags.latency:main',
+            'latency_probe=rgiwm_bags.latency_probe:main',
         ],
     },
 )

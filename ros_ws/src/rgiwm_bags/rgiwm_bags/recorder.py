@@ -37,10 +37,17 @@ from pathlib import Path
 from typing import Any
 from collections.abc import Sequence
 
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
+from rclpy.utilities import remove_ros_args
+
 from rgiwm_common import ParameterError
 from rgiwm_common.cli import (SAFE_NAME_PATTERN, ArgumentParser, existing_file, finite_float,
                               int_range, one_line, safe_name)
 from rgiwm_common.contract import LATCHED_QOS, RECORDER_DEPTH, QosSpec, topic_by_name
+from rgiwm_common.contract_ros import qos_profile, topic_qos
+from rgiwm_common.noderun import StopFlag, run_node
 
 from rgiwm_bags.bagwriter import (WHEELS, BagWriter, BagWriterError, TopicSpec, default_output_dir,
                                   default_topics, git_info, make_typestore, parse_topic_args)
@@ -136,7 +143,6 @@ def _qos(spec: TopicSpec, depth: int) -> Any:
     """The subscription QoS of ``spec``: the contract's (contract_ros.topic_qos), ``depth``
     deep if volatile; a topic outside the contract, or one recorded latched against the
     contract (``--latched``), gets the contract's latched QoS or a volatile one ``depth`` deep."""
-    from rgiwm_common.contract_ros import qos_profile, topic_qos
     try:
         topic, _ = topic_by_name(spec.name)
     except KeyError:
@@ -178,11 +184,6 @@ class Drain:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the recorder until SIGINT or SIGTERM; returns the exit code."""
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.utilities import remove_ros_args
-
-    from rgiwm_common.noderun import StopFlag, run_node
-
     argv = list(sys.argv if argv is None else ['recorder', *argv])
     args = parse_args(remove_ros_args(argv)[1:])
     try:
@@ -203,7 +204,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
 
     def make_node() -> Any:
-        import rclpy
         node = rclpy.create_node(args.node_name)
         write = writer.write
         for i, (spec, cls) in enumerate(zip(topics, classes)):
@@ -215,7 +215,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def make_executor() -> Any:
         if args.executor == 'events':
-            from rclpy.experimental import EventsExecutor
             return EventsExecutor()
         return SingleThreadedExecutor()
 

@@ -35,11 +35,15 @@ from pathlib import Path
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
 
 from rgiwm_bags.bagdata import BagDataError, RunData, load_run
 from rgiwm_bags.panels import (DEFAULT_ZOOM_S, FIG7_PANELS, FIG8_PANELS, MAX_ZOOM_S, free_corner,
                                is_experiment, legend_box, y_range)
-from rgiwm_common.metrics import NS_PER_S, RunMetrics, compute_run_metrics, joint_torque_reference_nm
+from rgiwm_common.cli import ArgumentParser, existing_file, finite_float, output_file, run_cli
+from rgiwm_common.metrics import (NS_PER_S, RunMetrics, compute_run_metrics,
+                                  joint_torque_reference_nm)
 
 __all__ = ['KEY_ENTITY', 'LAYOUTS', 'PANELS', 'ViewSpec', 'blueprint', 'choose_layout',
            'entity_roots', 'export', 'key_text', 'main', 'view_specs']
@@ -177,11 +181,10 @@ def blueprint(roots: Sequence[str], wheels: Sequence[str], layout: str = 'fig7',
               zoom_s: float = DEFAULT_ZOOM_S,
               data: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
               estimate_roots: Sequence[str] | None = None,
-              names: Mapping[str, Sequence[str]] | None = None):  # -> rrb.Blueprint
+              names: Mapping[str, Sequence[str]] | None = None) -> rrb.Blueprint:
     """The rerun blueprint of :func:`view_specs`: the colour key on top; per wheel a column of
     whole-run views and, with a zoom, a narrower column of zoom views with a fixed visible
     time range."""
-    import rerun.blueprint as rrb
     specs = view_specs(roots, wheels, layout, zoom_s, data, estimate_roots, names)
 
     def view(s: ViewSpec):
@@ -211,7 +214,6 @@ def blueprint(roots: Sequence[str], wheels: Sequence[str], layout: str = 'fig7',
 
 
 def _series(rec, path: str, stamps_ns: np.ndarray, values: np.ndarray) -> None:
-    import rerun as rr
     stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
     values = np.asarray(values, dtype=np.float64)
     keep = np.all(np.isfinite(values.reshape(values.shape[0], -1)), axis=1)
@@ -272,7 +274,6 @@ def export(runs: Sequence[RunData], metrics: Sequence[RunMetrics], path: str | P
     """Write the runs (with their metrics, for the collisions) to ``path`` (.rrd), with the
     blueprint of ``layout`` ('auto': :func:`choose_layout`) and a zoom on [0, zoom_s] s
     (0: none)."""
-    import rerun as rr
     path = Path(path)
     roots = entity_roots(runs)
     wheels = sorted({w for r in runs for w in r.wheels})
@@ -303,7 +304,6 @@ def export(runs: Sequence[RunData], metrics: Sequence[RunMetrics], path: str | P
 
 
 def _main(argv: Sequence[str] | None = None) -> int:
-    from rgiwm_common.cli import ArgumentParser, existing_file, finite_float, output_file
     ap = ArgumentParser(prog='rerun_export', description='rgiwm bags -> rerun .rrd '
                         'with the Fig. 7 panels (docs/bags.md)')
     ap.add_argument('bags', nargs='+', type=Path)
@@ -327,7 +327,6 @@ def _main(argv: Sequence[str] | None = None) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line (module docstring): exit 0; 2 with one line for a bad argument or a bag
     that cannot be read."""
-    from rgiwm_common.cli import run_cli
     return run_cli(_main, argv, 'rerun_export', expected=(BagDataError,))
 
 if __name__ == '__main__':

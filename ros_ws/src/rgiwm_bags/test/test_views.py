@@ -86,7 +86,7 @@ def test_figure_legends_are_off_every_data_axes(loaded, layout):
             zc = axes[(wheel, True, 'c')]
             lo, hi = zc.get_ylim()
             for m in ('conventional', 'proposed'):
-                for _, _, tp, pk in synthbag.events(m, wheel):
+                for _, _, _tp, pk in synthbag.events(m, wheel):
                     assert lo < pk < hi
         full = axes[(wheel, False, torsion)]
         assert full.get_xlim()[1] > 2.9  # the whole run

@@ -153,7 +153,10 @@ def metrics_of(traces: Traces, index: int, spec: RunSpec, end_time_s: float = 10
     drive = {}
     for w, name in enumerate(spec.plant.wheel_names):
         wp = spec.plant.wheels[w]
-        f = lambda a: np.asarray(a[index, :, w], dtype=np.float64)  # noqa: E731
+
+        def f(a: np.ndarray, w: int = w) -> np.ndarray:
+            return np.asarray(a[index, :, w], dtype=np.float64)
+
         wheels.append(WheelSeries(
             wheel=name, method=spec.controller.method, gt_stamp_ns=stamps,
             torsion_angle_rad=f(traces.torsion_angle_rad),

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import re
 import sys
 import time
 from dataclasses import dataclass
@@ -30,6 +31,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from rgiwm_batch.closed_loop import RunSpec, metrics_of, run_closed_loop
+from rgiwm_common.cli import ArgumentParser, finite_float, int_range, run_cli
 from rgiwm_control.design import ControllerParams
 from rgiwm_control.reference import Profile, Trajectory
 from rgiwm_sim.plant import PlantParams, WheelParams
@@ -82,7 +85,6 @@ def make_cases(mode: str, samples: int, seed: int = 1, points: int = 9) -> list[
 
 
 def _spec(case: Case, method: str, duration_s: float, substeps: int):
-    from rgiwm_batch.closed_loop import RunSpec
     v = case.values
     wheel = WheelParams(backlash_width_rad=v['backlash_width_rad'],
                         joint_stiffness_nm_per_rad=v['joint_stiffness_nm_per_rad'],
@@ -98,7 +100,6 @@ def _spec(case: Case, method: str, duration_s: float, substeps: int):
 def run_chunk(cases: Sequence[Case], duration_s: float = 10.0, substeps: int = 10
               ) -> list[dict]:
     """Simulate ``cases`` with both methods and return one result row per case."""
-    from rgiwm_batch.closed_loop import metrics_of, run_closed_loop
     rows = []
     per_method = {}
     for method in ('conventional', 'proposed'):
@@ -137,7 +138,8 @@ def run_cases(cases: Sequence[Case], chunk: int = 100, duration_s: float = 10.0,
     t0 = time.monotonic()
     rows: list[dict] = []
     if dask:
-        from dask.distributed import Client, LocalCluster, as_completed
+        # dask only with --dask: a plain sweep needs neither dask nor its start-up time
+        from dask.distributed import Client, LocalCluster, as_completed  # noqa: PLC0415
         cluster = None
         if dask == 'local':
             cluster = LocalCluster(host='127.0.0.1', n_workers=2, threads_per_worker=1,
@@ -172,7 +174,7 @@ def summarise(rows: Sequence[dict], mode: str, bins: int = 5) -> str:
     header = (f'{"parameter":<28} {"value":>16} {"n":>5} {"impact reduction [%]":>21} '
               f'{"collisions conv":>15} {"collisions prop":>15}')
     lines += [header, '-' * len(header)]
-    for name, (lo, hi, nom) in RANGES.items():
+    for name, (lo, hi, _nom) in RANGES.items():
         xs = np.array([r[name] for r in rows])
         if mode == 'grid':
             sel_rows = [r for r in rows
@@ -204,9 +206,9 @@ def summarise(rows: Sequence[dict], mode: str, bins: int = 5) -> str:
 
 def plot(rows: Sequence[dict], path: Path, mode: str) -> None:
     """PNG: largest-impact reduction and collision counts against each parameter."""
-    import matplotlib
+    import matplotlib  # noqa: PLC0415 - matplotlib only when a figure is asked for
     matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415 - after use('Agg')
     names = list(RANGES)
     fig, axes = plt.subplots(2, len(names), figsize=(3.0 * len(names), 6.0), squeeze=False)
     for j, name in enumerate(names):
@@ -252,7 +254,6 @@ MAX_CHUNK = 100_000
 
 
 def _dask_address(text: str) -> str:
-    import re
     if text == 'local' or re.fullmatch(r'(tcp|tls|inproc|ucx)://[A-Za-z0-9_.:\[\]-]+', text):
         return text
     raise argparse.ArgumentTypeError(f"must be 'local' or a scheduler address such as "
@@ -261,7 +262,6 @@ def _dask_address(text: str) -> str:
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     """The sweep's command line; a bad value exits 2 with one line (rgiwm_common.cli)."""
-    from rgiwm_common.cli import ArgumentParser, finite_float, int_range
     ap = ArgumentParser(prog='sweep', description=__doc__.split('\n\n')[0])
     ap.add_argument('--mode', choices=('grid', 'monte-carlo'), default='monte-carlo')
     ap.add_argument('--samples', type=int_range(1, MAX_SAMPLES), default=1000,
@@ -273,7 +273,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     ap.add_argument('--duration', type=finite_float(0.0, MAX_DURATION_S, lo_open=True, unit='s'),
                     default=10.0, help=f's of each run, in (0, {MAX_DURATION_S:g}] (default 10)')
     ap.add_argument('--substeps', type=int_range(1, MAX_SUBSTEPS), default=5,
-                    help='plant substeps per period (default 5: max |Ts| error 0.003 N m vs Radau, docs/model.md)')
+                    help='plant substeps per period (default 5: max |Ts| error 0.003 N m vs '
+                         'Radau, docs/model.md)')
     ap.add_argument('--chunk', type=int_range(1, MAX_CHUNK), default=100,
                     help=f'runs per kernel call, 1..{MAX_CHUNK} (default 100)')
     ap.add_argument('--dask', type=_dask_address, default=None,
@@ -316,7 +317,6 @@ def _main(argv: Sequence[str] | None = None) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``sweep``: exit 0; 2 with one line for a bad argument or an output
     directory that cannot be written."""
-    from rgiwm_common.cli import run_cli
     return run_cli(_main, argv, 'sweep')
 
 if __name__ == '__main__':

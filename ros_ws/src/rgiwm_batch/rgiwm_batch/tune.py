@@ -50,10 +50,14 @@ from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
+from rgiwm_batch.closed_loop import RunSpec, metrics_of, run_closed_loop
+from rgiwm_common.cli import ArgumentParser, existing_file, finite_float, int_range, run_cli
 from rgiwm_common.metrics import estimate_vibration_rms
+from rgiwm_control.analysis import analyse, closed_loop_jacobian, run_to
 from rgiwm_control.design import ControllerParams, design, load_controller_params
+from rgiwm_control.law import JointTorqueController
 from rgiwm_control.reference import Scenario, load_scenario
-from rgiwm_sim.plant import PlantParams, load_plant_params
+from rgiwm_sim.plant import Plant, PlantParams, load_plant_params
 
 __all__ = ['TUNED', 'DEFAULT_GRID', 'Weights', 'Evaluation', 'estimate_vibration_nm',
            'spread_cars', 'Tuner', 'write_controller_file', 'parse_args', 'main']
@@ -193,7 +197,6 @@ class Tuner:
                     ) -> list[list[tuple[float, float, float, float]]]:
         """(collisions, largest |impact| [N m], vibration [N m], tracking RMS [N m]) per
         controller and car."""
-        from rgiwm_batch.closed_loop import RunSpec, metrics_of, run_closed_loop
         specs = []
         for c in controllers:
             design(c)       # a value for which the design rules fail stops here, named
@@ -299,9 +302,6 @@ def loop_stability(params: ControllerParams, scenario: Scenario, t_s: float = 3.
     """Linearised closed loop in contact (rgiwm_control.analysis) on the Table III plant
     without car effects, at ``t_s`` of the scenario's proposed reference: (spectral radius,
     least-damped mode [Hz], its damping ratio)."""
-    from rgiwm_control.analysis import analyse, closed_loop_jacobian, run_to
-    from rgiwm_control.law import JointTorqueController
-    from rgiwm_sim.plant import Plant
     plant = Plant(PlantParams.table3())
     law = JointTorqueController(dataclasses.replace(params, method='proposed'))
     ref = scenario.trajectory('proposed', plant.params.wheel_names[0])
@@ -337,15 +337,16 @@ def _package_file(package: str, relative: str) -> Path:
     src = here.parents[2] / package / relative
     if src.is_file():
         return src
-    from ament_index_python.packages import get_package_share_directory
+    # an installed tree without the sources: only then the ament index (a ROS package)
+    from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415
     return Path(get_package_share_directory(package)) / relative
 
 
 def plot_tradeoff(tuner: Tuner, best: Evaluation, path: Path) -> None:
     """All evaluated candidates: largest impact against vibration, coloured by score."""
-    import matplotlib
+    import matplotlib  # noqa: PLC0415 - matplotlib only when a figure is asked for
     matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415 - after use('Agg')
     evals = [e for e in tuner.cache.values() if math.isfinite(e.score)]
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4.8))
     sc = ax.scatter([e.largest_impact_nm for e in evals], [e.vibration_nm for e in evals],
@@ -380,7 +381,6 @@ def plot_tradeoff(tuner: Tuner, best: Evaluation, path: Path) -> None:
 
 def parse_args(argv: Sequence[str] | None = None):
     """The tuner's command line; a bad value exits 2 with one line (rgiwm_common.cli)."""
-    from rgiwm_common.cli import ArgumentParser, existing_file, finite_float, int_range
     ap = ArgumentParser(prog='tune', description=__doc__.split('\n\n')[0])
     ap.add_argument('--scenario', type=existing_file, default=None,
                     help="scenario file (default rgiwm_control's config/paper_start.yaml)")
@@ -588,7 +588,6 @@ def _main(argv: Sequence[str] | None = None) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point ``tune``: exit 0; 2 with one line for bad input."""
-    from rgiwm_common.cli import run_cli
     return run_cli(_main, argv, 'tune')
 
 

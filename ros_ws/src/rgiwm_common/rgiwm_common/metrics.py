@@ -297,7 +297,8 @@ def high_pass_residual(stamp_ns: ArrayLike, x: ArrayLike, cutoff_hz: float = VIB
     leaves no transient. Raises ValueError for fewer than 2 samples, a non-finite value, or a
     cut-off not in (0, Nyquist).
     """
-    from scipy.signal import butter, sosfiltfilt
+    # scipy (about 0.3 s to import) only for this one metric, which few callers ask for
+    from scipy.signal import butter, sosfiltfilt  # noqa: PLC0415
     stamps = np.asarray(stamp_ns, dtype=np.int64)
     values = np.asarray(x, dtype=np.float64)
     if values.ndim != 1 or values.shape != stamps.shape or values.size < 2:

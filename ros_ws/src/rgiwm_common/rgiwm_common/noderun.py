@@ -22,6 +22,8 @@ from collections.abc import Callable, Sequence
 import rclpy
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.signals import SignalHandlerOptions
 
 from rgiwm_common.params import ParameterError
@@ -85,7 +87,6 @@ class SubscriptionWaiter:
     """
 
     def __init__(self, node, subscriptions) -> None:
-        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
         self._subs = list(subscriptions)
         self._context = node.context
         self._wait_set = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, self._context.handle)
@@ -129,7 +130,6 @@ def make_executor():
     """The executor of rgiwm's nodes: ``RGIWM_EXECUTOR=events`` takes rclpy's experimental
     EventsExecutor (C++), anything else the SingleThreadedExecutor."""
     if os.environ.get('RGIWM_EXECUTOR', 'single') == 'events':
-        from rclpy.experimental import EventsExecutor
         return EventsExecutor()
     return SingleThreadedExecutor()
 

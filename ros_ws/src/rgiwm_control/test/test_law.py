@@ -237,7 +237,7 @@ def test_anti_windup_holds_the_integral():
     # and without the limit the same error keeps winding it: the hold is the anti-windup's doing
     free = JointTorqueController(dataclasses.replace(P, motor_torque_limit_nm=1e6))
     i_free = []
-    for k in range(20):
+    for _ in range(20):
         free.step(0.0, 0.0, 80.0)
         i_free.append(free.state_vector()[i_int])
     assert np.all(np.diff(i_free) != 0.0)

@@ -90,7 +90,7 @@ def test_proposed_one_command_per_encoder_message_and_zero_for_nan(tmp_path, pro
         assert s['reference_nm'] == pytest.approx(6.4 * s['stamp_ns'] * 1e-9, abs=1e-12)
     # the commands are the controller core's on the same inputs (the NaN sample rejected, the
     # law bridged over it), bit for bit
-    for t_ns, (thm, thl), torque_nm in core_answers('proposed', data, [0.0, 10.0], [0.0, 64.0]):
+    for t_ns, (_thm, _thl), torque_nm in core_answers('proposed', data, [0.0, 10.0], [0.0, 64.0]):
         assert effort[t_ns] == torque_nm, t_ns
     assert any(v != 0.0 for t, v in effort.items() if t > nan_at * T_NS)
 

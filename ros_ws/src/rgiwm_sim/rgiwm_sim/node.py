@@ -22,6 +22,8 @@ gets zero torque. The run ends after ``duration_s`` of simulation time (0: never
 
 from __future__ import annotations
 
+import gc
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -374,10 +376,6 @@ class SimNode(Node):
         [us], p50/p99/max over each second on /sim/diagnostics (status ``rgiwm_sim/loop``) and
         over the run (the last 10 minutes at most) in the log.
         """
-        import gc
-
-        import os
-
         n_steps = self._n_steps()
         take_commands = SubscriptionWaiter(self, self._command_subs).take_all
 
