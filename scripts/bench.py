@@ -96,8 +96,9 @@ def figure1(repeats: int) -> float:
         print(f'   {method:<12} 10 s in {med * 1e3:6.1f} ms (min {lo * 1e3:.1f}, max '
               f'{hi * 1e3:.1f}): {10.0 / med:6.1f}x real time (target 100x, ratio '
               f'{10.0 / med / 100:.2f}); {med / 10000 * 1e6:.2f} us per control step = plant '
-              f'{p_med / 10000 * 1e6:.2f} us + 2 laws and the rest {(med - p_med) / 10000 * 1e6:.2f}'
-              f' us (a law call from Python: {law_call_us:.2f} us); CPU time {cpu * 1e3:.1f} ms '
+              f'{p_med / 10000 * 1e6:.2f} us + 2 laws and the rest '
+              f'{(med - p_med) / 10000 * 1e6:.2f} us (a law call from Python: '
+              f'{law_call_us:.2f} us); CPU time {cpu * 1e3:.1f} ms '
               f'= {10.0 / cpu:.1f}x real time per core')
     return min(rtf.values())
 
@@ -143,7 +144,8 @@ def figure3(duration: float) -> None:
 
 def figure4(sizes: list[int]) -> None:
     print('\n== 4. batch sweeps (Monte-Carlo cars x both methods x 10 s) ==')
-    print(f'   load average {load():.2f} (2 cores); numba threads {os.environ.get("NUMBA_NUM_THREADS", "all")}')
+    print(f'   load average {load():.2f} (2 cores); numba threads '
+          f'{os.environ.get("NUMBA_NUM_THREADS", "all")}')
     run_cases(make_cases('monte-carlo', 2), chunk=2, duration_s=1.0, substeps=5)  # compile
     for n in sizes:
         cases = make_cases('monte-carlo', n, seed=11)

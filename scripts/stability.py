@@ -13,7 +13,8 @@
                    reading's plant state: it has no operating point of its own, it diverges).
    Columns: spectral radius of the Jacobian (< 1: locally stable), the eigenvalue of largest
    modulus and its continuous-time equivalent (frequency, damping ratio; for a negative real
-   eigenvalue these only say "alternates every sample"), the torsion angle and the vehicle speed there.
+   eigenvalue these only say "alternates every sample"), the torsion angle and the vehicle speed
+   there.
 2. The paper's comparison in-process (10 s, 20-bit encoders, 1 ms lockstep) for the
    conventional method, the implemented reading and the no-comp reading, measured with
    rgiwm_common.metrics, next to the paper's values; and when the naive reading first hits the

@@ -47,7 +47,8 @@ def test_colcon_builds_every_package_from_clean(tmp_path: Path):
          '--symlink-install',
          '--cmake-args', f'-DPython3_EXECUTABLE={venv}/bin/python', '-DBUILD_TESTING=OFF'],
         cwd=tmp_path, env=underlay_only_env(), capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, f'colcon build failed:\n{done.stdout[-4000:]}\n{done.stderr[-4000:]}'
+    assert done.returncode == 0, (f'colcon build failed:\n{done.stdout[-4000:]}\n'
+                                  f'{done.stderr[-4000:]}')
 
     install = tmp_path / 'install'
     for name in packages:
@@ -55,7 +56,8 @@ def test_colcon_builds_every_package_from_clean(tmp_path: Path):
         index = install / name / 'share' / 'ament_index' / 'resource_index' / 'packages' / name
         assert index.is_file(), f'{name} not in the ament index'
     # the interfaces package generated and installed its Python message modules and libraries
-    site = install / 'rgiwm_interfaces' / 'lib' / 'python3.11' / 'site-packages' / 'rgiwm_interfaces'
+    site = (install / 'rgiwm_interfaces' / 'lib' / 'python3.11' / 'site-packages'
+            / 'rgiwm_interfaces')
     for module in ('_wheel_controller_state.py', '_wheel_ground_truth.py', '_gear_collision.py'):
         assert (site / 'msg' / module).is_file(), module
     libs = {p.name for p in (install / 'rgiwm_interfaces' / 'lib').glob('*.so')}

@@ -14,7 +14,8 @@ __all__ = ['message_class', 'to_dict', 'from_dict']
 
 
 def message_class(type_name: str) -> type:
-    """The class of ``pkg/msg/Name`` (or ``pkg/Name``), e.g. ``rgiwm_interfaces/msg/WheelGroundTruth``."""
+    """The class of ``pkg/msg/Name`` (or ``pkg/Name``), e.g.
+    ``rgiwm_interfaces/msg/WheelGroundTruth``."""
     parts = type_name.split('/')
     if len(parts) == 2:
         parts = [parts[0], 'msg', parts[1]]

@@ -17,7 +17,8 @@ setup(
     zip_safe=True,
     maintainer='rgiwm developers',
     maintainer_email='rgiwm@vehicle-motion-lab.org',
-    description='Run recording (rosbag2 MCAP via rosbags), the one definition of every run metric, the report and the rerun exporter.',
+    description=('Run recording (rosbag2 MCAP via rosbags), the one definition of every run '
+                 'metric, the report and the rerun exporter.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -17,7 +17,8 @@ setup(
     zip_safe=True,
     maintainer='rgiwm developers',
     maintainer_email='rgiwm@vehicle-motion-lab.org',
-    description='Joint-torque controller per rear wheel (load-side encoder), the conventional motor-torque baseline and the torque-reference generator.',
+    description=('Joint-torque controller per rear wheel (load-side encoder), the conventional '
+                 'motor-torque baseline and the torque-reference generator.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -17,7 +17,9 @@ setup(
     zip_safe=True,
     maintainer='rgiwm developers',
     maintainer_email='rgiwm@vehicle-motion-lab.org',
-    description='Plant simulator of the two rear RG-IWMs (two-inertia system with deadzone backlash), the half-car and the magic-formula tyre, as a lockstep or real-time ROS 2 node.',
+    description=('Plant simulator of the two rear RG-IWMs (two-inertia system with deadzone '
+                 'backlash), the half-car and the magic-formula tyre, as a lockstep or '
+                 'real-time ROS 2 node.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

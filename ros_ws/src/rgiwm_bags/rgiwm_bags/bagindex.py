@@ -71,7 +71,8 @@ def _mcap_file(bag: Path) -> Path:
     return files[0]
 
 
-def _read_complete_records(path: Path) -> tuple[list[Schema], list[Channel], list[Message], int, bool]:
+def _read_complete_records(path: Path
+                           ) -> tuple[list[Schema], list[Channel], list[Message], int, bool]:
     """Schemas, channels and messages of every complete record; bytes after the last one."""
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
@@ -102,7 +103,8 @@ def _read_complete_records(path: Path) -> tuple[list[Schema], list[Channel], lis
         except (McapError, EOFError, ValueError, OSError, IndexError, struct.error) as err:
             # a record cut short (or garbage) at the end: keep what was complete before it
             del err
-    return list(schemas.values()), list(channels.values()), messages, max(0, size - good_end), had_footer
+    return (list(schemas.values()), list(channels.values()), messages, max(0, size - good_end),
+            had_footer)
 
 
 def reindex(bag: str | Path, force: bool = False, keep_original: bool = False) -> ReindexResult:

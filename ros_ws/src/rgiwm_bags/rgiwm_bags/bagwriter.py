@@ -31,7 +31,8 @@ from typing import Any
 from collections.abc import Iterable, Sequence
 
 import yaml
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
+                                QosTime)
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
@@ -224,7 +225,8 @@ class BagWriter:
             params_dir.mkdir(exist_ok=True)
             dst = params_dir / Path(a).name
             shutil.copy2(a, dst)
-            copied.append({'source': str(Path(a).resolve()), 'copy': str(dst.relative_to(self.path))})
+            copied.append({'source': str(Path(a).resolve()),
+                           'copy': str(dst.relative_to(self.path))})
         self.run_info: dict[str, Any] = dict(run_info or {})
         self.run_info.setdefault('parameter_files', copied)
         self.run_info['start_wall_time'] = _iso(time.time())

@@ -10,8 +10,8 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 
 __all__ = ['CORNERS', 'DEFAULT_ZOOM_S', 'EXPERIMENT_MARK', 'FIG7_PANELS', 'FIG8_PANELS',
-           'LEGEND_BOX', 'LEGEND_PX', 'MAX_ZOOM_S', 'corner_box', 'legend_box', 'free_corner', 'is_experiment',
-           'samples_in_box', 'y_range']
+           'LEGEND_BOX', 'LEGEND_PX', 'MAX_ZOOM_S', 'corner_box', 'legend_box', 'free_corner',
+           'is_experiment', 'samples_in_box', 'y_range']
 
 #: s, default end of the collision-phase zoom (the paper's start: collisions in the first ~1.2 s).
 DEFAULT_ZOOM_S = 1.5

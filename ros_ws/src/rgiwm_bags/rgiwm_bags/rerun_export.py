@@ -217,7 +217,8 @@ def _series(rec, path: str, stamps_ns: np.ndarray, values: np.ndarray) -> None:
     stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
     values = np.asarray(values, dtype=np.float64)
     keep = np.all(np.isfinite(values.reshape(values.shape[0], -1)), axis=1)
-    rr.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=stamps_ns[keep].astype('timedelta64[ns]'))],
+    duration = stamps_ns[keep].astype('timedelta64[ns]')
+    rr.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=duration)],
                     columns=rr.Scalars.columns(scalars=values[keep]), recording=rec)
 
 
@@ -238,7 +239,8 @@ def _entities(runs: Sequence[RunData], metrics: Sequence[RunMetrics], roots: Seq
         for wheel, s in run.wheels.items():
             base = f'/{root}/{wheel}'
             ref = joint_torque_reference_nm(s, run.drivetrain.get(wheel))
-            ref_name = 'Ts* [N m]' if run.method != 'conventional' else 'Ts transmitted by Tm* [N m]'
+            ref_name = ('Ts* [N m]' if run.method != 'conventional'
+                        else 'Ts transmitted by Tm* [N m]')
             lines = [
                 ('motor_torque_nm', color, 'Tm [N m]', s.gt_stamp_ns, s.motor_torque_nm),
                 ('joint_torque/true_nm', color, 'Ts [N m]', s.gt_stamp_ns, s.joint_torque_nm),

@@ -59,7 +59,8 @@ def main():
     ap.add_argument('--rate', type=float, default=0.0)
     ap.add_argument('--hold', type=float, default=0.5)
     ap.add_argument('--depth', type=int, default=1000, help='history depth of the publishers')
-    ap.add_argument('--ack-timeout', type=float, default=10.0, help='s to wait for acknowledgements')
+    ap.add_argument('--ack-timeout', type=float, default=10.0,
+                    help='s to wait for acknowledgements')
     ap.add_argument('--ack-every', type=int, default=0,
                     help='flow control as the lockstep simulator does it: every N messages, wait '
                          'until every subscriber acknowledged (0: never)')

@@ -54,8 +54,8 @@ def test_default_topics_cover_the_contract():
 
 
 def test_parse_topic_args():
-    got = parse_topic_args(['rear_left/encoders', '/x/y=std_msgs/Float64', '/z=std_msgs/msg/String'],
-                           latched=['/z'])
+    got = parse_topic_args(['rear_left/encoders', '/x/y=std_msgs/Float64',
+                            '/z=std_msgs/msg/String'], latched=['/z'])
     assert got[0] == TopicSpec('/rear_left/encoders', 'sensor_msgs/msg/JointState')
     assert got[1].msgtype == 'std_msgs/msg/Float64' and not got[1].latched
     assert got[2].latched and got[2].depth == 1
@@ -132,7 +132,8 @@ def test_written_bag_opens_with_rosbags_and_mcap(tmp_path, store):
 
 
 def test_flush_and_reindex_of_a_cut_file(tmp_path, store):
-    """What a SIGKILL leaves (the file as flushed, plus half a chunk) is recovered up to the flush."""
+    """What a SIGKILL leaves (the file as flushed, plus half a chunk) is recovered up to the
+    flush."""
     topics = [TopicSpec('/rear_left/ground_truth', 'rgiwm_interfaces/msg/WheelGroundTruth')]
     w = BagWriter(tmp_path / 'bag', topics, store, flush_period_s=1e9)
     for k in range(3000):

@@ -1,4 +1,5 @@
-"""The recorder node as a real process: nothing lost, clean close on SIGINT/SIGTERM, SIGKILL recovery.
+"""The recorder node as a real process: nothing lost, clean close on SIGINT/SIGTERM, SIGKILL
+recovery.
 
 Runs inside scripts/test.sh's private network namespace (rosproc.require_confined checks it).
 """
@@ -37,7 +38,8 @@ def _read(bag, topic):
 
 
 def test_burst_is_recorded_completely_and_closes_on_sigint(tmp_path):
-    """5,000 messages on each of two topics at full speed, plus a latched reference, all in the bag."""
+    """5,000 messages on each of two topics at full speed, plus a latched reference, all in the
+    bag."""
     latched = start_publisher('--spec', '/rear_left/torque_reference:trajectory:latched',
                               '--count', 0, '--hold', 60)
     rec = pub = None
@@ -134,7 +136,8 @@ def test_a_second_signal_skips_the_drain_and_still_closes_the_bag(tmp_path):
 
 
 def test_sigkill_loses_at_most_the_last_second(tmp_path):
-    """Killed hard while messages arrive at 1 kHz: after bag_reindex, everything up to 1 s before."""
+    """Killed hard while messages arrive at 1 kHz: after bag_reindex, everything up to 1 s
+    before."""
     bag = tmp_path / 'bag'
     rec = start_recorder('-o', bag, '--topics', '/rear_left/encoders', '/rear_left/ground_truth')
     pub = None
@@ -165,7 +168,8 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path):
         last_pub_ns = int(got[-1][1].header.frame_id)  # wall time of its publication
         lost_s = (kill_ns - last_pub_ns) / 1e9
         assert lost_s <= 1.0, f'{topic}: the last {lost_s:.2f} s before the kill are lost'
-        print(f'{topic}: {len(ks)} messages recovered, the last {lost_s:.3f} s before the kill lost')
+        print(f'{topic}: {len(ks)} messages recovered, the last {lost_s:.3f} s before the kill '
+              'lost')
         assert len(ks) >= 1000
     assert yaml.safe_load((bag / 'run.yaml').read_text())['recovered']['by'] == 'bag_reindex'
     with open(next(bag.glob('*.mcap')), 'rb') as f:

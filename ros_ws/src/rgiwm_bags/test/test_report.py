@@ -99,7 +99,8 @@ def test_comparison_reductions(report_json):
         fc, fp = abs(conv[0][3]), abs(prop[0][3])
         assert c['first_impact_reduction_pct'] == pytest.approx((fc - fp) / fc * 100)
         assert (c['collisions_conventional'], c['collisions_proposed']) == (len(conv), len(prop))
-    want = (synthbag.SPEED_MPS_PER_S['proposed'] / synthbag.SPEED_MPS_PER_S['conventional'] - 1) * 100
+    want = (synthbag.SPEED_MPS_PER_S['proposed'] / synthbag.SPEED_MPS_PER_S['conventional']
+            - 1) * 100
     assert cmp['speed_difference_pct'] == pytest.approx(want)
     assert {a['check'].split(':')[0] for a in doc['acceptance']} >= {'rear_left', 'rear_right'}
     # the printed table: the paper's values next to ours, and the acceptance lines
@@ -138,8 +139,8 @@ def test_unreadable_bags_are_reported(tmp_path, bags):
     assert res.returncode == 2 and 'bag_reindex' in res.stderr
     # a bag without ground truth (e.g. recorded on the car) is not a run the metrics can use
     store = make_typestore()
-    w = BagWriter(tmp_path / 'enc', [TopicSpec('/rear_left/encoders', 'sensor_msgs/msg/JointState')],
-                  store)
+    w = BagWriter(tmp_path / 'enc',
+                  [TopicSpec('/rear_left/encoders', 'sensor_msgs/msg/JointState')], store)
     w.close()
     res = run('report', tmp_path / 'enc')
     assert res.returncode == 2 and 'ground_truth' in res.stderr

@@ -188,7 +188,8 @@ def test_rerun_blueprint_zoom_views_and_legend_corners(loaded, layout):
                 walk(x)
     walk(bp.root_container)
     assert [t.origin for t in texts] == [rx.KEY_ENTITY]  # the colour key, outside every plot
-    assert 'conventional **blue**' in rx.key_text(roots) and 'proposed **red**' in rx.key_text(roots)
+    key = rx.key_text(roots)
+    assert 'conventional **blue**' in key and 'proposed **red**' in key
     assert [v.name for v in views] == [s.name for s in specs if s.wheel == 'rear_left'] + \
         [s.name for s in specs if s.wheel == 'rear_right']
     by_name = {s.name: s for s in specs}

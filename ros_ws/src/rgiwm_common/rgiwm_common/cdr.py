@@ -25,16 +25,16 @@ an object arrives with its exact length).
 Which messages (factories below; every one round-trip-tested against rclpy's serializer in
 rgiwm_common/test/test_cdr.py):
 
-=====================================  ==========================================  ==========
-message                                values (in this order)                      factory
-=====================================  ==========================================  ==========
-``sensor_msgs/JointState`` encoders    ``position[0..n)``                          :func:`joint_state` (``position=n``), :func:`encoder_codec`
-``sensor_msgs/JointState`` command     ``effort[0..n)``                            :func:`joint_state` (``effort=n``), :func:`command_codec`
-``rgiwm_interfaces/WheelGroundTruth``  every field after the header (.msg order)   :func:`wheel_ground_truth`
-``rgiwm_interfaces/WheelControllerState``  every numeric field after ``method``     :func:`wheel_controller_state`
-``geometry_msgs/TwistStamped``         ``twist.linear.x .. twist.angular.z``       :func:`twist_stamped`
-``rosgraph_msgs/Clock``                (none: the stamp is the clock)              :func:`clock`
-=====================================  ==========================================  ==========
+- ``sensor_msgs/JointState`` encoders: values ``position[0..n)``; :func:`joint_state`
+  (``position=n``), :func:`encoder_codec`;
+- ``sensor_msgs/JointState`` command: ``effort[0..n)``; :func:`joint_state` (``effort=n``),
+  :func:`command_codec`;
+- ``rgiwm_interfaces/WheelGroundTruth``: every field after the header (.msg order);
+  :func:`wheel_ground_truth`;
+- ``rgiwm_interfaces/WheelControllerState``: every numeric field after ``method``;
+  :func:`wheel_controller_state`;
+- ``geometry_msgs/TwistStamped``: ``twist.linear.x .. twist.angular.z``; :func:`twist_stamped`;
+- ``rosgraph_msgs/Clock``: none (the stamp is the clock); :func:`clock`.
 
 Stamps are integer nanoseconds (``sec * 1e9 + nanosec``, like
 :func:`rgiwm_common.contract.stamp_ns`); ``sec`` is an int32 on the wire, so the encoder takes

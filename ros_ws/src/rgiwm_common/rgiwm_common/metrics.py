@@ -66,7 +66,8 @@ PAPER_FIG7 = {
 # ---------------------------------------------------------------------------------------------
 # collisions
 
-def contact_state(torsion_angle_rad: ArrayLike, backlash_width_rad: ArrayLike) -> npt.NDArray[np.int8]:
+def contact_state(torsion_angle_rad: ArrayLike, backlash_width_rad: ArrayLike
+                  ) -> npt.NDArray[np.int8]:
     """Contact state per sample: +1 (``dtheta > L/2``), -1 (``dtheta < -L/2``), 0 in the gap.
 
     ``backlash_width_rad`` (L, rad) is a scalar or one value per sample. The borders
@@ -140,7 +141,8 @@ class CollisionDetector:
     def __init__(self, backlash_width_rad: float) -> None:
         """``backlash_width_rad``: L [rad], finite and >= 0 (else ValueError)."""
         if not math.isfinite(backlash_width_rad) or backlash_width_rad < 0.0:
-            raise ValueError(f'backlash_width_rad: must be finite and >= 0, got {backlash_width_rad!r}')
+            raise ValueError('backlash_width_rad: must be finite and >= 0, got '
+                             f'{backlash_width_rad!r}')
         self._half_rad = 0.5 * float(backlash_width_rad)
         self._previous: int | None = None
         self._count = 0
@@ -576,5 +578,6 @@ def compare(conventional: RunMetrics, proposed: RunMetrics) -> Comparison:
             _reduction_pct(float(c.n_collisions), float(p.n_collisions)),
             lc, lp, _reduction_pct(lc, lp), fc, fp, _reduction_pct(fc, fp))
     vc, vp = conventional.vehicle_speed_at_end_mps, proposed.vehicle_speed_at_end_mps
-    diff = (vp - vc) / vc * 100.0 if math.isfinite(vc) and math.isfinite(vp) and vc != 0 else math.nan
+    diff = ((vp - vc) / vc * 100.0 if math.isfinite(vc) and math.isfinite(vp) and vc != 0
+            else math.nan)
     return Comparison(out, vc, vp, diff)

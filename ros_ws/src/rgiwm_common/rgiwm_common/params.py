@@ -8,7 +8,8 @@ with a message that names the file and the field, instead of a generic rcl parse
 - unknown keys are errors (a typo must not silently leave a default in force);
 - missing keys take the dataclass default, or are errors when the field has none;
 - floats must be finite numbers, ints integers, bools booleans, strings strings;
-- field metadata ``{'min': x}`` / ``{'gt': x}`` / ``{'max': x}`` / ``{'choices': (...)}`` bound values.
+- field metadata ``{'min': x}`` / ``{'gt': x}`` / ``{'max': x}`` / ``{'choices': (...)}`` bound
+  values.
 
 Reading a file is bounded (:func:`read_yaml`), so that a hostile or broken file fails fast with
 one line instead of eating memory or time:
@@ -237,7 +238,8 @@ def check_bounds(value: Any, meta: Mapping[str, Any], where: str) -> None:
         if 'max' in meta and not v <= meta['max']:
             raise ParameterError(f'{where}: must be <= {meta["max"]}, got {short_repr(v)}')
         if 'choices' in meta and v not in meta['choices']:
-            raise ParameterError(f'{where}: must be one of {list(meta["choices"])}, got {short_repr(v)}')
+            raise ParameterError(f'{where}: must be one of {list(meta["choices"])}, '
+                                 f'got {short_repr(v)}')
 
 
 def build_dataclass(cls: type[T], values: Mapping[str, Any], where: str = '',

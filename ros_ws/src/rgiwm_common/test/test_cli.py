@@ -71,7 +71,8 @@ def test_run_cli_turns_expected_errors_into_one_line(capsys):
     def bad_file(argv):
         raise ParameterError('f.yaml: plant.wheel.gear_ratio: must be > 0,\n got -1')
     assert run_cli(bad_file, [], 'tool') == 2
-    assert capsys.readouterr().err == 'tool: error: f.yaml: plant.wheel.gear_ratio: must be > 0, got -1\n'
+    assert (capsys.readouterr().err
+            == 'tool: error: f.yaml: plant.wheel.gear_ratio: must be > 0, got -1\n')
 
     def missing(argv):
         open('/nonexistent/file')

@@ -78,8 +78,8 @@ CHILD = textwrap.dedent('''
         read(sys.argv[1])
         return 0
     rc = run_cli(main, None, 'reader')
-    print(json.dumps({{'cpu_s': time.process_time() - t0,
-                      'maxrss_growth_kib': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0}}))
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    print(json.dumps({{'cpu_s': time.process_time() - t0, 'maxrss_growth_kib': rss - rss0}}))
     sys.exit(rc)
 ''')
 

@@ -1,4 +1,5 @@
-"""rgiwm_common.metrics on hand-built signals whose collisions and peaks are known by construction."""
+"""rgiwm_common.metrics on hand-built signals whose collisions and peaks are known by
+construction."""
 
 import math
 
@@ -114,7 +115,8 @@ def test_transmitted_joint_torque_satisfies_rigid_no_slip_equations():
     # eq. (1): Jm dw_m = Tm - Ts; eq. (2) with Fd = M dV and V = r w_l: (Jl + M r^2) dw_l = g Ts;
     # rigid gear: dw_m = g dw_l
     dw_m = (tm - ts) / d.motor_inertia_kgm2
-    dw_l = d.gear_ratio * ts / (d.load_inertia_kgm2 + d.vehicle_mass_share_kg * d.tire_radius_m ** 2)
+    dw_l = d.gear_ratio * ts / (d.load_inertia_kgm2
+                                + d.vehicle_mass_share_kg * d.tire_radius_m ** 2)
     np.testing.assert_allclose(dw_m, d.gear_ratio * dw_l, rtol=1e-12, atol=1e-12)
     assert 0 < ts[2] < 70.0
     with pytest.raises(ValueError, match='gear_ratio'):

@@ -22,8 +22,8 @@ Every continuous first-order block is discretised with the bilinear (Tustin) tra
 control period: Q(s) = w/(s+w) -> (alpha(1+z^-1))/((1+alpha)+(alpha-1)z^-1), alpha = wT/2, and
 sQ(s) likewise; the PI integrator is a backward-Euler sum. Only feedforward paths are ever
 differentiated: differentiating a feedback path (the PI output through sQ_TsFF, the "naive"
-reading, or through the minor loop's sQ_wmFF) makes the loop unstable or marginal. The first sample initialises the
-pseudo-derivatives with zero velocity (no start-up spike).
+reading, or through the minor loop's sQ_wmFF) makes the loop unstable or marginal. The first
+sample initialises the pseudo-derivatives with zero velocity (no start-up spike).
 """
 
 from __future__ import annotations

@@ -84,7 +84,8 @@ def test_x1_is_where_the_sigmoid_slope_is_one(ksig, a):
 
 
 def test_x1_of_table3():
-    """About 0.55 mrad for Ksig = 0.025 rad, a = 1e4 /rad: ln(s1/(1-s1))/a, s1 = (1+sqrt(1-4/250))/2."""
+    """About 0.55 mrad for Ksig = 0.025 rad, a = 1e4 /rad: ln(s1/(1-s1))/a,
+    s1 = (1+sqrt(1-4/250))/2."""
     x1 = design(ControllerParams()).x1_rad
     s1 = 0.5 * (1.0 + math.sqrt(1.0 - 4.0 / 250.0))
     assert x1 == pytest.approx(math.log(s1 / (1.0 - s1)) / 1e4, rel=1e-12)

@@ -163,7 +163,8 @@ def test_non_finite_first_sample_does_not_start_the_law(method):
 
 # -- limits -----------------------------------------------------------------------------------
 
-LIMITED = dataclasses.replace(P, motor_torque_limit_nm=50.0, motor_torque_rate_limit_nm_per_s=8000.0)
+LIMITED = dataclasses.replace(P, motor_torque_limit_nm=50.0,
+                              motor_torque_rate_limit_nm_per_s=8000.0)
 
 
 def _check_limits(outs, p):

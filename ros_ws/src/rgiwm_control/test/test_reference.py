@@ -60,7 +60,8 @@ def test_sine_with_a_nanosecond_sample_period_is_refused_before_allocating(tmp_p
         import resource, sys
         from rgiwm_control.reference import load_scenario
         from rgiwm_common.cli import run_cli
-        vm = [int(l.split()[1]) * 1024 for l in open('/proc/self/status') if l.startswith('VmSize')][0]
+        vm = [int(l.split()[1]) * 1024 for l in open('/proc/self/status')
+              if l.startswith('VmSize')][0]
         resource.setrlimit(resource.RLIMIT_AS, (vm + 200 * 2**20,) * 2)
         def main(argv):
             s = load_scenario(sys.argv[1])

@@ -9,9 +9,9 @@ Modes:
   with an error naming the wheel and the step (exit code 3). Any other command (another stamp,
   a second one for the step, a wrong joint, a non-finite effort) is rejected and counted
   (:class:`rgiwm_sim.lockstep.CommandGate`); a run that rejected any ends, once complete, with
-  one line on stderr and exit code 7 (REJECTED_EXIT_CODE). Before step 0 the node waits until every wheel's
-  encoder topic has ``1 + expected_recorders`` subscribers and the other per-step topics
-  ``expected_recorders``, so that nothing is published before a recorder listens.
+  one line on stderr and exit code 7 (REJECTED_EXIT_CODE). Before step 0 the node waits until
+  every wheel's encoder topic has ``1 + expected_recorders`` subscribers and the other per-step
+  topics ``expected_recorders``, so that nothing is published before a recorder listens.
 - **realtime**: a wall-clock loop at the control period; deadlines are computed from the
   previous deadline (no drift); each tick applies the newest command stamped with the previous
   step, or holds the last one and counts a late command; commands stamped after the current
@@ -124,7 +124,8 @@ class SimNode(Node):
         self.plant = Plant(plant_params)
         self.wheels = plant_params.wheel_names
         self.period_ns = seconds_to_ns(plant_params.control_period_s)
-        self.clock_every = max(1, int(round(settings.clock_period_s / plant_params.control_period_s)))
+        self.clock_every = max(1, int(round(settings.clock_period_s
+                                            / plant_params.control_period_s)))
         n = len(self.wheels)
         def pub(msg_type, topic, wheel=None):
             return self.create_publisher(msg_type, topic.name(wheel), qos_profile(topic.qos))

@@ -1,4 +1,4 @@
-"""Physics core: two-inertia RG-IWMs with deadzone backlash on one vehicle body, magic-formula tyres.
+"""Physics core: two-inertia RG-IWMs with deadzone backlash on a vehicle body, magic-formula tyres.
 
 Equations (paper sec. II-C/D, eq. (1)-(9)); per wheel w:
 
@@ -18,7 +18,8 @@ conservative drivetrain (motor, spring with backlash, wheel), each of its two ha
 by a backward-Euler half step of the tyres and the body:
 
     kick h/2       wm += h/2 (Tm - Ts)/Jm,   wl* = wl + h/2 g Ts/Jl
-    tyres h/2      solve F_w, V':  wl'_w = wl*_w - h/2 r F_w/Jl,  V' = V + h/2 sum(F_w - Fr_w)/sum(M_w),
+    tyres h/2      solve F_w, V':  wl'_w = wl*_w - h/2 r F_w/Jl,
+                                   V' = V + h/2 sum(F_w - Fr_w)/sum(M_w),
                    F_w = N mu(lambda(wl'_w, V'))        (safeguarded Newton, see _solve_tyres)
     drift h        thm += h wm,   thl += h wl'
     kick h/2       wm += h/2 (Tm - Ts')/Jm,  wl* = wl' + h/2 g Ts'/Jl

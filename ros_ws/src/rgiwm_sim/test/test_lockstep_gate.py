@@ -71,7 +71,8 @@ def test_stray_150_nm_command_stamped_1000_s_is_rejected_and_the_run_stays_clean
     assert collisions == clean[2]
     assert gate.summary() == ("sim: rejected 1 command (rear_left: 1 stamp after the current "
                               "step); the run's physics may be wrong")
-    assert REJECTED_EXIT_CODE not in (0, 2, 3, 4, 5, 6)   # the launcher uses 4-6 for its own verdicts
+    # the launcher uses 4-6 for its own verdicts
+    assert REJECTED_EXIT_CODE not in (0, 2, 3, 4, 5, 6)
 
 
 def test_command_stamped_2_s_ahead_is_rejected_and_the_step_still_waits():
