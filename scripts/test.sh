@@ -11,7 +11,10 @@
 #                                           only the given paths (any argument that names an
 #                                           existing file or directory replaces the default set)
 # Environment: RGIWM_TEST_SKIP_SETUP=1 skips scripts/setup.sh (you know the build is current).
-# Exit status: pytest's (0 = all passed); 1 also when no test was collected.
+# Lint gate: `ruff check` (the venv's ruff, pinned in requirements.txt; rules in ruff.toml, see
+# docs/setup.md "Lint") runs first, over the whole tree; a lint error fails with exit code 1
+# before any test runs.
+# Exit status: pytest's (0 = all passed); 1 also when no test was collected or lint failed.
 set -euo pipefail
 
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -19,6 +22,14 @@ cd "$ROOT"
 
 if [ "${RGIWM_TEST_SKIP_SETUP:-0}" != 1 ]; then
     bash "$ROOT/scripts/setup.sh" || { echo "scripts/test.sh: set-up failed, no tests run" >&2; exit 1; }
+fi
+
+# The lint gate, before any test.
+echo "[test] ruff check (ruff.toml)"
+[ -x "$ROOT/.venv/bin/ruff" ] || { echo "scripts/test.sh: .venv/bin/ruff is missing: run scripts/setup.sh" >&2; exit 1; }
+if ! "$ROOT/.venv/bin/ruff" check --no-cache --config "$ROOT/ruff.toml" --quiet "$ROOT"; then
+    echo "scripts/test.sh: FAILED: lint errors (listed above; 'ruff check --fix' fixes some), no tests run" >&2
+    exit 1
 fi
 
 # A private network namespace: as root directly, otherwise in a user namespace of our own.

@@ -89,7 +89,7 @@ CASES = {
         (['--output', '{dir}/new', '--topics', '/x=nonsense'],
          '/x=nonsense: type must be pkg/msg/Type'),
     ],
-    'latency': [
+    'latency_probe': [
         (['--period-s', '0'], "argument --period-s: must be a finite number in (0, 1] s, got '0'"),
         (['--period-s', 'nan'], 'argument --period-s: must be a finite number in (0, 1] s'),
         (['--warmup-s', '-1'], 'argument --warmup-s: must be a finite number in [0, 3600] s'),
@@ -107,7 +107,7 @@ CASES = {
 }
 
 PROG = {'report': 'report', 'rerun_export': 'rerun_export', 'bagindex': 'bag_reindex',
-        'recorder': 'recorder', 'latency': 'latency_probe'}
+        'recorder': 'recorder', 'latency_probe': 'latency_probe'}
 
 @pytest.fixture(scope='module')
 def places(tmp_path_factory):
