@@ -91,7 +91,7 @@ def _closed_loop(pp, eps, wheel, body, coef, lstate, ref_t, ref_v, ref_n, quantu
                          substeps, h)
 
 
-def run_closed_loop(specs: Sequence[RunSpec], dtype=np.float64) -> Traces:
+def run_closed_loop(specs: Sequence[RunSpec], dtype: type[np.floating] = np.float64) -> Traces:
     """Simulate every run of ``specs`` (same wheel count, control period, substeps and duration).
 
     The controllers' control period must equal the plant's. Returns the Traces (``dtype`` for

@@ -38,6 +38,7 @@ the paper's on the tuning cars and on separate check cars), tradeoff.png, evalua
 
 from __future__ import annotations
 
+import argparse
 import csv
 import dataclasses
 import itertools
@@ -298,7 +299,8 @@ def noise_sweep(tuner: Tuner, values: Mapping[str, float], levels: Sequence[floa
     return out
 
 
-def loop_stability(params: ControllerParams, scenario: Scenario, t_s: float = 3.0):
+def loop_stability(params: ControllerParams, scenario: Scenario, t_s: float = 3.0
+                   ) -> tuple[float, float, float]:
     """Linearised closed loop in contact (rgiwm_control.analysis) on the Table III plant
     without car effects, at ``t_s`` of the scenario's proposed reference: (spectral radius,
     least-damped mode [Hz], its damping ratio)."""
@@ -379,7 +381,7 @@ def plot_tradeoff(tuner: Tuner, best: Evaluation, path: Path) -> None:
     plt.close(fig)
 
 
-def parse_args(argv: Sequence[str] | None = None):
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     """The tuner's command line; a bad value exits 2 with one line (rgiwm_common.cli)."""
     ap = ArgumentParser(prog='tune', description=__doc__.split('\n\n')[0])
     ap.add_argument('--scenario', type=existing_file, default=None,

@@ -84,6 +84,10 @@ _NESTED: dict[str, tuple[tuple[str, str], ...]] = {
 
 # The per-step messages as their .msg files define them (rclpy's
 # ``Msg.get_fields_and_field_types()``; test_cdr.py checks these against the built interfaces).
+#: A message's field list: an ordered mapping or pairs (name, ROS type), e.g.
+#: ``Msg.get_fields_and_field_types()``.
+Fields = Mapping[str, str] | Iterable[tuple[str, str]]
+
 WHEEL_GROUND_TRUTH_FIELDS: tuple[tuple[str, str], ...] = (
     ('header', 'std_msgs/Header'),
     ('motor_angle_rad', 'double'), ('load_angle_rad', 'double'),
@@ -279,7 +283,7 @@ class FixedCodec:
                                   f'(struct code {code!r})')
         return ValueError(f'{self.msgtype}: {err}')
 
-    def pack(self, stamp_ns: int, *values) -> bytes:
+    def pack(self, stamp_ns: int, *values: float) -> bytes:
         """The serialized message (header included) with this stamp [ns] and values."""
         sec, nsec = self._split(stamp_ns)
         try:
@@ -291,7 +295,7 @@ class FixedCodec:
         except (struct.error, TypeError) as err:
             raise self._error(values, err) from None
 
-    def pack_into(self, buffer, stamp_ns: int, *values) -> None:
+    def pack_into(self, buffer: bytearray | memoryview, stamp_ns: int, *values: float) -> None:
         """Write the whole message into ``buffer`` (writable, at least ``size`` bytes, e.g.
         :meth:`new_buffer`) from offset 0, padding as zeros."""
         sec, nsec = self._split(stamp_ns)
@@ -301,7 +305,7 @@ class FixedCodec:
             raise self._error(values, err) from None
 
     # -- decoding ----------------------------------------------------------------------------
-    def unpack(self, data) -> tuple[int, tuple] | None:
+    def unpack(self, data: bytes | bytearray | memoryview) -> tuple[int, tuple] | None:
         """``(stamp_ns, values)`` of a serialized message (bytes, bytearray, memoryview) of
         exactly this layout, else None (never a partial or misread result)."""
         n = len(data)
@@ -357,7 +361,8 @@ def _lay_out(b: _Builder, fields: list[tuple[str, str]], strings: Mapping[str, s
                                  'the fixed-layout codec')
 
 
-def struct_codec(msgtype: str, fields, *, frame_id: str = '', strings: Mapping[str, str] = {},
+def struct_codec(msgtype: str, fields: Fields, *, frame_id: str = '',
+                 strings: Mapping[str, str] = {},
                  trailing_slack: int = DEFAULT_TRAILING_SLACK) -> FixedCodec:
     """A codec for a message of fixed-size fields: the first field a ``std_msgs/Header``
     (``frame_id`` fixed) or a ``builtin_interfaces/Time``, then primitives, fixed strings
@@ -422,23 +427,24 @@ def command_codec(wheel: str, frame_id: str = '') -> FixedCodec:
     return joint_state((motor_joint(wheel),), effort=1, frame_id=frame_id)
 
 
-def wheel_ground_truth(frame_id: str, fields=WHEEL_GROUND_TRUTH_FIELDS) -> FixedCodec:
+def wheel_ground_truth(frame_id: str, fields: Fields = WHEEL_GROUND_TRUTH_FIELDS) -> FixedCodec:
     """``rgiwm_interfaces/WheelGroundTruth`` (frame id: the wheel)."""
     return struct_codec('rgiwm_interfaces/msg/WheelGroundTruth', fields, frame_id=frame_id)
 
 
 def wheel_controller_state(frame_id: str, method: str,
-                           fields=WHEEL_CONTROLLER_STATE_FIELDS) -> FixedCodec:
+                           fields: Fields = WHEEL_CONTROLLER_STATE_FIELDS) -> FixedCodec:
     """``rgiwm_interfaces/WheelControllerState`` (frame id: the wheel; ``method`` fixed)."""
     return struct_codec('rgiwm_interfaces/msg/WheelControllerState', fields, frame_id=frame_id,
                         strings={'method': method})
 
 
-def twist_stamped(frame_id: str = 'base_link', fields=TWIST_STAMPED_FIELDS) -> FixedCodec:
+def twist_stamped(frame_id: str = 'base_link', fields: Fields = TWIST_STAMPED_FIELDS
+                  ) -> FixedCodec:
     """``geometry_msgs/TwistStamped``: values linear x, y, z then angular x, y, z."""
     return struct_codec('geometry_msgs/msg/TwistStamped', fields, frame_id=frame_id)
 
 
-def clock(fields=CLOCK_FIELDS) -> FixedCodec:
+def clock(fields: Fields = CLOCK_FIELDS) -> FixedCodec:
     """``rosgraph_msgs/Clock``: the stamp is the clock; no values."""
     return struct_codec('rosgraph_msgs/msg/Clock', fields)

@@ -21,7 +21,7 @@ import math
 import re
 import sys
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 from collections.abc import Callable, Sequence
 
 from rgiwm_common.params import ParameterError, short_repr
@@ -53,7 +53,7 @@ class ArgumentParser(argparse.ArgumentParser):
     check names the range, rather than as an unknown option (argparse knows only ``-1``, ``-.5``).
     """
 
-    def __init__(self, *args, **kwargs) -> None:
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._negative_number_matcher = re.compile(
             r'^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$', re.IGNORECASE)
@@ -67,7 +67,7 @@ def _num(x: float | int) -> str:
     return str(x) if isinstance(x, int) else f'{x:g}'
 
 
-def _range_text(lo, hi, lo_open: bool, hi_open: bool) -> str:
+def _range_text(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
     if lo is not None and hi is not None:
         return f'in {"(" if lo_open else "["}{_num(lo)}, {_num(hi)}{")" if hi_open else "]"}'
     if lo is not None:

@@ -13,7 +13,7 @@ cannot drift apart.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -63,7 +63,7 @@ class FieldLayout:
             raise ValueError(f'pack: missing slots {missing}, unknown slots {extra}')
         return np.array([float(values[n]) for n in self.names], dtype=np.float64)
 
-    def unpack(self, array) -> dict[str, float]:
+    def unpack(self, array: Sequence[float] | np.ndarray) -> dict[str, float]:
         """``{name: value}`` of a vector of this layout."""
         if len(array) != self.size:
             raise ValueError(f'unpack: {len(array)} values for {self.size} slots')

@@ -17,14 +17,17 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
+from types import FrameType
 
 import rclpy
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
 
 from rgiwm_common.params import ParameterError
 
@@ -51,7 +54,7 @@ class StopFlag:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._handle)
 
-    def _handle(self, signum, _frame) -> None:
+    def _handle(self, signum: int, _frame: FrameType | None) -> None:
         self.signals += 1
         if self.event.is_set():
             if self.exit_on_second:
@@ -65,7 +68,7 @@ class StopFlag:
         return self.event.is_set()
 
 
-def drain_publishers(node, timeout_s: float = 2.0) -> None:
+def drain_publishers(node: Node, timeout_s: float = 2.0) -> None:
     """Wait until every subscriber has acknowledged what ``node`` published (reliable QoS)."""
     timeout = Duration(seconds=timeout_s)
     for pub in list(node.publishers):
@@ -86,7 +89,7 @@ class SubscriptionWaiter:
     runs through the executor, which the caller spins now and then.
     """
 
-    def __init__(self, node, subscriptions) -> None:
+    def __init__(self, node: Node, subscriptions: Iterable[Subscription]) -> None:
         self._subs = list(subscriptions)
         self._context = node.context
         self._wait_set = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, self._context.handle)
@@ -126,7 +129,7 @@ class SubscriptionWaiter:
         return n
 
 
-def make_executor():
+def make_executor() -> Executor:
     """The executor of rgiwm's nodes: ``RGIWM_EXECUTOR=events`` takes rclpy's experimental
     EventsExecutor (C++), anything else the SingleThreadedExecutor."""
     if os.environ.get('RGIWM_EXECUTOR', 'single') == 'events':

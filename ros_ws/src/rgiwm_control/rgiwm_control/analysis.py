@@ -13,9 +13,17 @@ Plant API).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:   # for the annotations only: any object with these APIs will do
+    from rgiwm_control.law import ConventionalController, JointTorqueController
+    from rgiwm_sim.plant import Plant
+
+    Law = JointTorqueController | ConventionalController
 
 __all__ = ['LoopAnalysis', 'closed_loop_jacobian', 'analyse', 'run_to']
 
@@ -31,7 +39,7 @@ class LoopAnalysis:
     dominant_damping: float
 
 
-def _reduced(plant, law) -> np.ndarray:
+def _reduced(plant: Plant, law: Law) -> np.ndarray:
     """Reduced coordinates: torsion angle, both velocities, and the law's state with its
     absolute angles replaced by their one-sample differences (see closed_loop_jacobian)."""
     thm, thl = plant.motor_angle_rad()[0], plant.load_angle_rad()[0]
@@ -43,7 +51,7 @@ def _reduced(plant, law) -> np.ndarray:
                             plant.load_velocity_radps()[0]], st])
 
 
-def _expand(plant, law, x: np.ndarray, load_angle_rad: float, speed_mps: float) -> None:
+def _expand(plant: Plant, law: Law, x: np.ndarray, load_angle_rad: float, speed_mps: float) -> None:
     g = plant.params.wheels[0].gear_ratio
     thm = x[0] + g * load_angle_rad
     plant.set_state(motor_angle_rad=thm, motor_velocity_radps=x[1],
@@ -55,7 +63,8 @@ def _expand(plant, law, x: np.ndarray, load_angle_rad: float, speed_mps: float) 
     law.set_state_vector(st)
 
 
-def run_to(plant, law, reference_nm_at, t_s: float) -> None:
+def run_to(plant: Plant, law: Law, reference_nm_at: Callable[[float], float], t_s: float
+           ) -> None:
     """Run the closed loop with exact (unquantised) angles up to time ``t_s``: the operating
     point. ``reference_nm_at(t_s)`` gives the reference; every wheel gets the same command.
 
@@ -71,7 +80,8 @@ def run_to(plant, law, reference_nm_at, t_s: float) -> None:
                        reference_nm_at(plant.time_s))
 
 
-def closed_loop_jacobian(plant, law, reference_nm: float, rel_step: float = 1e-6):
+def closed_loop_jacobian(plant: Plant, law: Law, reference_nm: float, rel_step: float = 1e-6
+                         ) -> tuple[np.ndarray, np.ndarray]:
     """Jacobian of one control period of the closed loop at the current state.
 
     ``plant`` simulates one car whose wheels all get the same command (the symmetric subspace).
@@ -88,7 +98,7 @@ def closed_loop_jacobian(plant, law, reference_nm: float, rel_step: float = 1e-6
     n_wheels = len(plant.params.wheels)
     tm0 = law.tm_prev
 
-    def f(x):
+    def f(x: np.ndarray) -> np.ndarray:
         _expand(plant, law, x, load0, speed0)
         # The command in force over the period is the law's last output (one-sample delay).
         plant.step(np.full(n_wheels, law.tm_prev))

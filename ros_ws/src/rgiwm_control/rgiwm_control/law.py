@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -194,6 +195,10 @@ def law_step(c, x, theta_m_rad, theta_l_rad, reference_nm, out):
     """One control period of either method (see the module doc): updates the state ``x``
     (STATE_LAYOUT) and writes the outputs (OUT_LAYOUT) into ``out``, with the coefficients
     ``c`` (COEF_LAYOUT). Inputs must be finite (checked by callers).
+
+    Types (a numba kernel: annotations stay out of the signature): c float64[N_COEF], x
+    float64[N_STATE] (updated in place), theta_m_rad, theta_l_rad [rad] and reference_nm [N m]
+    float, out float64[N_OUT] (written); returns None.
     """
     # Pseudo-derivatives: motor and load angular velocities.
     if x[X_STARTED] == 0.0:
@@ -288,7 +293,7 @@ class _Law:
         """The internal state (for linear analysis and tests)."""
         return [float(self._x[STATE_LAYOUT[name]]) for name in self.STATE]
 
-    def set_state_vector(self, values) -> None:
+    def set_state_vector(self, values: Sequence[float] | np.ndarray) -> None:
         """Overwrite the internal state (inverse of state_vector); marks the law as started."""
         values = list(values)
         if len(values) != len(self.STATE):
@@ -335,7 +340,7 @@ class ConventionalController(_Law):
 
     STATE = STATE_NAMES[:5]
 
-    def __init__(self, params: ControllerParams, gains: Gains | None = None):
+    def __init__(self, params: ControllerParams, gains: Gains | None = None) -> None:
         if params.method != 'conventional':
             params = _replace_method(params, 'conventional')
         super().__init__(params, gains)
@@ -357,7 +362,7 @@ def _replace_method(params: ControllerParams, method: str) -> ControllerParams:
     return dataclasses.replace(params, method=method)
 
 
-def make_controller(params: ControllerParams):
+def make_controller(params: ControllerParams) -> JointTorqueController | ConventionalController:
     """The controller of ``params.method``."""
     if params.method == 'proposed':
         return JointTorqueController(params)

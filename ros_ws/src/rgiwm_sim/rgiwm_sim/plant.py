@@ -52,6 +52,7 @@ from collections.abc import Sequence
 
 import numpy as np
 from numba import njit
+from numpy.typing import ArrayLike
 
 from rgiwm_common.layout import FieldLayout
 from rgiwm_common.plant_params import (MAX_DEAD_TIME_PERIODS, ROAD_SURFACES, WHEEL_NAMES,
@@ -348,6 +349,9 @@ def advance(params, eps, wheel, body, torque, n_steps, substeps, h):
     default; with ``inverter_dead_time_periods`` n the command of period k acts from period
     k + n, and with ``inverter_lag_time_constant_s`` tau the motor torque follows it through
     dTm/dt = (u - Tm)/tau, solved exactly over each substep. Updates wheel and body in place.
+
+    Types (a numba kernel: annotations stay out of the signature): params, eps, wheel, body,
+    torque float64 arrays of the shapes above; n_steps, substeps int; h float [s]; returns None.
     """
     n_sets, n_wheels = wheel.shape[0], wheel.shape[1]
     wl_star = np.empty(n_wheels)
@@ -434,6 +438,9 @@ def quantise(angle_rad, quantum_rad):
 
     The one implementation of the encoder model, for a float (inside the kernels) and for
     arrays (from Python).
+
+    Types (numba kernel): angle_rad float or float64 array, quantum_rad float; returns the
+    same kind as angle_rad.
     """
     return np.floor(angle_rad / quantum_rad) * quantum_rad
 
@@ -465,6 +472,8 @@ def encoder_noise_normal(seed, stream, k):
     Two uniforms from SplitMix64 outputs at counters 2k and 2k+1 of the stream's key, then
     Box-Muller. ``stream`` = 2 wheel_index + side (0 motor, 1 load). Called from Python and
     from the kernels alike (the same compiled code, so the same bits).
+
+    Types (numba kernel): seed, stream, k int (seed as uint64 bits); returns float.
     """
     key = _mix64(_mix64(np.uint64(seed) + _GOLDEN) + np.uint64(stream) * _GOLDEN)
     a = _mix64(key + np.uint64(2 * k + 1) * _GOLDEN)
@@ -480,7 +489,10 @@ def encoder_reading(theta_rad, quantum_rad, noise_counts, eccentricity_rad, phas
     """One encoder's reading [rad] at sample k: the true angle, plus the once-per-revolution
     eccentricity error ``eccentricity_rad sin(theta + phase_rad)``, plus white noise of
     ``noise_counts`` counts RMS, then the count (``quantise``). With both effects at 0 it is
-    ``quantise(theta_rad, quantum_rad)`` bit for bit."""
+    ``quantise(theta_rad, quantum_rad)`` bit for bit.
+
+    Types (numba kernel): theta_rad, quantum_rad, noise_counts, eccentricity_rad, phase_rad
+    float; seed, stream, k int; returns float."""
     x = theta_rad
     if eccentricity_rad != 0.0:
         x += eccentricity_rad * math.sin(theta_rad + phase_rad)
@@ -491,7 +503,10 @@ def encoder_reading(theta_rad, quantum_rad, noise_counts, eccentricity_rad, phas
 
 @njit(cache=True, inline='always')
 def encoder_pair(p, st, quantum_rad, seed, wheel_index, k):
-    """(theta_m, theta_l) readings [rad] of one wheel (params ``p``, state ``st``) at sample k."""
+    """(theta_m, theta_l) readings [rad] of one wheel (params ``p``, state ``st``) at sample k.
+
+    Types (numba kernel): p float64[N_PARAM], st float64[N_STATE], quantum_rad float, seed,
+    wheel_index, k int; returns tuple[float, float]."""
     thm = encoder_reading(st[S_THM], quantum_rad, p[P_NOISE_M], p[P_ECC_M], p[P_PHASE_M], seed,
                           2 * wheel_index, k)
     thl = encoder_reading(st[S_THL], quantum_rad, p[P_NOISE_L], p[P_ECC_L], p[P_PHASE_L], seed,
@@ -501,7 +516,11 @@ def encoder_pair(p, st, quantum_rad, seed, wheel_index, k):
 
 @njit(cache=True)
 def encoder_readings(params, seeds, wheel, quantum, k, out):
-    """Every set's and wheel's readings at sample k into ``out`` (n_sets, n_wheels, 2) [rad]."""
+    """Every set's and wheel's readings at sample k into ``out`` (n_sets, n_wheels, 2) [rad].
+
+    Types (numba kernel): params float64 (n_sets, n_wheels, N_PARAM), seeds int64 (n_sets,),
+    wheel float64 (n_sets, n_wheels, N_STATE), quantum float64 (n_sets,) [rad], k int, out
+    float64 (n_sets, n_wheels, 2), written; returns None."""
     for s in range(wheel.shape[0]):
         for w in range(wheel.shape[1]):
             thm, thl = encoder_pair(params[s, w], wheel[s, w], quantum[s], seeds[s], w, k)
@@ -575,8 +594,11 @@ class Plant:
         self._wheel[:, :, S_THM] = start * half_gap
         self._step_count = 0
 
-    def set_state(self, *, motor_angle_rad=None, motor_velocity_radps=None, load_angle_rad=None,
-                  load_velocity_radps=None, vehicle_speed_mps=None) -> None:
+    def set_state(self, *, motor_angle_rad: ArrayLike | None = None,
+                  motor_velocity_radps: ArrayLike | None = None,
+                  load_angle_rad: ArrayLike | None = None,
+                  load_velocity_radps: ArrayLike | None = None,
+                  vehicle_speed_mps: ArrayLike | None = None) -> None:
         """Overwrite parts of the state (arrays broadcast to [set, wheel], speed to [set])."""
         for value, index in ((motor_angle_rad, S_THM), (motor_velocity_radps, S_WM),
                              (load_angle_rad, S_THL), (load_velocity_radps, S_WL)):
@@ -604,16 +626,16 @@ class Plant:
         out = self._wheel[:, :, index].copy()
         return out[0] if self._single else out
 
-    def motor_angle_rad(self): return self._view(S_THM)
-    def motor_velocity_radps(self): return self._view(S_WM)
-    def load_angle_rad(self): return self._view(S_THL)
-    def load_velocity_radps(self): return self._view(S_WL)
-    def joint_torque_nm(self): return self._view(S_TS)
-    def slip(self): return self._view(S_SLIP)
-    def friction_coefficient(self): return self._view(S_MU)
-    def driving_force_n(self): return self._view(S_FD)
-    def motor_torque_nm(self): return self._view(S_TM)
-    def motor_torque_command_nm(self): return self._view(S_TMC)
+    def motor_angle_rad(self) -> np.ndarray: return self._view(S_THM)
+    def motor_velocity_radps(self) -> np.ndarray: return self._view(S_WM)
+    def load_angle_rad(self) -> np.ndarray: return self._view(S_THL)
+    def load_velocity_radps(self) -> np.ndarray: return self._view(S_WL)
+    def joint_torque_nm(self) -> np.ndarray: return self._view(S_TS)
+    def slip(self) -> np.ndarray: return self._view(S_SLIP)
+    def friction_coefficient(self) -> np.ndarray: return self._view(S_MU)
+    def driving_force_n(self) -> np.ndarray: return self._view(S_FD)
+    def motor_torque_nm(self) -> np.ndarray: return self._view(S_TM)
+    def motor_torque_command_nm(self) -> np.ndarray: return self._view(S_TMC)
 
     def torsion_angle_rad(self) -> np.ndarray:
         """dtheta = theta_m - g theta_l [rad], origin in the middle of the gap."""
@@ -625,11 +647,11 @@ class Plant:
         out = self._wheel[:, :, S_WM] - self._p[:, :, P_G] * self._wheel[:, :, S_WL]
         return out[0] if self._single else out
 
-    def vehicle_speed_mps(self):
+    def vehicle_speed_mps(self) -> float | np.ndarray:
         """Vehicle speed V [m/s] (a float for one car, an array over sets otherwise)."""
         return float(self._body[0, B_V]) if self._single else self._body[:, B_V].copy()
 
-    def vehicle_distance_m(self):
+    def vehicle_distance_m(self) -> float | np.ndarray:
         """Distance travelled [m]."""
         return float(self._body[0, B_X]) if self._single else self._body[:, B_X].copy()
 
@@ -655,14 +677,14 @@ class Plant:
         return (m[0], l_[0]) if self._single else (m, l_)
 
     # -- stepping ----------------------------------------------------------------------------
-    def step(self, motor_torque_nm) -> None:
+    def step(self, motor_torque_nm: ArrayLike) -> None:
         """Advance one control period with the motor torques held [N m], shape [wheel] or
         [set, wheel]. Non-finite torques are refused (ValueError): the node decides what to do."""
         torque = np.asarray(motor_torque_nm, dtype=np.float64)
         torque = np.broadcast_to(torque, self._wheel.shape[:2])[None]
         self.run(torque)
 
-    def run(self, motor_torque_nm) -> None:
+    def run(self, motor_torque_nm: ArrayLike) -> None:
         """Advance len(motor_torque_nm) control periods, torque shape [step, wheel] or
         [step, set, wheel] [N m]."""
         torque = np.asarray(motor_torque_nm, dtype=np.float64)
