@@ -31,6 +31,18 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
+from rgiwm_batch.closed_loop import RunSpec, run_closed_loop
+from rgiwm_batch.sweep import make_cases, run_cases
+from rgiwm_common import read_yaml
+from rgiwm_common.cli import ArgumentParser
+from rgiwm_common.contract import WHEELS
+from rgiwm_control.design import ControllerParams
+from rgiwm_control.law import N_OUT, N_STATE, coefficients, law_step
+from rgiwm_control.reference import load_scenario
+from rgiwm_sim.plant import Plant, PlantParams
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -43,15 +55,6 @@ def load():
 
 
 def figure1(repeats: int) -> float:
-    import numpy as np
-
-    from rgiwm_batch.closed_loop import RunSpec, run_closed_loop
-    from rgiwm_common.contract import WHEELS
-    from rgiwm_control.design import ControllerParams
-    from rgiwm_control.law import N_OUT, N_STATE, coefficients, law_step
-    from rgiwm_control.reference import load_scenario
-    from rgiwm_sim.plant import Plant, PlantParams
-
     scenario = load_scenario(ROOT / 'ros_ws/src/rgiwm_control/config/paper_start.yaml')
     wheels = WHEELS
     print('\n== 1. in-process core (plant + both controllers, no ROS, 10 s, both wheels) ==')
@@ -93,8 +96,9 @@ def figure1(repeats: int) -> float:
         print(f'   {method:<12} 10 s in {med * 1e3:6.1f} ms (min {lo * 1e3:.1f}, max '
               f'{hi * 1e3:.1f}): {10.0 / med:6.1f}x real time (target 100x, ratio '
               f'{10.0 / med / 100:.2f}); {med / 10000 * 1e6:.2f} us per control step = plant '
-              f'{p_med / 10000 * 1e6:.2f} us + 2 laws and the rest {(med - p_med) / 10000 * 1e6:.2f}'
-              f' us (a law call from Python: {law_call_us:.2f} us); CPU time {cpu * 1e3:.1f} ms '
+              f'{p_med / 10000 * 1e6:.2f} us + 2 laws and the rest '
+              f'{(med - p_med) / 10000 * 1e6:.2f} us (a law call from Python: '
+              f'{law_call_us:.2f} us); CPU time {cpu * 1e3:.1f} ms '
               f'= {10.0 / cpu:.1f}x real time per core')
     return min(rtf.values())
 
@@ -115,7 +119,6 @@ def figure2(core_rtf: float, duration: float) -> None:
         text = logs[0].read_text() if logs else ''
         m = re.search(r'simulated in ([0-9.]+) s wall \(real-time factor ([0-9.]+)x\)', text)
         bag = next(Path(tmp).glob('*_proposed'))
-        from rgiwm_common import read_yaml
         info = read_yaml(bag / 'run.yaml', 'run.yaml')
         received = sum(t['received'] for t in info['topics'].values())
         written = sum(t['written'] for t in info['topics'].values())
@@ -140,9 +143,9 @@ def figure3(duration: float) -> None:
 
 
 def figure4(sizes: list[int]) -> None:
-    from rgiwm_batch.sweep import make_cases, run_cases
     print('\n== 4. batch sweeps (Monte-Carlo cars x both methods x 10 s) ==')
-    print(f'   load average {load():.2f} (2 cores); numba threads {os.environ.get("NUMBA_NUM_THREADS", "all")}')
+    print(f'   load average {load():.2f} (2 cores); numba threads '
+          f'{os.environ.get("NUMBA_NUM_THREADS", "all")}')
     run_cases(make_cases('monte-carlo', 2), chunk=2, duration_s=1.0, substeps=5)  # compile
     for n in sizes:
         cases = make_cases('monte-carlo', n, seed=11)
@@ -156,7 +159,6 @@ def figure4(sizes: list[int]) -> None:
 
 def parse_args(argv=None) -> argparse.Namespace:
     """The command line (flags only); an unknown argument exits 2 with one line."""
-    from rgiwm_common.cli import ArgumentParser
     ap = ArgumentParser(prog='bench.py', description=__doc__.split('\n\n')[0])
     ap.add_argument('--quick', action='store_true', help='shorter runs (a smoke test)')
     ap.add_argument('--skip-graph', action='store_true')

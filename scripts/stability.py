@@ -13,7 +13,8 @@
                    reading's plant state: it has no operating point of its own, it diverges).
    Columns: spectral radius of the Jacobian (< 1: locally stable), the eigenvalue of largest
    modulus and its continuous-time equivalent (frequency, damping ratio; for a negative real
-   eigenvalue these only say "alternates every sample"), the torsion angle and the vehicle speed there.
+   eigenvalue these only say "alternates every sample"), the torsion angle and the vehicle speed
+   there.
 2. The paper's comparison in-process (10 s, 20-bit encoders, 1 ms lockstep) for the
    conventional method, the implemented reading and the no-comp reading, measured with
    rgiwm_common.metrics, next to the paper's values; and when the naive reading first hits the
@@ -28,6 +29,7 @@ import sys
 
 import numpy as np
 
+from rgiwm_common.cli import ArgumentParser, finite_float
 from rgiwm_common.metrics import (PAPER_FIG7, VehicleSeries, WheelSeries, compare,
                                   compute_run_metrics)
 from rgiwm_control.analysis import analyse, closed_loop_jacobian, run_to
@@ -273,7 +275,6 @@ MAX_POINTS = 50
 
 def parse_args(argv=None):
     """The command line; a bad value exits 2 with one line (rgiwm_common.cli)."""
-    from rgiwm_common.cli import ArgumentParser, finite_float
     ap = ArgumentParser(prog='stability.py', description=__doc__.split('\n\n')[0])
     ap.add_argument('--points', type=finite_float(0.0, MAX_POINT_S, lo_open=True, unit='s'),
                     nargs='+', default=[0.5, 1.0, 3.0, 6.0, 9.0, 12.0], metavar='T_S',

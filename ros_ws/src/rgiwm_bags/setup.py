@@ -17,7 +17,8 @@ setup(
     zip_safe=True,
     maintainer='rgiwm developers',
     maintainer_email='rgiwm@vehicle-motion-lab.org',
-    description='Run recording (rosbag2 MCAP via rosbags), the one definition of every run metric, the report and the rerun exporter.',
+    description=('Run recording (rosbag2 MCAP via rosbags), the one definition of every run '
+                 'metric, the report and the rerun exporter.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
@@ -25,7 +26,7 @@ setup(
             'report=rgiwm_bags.report:main',
             'rerun_export=rgiwm_bags.rerun_export:main',
             'bag_reindex=rgiwm_bags.bagindex:main',
-            'latency_probe=rgiwm_bags.latency:main',
+            'latency_probe=rgiwm_bags.latency_probe:main',
         ],
     },
 )

@@ -16,14 +16,13 @@ power cut) leaves an MCAP without summary and footer and no ``metadata.yaml``. T
 
 from __future__ import annotations
 
-import argparse
 import datetime as _dt
 import shutil
 import struct
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from collections.abc import Sequence
 
 import yaml
 from mcap.exceptions import McapError
@@ -72,7 +71,8 @@ def _mcap_file(bag: Path) -> Path:
     return files[0]
 
 
-def _read_complete_records(path: Path) -> tuple[list[Schema], list[Channel], list[Message], int, bool]:
+def _read_complete_records(path: Path
+                           ) -> tuple[list[Schema], list[Channel], list[Message], int, bool]:
     """Schemas, channels and messages of every complete record; bytes after the last one."""
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
@@ -103,7 +103,8 @@ def _read_complete_records(path: Path) -> tuple[list[Schema], list[Channel], lis
         except (McapError, EOFError, ValueError, OSError, IndexError, struct.error) as err:
             # a record cut short (or garbage) at the end: keep what was complete before it
             del err
-    return list(schemas.values()), list(channels.values()), messages, max(0, size - good_end), had_footer
+    return (list(schemas.values()), list(channels.values()), messages, max(0, size - good_end),
+            had_footer)
 
 
 def reindex(bag: str | Path, force: bool = False, keep_original: bool = False) -> ReindexResult:
@@ -183,7 +184,7 @@ def _note_in_run_yaml(bag: Path, kept: int, dropped: int, messages: list[Message
         'messages_kept': kept,
         'dropped_tail_bytes': dropped,
         'last_log_time': None if last is None else _dt.datetime.fromtimestamp(
-            last / 1e9, _dt.timezone.utc).astimezone().isoformat(timespec='milliseconds'),
+            last / 1e9, _dt.UTC).astimezone().isoformat(timespec='milliseconds'),
     }
     run.write_text(yaml.safe_dump(info, sort_keys=False), encoding='utf-8')
 

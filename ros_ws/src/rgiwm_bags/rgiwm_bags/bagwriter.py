@@ -27,10 +27,12 @@ import subprocess
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
+from collections.abc import Iterable, Sequence
 
 import yaml
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
+                                QosTime)
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
@@ -175,7 +177,7 @@ def default_output_dir(bags_dir: str | Path, scenario: str, method: str,
 def _iso(t: float | None) -> str | None:
     if t is None:
         return None
-    return _dt.datetime.fromtimestamp(t, _dt.timezone.utc).astimezone().isoformat(timespec='milliseconds')
+    return _dt.datetime.fromtimestamp(t, _dt.UTC).astimezone().isoformat(timespec='milliseconds')
 
 
 class BagWriter:
@@ -223,7 +225,8 @@ class BagWriter:
             params_dir.mkdir(exist_ok=True)
             dst = params_dir / Path(a).name
             shutil.copy2(a, dst)
-            copied.append({'source': str(Path(a).resolve()), 'copy': str(dst.relative_to(self.path))})
+            copied.append({'source': str(Path(a).resolve()),
+                           'copy': str(dst.relative_to(self.path))})
         self.run_info: dict[str, Any] = dict(run_info or {})
         self.run_info.setdefault('parameter_files', copied)
         self.run_info['start_wall_time'] = _iso(time.time())

@@ -21,9 +21,12 @@ import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
+import rerun as rr
+from rosbags.highlevel import AnyReader
 
 from rgiwm_common.contract import CONTROLLER_STATE, WHEELS, header_stamp_ns, topic_by_name
 
@@ -101,7 +104,6 @@ def load_pre_mesh(bag: str | Path) -> dict[str, PreMeshSummary]:
 
 @functools.lru_cache(maxsize=8)
 def _load(bag: str) -> dict[str, PreMeshSummary]:
-    from rosbags.highlevel import AnyReader
     rows: dict[str, list[tuple]] = {}
     with AnyReader([Path(bag)]) as reader:
         conns = [c for c in reader.connections
@@ -172,7 +174,6 @@ def log_pre_mesh_rerun(rec: Any, run: Any, root: str, timeline: str) -> None:
 
 
 def _log_phase(rec: Any, base: str, summary: PreMeshSummary, root: str, timeline: str) -> None:
-    import rerun as rr
     path = f'{base}/phase'
     rec.log(path, rr.SeriesLines(colors=[[120, 120, 120, 255]],
                                  names=[f'{root}: phase (0 ref, 1 pre-mesh, 2 hold, 3 fault)']),

@@ -86,7 +86,7 @@ def test_figure_legends_are_off_every_data_axes(loaded, layout):
             zc = axes[(wheel, True, 'c')]
             lo, hi = zc.get_ylim()
             for m in ('conventional', 'proposed'):
-                for _, _, tp, pk in synthbag.events(m, wheel):
+                for _, _, _tp, pk in synthbag.events(m, wheel):
                     assert lo < pk < hi
         full = axes[(wheel, False, torsion)]
         assert full.get_xlim()[1] > 2.9  # the whole run
@@ -188,7 +188,8 @@ def test_rerun_blueprint_zoom_views_and_legend_corners(loaded, layout):
                 walk(x)
     walk(bp.root_container)
     assert [t.origin for t in texts] == [rx.KEY_ENTITY]  # the colour key, outside every plot
-    assert 'conventional **blue**' in rx.key_text(roots) and 'proposed **red**' in rx.key_text(roots)
+    key = rx.key_text(roots)
+    assert 'conventional **blue**' in key and 'proposed **red**' in key
     assert [v.name for v in views] == [s.name for s in specs if s.wheel == 'rear_left'] + \
         [s.name for s in specs if s.wheel == 'rear_right']
     by_name = {s.name: s for s in specs}

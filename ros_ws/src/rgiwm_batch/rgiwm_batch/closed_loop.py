@@ -12,7 +12,7 @@ are independent and spread over the cores (numba prange). No ROS import.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from numba import njit, prange
@@ -91,7 +91,7 @@ def _closed_loop(pp, eps, wheel, body, coef, lstate, ref_t, ref_v, ref_n, quantu
                          substeps, h)
 
 
-def run_closed_loop(specs: Sequence[RunSpec], dtype=np.float64) -> Traces:
+def run_closed_loop(specs: Sequence[RunSpec], dtype: type[np.floating] = np.float64) -> Traces:
     """Simulate every run of ``specs`` (same wheel count, control period, substeps and duration).
 
     The controllers' control period must equal the plant's. Returns the Traces (``dtype`` for
@@ -153,7 +153,10 @@ def metrics_of(traces: Traces, index: int, spec: RunSpec, end_time_s: float = 10
     drive = {}
     for w, name in enumerate(spec.plant.wheel_names):
         wp = spec.plant.wheels[w]
-        f = lambda a: np.asarray(a[index, :, w], dtype=np.float64)  # noqa: E731
+
+        def f(a: np.ndarray, w: int = w) -> np.ndarray:
+            return np.asarray(a[index, :, w], dtype=np.float64)
+
         wheels.append(WheelSeries(
             wheel=name, method=spec.controller.method, gt_stamp_ns=stamps,
             torsion_angle_rad=f(traces.torsion_angle_rad),

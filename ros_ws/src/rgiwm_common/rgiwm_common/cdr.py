@@ -25,16 +25,16 @@ an object arrives with its exact length).
 Which messages (factories below; every one round-trip-tested against rclpy's serializer in
 rgiwm_common/test/test_cdr.py):
 
-=====================================  ==========================================  ==========
-message                                values (in this order)                      factory
-=====================================  ==========================================  ==========
-``sensor_msgs/JointState`` encoders    ``position[0..n)``                          :func:`joint_state` (``position=n``), :func:`encoder_codec`
-``sensor_msgs/JointState`` command     ``effort[0..n)``                            :func:`joint_state` (``effort=n``), :func:`command_codec`
-``rgiwm_interfaces/WheelGroundTruth``  every field after the header (.msg order)   :func:`wheel_ground_truth`
-``rgiwm_interfaces/WheelControllerState``  every numeric field after ``method``     :func:`wheel_controller_state`
-``geometry_msgs/TwistStamped``         ``twist.linear.x .. twist.angular.z``       :func:`twist_stamped`
-``rosgraph_msgs/Clock``                (none: the stamp is the clock)              :func:`clock`
-=====================================  ==========================================  ==========
+- ``sensor_msgs/JointState`` encoders: values ``position[0..n)``; :func:`joint_state`
+  (``position=n``), :func:`encoder_codec`;
+- ``sensor_msgs/JointState`` command: ``effort[0..n)``; :func:`joint_state` (``effort=n``),
+  :func:`command_codec`;
+- ``rgiwm_interfaces/WheelGroundTruth``: every field after the header (.msg order);
+  :func:`wheel_ground_truth`;
+- ``rgiwm_interfaces/WheelControllerState``: every numeric field after ``method``;
+  :func:`wheel_controller_state`;
+- ``geometry_msgs/TwistStamped``: ``twist.linear.x .. twist.angular.z``; :func:`twist_stamped`;
+- ``rosgraph_msgs/Clock``: none (the stamp is the clock); :func:`clock`.
 
 Stamps are integer nanoseconds (``sec * 1e9 + nanosec``, like
 :func:`rgiwm_common.contract.stamp_ns`); ``sec`` is an int32 on the wire, so the encoder takes
@@ -49,7 +49,7 @@ node, so the codec follows the .msg), and the declared defaults here are checked
 from __future__ import annotations
 
 import struct
-from typing import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 
 from rgiwm_common.contract import NS_PER_S, encoder_joints, motor_joint
 
@@ -84,6 +84,10 @@ _NESTED: dict[str, tuple[tuple[str, str], ...]] = {
 
 # The per-step messages as their .msg files define them (rclpy's
 # ``Msg.get_fields_and_field_types()``; test_cdr.py checks these against the built interfaces).
+#: A message's field list: an ordered mapping or pairs (name, ROS type), e.g.
+#: ``Msg.get_fields_and_field_types()``.
+Fields = Mapping[str, str] | Iterable[tuple[str, str]]
+
 WHEEL_GROUND_TRUTH_FIELDS: tuple[tuple[str, str], ...] = (
     ('header', 'std_msgs/Header'),
     ('motor_angle_rad', 'double'), ('load_angle_rad', 'double'),
@@ -279,7 +283,7 @@ class FixedCodec:
                                   f'(struct code {code!r})')
         return ValueError(f'{self.msgtype}: {err}')
 
-    def pack(self, stamp_ns: int, *values) -> bytes:
+    def pack(self, stamp_ns: int, *values: float) -> bytes:
         """The serialized message (header included) with this stamp [ns] and values."""
         sec, nsec = self._split(stamp_ns)
         try:
@@ -291,7 +295,7 @@ class FixedCodec:
         except (struct.error, TypeError) as err:
             raise self._error(values, err) from None
 
-    def pack_into(self, buffer, stamp_ns: int, *values) -> None:
+    def pack_into(self, buffer: bytearray | memoryview, stamp_ns: int, *values: float) -> None:
         """Write the whole message into ``buffer`` (writable, at least ``size`` bytes, e.g.
         :meth:`new_buffer`) from offset 0, padding as zeros."""
         sec, nsec = self._split(stamp_ns)
@@ -301,7 +305,7 @@ class FixedCodec:
             raise self._error(values, err) from None
 
     # -- decoding ----------------------------------------------------------------------------
-    def unpack(self, data) -> tuple[int, tuple] | None:
+    def unpack(self, data: bytes | bytearray | memoryview) -> tuple[int, tuple] | None:
         """``(stamp_ns, values)`` of a serialized message (bytes, bytearray, memoryview) of
         exactly this layout, else None (never a partial or misread result)."""
         n = len(data)
@@ -357,7 +361,8 @@ def _lay_out(b: _Builder, fields: list[tuple[str, str]], strings: Mapping[str, s
                                  'the fixed-layout codec')
 
 
-def struct_codec(msgtype: str, fields, *, frame_id: str = '', strings: Mapping[str, str] = {},
+def struct_codec(msgtype: str, fields: Fields, *, frame_id: str = '',
+                 strings: Mapping[str, str] = {},
                  trailing_slack: int = DEFAULT_TRAILING_SLACK) -> FixedCodec:
     """A codec for a message of fixed-size fields: the first field a ``std_msgs/Header``
     (``frame_id`` fixed) or a ``builtin_interfaces/Time``, then primitives, fixed strings
@@ -422,23 +427,24 @@ def command_codec(wheel: str, frame_id: str = '') -> FixedCodec:
     return joint_state((motor_joint(wheel),), effort=1, frame_id=frame_id)
 
 
-def wheel_ground_truth(frame_id: str, fields=WHEEL_GROUND_TRUTH_FIELDS) -> FixedCodec:
+def wheel_ground_truth(frame_id: str, fields: Fields = WHEEL_GROUND_TRUTH_FIELDS) -> FixedCodec:
     """``rgiwm_interfaces/WheelGroundTruth`` (frame id: the wheel)."""
     return struct_codec('rgiwm_interfaces/msg/WheelGroundTruth', fields, frame_id=frame_id)
 
 
 def wheel_controller_state(frame_id: str, method: str,
-                           fields=WHEEL_CONTROLLER_STATE_FIELDS) -> FixedCodec:
+                           fields: Fields = WHEEL_CONTROLLER_STATE_FIELDS) -> FixedCodec:
     """``rgiwm_interfaces/WheelControllerState`` (frame id: the wheel; ``method`` fixed)."""
     return struct_codec('rgiwm_interfaces/msg/WheelControllerState', fields, frame_id=frame_id,
                         strings={'method': method})
 
 
-def twist_stamped(frame_id: str = 'base_link', fields=TWIST_STAMPED_FIELDS) -> FixedCodec:
+def twist_stamped(frame_id: str = 'base_link', fields: Fields = TWIST_STAMPED_FIELDS
+                  ) -> FixedCodec:
     """``geometry_msgs/TwistStamped``: values linear x, y, z then angular x, y, z."""
     return struct_codec('geometry_msgs/msg/TwistStamped', fields, frame_id=frame_id)
 
 
-def clock(fields=CLOCK_FIELDS) -> FixedCodec:
+def clock(fields: Fields = CLOCK_FIELDS) -> FixedCodec:
     """``rosgraph_msgs/Clock``: the stamp is the clock; no values."""
     return struct_codec('rosgraph_msgs/msg/Clock', fields)

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -66,7 +66,8 @@ PAPER_FIG7 = {
 # ---------------------------------------------------------------------------------------------
 # collisions
 
-def contact_state(torsion_angle_rad: ArrayLike, backlash_width_rad: ArrayLike) -> npt.NDArray[np.int8]:
+def contact_state(torsion_angle_rad: ArrayLike, backlash_width_rad: ArrayLike
+                  ) -> npt.NDArray[np.int8]:
     """Contact state per sample: +1 (``dtheta > L/2``), -1 (``dtheta < -L/2``), 0 in the gap.
 
     ``backlash_width_rad`` (L, rad) is a scalar or one value per sample. The borders
@@ -140,7 +141,8 @@ class CollisionDetector:
     def __init__(self, backlash_width_rad: float) -> None:
         """``backlash_width_rad``: L [rad], finite and >= 0 (else ValueError)."""
         if not math.isfinite(backlash_width_rad) or backlash_width_rad < 0.0:
-            raise ValueError(f'backlash_width_rad: must be finite and >= 0, got {backlash_width_rad!r}')
+            raise ValueError('backlash_width_rad: must be finite and >= 0, got '
+                             f'{backlash_width_rad!r}')
         self._half_rad = 0.5 * float(backlash_width_rad)
         self._previous: int | None = None
         self._count = 0
@@ -297,7 +299,8 @@ def high_pass_residual(stamp_ns: ArrayLike, x: ArrayLike, cutoff_hz: float = VIB
     leaves no transient. Raises ValueError for fewer than 2 samples, a non-finite value, or a
     cut-off not in (0, Nyquist).
     """
-    from scipy.signal import butter, sosfiltfilt
+    # scipy (about 0.3 s to import) only for this one metric, which few callers ask for
+    from scipy.signal import butter, sosfiltfilt  # noqa: PLC0415
     stamps = np.asarray(stamp_ns, dtype=np.int64)
     values = np.asarray(x, dtype=np.float64)
     if values.ndim != 1 or values.shape != stamps.shape or values.size < 2:
@@ -575,5 +578,6 @@ def compare(conventional: RunMetrics, proposed: RunMetrics) -> Comparison:
             _reduction_pct(float(c.n_collisions), float(p.n_collisions)),
             lc, lp, _reduction_pct(lc, lp), fc, fp, _reduction_pct(fc, fp))
     vc, vp = conventional.vehicle_speed_at_end_mps, proposed.vehicle_speed_at_end_mps
-    diff = (vp - vc) / vc * 100.0 if math.isfinite(vc) and math.isfinite(vp) and vc != 0 else math.nan
+    diff = ((vp - vc) / vc * 100.0 if math.isfinite(vc) and math.isfinite(vp) and vc != 0
+            else math.nan)
     return Comparison(out, vc, vp, diff)

@@ -163,7 +163,8 @@ def test_non_finite_first_sample_does_not_start_the_law(method):
 
 # -- limits -----------------------------------------------------------------------------------
 
-LIMITED = dataclasses.replace(P, motor_torque_limit_nm=50.0, motor_torque_rate_limit_nm_per_s=8000.0)
+LIMITED = dataclasses.replace(P, motor_torque_limit_nm=50.0,
+                              motor_torque_rate_limit_nm_per_s=8000.0)
 
 
 def _check_limits(outs, p):
@@ -237,7 +238,7 @@ def test_anti_windup_holds_the_integral():
     # and without the limit the same error keeps winding it: the hold is the anti-windup's doing
     free = JointTorqueController(dataclasses.replace(P, motor_torque_limit_nm=1e6))
     i_free = []
-    for k in range(20):
+    for _ in range(20):
         free.step(0.0, 0.0, 80.0)
         i_free.append(free.state_vector()[i_int])
     assert np.all(np.diff(i_free) != 0.0)

@@ -16,12 +16,12 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[4] / 'tests' / 'helpers'))
 
-from rgiwm_nodetest import (CONTROLLER_FILE, HELPERS, Processes, edited_params,  # noqa: E402
+from rgiwm_nodetest import (CONTROLLER_FILE, HELPERS, Processes, edited_params,
                             executable, read_json, require_confined, wait_exit)
 
-from rgiwm_control.core import ControllerCore  # noqa: E402
-from rgiwm_control.design import load_controller_params  # noqa: E402
-from rgiwm_control.reference import Trajectory  # noqa: E402
+from rgiwm_control.core import ControllerCore
+from rgiwm_control.design import load_controller_params
+from rgiwm_control.reference import Trajectory
 
 WHEEL = 'rear_left'
 T_NS = 1_000_000
@@ -90,7 +90,7 @@ def test_proposed_one_command_per_encoder_message_and_zero_for_nan(tmp_path, pro
         assert s['reference_nm'] == pytest.approx(6.4 * s['stamp_ns'] * 1e-9, abs=1e-12)
     # the commands are the controller core's on the same inputs (the NaN sample rejected, the
     # law bridged over it), bit for bit
-    for t_ns, (thm, thl), torque_nm in core_answers('proposed', data, [0.0, 10.0], [0.0, 64.0]):
+    for t_ns, (_thm, _thl), torque_nm in core_answers('proposed', data, [0.0, 10.0], [0.0, 64.0]):
         assert effort[t_ns] == torque_nm, t_ns
     assert any(v != 0.0 for t, v in effort.items() if t > nan_at * T_NS)
 
