@@ -16,6 +16,7 @@ from typing import Any, Iterable
 import numpy as np
 from rosbags.highlevel import AnyReader
 
+from rgiwm_bags.premesh_data import load_pre_mesh
 from rgiwm_common import WHEELS, ParameterError, read_yaml
 from rgiwm_common.contract import (CONTROLLER_STATE, GEAR_COLLISIONS, GROUND_TRUTH,
                                    SIM_DIAGNOSTICS, TORQUE_REFERENCE, VEHICLE_VELOCITY,
@@ -57,6 +58,9 @@ class RunData:
     drivetrain_source: str = 'Table III defaults'
     notes: list[str] = field(default_factory=list)
     sim_rejections: dict[str, dict[str, int]] = field(default_factory=dict)
+    #: per wheel, the time [s] from which the metrics count collisions: the reference start of
+    #: a pre-meshed run (rgiwm_bags.premesh_data); absent = from 0
+    metrics_from_s: dict[str, float] = field(default_factory=dict)
 
     @property
     def label(self) -> str:
@@ -242,6 +246,10 @@ def load_run(bag: str | Path, plant_file: str | Path | None = None) -> RunData:
         found = _find_drivetrain(bag, run_info, wheels)
     if found:
         drivetrain, source = found
+    # A pre-meshed run's metrics count from its reference start (the pre-meshing contact is
+    # made on purpose; docs/metrics.md).
+    starts = {w: s.reference_start_s for w, s in load_pre_mesh(bag).items()
+              if math.isfinite(s.reference_start_s)}
     return RunData(bag, method, str(run_info.get('scenario') or ''), run_info, wheels, vehicle,
                    sim_cols, filtered, refs, counts, drivetrain, source, notes,
-                   {w: r for w, r in rejections.items() if r})
+                   {w: r for w, r in rejections.items() if r}, metrics_from_s=starts)

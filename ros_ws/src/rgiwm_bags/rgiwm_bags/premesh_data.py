@@ -25,7 +25,6 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-import rerun as rr
 from rosbags.highlevel import AnyReader
 
 from rgiwm_common.contract import CONTROLLER_STATE, WHEELS, header_stamp_ns, topic_by_name
@@ -174,6 +173,7 @@ def log_pre_mesh_rerun(rec: Any, run: Any, root: str, timeline: str) -> None:
 
 
 def _log_phase(rec: Any, base: str, summary: PreMeshSummary, root: str, timeline: str) -> None:
+    import rerun as rr  # noqa: PLC0415 - rerun only when a recording is written
     path = f'{base}/phase'
     rec.log(path, rr.SeriesLines(colors=[[120, 120, 120, 255]],
                                  names=[f'{root}: phase (0 ref, 1 pre-mesh, 2 hold, 3 fault)']),

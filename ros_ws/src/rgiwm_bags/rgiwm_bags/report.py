@@ -68,6 +68,10 @@ def format_run(run: RunData, m: RunMetrics) -> str:
            f'   scenario {run.scenario or "?"}, commit {commit}, metrics up to '
            f'{m.end_time_s:.3f} s; conventional reference from: {run.drivetrain_source}']
     out += [f'   note: {n}' for n in run.notes]
+    if run.metrics_from_s:
+        out.append('   collisions counted from the reference start (the pre-meshing contact '
+                   'before it is on purpose): ' + ', '.join(
+                       f'{w} {t:.3f} s' for w, t in sorted(run.metrics_from_s.items())))
     if run.sim_rejections:
         total = sum(sum(r.values()) for r in run.sim_rejections.values())
         detail = '; '.join(f'{w}: ' + ', '.join(f'{n} {reason}' for reason, n in r.items())
@@ -402,7 +406,8 @@ def _main(argv: Sequence[str] | None = None) -> int:
     paths = list(args.bags) + (list(args.compare) if args.compare else [])
     runs = [load_run(p, args.plant) for p in paths]
     metrics = [compute_run_metrics(list(r.wheels.values()), r.vehicle, r.drivetrain,
-                                   args.end_time, args.rms_start, args.window) for r in runs]
+                                   args.end_time, args.rms_start, args.window,
+                                   from_time_s=r.metrics_from_s) for r in runs]
     pair = (len(paths) - 2, len(paths) - 1) if args.compare else _pair(runs)
     json_out = None if args.json is None else str(args.json)
     text_out = sys.stderr if json_out == '-' else sys.stdout

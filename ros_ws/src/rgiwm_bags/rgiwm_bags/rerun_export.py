@@ -322,7 +322,8 @@ def _main(argv: Sequence[str] | None = None) -> int:
                     help='fig7, fig8, or auto: fig8 for experiment scenarios (default auto)')
     args = ap.parse_args(argv)
     runs = [load_run(b, args.plant) for b in args.bags]
-    metrics = [compute_run_metrics(list(r.wheels.values()), r.vehicle, r.drivetrain) for r in runs]
+    metrics = [compute_run_metrics(list(r.wheels.values()), r.vehicle, r.drivetrain,
+                                   from_time_s=r.metrics_from_s) for r in runs]
     export(runs, metrics, args.output, layout=args.layout, zoom_s=args.zoom_s)
     print(f'rerun_export: wrote {args.output} ({", ".join(entity_roots(runs))}; '
           f'{choose_layout(args.layout, runs)} layout)')

@@ -459,17 +459,23 @@ def _rms_or_nan(stamps: IntArray, a: FloatArray, b: FloatArray, t0: float, t1: f
 def compute_wheel_metrics(series: WheelSeries,
                           drivetrain: WheelParams = WheelParams(),
                           end_time_s: float = 10.0, rms_start_s: float = 2.0,
-                          window_s: float = 0.1) -> WheelMetrics:
+                          window_s: float = 0.1, from_time_s: float = 0.0) -> WheelMetrics:
     """All metrics of one wheel. If the run ends before ``end_time_s``, its last stamp is used.
 
+    ``from_time_s`` [s]: collisions before it are not counted (a pre-meshed run: the contact
+    that the pre-meshing phase makes on purpose, before the reference starts, is no collision
+    of the method; docs/metrics.md). The RMS window starts no earlier than it either.
     Raises ValueError for an empty ground-truth series.
     """
     stamps = series.gt_stamp_ns
     if stamps.size == 0:
         raise ValueError(f'{series.wheel}: no ground-truth samples')
     end_s = min(end_time_s, float(stamps[-1]) / NS_PER_S)
-    cols = detect_collisions(stamps, series.torsion_angle_rad, series.backlash_width_rad,
-                             series.torsional_velocity_radps)
+    cols = [c for c in detect_collisions(stamps, series.torsion_angle_rad,
+                                         series.backlash_width_rad,
+                                         series.torsional_velocity_radps)
+            if c.stamp_ns >= from_time_s * NS_PER_S]
+    rms_start_s = max(rms_start_s, from_time_s)
     ref = joint_torque_reference_nm(series, drivetrain)
     imps = impacts(stamps, series.joint_torque_nm, ref, cols, window_s)
     in_time = [i for i in imps if i.collision.stamp_ns <= end_s * NS_PER_S]
@@ -504,18 +510,22 @@ class RunMetrics:
 def compute_run_metrics(wheels: Sequence[WheelSeries], vehicle: VehicleSeries | None,
                         drivetrain: WheelParams | Mapping[str, WheelParams] = WheelParams(),
                         end_time_s: float = 10.0, rms_start_s: float = 2.0,
-                        window_s: float = 0.1) -> RunMetrics:
+                        window_s: float = 0.1,
+                        from_time_s: Mapping[str, float] | None = None) -> RunMetrics:
     """Metrics of every wheel and the vehicle speed at ``min(end_time_s, last stamp)``.
 
     ``drivetrain``: the plant's WheelParams (inertias, gear ratio, tyre radius, mass share: the
     conventional method's joint-torque reference needs them), one for all wheels or one per
-    wheel name; a wheel not named gets Table III.
+    wheel name; a wheel not named gets Table III. ``from_time_s``: per wheel, the time [s]
+    from which collisions count (compute_wheel_metrics; 0 for a wheel not named).
     """
     def params(wheel: str) -> WheelParams:
         if isinstance(drivetrain, WheelParams):
             return drivetrain
         return drivetrain.get(wheel, WheelParams())
-    per = {w.wheel: compute_wheel_metrics(w, params(w.wheel), end_time_s, rms_start_s, window_s)
+    starts = from_time_s or {}
+    per = {w.wheel: compute_wheel_metrics(w, params(w.wheel), end_time_s, rms_start_s, window_s,
+                                          starts.get(w.wheel, 0.0))
            for w in wheels}
     methods = {w.method for w in wheels}
     method = methods.pop() if len(methods) == 1 else '+'.join(sorted(methods)) or 'unknown'
