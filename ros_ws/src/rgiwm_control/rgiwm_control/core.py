@@ -41,7 +41,8 @@ from rgiwm_common.contract import encoder_joints
 from rgiwm_control.design import ControllerParams
 from rgiwm_control.law import (C_GN, C_JW, X_RFU, X_RFY, X_STARTED, X_THL, X_THM, X_WFU, X_WL,
                                X_INT, X_WM, ControlOutput, make_controller)
-from rgiwm_control.premesh import PHASE_REFERENCE, PreMesh, PreMeshConfig
+from rgiwm_control.premesh import (PHASE_REFERENCE, PreMesh, PreMeshConfig, onset_blend,
+                                   onset_time_s)
 from rgiwm_control.reference import Trajectory
 
 __all__ = ['SampleRules', 'ControllerCore', 'FAULTS']
@@ -107,6 +108,9 @@ class ControllerCore:
                                    params.motor_torque_limit_nm)
         #: The torsion angle of the last accepted sample, theta_m - g_n theta_l - offset [rad].
         self.torsion_angle_rad = math.nan
+        #: The last command of the pre-meshing phase [N m] (the conventional reference is
+        #: blended from it at the transition).
+        self.hold_torque_nm = 0.0
         self.wheel = wheel
         self.rules = rules or SampleRules(period_ns=int(round(params.control_period_s * 1e9)))
         self.law = make_controller(params)
@@ -168,7 +172,15 @@ class ControllerCore:
             origin = self.premesh.reference_origin_ns
             if origin is None or stamp_ns < origin:
                 return self._trajectory.values_nm[0]
-            return self._trajectory((stamp_ns - origin) * 1e-9)
+            # The smooth onset (premesh.onset_time_s), and for the conventional method, whose
+            # reference is the motor torque itself, the blend from the last hold torque.
+            t_s = (stamp_ns - origin) * 1e-9
+            value = self._trajectory(onset_time_s(t_s))
+            if self.params.method != 'proposed':
+                w = onset_blend(t_s)
+                if w > 0.0:
+                    value += w * (self.hold_torque_nm - self._trajectory.values_nm[0])
+            return value
         t_ref_s = (stamp_ns - self._reference_start_ns) * 1e-9
         if t_ref_s < -1.0 and not self._warned_clock:
             self._warned_clock = True
@@ -317,6 +329,7 @@ class ControllerCore:
         stay current), but the phase's torque is the command and the one the law is told was
         applied; the PI integral is held at zero."""
         torque = pm.torque_nm(out.motor_velocity_estimate_radps)
+        self.hold_torque_nm = torque
         self.law.tm_prev = torque
         self.law._x[X_INT] = 0.0  # noqa: SLF001 - the law's own package
         unlimited = pm.unlimited_nm

@@ -17,7 +17,11 @@ other" before each run: a small negative motor torque closes the backlash gap on
 ``REFERENCE``
     the method's law with its reference; the reference's t = 0 is the *phase end*, the
     detection stamp + ``hold_s`` (the reference generator's own start stamp is not used): the
-    first sample at or after it is the first controlled one.
+    first sample at or after it is the first controlled one. The reference starts *smoothly*
+    (:func:`onset_time_s`, :func:`onset_blend`): over ``REFERENCE_ONSET_S`` its time runs
+    from standstill up to full speed, tau = t^2/(2 T_on), then tau = t - T_on/2, so a ramp's
+    slope grows linearly instead of stepping; the conventional method's motor-torque reference
+    is in addition blended from the last hold torque (docs/control.md, "The transition").
 ``FAULT``
     no detection within ``timeout_s`` of the first sample's stamp: zero torque from then on,
     for good (an error line, the phase in the controller state, and the controller node exits
@@ -37,7 +41,7 @@ from rgiwm_common import ParameterError
 
 __all__ = ['PreMeshConfig', 'PreMesh', 'PHASE_REFERENCE', 'PHASE_PRE_MESH', 'PHASE_HOLD',
            'PHASE_FAULT', 'PHASE_NAMES', 'MAX_PRE_MESH_TORQUE_NM', 'PRE_MESH_FAULT_EXIT_CODE',
-           'check_pre_mesh']
+           'check_pre_mesh', 'REFERENCE_ONSET_S', 'onset_time_s', 'onset_blend']
 
 # The values of rgiwm_interfaces/WheelControllerState.phase (the .msg repeats them).
 PHASE_REFERENCE = 0
@@ -52,6 +56,33 @@ PHASE_NAMES = {PHASE_REFERENCE: 'reference', PHASE_PRE_MESH: 'pre_mesh', PHASE_H
 MAX_PRE_MESH_TORQUE_NM = 20.0
 #: Exit code of a controller node whose pre-meshing timed out (the launcher reports it, 4).
 PRE_MESH_FAULT_EXIT_CODE = 8
+#: The reference's smooth onset after the hold [s] (docs/control.md, "The transition"): a
+#: ramp's slope steps at its t = 0, and the proposed law differentiates it twice through the
+#: steep inverse deadzone (zeta_p' = Ksig a/4 = 62.5 at Ts* = 0, then sQ_TsFF and the minor
+#: loop's Jmn sQ_wmFF): a +17 N m jump in one sample, a +26 N m pulse. With the slope grown
+#: over 0.1 s the command changes by < 1 N m per sample (the encoder noise alone gives ~3).
+REFERENCE_ONSET_S = 0.1
+
+
+def onset_time_s(t_s: float, onset_s: float = REFERENCE_ONSET_S) -> float:
+    """The reference's own time [s] at ``t_s`` [s] after the phase end: t^2/(2 T_on) below
+    T_on, t - T_on/2 from then on (continuous with its slope; t <= 0 gives t)."""
+    if t_s <= 0.0 or onset_s <= 0.0:
+        return t_s
+    if t_s < onset_s:
+        return t_s * t_s / (2.0 * onset_s)
+    return t_s - 0.5 * onset_s
+
+
+def onset_blend(t_s: float, onset_s: float = REFERENCE_ONSET_S) -> float:
+    """Weight [1] of the hold torque in the conventional reference at ``t_s`` [s] after the
+    phase end: 1 at t <= 0, smoothstep down to 0 at T_on (zero slope at both ends)."""
+    if t_s <= 0.0:
+        return 1.0
+    if t_s >= onset_s:
+        return 0.0
+    x = t_s / onset_s
+    return 1.0 - x * x * (3.0 - 2.0 * x)
 
 
 @dataclass(frozen=True)

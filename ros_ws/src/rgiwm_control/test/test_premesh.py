@@ -16,7 +16,7 @@ from rgiwm_common import ParameterError
 from rgiwm_control.core import ControllerCore
 from rgiwm_control.design import ControllerParams
 from rgiwm_control.premesh import (PHASE_FAULT, PHASE_HOLD, PHASE_PRE_MESH, PHASE_REFERENCE,
-                                   PreMesh, PreMeshConfig)
+                                   REFERENCE_ONSET_S, PreMesh, PreMeshConfig, onset_time_s)
 from rgiwm_control.reference import (Profile, Trajectory, load_scenario,
                                      scenario_from_mapping)
 from rgiwm_sim.plant import Plant, PlantParams, WheelParams
@@ -162,19 +162,53 @@ def test_the_fault_event_is_one_line_naming_the_timeout():
 
 def test_the_reference_starts_after_the_hold():
     # Conventional: the command is the reference itself, so its time axis is visible. A 1 s
-    # ramp to 10 N m: t = 0 is the detection + hold_s.
+    # ramp to 10 N m: t = 0 is the detection + hold_s; over the onset T_on the ramp's time
+    # runs as t^2/(2 T_on) and the hold torque is blended out, then the ramp runs T_on/2 late.
     prof = Profile(final_nm=10.0, ramp_time_s=1.0)
     cores, rec = closed_loop('conventional', -1.0, 1500, profile=prof)
     core = cores[0]
     origin = core.premesh.reference_origin_ns
     k0 = origin // PERIOD_NS
+    n_on = round(REFERENCE_ONSET_S * 1e3)
     assert origin == core.premesh.detected_ns + 500 * PERIOD_NS
-    assert rec['tm'][k0] == 0.0                           # the ramp's value at its t = 0
+    assert rec['tm'][k0] == rec['tm'][k0 - 1] == core.hold_torque_nm < 0.0   # continuous
     assert np.all(rec['tm'][:k0] < 0.0)                   # the pre-meshing torque before
-    for dk in (1, 250, 900):
-        assert rec['tm'][k0 + dk] == pytest.approx(prof.final_nm * dk / 1000, abs=1e-12)
+    for dk in (n_on, 250, 900):
+        assert rec['tm'][k0 + dk] == pytest.approx(prof.final_nm * (dk - n_on / 2) / 1000,
+                                                   abs=1e-12)
         assert core.reference_time_s((k0 + dk) * PERIOD_NS) == pytest.approx(dk * 1e-3)
     assert core.reference_time_s((k0 - 100) * PERIOD_NS) == pytest.approx(-0.1)
+    assert onset_time_s(0.5 * REFERENCE_ONSET_S) == pytest.approx(REFERENCE_ONSET_S / 8)
+
+
+#: One count of the 20-bit encoders [rad]: the experiment plant's encoder noise (1 count RMS).
+COUNT_RAD = 2.0 * math.pi / 2 ** 20
+
+
+@pytest.mark.parametrize('method, noise_rad, bound_nm', [
+    # Conventional: the ramp's 7 N m/s is 0.007 N m per sample; the blend from the hold torque
+    # (|T_hold| <= 1.5 N m, smoothstep over T_on: slope <= 1.5 |T_hold| / T_on) adds <= 0.023.
+    ('conventional', 0.0, 0.035), ('conventional', COUNT_RAD, 0.035),
+    # Proposed: up to 0.8 N m per sample is the loop's own step on the ramp, after the
+    # transition too (no noise): bound 1.5. One count of white noise on both encoders alone
+    # gives 3.1-3.9 N m per sample in the reference phase (its derivative through the minor
+    # loop; seeds 1-6, 300 ms on), 3.1-4.9 over the transition: bound 8, twice the noise.
+    # Before the smooth onset: 17 N m in one sample, a +26 N m pulse.
+    ('proposed', 0.0, 1.5), ('proposed', COUNT_RAD, 8.0),
+])
+def test_no_torque_jump_at_the_reference_start(method, noise_rad, bound_nm):
+    # The middle of the gap (the experiment plant): from the last HOLD sample over the first
+    # 300 ms of the reference, the command changes by at most bound_nm per sample and stays
+    # small (the reference is < 2 N m there). (The hold's own noise, D times the noise of the
+    # velocity estimate, is the pre-meshing's, tested above.)
+    cores, rec = closed_loop(method, 0.0, 1100, noise_rad=noise_rad)
+    for i, core in enumerate(cores):
+        k0 = core.premesh.reference_origin_ns // PERIOD_NS
+        seg = rec['tm_all'][k0 - 1:k0 + 300, i]
+        assert np.abs(np.diff(seg)).max() <= bound_nm
+        assert np.abs(seg).max() <= 6.0          # (up to 4.4 N m with noise; 27 before)
+    # and the transition is not quieter than the run after it by accident: the phase did end
+    assert set(rec['phase'][k0:]) == {PHASE_REFERENCE}
 
 
 def test_without_pre_mesh_the_core_is_bit_identical():
