@@ -8,7 +8,8 @@
 # The profiles' t = 0 is the end of the pre-meshing hold (detection + hold_s), per wheel
 # (rgiwm_control.premesh, docs/control.md "The pre-meshing start"). duration_s is the whole run
 # on the simulation clock, pre-meshing included: 0.15 s to the flank from the middle of the gap,
-# 0.5 s hold, then the 10 s ramp and ~0.85 s at saturation.
+# 0.5 s hold, then the 10 s ramp (starting smoothly over 0.1 s, so it ends 50 ms later than
+# 10 s after the hold: rgiwm_control.premesh.REFERENCE_ONSET_S) and ~0.8 s at saturation.
 #
 # Limits of the file: as paper_start.yaml, and for pre_mesh (rgiwm_control.reference):
 #   motor_torque_nm                [-20, 0) N m and |x| <= max_abs_torque_nm
