@@ -9,9 +9,9 @@ other" before each run: a small negative motor torque closes the backlash gap on
     velocity damping, Tm = ``motor_torque_nm`` - D w^_m (w^_m the law's pseudo-derivative of
     theta_m), clamped to +-``max_abs_torque_nm`` (and to the controller's own limit), until
     the torsion angle from the two encoders, dtheta = theta_m - g_n theta_l - offset, has been
-    at or below the coast flank plus the tolerance, dtheta <= -L_n/2 + ``tolerance_rad``, for ``debounce_samples``
-    consecutive accepted samples. The detection is the last of them (its stamp and dtheta are
-    kept).
+    at or below the coast flank plus the tolerance, dtheta <= -L_n/2 + ``tolerance_rad``, for
+    ``debounce_samples`` consecutive accepted samples. The detection is the last of them (its
+    stamp and dtheta are kept).
 ``HOLD``
     the same torque law for ``hold_s`` after the detection stamp.
 ``REFERENCE``
