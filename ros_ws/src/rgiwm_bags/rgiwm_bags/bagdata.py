@@ -1,4 +1,6 @@
-"""A recorded run as numpy arrays: bag (rosbags) -> :mod:`rgiwm_common.metrics` inputs. No ROS import.
+"""A recorded run as numpy arrays: bag (rosbags) -> :mod:`rgiwm_common.metrics` inputs.
+
+No ROS import.
 
 Messages are decoded with the definitions embedded in the bag (the workspace need not be
 built), sorted by their ``header.stamp`` (integer ns; simulation time in the simulator), which
@@ -11,7 +13,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
+from collections.abc import Iterable
 
 import numpy as np
 from rosbags.highlevel import AnyReader
@@ -195,7 +198,7 @@ def load_run(bag: str | Path, plant_file: str | Path | None = None) -> RunData:
                     cols.setdefault(m.wheel, []).append((
                         _stamp_ns(m.header), int(m.index), int(m.flank),
                         float(m.torsional_velocity_radps)))
-    except Exception as err:  # noqa: BLE001 - rosbags raises several unrelated types
+    except Exception as err:
         raise BagDataError(f'{bag}: cannot read the bag: {err}') from err
 
     notes: list[str] = []

@@ -19,7 +19,8 @@ import json
 import math
 import sys
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -56,7 +57,8 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[str]], indent: str = '
     widths = [max(len(r[i]) for r in cols) for i in range(len(header))]
     def line(r: Sequence[str]) -> str:
         first = r[0].ljust(widths[0])
-        return indent + '  '.join([first, *(c.rjust(w) for c, w in zip(r[1:], widths[1:]))]).rstrip()
+        cells = (c.rjust(w) for c, w in zip(r[1:], widths[1:]))
+        return indent + '  '.join([first, *cells]).rstrip()
     return [line(header), indent + '  '.join('-' * w for w in widths), *map(line, rows)]
 
 
@@ -104,7 +106,8 @@ def format_run(run: RunData, m: RunMetrics) -> str:
         ['wheel', 'collisions', 'first peak [N m]', 'largest peak [N m]',
          f'w_l({m.end_time_s:g} s) [rad/s]', 'RMS window [s]', 'tracking RMS [N m]',
          'estimate RMS [N m]'], rows, '    ')
-    out.append(f'  vehicle speed at {m.end_time_s:g} s: {_f(m.vehicle_speed_at_end_mps, ".4f")} m/s')
+    out.append(f'  vehicle speed at {m.end_time_s:g} s: '
+               f'{_f(m.vehicle_speed_at_end_mps, ".4f")} m/s')
     vib = {name: w.estimate_vibration_rms_nm for name, w in m.wheels.items()}
     if any(math.isfinite(v) for v in vib.values()):
         out.append(f'  estimate vibration RMS (above {VIBRATION_CUTOFF_HZ:g} Hz, zero-phase; RMS '
@@ -117,19 +120,24 @@ def acceptance_checks(cmp: Comparison, prop: RunMetrics) -> list[tuple[str, bool
     a = ACCEPTANCE
     checks = []
     for name, w in cmp.wheels.items():
-        checks.append((f'{name}: largest impact reduced by >= {a["largest_impact_reduction_min_pct"]:g} % '
+        checks.append((f'{name}: largest impact reduced by >= '
+                       f'{a["largest_impact_reduction_min_pct"]:g} % '
                        f'({_f(w.largest_impact_reduction_pct, ".1f")} %)',
                        w.largest_impact_reduction_pct >= a['largest_impact_reduction_min_pct']))
-        checks.append((f'{name}: first impact reduced by >= {a["first_impact_reduction_min_pct"]:g} % '
+        checks.append((f'{name}: first impact reduced by >= '
+                       f'{a["first_impact_reduction_min_pct"]:g} % '
                        f'({_f(w.first_impact_reduction_pct, ".1f")} %)',
                        w.first_impact_reduction_pct >= a['first_impact_reduction_min_pct']))
-        checks.append((f'{name}: fewer collisions ({w.collisions_proposed} < {w.collisions_conventional})',
+        checks.append((f'{name}: fewer collisions '
+                       f'({w.collisions_proposed} < {w.collisions_conventional})',
                        w.collisions_proposed < w.collisions_conventional))
         p = prop.wheels[name]
         checks.append((f'{name}: tracking RMS <= {a["tracking_rms_max_nm"]:g} N m '
-                       f'({_f(p.tracking_rms_nm, ".4f")})', p.tracking_rms_nm <= a['tracking_rms_max_nm']))
+                       f'({_f(p.tracking_rms_nm, ".4f")})',
+                       p.tracking_rms_nm <= a['tracking_rms_max_nm']))
         checks.append((f'{name}: estimate RMS <= {a["estimate_rms_max_nm"]:g} N m '
-                       f'({_f(p.estimate_rms_nm, ".4f")})', p.estimate_rms_nm <= a['estimate_rms_max_nm']))
+                       f'({_f(p.estimate_rms_nm, ".4f")})',
+                       p.estimate_rms_nm <= a['estimate_rms_max_nm']))
     checks.append((f'vehicle speeds within {a["speed_difference_max_pct"]:g} % '
                    f'({_f(cmp.speed_difference_pct, "+.2f")} %)',
                    abs(cmp.speed_difference_pct) <= a['speed_difference_max_pct']))
@@ -153,14 +161,18 @@ def format_comparison(cmp: Comparison, conv: RunMetrics, prop: RunMetrics) -> st
              _f(w.first_impact_proposed_nm), _f(w.first_impact_reduction_pct, '.1f'), '-'],
             [f'{name} tracking RMS [N m]', _f(conv.wheels[name].tracking_rms_nm, '.4f'),
              _f(prop.wheels[name].tracking_rms_nm, '.4f'), '', '-'],
-            [f'{name} estimate RMS [N m]', 'n/a', _f(prop.wheels[name].estimate_rms_nm, '.4f'), '', '-'],
+            [f'{name} estimate RMS [N m]', 'n/a', _f(prop.wheels[name].estimate_rms_nm, '.4f'),
+             '', '-'],
             [f'{name} est. vibration [N m]', _f(conv.wheels[name].estimate_vibration_rms_nm, '.4f'),
              _f(prop.wheels[name].estimate_vibration_rms_nm, '.4f'), '', '-'],
         ]
-    rows.append([f'vehicle speed at {prop.end_time_s:g} s [m/s]', _f(cmp.speed_conventional_mps, '.4f'),
-                 _f(cmp.speed_proposed_mps, '.4f'), f'{_f(cmp.speed_difference_pct, "+.2f")} (diff)',
+    rows.append([f'vehicle speed at {prop.end_time_s:g} s [m/s]',
+                 _f(cmp.speed_conventional_mps, '.4f'),
+                 _f(cmp.speed_proposed_mps, '.4f'),
+                 f'{_f(cmp.speed_difference_pct, "+.2f")} (diff)',
                  paper['speed_at_10s']])
-    out += _table(['metric', 'conventional', 'proposed', 'reduction [%]', 'paper (sec. IV-C)'], rows)
+    out += _table(['metric', 'conventional', 'proposed', 'reduction [%]', 'paper (sec. IV-C)'],
+                  rows)
     out.append('  acceptance (issue 4):')
     out += [f'    [{"PASS" if ok else "FAIL"}] {text}' for text, ok in acceptance_checks(cmp, prop)]
     return '\n'.join(out)
@@ -284,10 +296,10 @@ def make_figure(runs: Sequence[RunData], metrics: Sequence[RunMetrics], layout: 
     range shaded) and, for ``zoom_s`` > 0, a column over [0, zoom_s] s with its own y range;
     the legends, one per row, sit in a column of their own to the right of the data.
     """
-    import matplotlib
+    import matplotlib  # noqa: PLC0415 - matplotlib only when a figure is asked for
     matplotlib.use('Agg')
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415 - likewise
+    from matplotlib.figure import Figure  # noqa: PLC0415 - likewise
 
     panels = FIG8_PANELS if layout == 'fig8' else FIG7_PANELS
     wheels = sorted({w for r in runs for w in r.wheels})
@@ -384,7 +396,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     ap.add_argument('--json', type=output_file,
                     help="write all metrics as JSON to this file ('-': stdout)")
     ap.add_argument('--plant', type=existing_file, help='plant parameter file for the '
-                    'conventional reference (default: the one attached to each run, else Table III)')
+                    'conventional reference (default: the one attached to each run, else '
+                    'Table III)')
     ap.add_argument('--end-time', type=finite_float(0.0, MAX_END_TIME_S, lo_open=True, unit='s'),
                     default=10.0, help=f's, metrics end, in (0, {MAX_END_TIME_S:g}] (default 10)')
     ap.add_argument('--rms-start', type=finite_float(0.0, MAX_END_TIME_S, unit='s'), default=2.0,
@@ -430,7 +443,8 @@ def _main(argv: Sequence[str] | None = None) -> int:
         write_figure(runs, metrics, fig8, 'fig8', args.zoom_s)
         print(f'report: figure {fig8}', file=text_out)
     if args.rrd:
-        from rgiwm_bags.rerun_export import export
+        # rerun (and its blueprint module) only when a recording is asked for
+        from rgiwm_bags.rerun_export import export  # noqa: PLC0415
         export(runs, metrics, args.rrd, zoom_s=args.zoom_s)
         print(f'report: rerun recording {args.rrd}', file=text_out)
     if json_out:

@@ -35,7 +35,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from collections.abc import Sequence
 
 from rgiwm_common.contract import encoder_joints
 from rgiwm_control.design import ControllerParams
@@ -277,7 +277,7 @@ class ControllerCore:
         (t0, m0, l0), (t1, m1, l1) = self._chain_first, self._chain_last
         dt_s = (t1 - t0) * 1e-9
         wm, wl = (m1 - m0) / dt_s, (l1 - l0) / dt_s
-        x, c = self.law._x, self.law.coefficients  # noqa: SLF001 - the law's own package
+        x, c = self.law._x, self.law.coefficients
         d_wm, d_wl = wm - x[X_WM], wl - x[X_WL]
         x[X_THM], x[X_THL], x[X_WM], x[X_WL] = m1, l1, wm, wl
         x[X_RFU] += c[C_JW] * d_wm
@@ -311,7 +311,7 @@ class ControllerCore:
             if pm.on_sample(stamp_ns, self.torsion_angle_rad) == PHASE_REFERENCE:
                 # The phase ends at this sample: the law takes over with the PI integral at
                 # zero (it was not allowed to wind up against the pre-meshing torque).
-                law._x[X_INT] = 0.0  # noqa: SLF001 - the law's own package
+                law._x[X_INT] = 0.0
         out = law.step(thm, thl, self._reference_at(stamp_ns))
         if pm is not None and pm.phase != PHASE_REFERENCE:
             out = self._phase_output(out, pm)
@@ -331,7 +331,7 @@ class ControllerCore:
         torque = pm.torque_nm(out.motor_velocity_estimate_radps)
         self.hold_torque_nm = torque
         self.law.tm_prev = torque
-        self.law._x[X_INT] = 0.0  # noqa: SLF001 - the law's own package
+        self.law._x[X_INT] = 0.0
         unlimited = pm.unlimited_nm
         return dataclasses.replace(out, motor_torque_command_nm=torque,
                                    motor_torque_unlimited_nm=unlimited, limited=torque != unlimited)

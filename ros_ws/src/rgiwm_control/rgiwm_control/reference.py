@@ -40,14 +40,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
+from collections.abc import Mapping
 
 import numpy as np
 from numba import njit
 
 from rgiwm_common import (WHEELS, ParameterError, build_dataclass, flatten, read_ros_parameters,
                           short_repr)
-from rgiwm_common.cli import check_safe_name
+from rgiwm_common.cli import ArgumentParser, check_safe_name, existing_file, run_cli
 
 from rgiwm_control.design import METHODS
 from rgiwm_control.premesh import PreMeshConfig, check_pre_mesh
@@ -119,7 +120,7 @@ class Trajectory:
         self._values = np.array(values, dtype=np.float64)
 
     @classmethod
-    def from_profile(cls, p: Profile) -> 'Trajectory':
+    def from_profile(cls, p: Profile) -> Trajectory:
         """The breakpoints of profile ``p``."""
         check_profile(p)
         t0, a, b = p.start_s, p.initial_nm, p.final_nm
@@ -243,8 +244,6 @@ def load_scenario(path: str | Path, node_name: str = 'rgiwm_reference') -> Scena
 def main(argv=None) -> int:
     """``python -m rgiwm_control.reference FILE``: check a scenario file and print its name
     (for shell scripts that name bags after it); a bad file is one line on stderr and exit 2."""
-    from rgiwm_common.cli import ArgumentParser, existing_file, run_cli
-
     def _main(argv):
         ap = ArgumentParser(prog='rgiwm_control.reference',
                             description='Check a scenario file and print its name.')
