@@ -26,6 +26,7 @@ setup(
             'rerun_export=rgiwm_bags.rerun_export:main',
             'bag_reindex=rgiwm_bags.bagindex:main',
             'latency_probe=rgiwm_bags.latency:main',
+            'can_summary=rgiwm_bags.cansummary:main',
         ],
     },
 )

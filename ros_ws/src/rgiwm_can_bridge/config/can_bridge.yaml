@@ -18,8 +18,14 @@ can_bridge:
       recovery_good_commands_n: 10  # consecutive valid commands that clear a latched fault
       encoder_timeout_s: 0.005  # a sample older than this is never published; no sample -> fault
       answer_window_n: 100      # a command must answer one of the last 100 samples published
+    time_source:                # docs/can.md, "Time": stamps = epoch + n * T, n from the alive counter
+      mode: realtime            # realtime: safety checks on the monotonic clock; lockstep (lab bus only): on virtual time
+      stamp_epoch: wall         # wall: receive time of the first sample (the car); zero: 0 (lab: the fake car's plant time)
+      sample_period_s: 0.001    # T, the car's encoder sample period
+      max_offset_s: 0.005       # wall epoch: re-anchor when stamp and receive time drift apart this far
     fault_frame_period_s: 0.01  # zero-torque frames at 100 Hz while a wheel is faulted
     shutdown_zero_frames_n: 3   # zero-torque frames per wheel on shutdown
     diagnostics_period_s: 1.0   # /can_bridge/diagnostics
     idle_bus_s: 1.0             # no encoder frame for this long = idle bus (reported)
     log_throttle_s: 10.0        # the same warning at most once per 10 s
+    encoders_before_commands_s: 0.0  # > 0 (car.sh: 2): commands listened to only after encoder samples of every wheel; none within this long -> exit 2

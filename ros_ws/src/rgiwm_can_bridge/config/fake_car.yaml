@@ -16,3 +16,4 @@ fake_car:
     plant_factory: 'rgiwm_can_bridge.fake_car:table3_plant'
     duration_s: 0.0             # 0 = until SIGINT
     max_lag_periods_n: 20
+    lockstep_timeout_s: 30.0    # lockstep: wall s to wait for the answers to one sample

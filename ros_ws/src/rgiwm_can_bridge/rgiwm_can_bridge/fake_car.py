@@ -44,7 +44,7 @@ from rgiwm_can_bridge.codec import (AliveCounters, EncoderFrame, FrameCodec, Fra
 from rgiwm_can_bridge.params import FakeCarParams, bus_kwargs, load_fake_car_params
 
 __all__ = ['PlantLike', 'SimPlantAdapter', 'table3_plant', 'load_plant_factory', 'Inverter',
-           'FakeCar', 'main']
+           'FakeCar', 'run_realtime', 'run_lockstep', 'LockstepError', 'main']
 
 
 class PlantLike(Protocol):
@@ -188,15 +188,21 @@ class FakeCar:
 
     def _drain(self, now_ns: int) -> None:
         while (msg := self.bus.recv(timeout=0.0)) is not None:
-            errors_before = self.receiver.errors()
-            frame = self.receiver.receive(msg)
-            index = self._cmd_ids.get(msg.arbitration_id)
-            if index is None:
-                continue
-            if isinstance(frame, TorqueCommandFrame):
-                self.inverters[index].command(frame, now_ns)
-            elif self.receiver.errors() > errors_before:
-                self.inverters[index].corrupt()
+            self.feed(msg, now_ns)
+
+    def feed(self, msg: can.Message, now_ns: int) -> int | None:
+        """One received frame; returns the wheel index when it was a valid torque frame."""
+        errors_before = self.receiver.errors()
+        frame = self.receiver.receive(msg)
+        index = self._cmd_ids.get(msg.arbitration_id)
+        if index is None:
+            return None
+        if isinstance(frame, TorqueCommandFrame):
+            self.inverters[index].command(frame, now_ns)
+            return index
+        if self.receiver.errors() > errors_before:
+            self.inverters[index].corrupt()
+        return None
 
     def _send(self, frame: Any) -> None:
         try:
@@ -223,6 +229,11 @@ class FakeCar:
     def step(self, now_ns: int) -> np.ndarray:
         """One period: commands in, plant step, encoder frames out. Returns the torques [N m]."""
         self._drain(now_ns)
+        return self.advance(now_ns)
+
+    def advance(self, now_ns: int) -> np.ndarray:
+        """The period's inverter torques (watchdogs at ``now_ns``), plant step, the encoder
+        frames of the new sample (and the status frames when due). Returns the torques."""
         torque = np.array([inv.tick(now_ns) for inv in self.inverters])
         self.plant.step(torque)
         self.step_count += 1
@@ -280,10 +291,75 @@ def run_realtime(car: FakeCar, stop: threading.Event,
     stats = car.stats()
     p = np.asarray(periods_ns, dtype=np.float64) / 1e3
     stats['timing'] = {
-        'period_us': params.period_s * 1e6, 'misses': misses, 'resyncs': resyncs,
+        'mode': 'realtime', 'period_us': params.period_s * 1e6, 'misses': misses, 'resyncs': resyncs,
         'period_p50_us': float(np.percentile(p, 50)) if p.size else None,
         'period_p99_us': float(np.percentile(p, 99)) if p.size else None,
         'period_max_us': float(p.max()) if p.size else None,
+    }
+    return stats
+
+
+class LockstepError(RuntimeError):
+    """No answer to a sample within ``lockstep_timeout_s`` (wall): the loop is broken."""
+
+
+def run_lockstep(car: FakeCar, stop: threading.Event,
+                 clock_ns: Callable[[], int] = time.monotonic_ns,
+                 recv_timeout_s: float = 0.05) -> dict[str, Any]:
+    """Run ``car`` in virtual time: sample ``k + 1`` only after both wheels' answers to ``k``.
+
+    Virtual time is ``k * period_s``: the inverters' watchdogs run on it (a frame answering
+    sample ``k`` arrives at ``k * T`` however long the machine took), so a run is deterministic
+    and independent of the machine's speed. The answer to sample ``k`` is the first valid
+    torque frame of the wheel received after sample ``k`` was sent (in lockstep the bridge
+    sends exactly one frame per command and, its safety clock being virtual too, no periodic
+    fault frames; a further frame before the other wheel answered is applied and counted as
+    ``extra_frames``). Frames already on the bus before sample 0 are taken at virtual time 0.
+    Raises LockstepError when a wheel has not answered within ``lockstep_timeout_s``
+    wall-clock seconds; ``stop`` ends it early. ``clock_ns`` (wall, monotonic) only measures.
+    """
+    params = car.params
+    period_ns = int(round(params.period_s * 1e9))
+    timeout_ns = int(round(params.lockstep_timeout_s * 1e9))
+    n_steps = int(round(params.duration_s / params.period_s)) if params.duration_s > 0 else None
+    car._drain(0)
+    car.send_encoders()                      # sample 0: the plant at rest, virtual time 0
+    waits_ns: list[int] = []
+    extra = 0
+    start = clock_ns()
+    n_wheels = len(car.wheels)
+    while not stop.is_set() and (n_steps is None or car.step_count < n_steps):
+        k = car.step_count
+        now_virtual = k * period_ns
+        answered: set[int] = set()
+        t0 = clock_ns()
+        while len(answered) < n_wheels and not stop.is_set():
+            msg = car.bus.recv(timeout=recv_timeout_s)
+            if msg is not None:
+                index = car.feed(msg, now_virtual)
+                if index is not None:
+                    extra += index in answered
+                    answered.add(index)
+            elif clock_ns() - t0 > timeout_ns:
+                missing = [w for i, w in enumerate(car.wheels) if i not in answered]
+                raise LockstepError(
+                    f'lockstep: no torque frame from {", ".join(missing)} answering sample {k} '
+                    f'(t = {now_virtual * 1e-9:.3f} s) within {params.lockstep_timeout_s:g} s')
+        if len(answered) < n_wheels:
+            break                            # stopped
+        waits_ns.append(clock_ns() - t0)
+        car.advance(now_virtual)
+    wall_ns = clock_ns() - start
+    stats = car.stats()
+    w = np.asarray(waits_ns, dtype=np.float64) / 1e3
+    stats['timing'] = {
+        'mode': 'lockstep', 'period_us': params.period_s * 1e6, 'wall_s': wall_ns / 1e9,
+        'real_time_factor': (car.step_count * params.period_s) / (wall_ns / 1e9)
+        if wall_ns > 0 else None,
+        'extra_frames': extra,
+        'answer_wait_p50_us': float(np.percentile(w, 50)) if w.size else None,
+        'answer_wait_p99_us': float(np.percentile(w, 99)) if w.size else None,
+        'answer_wait_max_us': float(w.max()) if w.size else None,
     }
     return stats
 

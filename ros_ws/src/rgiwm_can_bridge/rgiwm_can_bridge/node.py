@@ -26,6 +26,7 @@ network namespace when the bus is udp_multicast):
 
 from __future__ import annotations
 
+import array
 import collections
 import dataclasses
 import math
@@ -49,6 +50,7 @@ from rgiwm_can_bridge.errors import CodecError
 from rgiwm_can_bridge.params import BridgeParams, ParameterError, bus_kwargs, load_bridge_params
 from rgiwm_can_bridge.safety import (BusActivity, CommandWatchdog, EncoderAssembler,
                                      FaultReason, TorqueDecision)
+from rgiwm_can_bridge.sampleclock import SampleClock
 from rgiwm_common.noderun import run_node
 
 __all__ = ['CanBridge', 'main', 'DATA_QOS']
@@ -86,9 +88,14 @@ class _Wheel:
     reported_fault: FaultReason | None = FaultReason.NO_COMMAND
     status: InverterStatusFrame | None = None
     counts: collections.Counter = dataclasses.field(default_factory=collections.Counter)
-    #: age of each command's stamp on arrival (ns) since the last diagnostics: the loop's round
-    #: trip from the encoder frame's reception to its answer
+    #: age of each answer on arrival (ns, bridge's monotonic clock) since the last
+    #: diagnostics: the loop's round trip from the encoder frame's reception to its answer
     ages_ns: list = dataclasses.field(default_factory=list)
+    #: the same over the whole run (for the final diagnostics and the lab report)
+    run_ages_ns: array.array = dataclasses.field(default_factory=lambda: array.array('q'))
+    #: stamp -> monotonic receive time of the sample's first frame (the last few samples)
+    rx_mono: collections.OrderedDict = dataclasses.field(
+        default_factory=collections.OrderedDict)
 
 
 class CanBridge(Node):
@@ -101,7 +108,9 @@ class CanBridge(Node):
         self.params: BridgeParams = load_bridge_params(path)
         p = self.params
         self.codec = FrameCodec(p.dbc_file or None, p.wheels)
-        now_mono = time.monotonic_ns()
+        # The car's sample clock: the encoder stamps, and in lockstep the safety clock.
+        self.clock = SampleClock(p.time_source)
+        now_mono = self._safety_now()
         self.wheels: list[_Wheel] = [
             _Wheel(name=w, cmd_id=self.codec.arbitration_id(FrameKind.TORQUE_COMMAND, w),
                    watchdog=CommandWatchdog(p.safety, now_mono),
@@ -121,15 +130,18 @@ class CanBridge(Node):
         self._counts: collections.Counter[str] = collections.Counter()
         # idle = no encoder frame for idle_bus_s; counted from the start, so that a bus without
         # a car is reported once, idle_bus_s after start-up
-        self._bus_activity = BusActivity(p.idle_bus_s, now_mono)
+        self._bus_activity = BusActivity(p.idle_bus_s, time.monotonic_ns())
         self._idle = False
         self._last_errors = 0
         for wheel in self.wheels:
             wheel.publisher = self.create_publisher(JointState, f'{wheel.name}/encoders',
                                                     DATA_QOS)
-            wheel.subscription = self.create_subscription(
-                JointState, f'{wheel.name}/motor_torque_command',
-                lambda msg, w=wheel: self._on_command(w, msg), DATA_QOS)
+        self._opened_mono = time.monotonic_ns()
+        self._commands_timer = None
+        if p.encoders_before_commands_s > 0:
+            self._commands_timer = self.create_timer(0.01, self._listen_when_encoders_seen)
+        else:
+            self._listen_to_commands()
         self._diag_pub = self.create_publisher(DiagnosticArray, '/can_bridge/diagnostics', 10)
         self._diag_timer = self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
         self._stop = threading.Event()
@@ -138,9 +150,56 @@ class CanBridge(Node):
         self._rx_thread.start()
         self.get_logger().info(
             f'{p.bus.interface}:{p.bus.channel} ({self.codec.dbc_path.name}), wheels '
-            f'{", ".join(p.wheels)}; command timeout {p.safety.command_timeout_s * 1e3:g} ms, '
+            f'{", ".join(p.wheels)}; time source {p.time_source.mode} (stamps: epoch '
+            f'{p.time_source.stamp_epoch} + n * {p.time_source.sample_period_s * 1e3:g} ms); '
+            f'command timeout {p.safety.command_timeout_s * 1e3:g} ms, '
             f'|T_m| <= {p.safety.max_abs_torque_nm:g} N m; zero torque until '
             f'{p.safety.recovery_good_commands_n} valid commands arrive')
+
+    # -- commands only after the encoders (car) -------------------------------------------
+    def _listen_to_commands(self) -> None:
+        for wheel in self.wheels:
+            wheel.subscription = self.create_subscription(
+                JointState, f'{wheel.name}/motor_torque_command',
+                lambda msg, w=wheel: self._on_command(w, msg), DATA_QOS)
+
+    def _listen_when_encoders_seen(self) -> None:
+        """Timer (executor thread): subscribe to the commands once every wheel's encoder
+        samples were published; refuse to run when none came in time."""
+        p = self.params
+        silent = [w.name for w in self.wheels if not w.watchdog.counts['samples']]
+        if not silent:
+            self.destroy_timer(self._commands_timer)
+            self._commands_timer = None
+            self._listen_to_commands()
+            self.get_logger().info('encoder samples of every wheel seen: listening to the '
+                                   'torque commands')
+            return
+        if time.monotonic_ns() - self._opened_mono > p.encoders_before_commands_s * 1e9:
+            raise ParameterError(
+                f'can_bridge: refusing to start: no encoder samples from {", ".join(silent)} '
+                f'within encoders_before_commands_s = {p.encoders_before_commands_s:g} s on '
+                f'{p.bus.interface}:{p.bus.channel} (is the car on and the bus wired?)')
+
+    # -- time (docs/can.md, "Time") -------------------------------------------------------
+    def _safety_now(self) -> int:
+        """The clock of every safety check (ns): the bridge's monotonic clock, or in lockstep
+        the virtual time of the latest encoder sample received (rgiwm_can_bridge.sampleclock)."""
+        return self.clock.now_ns() if self.clock.lockstep else time.monotonic_ns()
+
+    def _loop_age(self, wheel: _Wheel, stamp_ns: int, now_mono: int) -> None:
+        """Record the loop age of an answer to the sample stamped ``stamp_ns``."""
+        rx = wheel.rx_mono.pop(stamp_ns, None)
+        if rx is not None:
+            age = now_mono - rx
+            wheel.ages_ns.append(age)
+            wheel.run_ages_ns.append(age)
+
+    def _sample_received(self, wheel: _Wheel, stamp_ns: int) -> None:
+        if stamp_ns not in wheel.rx_mono:
+            wheel.rx_mono[stamp_ns] = time.monotonic_ns()
+            while len(wheel.rx_mono) > 256:
+                wheel.rx_mono.popitem(last=False)
 
     # -- transmit --------------------------------------------------------------------------
     def _send_torque(self, wheel: _Wheel, decision: TorqueDecision, now_mono_ns: int,
@@ -173,12 +232,12 @@ class CanBridge(Node):
 
     # -- commands (executor thread) ------------------------------------------------------------
     def _on_command(self, wheel: _Wheel, msg: JointState) -> None:
-        now_mono = time.monotonic_ns()
+        now_mono = self._safety_now()
         malformed = len(msg.effort) != 1 or (len(msg.name) > 0
                                              and list(msg.name) != [f'{wheel.name}_motor'])
         torque = float(msg.effort[0]) if len(msg.effort) >= 1 else math.nan
         stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        wheel.ages_ns.append(time.time_ns() - stamp_ns)
+        self._loop_age(wheel, stamp_ns, time.monotonic_ns())
         with self._state_lock:
             decision = wheel.watchdog.on_command(torque, stamp_ns, now_mono, malformed)
         self._send_torque(wheel, decision, now_mono)
@@ -199,7 +258,7 @@ class CanBridge(Node):
                                           throttle_duration_sec=p.log_throttle_s)
                 time.sleep(tick_s)
                 continue
-            now_mono = time.monotonic_ns()
+            now_mono = self._safety_now()
             # This thread is also the watchdog's clock: nothing may end it but close().
             try:
                 if msg is not None:
@@ -223,27 +282,33 @@ class CanBridge(Node):
                                           throttle_duration_sec=self.params.log_throttle_s)
             return
         if isinstance(frame, EncoderFrame):
-            self._bus_activity.on_encoder_frame(now_mono)
+            self._bus_activity.on_encoder_frame(time.monotonic_ns())
             now_wall = time.time_ns()
-            stamp_ns = int(round(msg.timestamp * 1e9)) if msg.timestamp else 0
-            if abs(stamp_ns - now_wall) > _STAMP_PLAUSIBLE_NS:
+            rx_ns = int(round(msg.timestamp * 1e9)) if msg.timestamp else 0
+            if abs(rx_ns - now_wall) > _STAMP_PLAUSIBLE_NS:
                 self._counts['bus_stamp_unusable'] += 1
-                stamp_ns = now_wall
+                rx_ns = now_wall
             wheel = self._by_name[frame.wheel]
-            sample = wheel.assembler.add(frame, stamp_ns, now_wall)
+            # The sample's stamp on the car's sample clock (epoch + n T, n from the counter).
+            stamp_ns = self.clock.sample(frame.wheel, frame.alive_counter, rx_ns)
+            self._sample_received(wheel, stamp_ns)
+            if self.clock.lockstep:        # staleness in virtual time: both halves are at n T
+                sample = wheel.assembler.add(frame, stamp_ns, stamp_ns)
+            else:
+                sample = wheel.assembler.add(frame, rx_ns, now_wall)
             if sample is not None:
                 out = JointState()
-                out.header.stamp = _to_time(sample.stamp_ns)
+                out.header.stamp = _to_time(stamp_ns)
                 out.name = wheel.joint_names
                 out.position = [sample.theta_m_rad, sample.theta_l_rad]
                 with self._state_lock:     # recorded before it leaves: no answer overtakes it
-                    wheel.watchdog.on_sample_published(sample.stamp_ns, time.monotonic_ns())
+                    wheel.watchdog.on_sample_published(stamp_ns, self._safety_now())
                 wheel.publisher.publish(out)
         elif isinstance(frame, InverterStatusFrame):
             self._by_name[frame.wheel].status = frame
 
     def _periodic(self, now_mono: int, fault_period_ns: int) -> None:
-        now_wall = time.time_ns()
+        now_wall = now_mono if self.clock.lockstep else time.time_ns()
         for wheel in self.wheels:
             with self._state_lock:
                 fault = wheel.watchdog.check(now_mono)
@@ -251,7 +316,7 @@ class CanBridge(Node):
             if fault is not None and now_mono - wheel.last_tx_ns >= fault_period_ns:
                 self._send_torque(wheel, TorqueDecision(0.0, False, fault), now_mono)
             self._report_fault(wheel)
-        idle = self._bus_activity.idle(now_mono)
+        idle = self._bus_activity.idle(time.monotonic_ns())
         if idle != self._idle:
             self._idle = idle
             if idle:
@@ -262,7 +327,8 @@ class CanBridge(Node):
                 self.get_logger().info('encoder frames arriving')
 
     # -- diagnostics -----------------------------------------------------------------------
-    def _publish_diagnostics(self) -> None:
+    def _publish_diagnostics(self, final: bool = False) -> None:
+        """Every counter; ``final`` (on close) adds the whole run's loop age."""
         p = self.params
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
@@ -274,14 +340,19 @@ class CanBridge(Node):
         bus.level = DiagnosticStatus.WARN if self._idle or errors else DiagnosticStatus.OK
         bus.message = ('idle: no encoder frames' if self._idle else 'receiving') + \
             (f', {errors} frames dropped' if errors else '')
+        clock = {f'sample_clock_{k}': v for k, v in dict(self.clock.counts).items()}
+        clock['time_source'] = f'{p.time_source.mode}, epoch {p.time_source.stamp_epoch}'
         bus.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(rx.items())] + \
-            [KeyValue(key=k, value=str(v)) for k, v in sorted(dict(self._counts).items())]
+            [KeyValue(key=k, value=str(v)) for k, v in sorted(dict(self._counts).items())] + \
+            [KeyValue(key=k, value=str(v)) for k, v in sorted(clock.items())]
         arr.status.append(bus)
         for wheel in self.wheels:
             st = DiagnosticStatus(name=f'can_bridge: {wheel.name}',
                                   hardware_id=f'{p.bus.interface}:{p.bus.channel}')
             fault = wheel.watchdog.fault
-            if fault is None and self._idle:     # cannot happen (encoder timeout <= idle)
+            if fault is None and self._idle and not self.clock.lockstep:
+                # cannot happen in real time (encoder timeout <= idle); in lockstep the safety
+                # clock is virtual and a stalled loop is only reported on the bus status
                 fault = FaultReason.NO_ENCODER
             if fault is None:
                 st.level, st.message = DiagnosticStatus.OK, 'commands valid, torque enabled'
@@ -299,6 +370,8 @@ class CanBridge(Node):
                 values['command_age_p50_ms'] = f'{np.percentile(a, 50):.3f}'
                 values['command_age_p99_ms'] = f'{np.percentile(a, 99):.3f}'
                 values['command_age_max_ms'] = f'{a.max():.3f}'
+            if final:
+                values.update(_run_ages(wheel.run_ages_ns))
             if wheel.status is not None:
                 values['inverter_state'] = wheel.status.state.name
                 values['inverter_fault'] = wheel.status.fault.name
@@ -309,19 +382,34 @@ class CanBridge(Node):
 
     # -- shutdown --------------------------------------------------------------------------
     def close(self) -> None:
-        """Stop the receive thread, send zero torque to every inverter, close the bus."""
+        """Stop the receive thread, send zero torque to every inverter, close the bus; the
+        final diagnostics (whole-run figures) go out after the last frame."""
         if self._closed:
             return
         self._closed = True
         self._stop.set()
         self._rx_thread.join(timeout=2.0)
-        now_mono = time.monotonic_ns()
+        now_mono = self._safety_now()
         for wheel in self.wheels:
             with self._state_lock:
                 decision = wheel.watchdog.force(FaultReason.SHUTDOWN)
             for _ in range(self.params.shutdown_zero_frames_n):
                 self._send_torque(wheel, decision, now_mono, closing=True)
         self.bus.shutdown()
+        try:
+            self._publish_diagnostics(final=True)
+        except Exception as err:  # noqa: BLE001 - the frames are out; report and go on
+            print(f'can_bridge: final diagnostics not published: {err}', file=sys.stderr)
+
+
+def _run_ages(ages_ns: list) -> dict[str, str]:
+    """Loop age over the whole run so far: p50/p99/max (ms) and the number of answers."""
+    if not ages_ns:
+        return {}
+    a = np.asarray(ages_ns, dtype=np.float64) / 1e6
+    return {'loop_age_run_p50_ms': f'{np.percentile(a, 50):.3f}',
+            'loop_age_run_p99_ms': f'{np.percentile(a, 99):.3f}',
+            'loop_age_run_max_ms': f'{a.max():.3f}', 'loop_age_run_n': str(a.size)}
 
 
 def _make_bridge() -> CanBridge:

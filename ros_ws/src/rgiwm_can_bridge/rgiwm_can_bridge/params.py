@@ -24,6 +24,7 @@ from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_para
 from rgiwm_can_bridge.codec import WHEEL_CODES, WHEELS
 from rgiwm_can_bridge.safety import (MAX_FRAME_TORQUE_NM, TIMEOUT_MAX_S, TIMEOUT_MIN_S,
                                      SafetyParams)
+from rgiwm_can_bridge.sampleclock import LAB_INTERFACES, TimeSourceParams
 
 _TIMEOUT_BOUNDS = {'min': TIMEOUT_MIN_S, 'max': TIMEOUT_MAX_S}
 
@@ -54,6 +55,8 @@ class BridgeParams:
 
     bus: BusParams = BusParams()
     safety: SafetyParams = SafetyParams()
+    #: the car's sample clock and the clock of the safety checks (rgiwm_can_bridge.sampleclock)
+    time_source: TimeSourceParams = TimeSourceParams()
     #: DBC file; '' = the package's config/rgiwm.dbc
     dbc_file: str = ''
     wheels: tuple[str, ...] = WHEELS
@@ -74,6 +77,13 @@ class BridgeParams:
     idle_bus_s: float = dataclasses.field(default=1.0, metadata={'min': 0.01, 'max': 10.0})
     #: the same warning is logged at most once per this period (s)
     log_throttle_s: float = dataclasses.field(default=10.0, metadata={'min': 0.1, 'max': 3600.0})
+    #: > 0 (the car): listen to the torque commands only once encoder samples of every wheel
+    #: were published, and refuse to run (exit 2) when that has not happened this long (s)
+    #: after the bus was opened; a controller arms only when the hardware side listens, so no
+    #: controller arms before the encoders are seen. 0: listen from the start (the lab, where
+    #: the fake car waits for the armed controllers before its first sample)
+    encoders_before_commands_s: float = dataclasses.field(default=0.0,
+                                                          metadata={'min': 0.0, 'max': 60.0})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,6 +111,10 @@ class FakeCarParams:
     duration_s: float = dataclasses.field(default=0.0, metadata={'min': 0.0, 'max': 86400.0})
     #: behind by more than this many periods -> resynchronise the schedule (counted)
     max_lag_periods_n: int = dataclasses.field(default=20, metadata={'min': 1, 'max': 10000})
+    #: lockstep only: wall-clock seconds to wait for both answers to one sample before the run
+    #: fails (a hung bridge or controller stops virtual time; this ends it)
+    lockstep_timeout_s: float = dataclasses.field(default=30.0,
+                                                  metadata={'min': 0.1, 'max': 600.0})
 
 
 def _build(cls: type[T], flat: Mapping[str, Any], where: str) -> T:
@@ -148,7 +162,21 @@ def load_bridge_params(path: str | Path, node_name: str = 'can_bridge') -> Bridg
         raise ParameterError(
             f'{where}idle_bus_s: must be >= safety.encoder_timeout_s '
             f'({params.safety.encoder_timeout_s:g} s), got {params.idle_bus_s:g}')
+    _check_time_source(params, where)
     return params
+
+
+def _check_time_source(params: BridgeParams, where: str) -> None:
+    """Lockstep (virtual time) only on a lab bus; the offset within the counter's range."""
+    ts = params.time_source
+    if ts.mode == 'lockstep' and params.bus.interface not in LAB_INTERFACES:
+        raise ParameterError(
+            f'{where}time_source.mode: lockstep (virtual time) is only for a lab bus '
+            f'({", ".join(LAB_INTERFACES)}), got bus.interface {params.bus.interface!r}')
+    if ts.max_offset_s > 8 * ts.sample_period_s:
+        raise ParameterError(
+            f'{where}time_source.max_offset_s: must be <= 8 sample periods '
+            f'({8 * ts.sample_period_s:g} s), got {ts.max_offset_s:g}')
 
 
 def load_fake_car_params(path: str | Path, node_name: str = 'fake_car') -> FakeCarParams:

@@ -86,6 +86,10 @@ class FaultReason(str, enum.Enum):
     NO_ENCODER = 'no encoder sample (encoder timeout or idle bus)'
     MALFORMED = 'malformed command message'
     SHUTDOWN = 'bridge shutting down'
+    #: a controller's last word (rgiwm_control: zero torque stamped 1 ns after the last sample
+    #: it accepted): zero torque, latched, counted apart from UNANSWERED so that the normal
+    #: end of a run is not reported as a fault
+    STOPPED = 'the controller stopped (its last zero-torque command)'
 
 
 @dataclasses.dataclass(frozen=True)
@@ -171,6 +175,9 @@ class CommandWatchdog:
         self.counts['commands'] += 1
         self.check(now_ns)
         reason = FaultReason.MALFORMED if malformed else self._answer_fault(stamp_ns, now_ns)
+        if (reason is FaultReason.UNANSWERED and torque_nm == 0.0 and stamp_ns is not None
+                and stamp_ns - 1 in self._samples):
+            reason = FaultReason.STOPPED
         if reason is None:
             if not math.isfinite(torque_nm):
                 reason = FaultReason.NON_FINITE

@@ -20,7 +20,7 @@ __all__ = [
     'WHEELS', 'NS_PER_S', 'QosSpec', 'STREAM_QOS', 'LATCHED_QOS', 'EVENT_QOS',
     'DIAGNOSTICS_QOS', 'Topic', 'ENCODERS', 'MOTOR_TORQUE_COMMAND', 'GROUND_TRUTH',
     'CONTROLLER_STATE', 'TORQUE_REFERENCE', 'VEHICLE_VELOCITY', 'GEAR_COLLISIONS', 'CLOCK',
-    'SIM_DIAGNOSTICS', 'CAN_BRIDGE_DIAGNOSTICS', 'TOPICS', 'WHEEL_TOPICS', 'topic_by_name',
+    'SIM_DIAGNOSTICS', 'CAN_BRIDGE_DIAGNOSTICS', 'FAKE_CAR_DIAGNOSTICS', 'TOPICS', 'WHEEL_TOPICS', 'topic_by_name',
     'motor_joint', 'load_joint', 'encoder_joints', 'reference_joint', 'wheel_of_namespace',
     'stamp_ns', 'split_stamp_ns', 'time_ns', 'header_stamp_ns', 'duration_s', 'seconds_to_ns', 'ns_to_seconds',
     'encoder_subscribers_expected',
@@ -85,26 +85,28 @@ ENCODERS = Topic('encoders', 'sensor_msgs/msg/JointState', STREAM_QOS, True,
 MOTOR_TORQUE_COMMAND = Topic('motor_torque_command', 'sensor_msgs/msg/JointState', STREAM_QOS,
                              True, ('controller',), '1 kHz, one per encoder message')
 GROUND_TRUTH = Topic('ground_truth', 'rgiwm_interfaces/msg/WheelGroundTruth', STREAM_QOS, True,
-                     ('sim',), '1 kHz')
+                     ('sim', 'fake_car'), '1 kHz')
 CONTROLLER_STATE = Topic('controller_state', 'rgiwm_interfaces/msg/WheelControllerState',
                          STREAM_QOS, True, ('controller',), '1 kHz, one per command')
 TORQUE_REFERENCE = Topic('torque_reference', 'trajectory_msgs/msg/JointTrajectory', LATCHED_QOS,
                          True, ('reference',), 'once per scenario')
 VEHICLE_VELOCITY = Topic('/vehicle/velocity', 'geometry_msgs/msg/TwistStamped', STREAM_QOS,
-                         False, ('sim',), '1 kHz')
+                         False, ('sim', 'fake_car'), '1 kHz')
 GEAR_COLLISIONS = Topic('/gear_collisions', 'rgiwm_interfaces/msg/GearCollision', EVENT_QOS,
-                        False, ('sim',), 'event')
+                        False, ('sim', 'fake_car'), 'event')
 CLOCK = Topic('/clock', 'rosgraph_msgs/msg/Clock', EVENT_QOS, False, ('sim',),
               'every clock_period_s of simulation time')
 SIM_DIAGNOSTICS = Topic('/sim/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray',
                         DIAGNOSTICS_QOS, False, ('sim',), '1 Hz wall time')
 CAN_BRIDGE_DIAGNOSTICS = Topic('/can_bridge/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray',
                                DIAGNOSTICS_QOS, False, ('can_bridge',), '1 Hz')
+FAKE_CAR_DIAGNOSTICS = Topic('/fake_car/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray',
+                             DIAGNOSTICS_QOS, False, ('fake_car',), '1 Hz wall and at the end')
 
 #: Every topic of the contract, in the order of docs/topics.md.
 TOPICS: tuple[Topic, ...] = (ENCODERS, MOTOR_TORQUE_COMMAND, GROUND_TRUTH, VEHICLE_VELOCITY,
                              GEAR_COLLISIONS, CLOCK, SIM_DIAGNOSTICS, CAN_BRIDGE_DIAGNOSTICS,
-                             TORQUE_REFERENCE, CONTROLLER_STATE)
+                             FAKE_CAR_DIAGNOSTICS, TORQUE_REFERENCE, CONTROLLER_STATE)
 #: The per-wheel ones.
 WHEEL_TOPICS: tuple[Topic, ...] = tuple(t for t in TOPICS if t.per_wheel)
 

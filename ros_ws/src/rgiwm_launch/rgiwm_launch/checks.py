@@ -29,7 +29,7 @@ from typing import Any, Mapping, Sequence
 
 from rgiwm_common import ParameterError
 
-__all__ = ['CheckError', 'RunFiles', 'load_run_files', 'check_periods', 'check_wheels',
+__all__ = ['check_can_bus', 'CheckError', 'RunFiles', 'load_run_files', 'check_periods', 'check_wheels',
            'check_backlash', 'check_scenario_name', 'check_run_files', 'BacklashSource']
 
 _SAFE_NAME = re.compile(r'^[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}$')
@@ -137,3 +137,50 @@ def check_run_files(files: RunFiles, method: str | None = None) -> None:
     check_backlash([BacklashSource(
         files.plant_file, 'plant.{wheel}.backlash_width_rad',
         {w: files.plant.wheel(w).backlash_width_rad for w in files.plant.wheel_names})])
+
+
+def check_can_bus(interface: str, channel: str, lab: bool,
+                  sys_class_net: Path = Path('/sys/class/net')) -> None:
+    """The CAN bus of a lab or car run exists and is up (before anything starts).
+
+    ``interface`` must be one of python-can's interfaces. ``socketcan``: ``channel`` must be a
+    network interface of this namespace (``/sys/class/net/<channel>``) that is up (IFF_UP in
+    its flags; set it up with ``ip link set <channel> up type can bitrate 1000000``).
+    ``udp_multicast``: ``channel`` must be a multicast group address. ``virtual`` only for the
+    lab (one process: the bridge would talk to nobody on the car).
+    """
+    import ipaddress
+    try:
+        import can
+        known = set(can.interfaces.VALID_INTERFACES)
+    except ImportError:   # pragma: no cover - python-can is a dependency of the bridge
+        known = {'socketcan', 'udp_multicast', 'virtual'}
+    if interface not in known:
+        raise CheckError(f'--interface: unknown python-can interface {interface!r} (known: '
+                         f'{", ".join(sorted(known))})')
+    if interface == 'socketcan':
+        if not re.match(r'^[A-Za-z0-9_.:-]{1,15}$', channel or ''):
+            raise CheckError(f'--channel: not a network interface name: {channel!r}')
+        dev = sys_class_net / channel
+        if not dev.exists():
+            raise CheckError(f'--channel: CAN interface {channel} does not exist here (see '
+                             f'`ip link`; on the car: ip link set {channel} up type can '
+                             f'bitrate 1000000)')
+        try:
+            flags = int((dev / 'flags').read_text().strip(), 16)
+        except (OSError, ValueError):
+            flags = 0
+        if not flags & 0x1:
+            raise CheckError(f'--channel: CAN interface {channel} is down (ip link set '
+                             f'{channel} up type can bitrate 1000000)')
+    elif interface == 'udp_multicast':
+        try:
+            ok = ipaddress.ip_address(channel).is_multicast
+        except ValueError:
+            ok = False
+        if not ok:
+            raise CheckError(f'--channel: udp_multicast needs a multicast group address '
+                             f'(e.g. 239.74.163.2), got {channel!r}')
+    elif interface == 'virtual' and not lab:
+        raise CheckError('--interface: virtual connects buses inside one process only; '
+                         'not a car\'s bus')

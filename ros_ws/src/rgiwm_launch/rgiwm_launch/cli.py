@@ -8,8 +8,17 @@
         one run of the lockstep simulator graph (rgiwm_launch.graph.sim_graph); exit codes in
         rgiwm_launch.policy
 
+    rgiwm_launch lab --method M --bag DIR --log-dir DIR [files] [--duration S]
+                     [--mode lockstep|realtime] [--interface I] [--channel C] [--dry-run]
+        one run through the CAN path: CAN bridge + fake car (rgiwm_launch.graph.lab_graph);
+        default bus udp_multicast 239.74.163.2 (only inside a private network namespace)
+    rgiwm_launch car --method M --bag DIR --log-dir DIR [files] [--duration S]
+                     [--interface I] [--channel C] [--encoder-wait S] [--dry-run]
+        one run on the car: the CAN bridge on a real bus (rgiwm_launch.graph.car_graph);
+        refused (exit 2) when the interface or channel does not exist or is down, or when no
+        encoder samples arrive within --encoder-wait s after the bridge opened the bus
+
 Inside the project's network namespace and environment (scripts/env.sh), as every node.
-The backends ``lab`` and ``car`` (issue 11) will be further subcommands of the same shape.
 """
 
 from __future__ import annotations
@@ -89,6 +98,36 @@ def _parser() -> argparse.ArgumentParser:
                      help='s to wait for the recorder to subscribe (default 60)')
     sim.add_argument('--dry-run', action='store_true',
                      help='print the process table and the expected publishers, start nothing')
+
+    for name, interface, channel, what in (
+            ('lab', 'udp_multicast', '239.74.163.2', 'CAN bridge + fake car on a lab bus'),
+            ('car', 'socketcan', 'can0', 'the CAN bridge on the car\'s bus')):
+        p = sub.add_parser(name, help=f'one run through the CAN path: {what}')
+        files(p)
+        p.add_argument('--method', required=True)
+        p.add_argument('--bag', type=Path, required=True, help='bag directory to create')
+        p.add_argument('--log-dir', type=Path, required=True,
+                       help='one <process>.log each, and the run\'s parameter files')
+        p.add_argument('--domain-id', default=None)
+        p.add_argument('--prefix', default=None)
+        p.add_argument('--ready-timeout', type=float, default=60.0)
+        p.add_argument('--dry-run', action='store_true',
+                       help='print the process table and the expected publishers, start nothing')
+        p.add_argument('--interface', default=interface, help=f'python-can interface '
+                       f'(default {interface})')
+        p.add_argument('--channel', default=channel, help=f'default {channel}')
+        p.add_argument('--bridge-params', type=Path,
+                       default=_default('rgiwm_can_bridge', 'config', 'can_bridge.yaml'),
+                       help='the bridge\'s parameter file to start from (bus and time source '
+                            'are set by the launcher)')
+        if name == 'lab':
+            p.add_argument('--mode', choices=('lockstep', 'realtime'), default='lockstep')
+            p.add_argument('--car-params', type=Path,
+                           default=_default('rgiwm_can_bridge', 'config', 'fake_car.yaml'))
+        else:
+            p.add_argument('--encoder-wait', default='2.0',
+                           help='s the bridge waits for encoder samples of every wheel after '
+                                'opening the bus, 0 < S <= 60 (default 2)')
     return ap
 
 
@@ -134,9 +173,67 @@ def _report(failure: Failure, log_dir: Path, later: Sequence[Failure]) -> None:
         print(f'{PROG}: also: {f.line}', file=sys.stderr)
 
 
+def _can_config(args, run, period_s: float):
+    """Write the run's bridge (and fake car) parameter files; the CanConfig of the run."""
+    import math
+
+    import yaml
+    from rgiwm_launch.checks import check_can_bus
+    from rgiwm_launch.graph import CanConfig, bridge_params_text, fake_car_params_text
+    lab = args.command == 'lab'
+    try:
+        check_can_bus(args.interface, args.channel, lab)
+    except Exception as err:  # CheckError
+        if not args.dry_run:
+            raise
+        print(f'{PROG}: dry run: a real run would refuse: {err}', file=sys.stderr)
+    wait = 0.0
+    if not lab:
+        try:
+            wait = float(args.encoder_wait)
+        except ValueError:
+            wait = math.nan
+        if not (math.isfinite(wait) and 0 < wait <= 60):
+            raise ArgumentError(f'--encoder-wait: must be a number of seconds with 0 < S <= 60, '
+                                f'got {args.encoder_wait!r}')
+    log_dir = args.log_dir.resolve()
+    log_dir.mkdir(parents=True, exist_ok=True)
+
+    def template(path: Path, section: str) -> dict:
+        if not path.is_file():
+            raise ArgumentError(f'no such file: {path}')
+        doc = yaml.safe_load(path.read_text(encoding='utf-8'))
+        if not isinstance(doc, dict) or section not in doc:
+            raise ArgumentError(f'{path}: no section {section!r}')
+        return doc
+
+    bridge = log_dir / 'can_bridge.yaml'
+    mode = getattr(args, 'mode', 'realtime')
+    bridge.write_text(yaml.safe_dump(bridge_params_text(
+        template(args.bridge_params, 'can_bridge'), args.interface, args.channel, mode, lab,
+        period_s, wait), sort_keys=False), encoding='utf-8')
+    car = None
+    if lab:
+        car = log_dir / 'fake_car.yaml'
+        car.write_text(yaml.safe_dump(fake_car_params_text(
+            template(args.car_params, 'fake_car'), args.interface, args.channel, period_s),
+            sort_keys=False), encoding='utf-8')
+    # Both files through their own validating readers now: a bad one is one line, exit 2.
+    from rgiwm_can_bridge.params import load_bridge_params, load_fake_car_params
+    from rgiwm_common import ParameterError
+    try:
+        load_bridge_params(bridge)
+        if car is not None:
+            load_fake_car_params(car)
+    except ParameterError as err:
+        raise ArgumentError(str(err)) from None
+    return CanConfig(bridge_params=bridge, car_params=car, mode=mode, interface=args.interface,
+                     channel=args.channel)
+
+
 def _sim(args) -> int:
     from rgiwm_launch import domain
-    from rgiwm_launch.graph import RunConfig, sim_graph
+    from rgiwm_launch.graph import BACKENDS, RunConfig
 
     parse_methods(args.method, '--method')
     files, check_run_files = _files(args)
@@ -155,7 +252,11 @@ def _sim(args) -> int:
                     plant_file=files.plant_file, controller_file=files.controller_file,
                     duration_s=duration, scenario_name=files.scenario.name,
                     wheels=tuple(files.plant.wheel_names), bag=bag)
-    graph = sim_graph(run, executable)
+    if args.command == 'sim':
+        graph = BACKENDS['sim'](run, executable)
+    else:
+        graph = BACKENDS[args.command](run, executable,
+                                       _can_config(args, run, files.plant.control_period_s))
     log_dir = args.log_dir.resolve()
     if args.dry_run:
         for p in graph.processes:

@@ -21,7 +21,9 @@ from pathlib import Path
 from typing import Callable, Mapping
 
 __all__ = ['ProcessSpec', 'Graph', 'RunConfig', 'sim_graph', 'BACKENDS', 'recorder_topics',
-           'SIM_NODE', 'REFERENCE_NODE', 'RECORDER_NODE', 'controller_node']
+           'SIM_NODE', 'REFERENCE_NODE', 'RECORDER_NODE', 'controller_node', 'CanConfig',
+           'lab_graph', 'car_graph', 'can_topics', 'can_publishers', 'bridge_params_text',
+           'fake_car_params_text', 'CAN_BRIDGE_NODE', 'FAKE_CAR_NODE']
 
 SIM_NODE = '/rgiwm_sim'
 REFERENCE_NODE = '/rgiwm_reference'
@@ -65,6 +67,9 @@ class Graph:
     recorder_topics: tuple[str, ...]
     #: controller node -> topic it subscribes to once armed (the arming handshake).
     armed_on: Mapping[str, str] = field(default_factory=dict)
+    #: Graphs without a driver (the car): the run's normal end, s of wall time after every
+    #: controller armed; None = the driver's end.
+    run_for_s: float | None = None
 
     def process(self, name: str) -> ProcessSpec:
         """The process called ``name``."""
@@ -153,7 +158,177 @@ def sim_graph(run: RunConfig, executable: Callable[[str, str], str]) -> Graph:
         armed_on={controller_node(w): f'/{w}/encoders' for w in wheels})
 
 
-#: backend name -> graph builder. issue 11 adds 'lab' (can_bridge_node + fake car) and 'car'.
-BACKENDS: dict[str, Callable[[RunConfig, Callable[[str, str], str]], Graph]] = {
+# -- the CAN path (issue 11): lab = CAN bridge + fake car, car = CAN bridge on a real bus ------
+CAN_BRIDGE_NODE = '/can_bridge'
+FAKE_CAR_NODE = '/fake_car'
+
+
+@dataclass(frozen=True)
+class CanConfig:
+    """The CAN side of a ``lab`` or ``car`` run.
+
+    ``bridge_params``/``car_params``: the parameter files the launcher wrote for this run
+    (:func:`bridge_params_text`, :func:`fake_car_params_text`); ``mode``: lockstep or realtime
+    (lab); ``encoder_wait_s``: car only, how long the bridge waits for every wheel's encoder
+    samples after opening the bus before it refuses to start (exit 2).
+    """
+
+    bridge_params: Path
+    car_params: Path | None = None
+    mode: str = 'lockstep'
+    interface: str = 'udp_multicast'
+    channel: str = '239.74.163.2'
+
+
+def can_topics(wheels: tuple[str, ...], ground_truth: bool) -> tuple[str, ...]:
+    """What the recorder records on the CAN path, as recorder ``--topics`` arguments
+    (``NAME=TYPE``): the simulator's topics without /clock and /sim/diagnostics, plus the
+    bridge's diagnostics, and in the lab the fake car's ground truth and diagnostics."""
+    from rgiwm_common.contract import (CAN_BRIDGE_DIAGNOSTICS, CONTROLLER_STATE, ENCODERS,
+                                       FAKE_CAR_DIAGNOSTICS, GEAR_COLLISIONS, GROUND_TRUTH,
+                                       MOTOR_TORQUE_COMMAND, TORQUE_REFERENCE,
+                                       VEHICLE_VELOCITY)
+    per_wheel = [ENCODERS, MOTOR_TORQUE_COMMAND, CONTROLLER_STATE, TORQUE_REFERENCE]
+    if ground_truth:
+        per_wheel.insert(2, GROUND_TRUTH)
+    out = [f'{t.name(w)}={t.msgtype}' for w in wheels for t in per_wheel]
+    glob = [CAN_BRIDGE_DIAGNOSTICS]
+    if ground_truth:
+        glob = [VEHICLE_VELOCITY, GEAR_COLLISIONS, CAN_BRIDGE_DIAGNOSTICS, FAKE_CAR_DIAGNOSTICS]
+    out += [f'{t.name()}={t.msgtype}' for t in glob]
+    return tuple(out)
+
+
+def can_publishers(wheels: tuple[str, ...], lab: bool) -> dict[str, dict[str, int]]:
+    """Expected publishers of the lab / car graph (docs/topics.md)."""
+    table: dict[str, dict[str, int]] = {}
+    for w in wheels:
+        table[f'/{w}/encoders'] = {CAN_BRIDGE_NODE: 1}
+        table[f'/{w}/motor_torque_command'] = {controller_node(w): 1}
+        table[f'/{w}/controller_state'] = {controller_node(w): 1}
+        table[f'/{w}/torque_reference'] = {REFERENCE_NODE: 1}
+        if lab:
+            table[f'/{w}/ground_truth'] = {FAKE_CAR_NODE: 1}
+    table['/can_bridge/diagnostics'] = {CAN_BRIDGE_NODE: 1}
+    if lab:
+        for topic in ('/vehicle/velocity', '/gear_collisions', '/fake_car/diagnostics'):
+            table[topic] = {FAKE_CAR_NODE: 1}
+    # The simulator's own topics must stay silent: a simulator on this domain is foreign.
+    for topic in ('/clock', '/sim/diagnostics') + (() if lab else (
+            '/vehicle/velocity', '/gear_collisions')):
+        table[topic] = {}
+    if not lab:
+        for w in wheels:
+            table[f'/{w}/ground_truth'] = {}
+    return table
+
+
+def _can_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanConfig,
+               lab: bool) -> Graph:
+    """The CAN path's graph (see :func:`lab_graph`, :func:`car_graph`)."""
+    wheels = run.wheels
+    files = (str(run.scenario_file), str(run.plant_file), str(run.controller_file),
+             str(can.bridge_params)) + ((str(can.car_params),) if can.car_params else ())
+    topics = can_topics(wheels, ground_truth=lab)
+    latched = [t.partition('=')[0] for t in topics if '/torque_reference=' in t]
+    procs = [ProcessSpec(
+        'recorder',
+        (executable('rgiwm_bags', 'recorder'), '--output', str(run.bag),
+         '--scenario', run.scenario_name, '--method', run.method, '--node-name', 'recorder',
+         '--wheels', *wheels, '--topics', *topics, '--latched', *latched, '--attach', *files),
+        RECORDER_NODE, stop_rank=4, echo=('recorder: closed', 'error', 'Error'),
+        stop_timeout_s=30.0)]
+    procs.append(ProcessSpec(
+        'can_bridge',
+        (executable('rgiwm_can_bridge', 'can_bridge_node'), '--ros-args',
+         '-p', f'params_file:={can.bridge_params}'),
+        CAN_BRIDGE_NODE, stop_rank=3, echo=('error', 'Error', 'refus')))
+    # Lab: the reference's time is the plant's virtual time (use_sim_time without a /clock:
+    # t = 0, the stamp of sample 0). Car: wall time, like the bridge's stamps there.
+    procs.append(ProcessSpec(
+        'reference',
+        (executable('rgiwm_control', 'reference_node'), '--ros-args',
+         '-p', f'params_file:={run.scenario_file}', '-p', f'method:={run.method}',
+         '-p', f'use_sim_time:={"true" if lab else "false"}'),
+        REFERENCE_NODE, stop_rank=1))
+    for w in wheels:
+        procs.append(ProcessSpec(
+            f'controller_{w}',
+            (executable('rgiwm_control', 'controller_node'), '--ros-args', '-r', f'__ns:=/{w}',
+             '-p', f'params_file:={run.controller_file}', '-p', f'method:={run.method}',
+             '-p', 'expected_recorders:=1'),
+            controller_node(w), stop_rank=2))
+    if lab:
+        assert can.car_params is not None
+        procs.append(ProcessSpec(
+            'fake_car',
+            (executable('rgiwm_can_bridge', 'lab_car'), '--params-file', str(can.car_params),
+             '--plant', str(run.plant_file), '--mode', can.mode,
+             '--duration-s', repr(run.duration_s), '--expected-recorders', '1'),
+            FAKE_CAR_NODE, stop_rank=0, driver=True, echo=('fake_car:', 'error', 'Error')))
+    return Graph(
+        backend='lab' if lab else 'car', processes=tuple(procs),
+        publishers=can_publishers(wheels, lab), recorder_node=RECORDER_NODE,
+        recorder_topics=tuple(t.partition('=')[0] for t in topics),
+        armed_on={controller_node(w): f'/{w}/encoders' for w in wheels},
+        run_for_s=None if lab else run.duration_s)
+
+
+def lab_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanConfig) -> Graph:
+    """The lab: CAN bridge + fake car (rgiwm_can_bridge.lab_car) on a lab bus.
+
+    Start order: recorder (waited for), CAN bridge, reference generator, controllers, fake car
+    (the driver: it waits until the controllers are armed and the recorder listens, then opens
+    the run with sample 0; its normal end is the run's). Stop order: fake car, reference,
+    controllers (their last zero-torque command), CAN bridge (its zero-torque frames are the
+    last on the bus, then its final diagnostics), recorder (closes the bag after all that).
+    """
+    return _can_graph(run, executable, can, lab=True)
+
+
+def car_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanConfig) -> Graph:
+    """The car: the CAN bridge on a real bus; no fake car, no ground truth.
+
+    The bridge subscribes to the torque commands only after it has seen encoder samples of
+    every wheel (``encoders_before_commands_s``; none within that time: it exits 2), and a
+    controller arms only once the hardware side listens to its commands: so no controller is
+    armed before the encoders are seen. The run ends ``duration_s`` (wall) after every
+    controller armed, or on SIGINT/SIGTERM; the stop order is the lab's.
+    """
+    return _can_graph(run, executable, can, lab=False)
+
+
+def bridge_params_text(template: Mapping, interface: str, channel: str, mode: str,
+                       lab: bool, period_s: float, encoder_wait_s: float) -> dict:
+    """The bridge's parameter file of a run: the package's file (``template``, as read) with
+    the bus, the time source (docs/can.md, "Time") and the start-up wait of this run."""
+    import copy
+    doc = copy.deepcopy(dict(template))
+    p = doc['can_bridge']['ros__parameters']
+    p['bus'] = {'interface': interface, 'channel': channel,
+                'bitrate': p.get('bus', {}).get('bitrate', 0) if interface == 'socketcan' else 0}
+    ts = dict(p.get('time_source') or {})
+    ts.update({'mode': mode if lab else 'realtime', 'stamp_epoch': 'zero' if lab else 'wall',
+               'sample_period_s': period_s})
+    p['time_source'] = ts
+    p['encoders_before_commands_s'] = 0.0 if lab else encoder_wait_s
+    return doc
+
+
+def fake_car_params_text(template: Mapping, interface: str, channel: str,
+                         period_s: float) -> dict:
+    """The fake car's parameter file of a lab run (bus and period of this run)."""
+    import copy
+    doc = copy.deepcopy(dict(template))
+    p = doc['fake_car']['ros__parameters']
+    p['bus'] = {'interface': interface, 'channel': channel, 'bitrate': 0}
+    p['period_s'] = period_s
+    return doc
+
+
+#: backend name -> graph builder (``lab`` and ``car`` take a CanConfig as a third argument).
+BACKENDS: dict[str, Callable[..., Graph]] = {
     'sim': sim_graph,
+    'lab': lab_graph,
+    'car': car_graph,
 }

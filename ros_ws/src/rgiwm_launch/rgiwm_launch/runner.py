@@ -234,9 +234,15 @@ class Runner:
         armed: set[str] = set()
         next_check = 0.0
         arm_deadline = time.monotonic() + self.ready_timeout_s
+        armed_at: float | None = None
         while True:
             if self.stop_event.is_set():
                 return self._interrupted()
+            if (self.graph.run_for_s is not None and armed_at is not None
+                    and time.monotonic() - armed_at >= self.graph.run_for_s):
+                self.say(f'{self.graph.run_for_s:g} s since every controller armed: the run '
+                         'ends')
+                return None
             ended = self._ended()
             if ended is not None:
                 return self._failure_of_ended(ended, 'during the run')
@@ -252,6 +258,7 @@ class Runner:
                             armed.add(node)
                             self.say(f'armed: {node} subscribed to {topic}')
                     if len(armed) == len(self.graph.armed_on):
+                        armed_at = time.monotonic()
                         self.say('all controllers armed: the run is on')
                     elif now > arm_deadline:
                         node, topic = next((n, t) for n, t in self.graph.armed_on.items()

@@ -1,0 +1,197 @@
+"""The CAN path's figures of a recorded run: the bridge's and the fake car's last diagnostics.
+
+    can_summary BAG [BAG ...]
+
+Reads the last ``/can_bridge/diagnostics`` (the bridge publishes a final one after its last
+frame, with the whole run's loop age) and the last ``/fake_car/diagnostics`` (lab only) of each
+bag and prints a few lines per run: frames and frame faults, the bridge's safety counters
+(watchdog trips TIMEOUT/NO_ENCODER, LATE, UNANSWERED, ...), the loop age p50/p99/max, the fake
+car's steps, deadline misses and inverter faults, and a verdict line:
+
+- lockstep: any safety trip is a failure (a healthy lockstep run never trips one);
+- real time: the loop held its rate only with 0 watchdog trips, 0 LATE, 0 UNANSWERED, loop age
+  p99 <= ``LOOP_AGE_P99_MAX_MS`` and at most ``MISSES_MAX_SHARE`` of the fake car's deadlines
+  missed; otherwise the line says plainly ``DID NOT HOLD ITS RATE`` and why.
+
+Exit code 0, or 9 when a run failed its verdict (lab.sh/car.sh pass it on), 2 for a bad bag.
+No ROS import (rosbags).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+__all__ = ['read_can_diagnostics', 'summarize', 'main', 'LOOP_AGE_P99_MAX_MS',
+           'MISSES_MAX_SHARE', 'EXIT_NOT_HELD']
+
+LOOP_AGE_P99_MAX_MS = 5.0
+MISSES_MAX_SHARE = 0.01
+EXIT_NOT_HELD = 9
+#: the bridge's safety counters that a healthy run never increments (per wheel)
+_TRIPS = ('TIMEOUT', 'NO_ENCODER')
+_ANSWER_FAULTS = ('LATE', 'UNANSWERED', 'DUPLICATE', 'NON_FINITE', 'OVER_LIMIT', 'MALFORMED')
+_FRAME_ERRORS = ('ChecksumError', 'DlcError', 'CounterJumpError', 'RepeatedCounterError',
+                 'FrameFormatError', 'UnknownFrameError', 'SignalValueError')
+
+
+def read_can_diagnostics(bag: str | Path) -> dict[str, dict[str, dict[str, str]]]:
+    """{'/can_bridge/diagnostics' | '/fake_car/diagnostics': {status name: {key: value}}} of
+    the last message of each topic in ``bag`` (missing topics are left out)."""
+    from rosbags.highlevel import AnyReader
+    out: dict[str, dict[str, dict[str, str]]] = {}
+    topics = ('/can_bridge/diagnostics', '/fake_car/diagnostics')
+    with AnyReader([Path(bag)]) as reader:
+        conns = [c for c in reader.connections if c.topic in topics]
+        for conn, _, raw in reader.messages(connections=conns):
+            m = reader.deserialize(raw, conn.msgtype)
+            out[conn.topic] = {st.name: {kv.key: kv.value for kv in st.values}
+                               | {'_level': str(int.from_bytes(bytes(st.level), 'little')
+                                                if isinstance(st.level, (bytes, bytearray))
+                                                else int(st.level)),
+                                  '_message': st.message}
+                               for st in m.status}
+    return out
+
+
+def _int(values: dict[str, str], key: str) -> int:
+    try:
+        return int(values.get(key, 0))
+    except ValueError:
+        return 0
+
+
+def _float(values: dict[str, str], key: str) -> float | None:
+    try:
+        return float(values[key])
+    except (KeyError, ValueError):
+        return None
+
+
+def summarize(label: str, diags: dict[str, dict[str, dict[str, str]]]) -> tuple[list[str], bool]:
+    """The lines of one run and whether it passed its verdict."""
+    bridge = diags.get('/can_bridge/diagnostics')
+    car = diags.get('/fake_car/diagnostics', {})
+    if not bridge:
+        return [f'CAN path, {label}: no /can_bridge/diagnostics in the bag'], False
+    loop = car.get('fake_car: loop', {})
+    mode = loop.get('mode') or ('lockstep' if 'lockstep' in
+                                bridge.get('can_bridge: bus', {}).get('time_source', '')
+                                else 'realtime')
+    bus = bridge.get('can_bridge: bus', {})
+    errors = {k: _int(bus, k) for k in _FRAME_ERRORS if _int(bus, k)}
+    lines = [f'CAN path, {label} ({mode}; {bus.get("time_source", "?")}):',
+             f'  bus: {_int(bus, "rx")} frames received, {_int(bus, "accepted")} accepted, '
+             f'{sum(errors.values())} dropped'
+             + (f' ({", ".join(f"{k} {v}" for k, v in errors.items())})' if errors else '')
+             + f', {_int(bus, "lost_frames")} lost; sample clock: '
+             f'{_int(bus, "sample_clock_samples")} samples, '
+             f'{_int(bus, "sample_clock_skipped")} skipped, '
+             f'{_int(bus, "sample_clock_resyncs")} resyncs']
+    ok = not errors
+    problems: list[str] = [f'{sum(errors.values())} corrupt frames'] if errors else []
+    worst_p99 = None
+    for name, v in sorted(bridge.items()):
+        if not name.startswith('can_bridge: ') or name == 'can_bridge: bus':
+            continue
+        wheel = name[len('can_bridge: '):]
+        trips = {k: _int(v, f'command_{k}') for k in _TRIPS}
+        faults = {k: _int(v, f'command_{k}') for k in _ANSWER_FAULTS}
+        p50, p99, mx = (_float(v, f'loop_age_run_{q}_ms') for q in ('p50', 'p99', 'max'))
+        if p99 is not None:
+            worst_p99 = p99 if worst_p99 is None else max(worst_p99, p99)
+        age = (f'loop age p50/p99/max {p50:.2f}/{p99:.2f}/{mx:.2f} ms '
+               f'({_int(v, "loop_age_run_n")} answers)' if p99 is not None else 'loop age: n/a')
+        lines.append(
+            f'  {wheel}: {_int(v, "torque_frames")} torque frames, {_int(v, "zero_frames")} '
+            f'zero-torque; watchdog trips {sum(trips.values())} '
+            f'(TIMEOUT {trips["TIMEOUT"]}, NO_ENCODER {trips["NO_ENCODER"]}); '
+            + ', '.join(f'{k} {n}' for k, n in faults.items())
+            + f'; latches {_int(v, "command_latches")}, stopped {_int(v, "command_STOPPED")}; '
+            + age)
+        bad = sum(trips.values()) + sum(faults.values())
+        if bad:
+            ok = False
+            problems.append(f'{wheel}: {sum(trips.values())} watchdog trips, '
+                            + ', '.join(f'{n} {k}' for k, n in faults.items() if n))
+    if loop:
+        steps = _int(loop, 'steps')
+        inv = []
+        for name, v in sorted(car.items()):
+            if name.endswith(' inverter'):
+                trips = sum(_int(v, k) for k in v if k.startswith('fault_'))
+                inv.append(f'{name[len("fake_car: "):-len(" inverter")]} {v.get("_message", "")}'
+                           f' ({trips} faults, {_int(v, "corrupt")} corrupt frames)')
+                if trips:
+                    ok = False
+                    problems.append(f'inverter {name}: {trips} faults')
+        if mode == 'lockstep':
+            timing = (f'lockstep, {loop.get("timing_wall_s", "?")} s wall, real-time factor '
+                      f'{loop.get("timing_real_time_factor", "?")}, answer wait p50/p99/max '
+                      f'{loop.get("timing_answer_wait_p50_us", "?")}/'
+                      f'{loop.get("timing_answer_wait_p99_us", "?")}/'
+                      f'{loop.get("timing_answer_wait_max_us", "?")} us')
+        else:
+            misses = _int(loop, 'timing_misses')
+            timing = (f'{misses} of {steps} deadlines missed '
+                      f'({100.0 * misses / max(steps, 1):.1f} %), {_int(loop, "timing_resyncs")} '
+                      f'resyncs, period p50/p99/max {loop.get("timing_period_p50_us", "?")}/'
+                      f'{loop.get("timing_period_p99_us", "?")}/'
+                      f'{loop.get("timing_period_max_us", "?")} us')
+            if misses > MISSES_MAX_SHARE * max(steps, 1):
+                ok = False
+                problems.append(f'{misses} deadlines missed ({100.0 * misses / max(steps, 1):.1f}'
+                                f' % > {100 * MISSES_MAX_SHARE:g} %)')
+        lines.append(f'  fake car: {steps} steps, {_int(loop, "tx_frames")} frames sent; '
+                     f'{timing}; inverters: {"; ".join(inv)}')
+    if mode == 'realtime' and (worst_p99 is None or worst_p99 > LOOP_AGE_P99_MAX_MS):
+        ok = False
+        problems.append('loop age p99 ' + ('unknown' if worst_p99 is None else
+                                           f'{worst_p99:.2f} ms') +
+                        f' > {LOOP_AGE_P99_MAX_MS:g} ms')
+    if ok:
+        lines.append('  verdict: ' + ('lockstep, no safety check tripped' if mode == 'lockstep'
+                                      else f'the loop held its rate (0 watchdog trips, 0 LATE, '
+                                      f'loop age p99 {worst_p99:.2f} ms <= '
+                                      f'{LOOP_AGE_P99_MAX_MS:g} ms)'))
+    elif mode == 'lockstep':
+        lines.append('  verdict: FAILED: safety checks tripped in a lockstep run: '
+                     + '; '.join(problems))
+    else:
+        lines.append('  verdict: THE LOOP DID NOT HOLD ITS RATE: ' + '; '.join(problems))
+    return lines, ok
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point ``can_summary``."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or any(a.startswith('-') for a in args):
+        print('can_summary: usage: can_summary BAG [BAG ...]', file=sys.stderr)
+        return 2
+    all_ok = True
+    print()
+    print('CAN path (docs/can.md)')
+    for bag in args:
+        path = Path(bag)
+        if not (path / 'metadata.yaml').is_file():
+            print(f'can_summary: {bag}: not a bag directory', file=sys.stderr)
+            return 2
+        try:
+            diags = read_can_diagnostics(path)
+        except Exception as err:  # noqa: BLE001 - rosbags raises several unrelated types
+            print(f'can_summary: {bag}: cannot read the bag: {err}', file=sys.stderr)
+            return 2
+        import yaml
+        info: Any = {}
+        if (path / 'run.yaml').is_file():
+            info = yaml.safe_load((path / 'run.yaml').read_text(encoding='utf-8')) or {}
+        label = f'{info.get("method", "?")} ({path.name})'
+        lines, ok = summarize(label, diags)
+        all_ok &= ok
+        print('\n'.join(lines))
+    return 0 if all_ok else EXIT_NOT_HELD
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,300 @@
+"""The lab's car: the fake car (rgiwm_can_bridge.fake_car) with its plant's ground truth on ROS.
+
+A hardware-in-the-loop rig has two sides: the car side on the bus (inverters, plant, encoder
+frames: exactly ``fake_car.FakeCar``, nothing of it on ROS) and the rig's own instrumentation,
+which knows the plant's true state. This process is both, so that a lab run is recorded and
+reported like a simulator run: besides the CAN frames it publishes, as node ``/fake_car``,
+
+- ``/<wheel>/ground_truth`` (rgiwm_interfaces/WheelGroundTruth), ``/vehicle/velocity`` and
+  ``/gear_collisions`` exactly as rgiwm_sim does, stamped with the sample's virtual time
+  ``k * T`` (the same stamps as the bridge's encoder messages: docs/can.md, "Time");
+- ``/fake_car/diagnostics`` (diagnostic_msgs/DiagnosticArray): steps, frames, the inverters'
+  states, faults and counters, and the loop timing (1 Hz wall and once at the end).
+
+It never subscribes to a controller topic: the torque reaches the plant only through CAN.
+Start-up (like the lockstep simulator): it waits until every wheel's encoder topic has its
+subscribers (controller + ``--expected-recorders``, i.e. the controllers are armed) and the
+recorders listen to its ground truth, then opens the run with sample 0.
+
+    lab_car --params-file fake_car.yaml --plant plant.yaml --mode lockstep --duration-s 10
+
+``--mode lockstep`` (fake_car.run_lockstep: virtual time, deterministic) or ``realtime``
+(fake_car.run_realtime: the absolute 1 kHz schedule). Exit codes: 0 done, 2 bad input (one
+line), 3 the lockstep loop broke (no answer within ``lockstep_timeout_s``) or start-up timed
+out. Prints the statistics as one JSON line on stdout at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import can
+import numpy as np
+
+from rgiwm_can_bridge.codec import FrameCodec
+from rgiwm_can_bridge.fake_car import (FakeCar, LockstepError, SimPlantAdapter, run_lockstep,
+                                       run_realtime)
+from rgiwm_can_bridge.params import FakeCarParams, bus_kwargs, load_fake_car_params
+
+__all__ = ['main', 'FAKE_CAR_NODE']
+
+FAKE_CAR_NODE = '/fake_car'
+EXIT_LOOP_BROKEN = 3
+_DIAG_PERIOD_NS = 1_000_000_000
+
+
+def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog='lab_car', description=__doc__.split('\n')[0])
+    ap.add_argument('--params-file', type=Path, required=True, help='fake car parameters')
+    ap.add_argument('--plant', type=Path, required=True, help="the simulator's plant file")
+    ap.add_argument('--mode', choices=('lockstep', 'realtime'), default='lockstep')
+    ap.add_argument('--duration-s', type=float, required=True)
+    ap.add_argument('--expected-recorders', type=int, default=1)
+    ap.add_argument('--startup-timeout-s', type=float, default=60.0)
+    args, _ros = ap.parse_known_args(argv)
+    return args
+
+
+class _Truth:
+    """Publishes the plant's ground truth of each sample (the rig's instrumentation)."""
+
+    def __init__(self, node: Any, plant: Any, wheels: Sequence[str], period_ns: int) -> None:
+        from geometry_msgs.msg import TwistStamped
+        from rgiwm_common.contract import (GEAR_COLLISIONS, GROUND_TRUTH, VEHICLE_VELOCITY)
+        from rgiwm_common.contract_ros import qos_profile
+        from rgiwm_common.metrics import CollisionDetector
+        from rgiwm_interfaces.msg import GearCollision, WheelGroundTruth
+        self._GearCollision, self._WheelGroundTruth = GearCollision, WheelGroundTruth
+        self.plant = plant
+        self.wheels = list(wheels)
+        self.period_ns = period_ns
+        names = list(plant.params.wheel_names)
+        self._index = [names.index(w) for w in self.wheels]
+        self.truth_pubs = [node.create_publisher(WheelGroundTruth, GROUND_TRUTH.name(w),
+                                                 qos_profile(GROUND_TRUTH.qos))
+                           for w in self.wheels]
+        self.vehicle_pub = node.create_publisher(TwistStamped, VEHICLE_VELOCITY.name(),
+                                                 qos_profile(VEHICLE_VELOCITY.qos))
+        self.collision_pub = node.create_publisher(GearCollision, GEAR_COLLISIONS.name(),
+                                                   qos_profile(GEAR_COLLISIONS.qos))
+        wp = [plant.params.wheel(w) for w in self.wheels]
+        self._backlash = [p.backlash_width_rad for p in wp]
+        self.detectors = [CollisionDetector(b) for b in self._backlash]
+        self.collisions = [0] * len(self.wheels)
+        self._truths = []
+        for w, b in zip(self.wheels, self._backlash):
+            t = WheelGroundTruth()
+            t.header.frame_id = w
+            t.backlash_width_rad = float(b)
+            self._truths.append(t)
+        self._velocity = TwistStamped()
+        self._velocity.header.frame_id = 'base_link'
+
+    def publish(self, k: int) -> None:
+        """Ground truth of sample ``k`` (the plant's present state), stamped ``k * T``."""
+        from rgiwm_common.contract_ros import to_time_msg
+        stamp_ns = k * self.period_ns
+        stamp = to_time_msg(stamp_ns)
+        p = self.plant
+        thm, thl = p.motor_angle_rad(), p.load_angle_rad()
+        wm, wl = p.motor_velocity_radps(), p.load_velocity_radps()
+        dth, dw = p.torsion_angle_rad(), p.torsional_velocity_radps()
+        ts, tm = p.joint_torque_nm(), p.motor_torque_nm()
+        slip, mu, fd = p.slip(), p.friction_coefficient(), p.driving_force_n()
+        WGT = self._WheelGroundTruth
+        for j, i in enumerate(self._index):
+            half = 0.5 * self._backlash[j]
+            t = self._truths[j]
+            t.header.stamp = stamp
+            t.motor_angle_rad = float(thm[i])
+            t.load_angle_rad = float(thl[i])
+            t.motor_velocity_radps = float(wm[i])
+            t.load_velocity_radps = float(wl[i])
+            t.torsion_angle_rad = float(dth[i])
+            t.torsional_velocity_radps = float(dw[i])
+            t.joint_torque_nm = float(ts[i])
+            t.motor_torque_nm = float(tm[i])
+            t.slip_ratio = float(slip[i])
+            t.friction_coefficient = float(mu[i])
+            t.driving_force_n = float(fd[i])
+            t.contact = (WGT.CONTACT_POSITIVE if dth[i] > half else
+                         WGT.CONTACT_NEGATIVE if dth[i] < -half else WGT.CONTACT_GAP)
+            self.truth_pubs[j].publish(t)
+            hit = self.detectors[j].update(stamp_ns, float(dth[i]), float(dw[i]))
+            if hit is not None:
+                self.collisions[j] += 1
+                event = self._GearCollision()
+                event.header.stamp = stamp
+                event.header.frame_id = self.wheels[j]
+                event.wheel = self.wheels[j]
+                event.index = hit.index
+                event.flank = hit.flank
+                event.torsional_velocity_radps = hit.torsional_velocity_radps
+                self.collision_pub.publish(event)
+        v = self._velocity
+        v.header.stamp = stamp
+        v.twist.linear.x = float(p.vehicle_speed_mps())
+        self.vehicle_pub.publish(v)
+
+
+class _LabCar(FakeCar):
+    """The fake car whose every sample also goes out as ground truth (and diagnostics)."""
+
+    truth: _Truth
+    diagnostics: Any
+
+    def send_encoders(self) -> None:
+        super().send_encoders()
+        self.truth.publish(self.step_count)
+        self.diagnostics.maybe_publish(self)
+
+
+class _Diagnostics:
+    def __init__(self, node: Any, mode: str) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rgiwm_common.contract import FAKE_CAR_DIAGNOSTICS
+        from rgiwm_common.contract_ros import qos_profile
+        self.pub = node.create_publisher(DiagnosticArray, FAKE_CAR_DIAGNOSTICS.name(),
+                                         qos_profile(FAKE_CAR_DIAGNOSTICS.qos))
+        self.mode = mode
+        self._next_ns = time.monotonic_ns() + _DIAG_PERIOD_NS
+
+    def maybe_publish(self, car: FakeCar) -> None:
+        now = time.monotonic_ns()
+        if now >= self._next_ns:
+            self._next_ns = now + _DIAG_PERIOD_NS
+            self.publish(car.stats(), car)
+
+    def publish(self, stats: dict, car: FakeCar) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+        from rgiwm_common.contract_ros import to_time_msg
+        arr = DiagnosticArray()
+        arr.header.stamp = to_time_msg(car.step_count * int(round(car.params.period_s * 1e9)))
+        st = DiagnosticStatus(name='fake_car: loop', hardware_id=f'{car.params.bus.interface}:'
+                              f'{car.params.bus.channel}')
+        values = {'mode': self.mode, 'steps': stats['steps'],
+                  'plant_time_s': f'{stats["plant_time_s"]:.6f}',
+                  'tx_frames': stats['tx_frames'], 'tx_errors': stats['tx_errors'],
+                  **{f'rx_{k}': v for k, v in stats['rx'].items()}}
+        for k, v in (stats.get('timing') or {}).items():
+            values[f'timing_{k}'] = f'{v:.3f}' if isinstance(v, float) else v
+        misses = (stats.get('timing') or {}).get('misses') or 0
+        st.level = DiagnosticStatus.WARN if misses else DiagnosticStatus.OK
+        st.message = f'{self.mode}' + (f', {misses} deadlines missed' if misses else '')
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(values.items())]
+        arr.status.append(st)
+        for wheel, inv in stats['inverters'].items():
+            s = DiagnosticStatus(name=f'fake_car: {wheel} inverter', hardware_id=wheel)
+            s.level = DiagnosticStatus.ERROR if inv['state'] == 'FAULT' else DiagnosticStatus.OK
+            s.message = f'{inv["state"]} {inv["fault"]}'
+            s.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(inv.items())]
+            arr.status.append(s)
+        self.pub.publish(arr)
+
+
+def _wait_for_graph(node: Any, executor: Any, stop: Any, wheels: Sequence[str],
+                    truth: _Truth, recorders: int, timeout_s: float) -> None:
+    """Until the controllers are armed (encoder subscribers) and the recorders listen."""
+    from rgiwm_common.contract import ENCODERS, encoder_subscribers_expected
+    need = encoder_subscribers_expected(recorders)
+    deadline = time.monotonic() + timeout_s
+    while not stop:
+        missing = [ENCODERS.name(w) for w in wheels
+                   if node.count_subscribers(ENCODERS.name(w)) < need]
+        missing += [p.topic_name for p in truth.truth_pubs + [truth.vehicle_pub]
+                    if p.get_subscription_count() < recorders]
+        if not missing:
+            break
+        if time.monotonic() > deadline:
+            raise LockstepError(f'start-up: after {timeout_s:g} s still waiting for '
+                                f'{", ".join(missing)}')
+        executor.spin_once(timeout_sec=0.05)
+    end = time.monotonic() + 0.5            # let every match settle before sample 0
+    while time.monotonic() < end and not stop:
+        executor.spin_once(timeout_sec=0.05)
+
+
+def _build(args: argparse.Namespace) -> tuple[FakeCarParams, Any]:
+    from rgiwm_common import ParameterError
+    from rgiwm_sim.plant import Plant, load_plant_params
+    if not (math.isfinite(args.duration_s) and args.duration_s > 0):
+        raise ParameterError(f'--duration-s: must be > 0 s, got {args.duration_s!r}')
+    if not 0 <= args.expected_recorders <= 10:
+        raise ParameterError(f'--expected-recorders: must be 0..10, got '
+                             f'{args.expected_recorders}')
+    params = load_fake_car_params(args.params_file)
+    plant_params = load_plant_params(args.plant)
+    if not math.isclose(plant_params.control_period_s, params.period_s, rel_tol=1e-9):
+        raise ParameterError(f'{args.plant}: plant.control_period_s = '
+                             f'{plant_params.control_period_s:g} s differs from '
+                             f'{args.params_file}: period_s = {params.period_s:g} s')
+    missing = [w for w in params.wheels if w not in plant_params.wheel_names]
+    if missing:
+        raise ParameterError(f'{args.params_file}: wheels: {", ".join(missing)} not in '
+                             f'{args.plant}: plant.wheel_names')
+    params = dataclasses.replace(params, duration_s=args.duration_s)
+    plant = Plant(plant_params)
+    plant.step(np.zeros(len(plant_params.wheels)))    # compile before the loop, then reset
+    plant.reset()
+    return params, plant
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point ``lab_car``."""
+    import rclpy.node
+    from rgiwm_common.noderun import run_node
+    args = _parse(sys.argv[1:] if argv is None else argv)
+    holder: dict[str, Any] = {}
+
+    class LabCarNode(rclpy.node.Node):
+        def __init__(self) -> None:
+            super().__init__(FAKE_CAR_NODE.lstrip('/'))
+            params, plant = _build(args)
+            holder['params'], holder['plant'] = params, plant
+            self.truth = _Truth(self, plant, params.wheels,
+                                int(round(params.period_s * 1e9)))
+            self.diag = _Diagnostics(self, args.mode)
+
+    def drive(node: LabCarNode, executor: Any, stop: Any) -> int:
+        params, plant = holder['params'], holder['plant']
+        try:
+            _wait_for_graph(node, executor, stop, params.wheels, node.truth,
+                            args.expected_recorders, args.startup_timeout_s)
+            if stop:
+                return 0
+            codec = FrameCodec(params.dbc_file or None, params.wheels)
+            with can.Bus(**bus_kwargs(params.bus)) as bus:
+                car = _LabCar(params, bus, SimPlantAdapter(plant, plant.params.wheel_names,
+                                                           params.wheels), codec,
+                              now_ns=0 if args.mode == 'lockstep' else None)
+                car.truth, car.diagnostics = node.truth, node.diag
+                print(f'fake_car: {args.mode}, {params.bus.interface}:{params.bus.channel}, '
+                      f'{len(params.wheels)} wheels, period {params.period_s * 1e3:g} ms, '
+                      f'{params.duration_s:g} s', file=sys.stderr, flush=True)
+                run = run_lockstep if args.mode == 'lockstep' else run_realtime
+                stats = run(car, stop.event)
+        except LockstepError as err:
+            print(f'fake_car: {err}', file=sys.stderr, flush=True)
+            return EXIT_LOOP_BROKEN
+        stats['collisions'] = dict(zip(params.wheels, node.truth.collisions))
+        node.diag.publish(stats, car)
+        print(json.dumps(stats), flush=True)
+        t = stats['timing']
+        print(f'fake_car: done, {stats["steps"]} steps'
+              + (f', {t.get("misses")} deadlines missed' if t.get('mode') == 'realtime' else '')
+              + ', collisions ' + ', '.join(f'{w} {c}' for w, c in stats['collisions'].items()),
+              file=sys.stderr, flush=True)
+        return 0
+
+    return run_node(LabCarNode, main=drive)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
