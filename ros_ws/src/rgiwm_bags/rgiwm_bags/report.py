@@ -289,9 +289,28 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     return args
 
 
+def _car_runs(paths: list, args: argparse.Namespace) -> list:
+    """Bags without ground truth (the car, rgiwm_bags.carreport): printed here, what they can
+    show; returns the other paths (the full report). Only the JSON gets the car's figures."""
+    from rgiwm_bags.carreport import car_run_json, format_car_run, has_ground_truth, load_car_run
+    others = [p for p in paths if has_ground_truth(p)]
+    cars = [load_car_run(p) for p in paths if p not in others]
+    for run in cars:
+        print(format_car_run(run))
+        print()
+    if cars and not others and args.json and str(args.json) != '-':
+        Path(args.json).write_text(json.dumps({'runs': [car_run_json(r) for r in cars]},
+                                              indent=1) + '\n', encoding='utf-8')
+        print(f'report: metrics {args.json} (no figure, no rerun recording: no ground truth)')
+    return others
+
+
 def _main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     paths = list(args.bags) + (list(args.compare) if args.compare else [])
+    paths = _car_runs(paths, args) if not args.compare else paths
+    if not paths:
+        return 0
     runs = [load_run(p, args.plant) for p in paths]
     metrics = [compute_run_metrics(list(r.wheels.values()), r.vehicle, r.drivetrain,
                                    args.end_time, args.rms_start, args.window) for r in runs]

@@ -166,7 +166,7 @@ def _check(args) -> int:
 def _report(failure: Failure, log_dir: Path, later: Sequence[Failure]) -> None:
     from rgiwm_launch.runner import tail
     print(f'{PROG}: {failure.line}', file=sys.stderr, flush=True)
-    if failure.process:
+    if failure.process and failure.code != EXIT_BAD_INPUT:   # a refusal is its own one line
         for line in tail(log_dir / f'{failure.process}.log'):
             print(f'{PROG}:   | {line}', file=sys.stderr)
     for f in later:

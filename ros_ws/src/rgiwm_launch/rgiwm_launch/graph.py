@@ -312,6 +312,12 @@ def bridge_params_text(template: Mapping, interface: str, channel: str, mode: st
                'sample_period_s': period_s})
     p['time_source'] = ts
     p['encoders_before_commands_s'] = 0.0 if lab else encoder_wait_s
+    if lab and mode == 'lockstep':
+        # In virtual time every answer is proof of a live stream (no sample comes before it),
+        # and the simulator applies the controller's first answer: with the car's 10, the
+        # first 10 periods would run at zero torque while the controller's observer assumes
+        # its torque acts (docs/can.md, "Lockstep").
+        p.setdefault('safety', {})['recovery_good_commands_n'] = 1
     return doc
 
 

@@ -23,6 +23,8 @@ because of it) are reported but do not change it.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import signal
 from dataclasses import dataclass
 from typing import Iterable, Mapping
@@ -77,6 +79,19 @@ def process_failure(name: str, returncode: int, log: str, phase: str) -> Failure
     return Failure(EXIT_PROCESS_FAILED,
                    f'{name} ended unexpectedly {phase} ({describe_status(returncode)}); '
                    f'the run was stopped; log: {log}', name)
+
+
+def refusal_failure(name: str, log: str) -> Failure:
+    """A process that refused to run (exit 2: bad input, or the CAN bridge finding no encoder
+    samples on the bus): exit 2 with its own one-line reason (its last ``error:`` line)."""
+    reason = ''
+    try:
+        for line in Path(log).read_text(encoding='utf-8', errors='replace').splitlines():
+            if line.startswith('error: '):
+                reason = line[len('error: '):]
+    except OSError:
+        pass
+    return Failure(EXIT_BAD_INPUT, f'{name} refused to run: {reason or "exit code 2"}', name)
 
 
 def stop_failure(name: str, returncode: int | None, log: str, killed: bool) -> Failure:

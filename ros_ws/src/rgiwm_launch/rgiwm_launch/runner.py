@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import IO, Protocol, Sequence
 
 from rgiwm_launch.graph import Graph, ProcessSpec
-from rgiwm_launch.policy import (EXIT_INTERRUPTED, Failure, driver_failure, foreign_failure,
+from rgiwm_launch.policy import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, Failure, refusal_failure, driver_failure, foreign_failure,
                                  foreign_publishers, process_failure, startup_failure,
                                  stop_failure, unidentified_failure, unidentified_topics)
 
@@ -147,6 +147,8 @@ class Runner:
 
     def _failure_of_ended(self, r: Running, phase: str) -> Failure | None:
         rc = r.proc.returncode
+        if rc == EXIT_BAD_INPUT and not r.spec.driver:
+            return refusal_failure(r.spec.name, str(r.log))
         if r.spec.driver and phase == 'during the run':
             return None if rc == 0 else driver_failure(r.spec.name, rc, str(r.log))
         if r.spec.driver and rc != 0:

@@ -1,0 +1,158 @@
+"""scripts/car.sh as a process (issue 11, section 3): refusals, the ordered stop on Ctrl-C with
+zero torque as the last frames on the bus, a recorded and reported run without ground truth.
+
+The car's bus is stood in for by udp_multicast on a group of this test's own, inside the
+private network namespace of scripts/test.sh, with a fake car process started by the test.
+Assertions are on exit codes, lines, and the order of the frames on the bus (the test's own
+listener), never on wall-clock time (the timeouts only keep a hung test from hanging).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+import pytest
+from rgiwm_nodetest import ROOT, require_confined
+
+from rgiwm_can_bridge.codec import FrameCodec, FrameKind, TorqueCommandFrame
+
+HANG_S = 300.0
+WHEELS = ('rear_left', 'rear_right')
+
+
+def _env() -> dict[str, str]:
+    return {**os.environ, 'RGIWM_IN_NETNS': '1'}
+
+
+def _car_sh(*args: str, **kw) -> subprocess.Popen:
+    return subprocess.Popen(['bash', str(ROOT / 'scripts' / 'car.sh'), *args], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=_env(), start_new_session=True, **kw)
+
+
+def _left_behind(marker: str) -> list[str]:
+    """Command lines of processes that still mention ``marker`` (this test's bags dir)."""
+    out = subprocess.run(['ps', '-eo', 'pid=,args='], capture_output=True, text=True).stdout
+    return [ln for ln in out.splitlines() if marker in ln and 'ps -eo' not in ln]
+
+
+def test_refuses_a_channel_that_does_not_exist(tmp_path):
+    require_confined()
+    p = _car_sh('--channel', 'nosuch0', '--bags-dir', str(tmp_path))
+    out, err = p.communicate(timeout=HANG_S)
+    assert p.returncode == 2, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and 'CAN interface nosuch0 does not exist' in lines[0], err
+    assert _left_behind(str(tmp_path)) == []
+
+
+def test_refuses_udp_multicast_to_a_bad_group(tmp_path):
+    require_confined()
+    p = _car_sh('--interface', 'udp_multicast', '--channel', '10.0.0.1', '--bags-dir',
+                str(tmp_path))
+    _, err = p.communicate(timeout=HANG_S)
+    assert p.returncode == 2 and 'multicast group' in err and len(err.splitlines()) == 1, err
+
+
+def test_refuses_when_no_encoder_frames_arrive(tmp_path):
+    """A bus without a car: the bridge refuses after --encoder-wait, nothing is left running,
+    and no controller armed (it never had a hardware side listening to its commands)."""
+    require_confined()
+    p = _car_sh('--interface', 'udp_multicast', '--channel', '239.74.163.71', '--encoder-wait',
+                '1', '--duration', '5', '--bags-dir', str(tmp_path))
+    _, err = p.communicate(timeout=HANG_S)
+    assert p.returncode == 2, err
+    refusal = [ln for ln in err.splitlines() if 'refused to run' in ln]
+    assert len(refusal) == 1, err
+    assert 'no encoder samples from rear_left, rear_right within encoders_before_commands_s ' \
+           '= 1 s on udp_multicast:239.74.163.71' in refusal[0]
+    assert 'armed' not in err
+    assert _left_behind(str(tmp_path)) == []
+
+
+class _Ear:
+    """The test's listener on the bus: every torque frame, in the order received."""
+
+    def __init__(self, channel: str) -> None:
+        self.codec = FrameCodec()
+        ids = [self.codec.arbitration_id(FrameKind.TORQUE_COMMAND, w) for w in WHEELS]
+        self.bus = can.Bus(interface='udp_multicast', channel=channel,
+                           can_filters=[{'can_id': i, 'can_mask': 0x7FF} for i in ids])
+        self.frames: list[TorqueCommandFrame] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            msg = self.bus.recv(timeout=0.05)
+            if msg is not None:
+                frame = self.codec.decode(msg)
+                if isinstance(frame, TorqueCommandFrame):
+                    self.frames.append(frame)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self.bus.shutdown()
+
+
+def test_ctrl_c_stops_in_order_with_zero_torque_last_on_the_bus(tmp_path):
+    require_confined()
+    channel = '239.74.163.72'
+    car_yaml = tmp_path / 'fake_car.yaml'
+    car_yaml.write_text(f"""fake_car:
+  ros__parameters:
+    bus: {{interface: udp_multicast, channel: '{channel}', bitrate: 0}}
+""")
+    ear = _Ear(channel)
+    fake = subprocess.Popen([sys.executable, '-m', 'rgiwm_can_bridge.fake_car', '--params-file',
+                             str(car_yaml)], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    bags = tmp_path / 'bags'
+    p = _car_sh('--interface', 'udp_multicast', '--channel', channel, '--duration', '300',
+                '--bags-dir', str(bags))
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(p.stderr), daemon=True)
+    reader.start()
+    try:
+        end = time.monotonic() + HANG_S
+        # Torque with Enable = 1 reached the bus for both wheels: the run is on.
+        while not all(any(f.wheel == w and f.enable for f in list(ear.frames)) for w in WHEELS):
+            assert p.poll() is None, ''.join(lines)
+            assert time.monotonic() < end, 'no Enable = 1 frame:\n' + ''.join(lines)
+            time.sleep(0.05)
+        armed = [ln for ln in lines if 'all controllers armed' in ln]
+        assert armed, ''.join(lines)
+        p.send_signal(signal.SIGINT)          # Ctrl-C
+        out, _ = p.communicate(timeout=HANG_S)
+        reader.join(timeout=10)
+        time.sleep(0.5)                       # anything the bridge might still send arrives
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+        fake.send_signal(signal.SIGINT)
+        fake.communicate(timeout=30)
+        ear.close()
+    err = ''.join(lines)
+    assert p.returncode == 130, err
+    assert 'interrupted: the graph was stopped in order' in err
+    for w in WHEELS:
+        frames = [f for f in ear.frames if f.wheel == w]
+        last_enabled = max(i for i, f in enumerate(frames) if f.enable)
+        tail = frames[last_enabled + 1:]
+        # The bridge's shutdown frames (3) are the last; nothing with torque after them.
+        assert len(tail) >= 3, (w, frames[-6:])
+        assert all(not f.enable and f.torque_nm == 0.0 for f in tail), (w, tail[-6:])
+    assert _left_behind(str(bags)) == []
+    # Recorded and reported: the car's report without ground truth, the bridge's figures.
+    report = next(bags.glob('*_car/report.txt')).read_text()
+    assert 'NO GROUND TRUTH' in report and 'estimated gear collisions' in report
+    assert 'CAN path, proposed' in report

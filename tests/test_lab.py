@@ -1,0 +1,102 @@
+"""scripts/lab.sh as a process (issue 11, section 2): the paper's comparison through the CAN
+path in lockstep against the simulator's run of the same scenario, and its determinism.
+
+Inside the private network namespace of scripts/test.sh (udp_multicast stays on loopback;
+``RGIWM_IN_NETNS=1`` tells the scripts that the namespace exists). A short run (1.5 s: both
+methods' first collisions happen before 1.2 s) keeps the suite fast. Assertions are on the
+reports' figures and counters, never on wall-clock time.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+from pathlib import Path
+
+import pytest
+from rgiwm_nodetest import ROOT, require_confined
+
+DURATION = '1.5'
+HANG_S = 900.0   # only against a hung test: 2 methods, lockstep on a loaded machine
+
+
+def _script(name: str, bags: Path, *args: str) -> Path:
+    done = subprocess.run(['bash', str(ROOT / 'scripts' / name), '--duration', DURATION,
+                           '--bags-dir', str(bags), *args], cwd=ROOT, capture_output=True,
+                          text=True, timeout=HANG_S, env={**os.environ, 'RGIWM_IN_NETNS': '1'})
+    assert done.returncode == 0, f'{name} exit {done.returncode}:\n{done.stderr[-4000:]}'
+    sessions = [p for p in bags.iterdir() if (p / 'report.txt').is_file()]
+    assert len(sessions) == 1, sessions
+    return sessions[0]
+
+
+def _metrics(session: Path) -> dict[tuple[str, str], dict]:
+    doc = json.loads((session / 'metrics.json').read_text())
+    return {(r['method'], w): m for r in doc['runs'] for w, m in r['metrics']['wheels'].items()}
+
+
+def _normalised(report: str, bags: Path) -> str:
+    """The report without what differs between two runs by construction: the bag and session
+    names (time of day), the commit line, and the wall-clock figures of the CAN summary (loop
+    age, lockstep wall time and answer waits: informative, measured on the bridge's and the fake
+    car's monotonic clocks)."""
+    text = report.replace(str(bags), 'BAGS')
+    text = re.sub(r'\d{8}-\d{6}', 'STAMP', text)
+    text = re.sub(r'commit \S+( \(dirty\))?', 'commit X', text)
+    text = re.sub(r'loop age p50/p99/max [0-9./]+ ms', 'loop age', text)
+    text = re.sub(r'lockstep, [0-9.]+ s wall, real-time factor [0-9.]+, answer wait '
+                  r'p50/p99/max [0-9./]+ us', 'lockstep', text)
+    return text
+
+
+@pytest.fixture(scope='module')
+def runs(tmp_path_factory):
+    require_confined()
+    base = tmp_path_factory.mktemp('lab')
+    sim = _script('sim.sh', base / 'sim')
+    lab1 = _script('lab.sh', base / 'lab1', '--lockstep')
+    lab2 = _script('lab.sh', base / 'lab2')          # lockstep is the default
+    return sim, lab1, lab2
+
+
+def test_lab_lockstep_matches_the_simulator(runs):
+    sim, lab, _ = runs
+    s, l = _metrics(sim), _metrics(lab)
+    assert sorted(s) == sorted(l) == sorted((m, w) for m in ('conventional', 'proposed')
+                                            for w in ('rear_left', 'rear_right'))
+    for key in s:
+        assert l[key]['n_collisions'] == s[key]['n_collisions'] >= 1, key
+        for peak in ('first_impact_peak_nm', 'largest_impact_peak_nm'):
+            assert l[key][peak] == pytest.approx(s[key][peak], rel=0.01), (key, peak)
+    # The collisions happen at the same samples: the stamps are the plant's virtual time k T.
+    for key in s:
+        assert [c['stamp_ns'] for c in l[key]['collisions']] == \
+            [c['stamp_ns'] for c in s[key]['collisions']], key
+
+
+def test_lab_report_has_the_can_path_and_no_safety_trip(runs):
+    _, lab, _ = runs
+    report = (lab / 'report.txt').read_text()
+    for method in ('conventional', 'proposed'):
+        assert re.search(rf'CAN path, {method} \(.*\) \(lockstep;', report), method
+    assert report.count('verdict: lockstep, no safety check tripped') == 2
+    for wheel in ('rear_left', 'rear_right'):
+        lines = [ln for ln in report.splitlines() if ln.startswith(f'  {wheel}: ')
+                 and 'torque frames' in ln]
+        assert len(lines) == 2, lines
+        for ln in lines:
+            assert 'watchdog trips 0 ' in ln and 'LATE 0,' in ln and 'UNANSWERED 0,' in ln
+            assert 'stopped 1;' in ln     # the controller's last zero-torque command
+    # Every sample answered and applied: steps = duration / T, no inverter fault.
+    assert report.count('fake car: 1500 steps') == 2
+    assert '(0 faults, 0 corrupt frames)' in report and 'FAULT' not in report
+
+
+def test_two_lab_runs_give_identical_reports(runs):
+    _, lab1, lab2 = runs
+    r1, r2 = (_normalised((p / 'report.txt').read_text(), p.parent) for p in (lab1, lab2))
+    assert r1 == r2
+    m1, m2 = _metrics(lab1), _metrics(lab2)
+    assert m1 == m2
