@@ -66,7 +66,9 @@ fi
 source "$root/scripts/env.sh"
 files=(--scenario "$scenario_file" --plant "$plant_file" --controller "$controller_file"
        ${duration:+--duration "$duration"})
-read -r scenario_name duration < <(rgiwm_launch check "${files[@]}" --methods "$method" || echo FAILED)
+check_can=(--can car "$interface" "$channel"); [ -z "$dry_run" ] || check_can=()
+read -r scenario_name duration < <(rgiwm_launch check "${files[@]}" --methods "$method" \
+    "${check_can[@]}" || echo FAILED)
 [ "$scenario_name" != FAILED ] || exit 2
 files+=(--duration "$duration")
 

@@ -155,6 +155,7 @@ def write_params(tmp_path, plant_factory):
       encoder_timeout_s: {ENCODER_TIMEOUT_S}
       answer_window_n: {ANSWER_WINDOW_N}
       recovery_good_commands_n: {RECOVERY_N}
+    time_source: {{sample_period_s: {PERIOD_S}, max_offset_s: {8 * PERIOD_S}}}
 """)
     car = tmp_path / 'fake_car.yaml'
     car.write_text(f"""fake_car:
@@ -233,10 +234,14 @@ def test_bridge_between_fake_car_and_controller(tmp_path, procs, plant):
         ctl = procs(ctl_args)
         ctl_out = Lines(ctl)
 
-        # 1. encoder messages on the topic, as the contract says
+        # 1. encoder messages on the topic, as the contract says (either wheel may be first)
+        first = {}
+        while len(first) < len(WHEELS):
+            ev = ctl_out.wait(lambda e: e.get('event') == 'encoder' and e['wheel'] not in first,
+                              60, 'the first encoder message of each wheel')
+            first[ev['wheel']] = ev
         for wheel in WHEELS:
-            ev = ctl_out.wait(lambda e, w=wheel: e.get('event') == 'encoder'
-                              and e['wheel'] == w, 60, f'{wheel}/encoders')
+            ev = first[wheel]
             assert ev['name'] == [f'{wheel}_motor', f'{wheel}_wheel']
             assert len(ev['position']) == 2 and ev['velocity'] == [] and ev['effort'] == []
             for theta in ev['position']:

@@ -85,6 +85,8 @@ def _parser() -> argparse.ArgumentParser:
     check = sub.add_parser('check', help='validate the arguments and the files')
     files(check)
     check.add_argument('--methods', default='conventional proposed')
+    check.add_argument('--can', nargs=3, metavar=('BACKEND', 'INTERFACE', 'CHANNEL'),
+                       help='also check the CAN bus of a lab or car run (exists, is up)')
 
     sim = sub.add_parser('sim', help='one run of the lockstep simulator graph')
     files(sim)
@@ -159,6 +161,12 @@ def _check(args) -> int:
     for method in methods:
         check_run_files(files, method)
     duration = _duration(args, files)
+    if args.can:
+        from rgiwm_launch.checks import check_can_bus
+        backend, interface, channel = args.can
+        if backend not in ('lab', 'car'):
+            raise ArgumentError(f'--can: backend must be lab or car, got {backend!r}')
+        check_can_bus(interface, channel, backend == 'lab')
     print(f'{files.scenario.name} {duration:g}')
     return EXIT_OK
 

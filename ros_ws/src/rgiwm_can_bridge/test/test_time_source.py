@@ -1,0 +1,236 @@
+"""The car's sample clock (sampleclock.py), the lockstep fake car (fake_car.run_lockstep), the
+time-source parameters and the controller's stop command: cores in-process, injected time."""
+
+import dataclasses
+import sys
+import threading
+from pathlib import Path
+
+import can
+import pytest
+
+from rgiwm_can_bridge.codec import (AliveCounters, EncoderFrame, FrameCodec, FrameKind, Side,
+                                    TorqueCommandFrame)
+from rgiwm_can_bridge.fake_car import FakeCar, LockstepError, run_lockstep
+from rgiwm_can_bridge.params import FakeCarParams, ParameterError, load_bridge_params
+from rgiwm_can_bridge.safety import CommandWatchdog, FaultReason, SafetyParams
+from rgiwm_can_bridge.sampleclock import SampleClock, TimeSourceParams
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import standin_plant  # noqa: E402
+
+MS = 1_000_000
+WHEELS = ('rear_left', 'rear_right')
+
+
+# -- the sample clock --------------------------------------------------------------------------
+def _feed(clock, wheel, counters, rx):
+    return [clock.sample(wheel, c, t) for c, t in zip(counters, rx)]
+
+
+def test_stamps_advance_by_exactly_one_period_whatever_the_receive_jitter():
+    clock = SampleClock(TimeSourceParams(stamp_epoch='wall'))
+    t0 = 1_700_000_000 * 10**9
+    jitter = [0, 900_000, -300_000, 2_400_000, 100, -800_000, 0, 1_000_000]
+    rx = [t0 + k * MS + j for k, j in enumerate(jitter)]
+    stamps = _feed(clock, 'rear_left', [k % 16 for k in range(len(rx))], rx)
+    assert [s - stamps[0] for s in stamps] == [k * MS for k in range(len(rx))]
+    assert stamps[0] == t0 and clock.counts['resyncs'] == 0
+
+
+def test_both_halves_of_a_sample_share_its_stamp_and_lost_samples_keep_the_grid():
+    clock = SampleClock(TimeSourceParams(mode='lockstep', stamp_epoch='zero'))
+    # counter 0 (motor, load), 1, then 2 and 3 lost, 4, then 15 -> 0 across the wrap
+    got = _feed(clock, 'rear_left', [0, 0, 1, 1, 4, 4], [0] * 6)
+    assert got == [0, 0, MS, MS, 4 * MS, 4 * MS]
+    assert clock.counts['skipped'] == 2 and clock.counts['samples'] == 3
+    c2 = SampleClock(TimeSourceParams(mode='lockstep', stamp_epoch='zero'))
+    assert _feed(c2, 'rear_right', [14, 15, 0, 1], [0] * 4) == [0, MS, 2 * MS, 3 * MS]
+
+
+def test_lockstep_stamps_and_virtual_time_do_not_depend_on_the_receive_time():
+    a = SampleClock(TimeSourceParams(mode='lockstep', stamp_epoch='wall'))
+    b = SampleClock(TimeSourceParams(mode='lockstep', stamp_epoch='zero'))
+    slow = [k * 250 * MS for k in range(5)]        # a machine 250x slower than real time
+    fast = [k * 10_000 for k in range(5)]
+    assert _feed(a, 'rear_left', range(5), slow) == _feed(b, 'rear_left', range(5), fast) \
+        == [k * MS for k in range(5)]
+    assert a.now_ns() == 4 * MS
+
+
+def test_second_wheel_joins_the_first_wheels_clock():
+    clock = SampleClock(TimeSourceParams(mode='lockstep', stamp_epoch='zero'))
+    _feed(clock, 'rear_left', [3, 4, 5], [0] * 3)
+    assert clock.sample('rear_right', 9, 0) == 2 * MS
+
+
+def test_wall_epoch_re_anchors_after_a_drift_beyond_max_offset():
+    clock = SampleClock(TimeSourceParams(stamp_epoch='wall', max_offset_s=0.005))
+    t0 = 10**18
+    assert clock.sample('rear_left', 0, t0) == t0
+    assert clock.sample('rear_left', 1, t0 + MS + 4 * MS) == t0 + MS     # within 5 ms
+    # 20 samples lost (counter says +4): the receive time is 20 ms later -> re-anchored on it
+    assert clock.sample('rear_left', 5, t0 + 21 * MS) == t0 + 21 * MS
+    assert clock.counts['resyncs'] == 1
+    assert clock.sample('rear_left', 6, t0 + 22 * MS) == t0 + 22 * MS
+
+
+def _bridge_file(tmp_path, **ts):
+    body = ', '.join(f'{k}: {v}' for k, v in ts.items())
+    path = tmp_path / 'b.yaml'
+    path.write_text('can_bridge:\n  ros__parameters:\n'
+                    '    bus: {interface: socketcan, channel: can0}\n'
+                    f'    time_source: {{{body}}}\n')
+    return path
+
+
+def test_lockstep_is_refused_on_a_car_bus(tmp_path):
+    with pytest.raises(ParameterError, match='time_source.mode: lockstep .* only for a lab bus'):
+        load_bridge_params(_bridge_file(tmp_path, mode='lockstep'))
+    with pytest.raises(ParameterError, match='time_source.max_offset_s: must be <= 8 sample'):
+        load_bridge_params(_bridge_file(tmp_path, max_offset_s=0.02))
+    with pytest.raises(ParameterError, match="time_source.mode: must be one of"):
+        load_bridge_params(_bridge_file(tmp_path, mode='virtual'))
+
+
+def test_the_controllers_stop_command_is_counted_apart_and_holds_zero():
+    dog = CommandWatchdog(SafetyParams(recovery_good_commands_n=1), 0)
+    dog.on_sample_published(5 * MS, 0)
+    assert dog.on_command(2.0, 5 * MS, MS).enable
+    d = dog.on_command(0.0, 5 * MS + 1, MS)            # rgiwm_control's last command
+    assert not d.enable and dog.fault is FaultReason.STOPPED
+    assert dog.counts['STOPPED'] == 1 and dog.counts['UNANSWERED'] == 0
+    # ... but a non-zero torque 1 ns after a sample is a plain unanswered command
+    d = dog.on_command(3.0, 5 * MS + 1, MS)
+    assert not d.enable and dog.counts['UNANSWERED'] == 1
+
+
+# -- the lockstep fake car ---------------------------------------------------------------------
+class _Bridge:
+    def __init__(self, channel, codec):
+        self.bus = can.Bus(interface='virtual', channel=channel)
+        self.codec = codec
+        self.tx = AliveCounters()
+
+    def encoders(self, timeout=5.0):
+        """The next sample's four encoder frames (blocks)."""
+        out = []
+        while len(out) < 4:
+            msg = self.bus.recv(timeout=timeout)
+            assert msg is not None, 'no encoder frames'
+            f = self.codec.decode(msg)
+            if isinstance(f, EncoderFrame):
+                out.append(f)
+        return out
+
+    def answer(self, wheel, torque_nm):
+        aid = self.codec.arbitration_id(FrameKind.TORQUE_COMMAND, wheel)
+        self.bus.send(self.codec.encode(TorqueCommandFrame(wheel, self.tx.next(aid), torque_nm,
+                                                           True)))
+
+
+@pytest.fixture
+def lockstep(request):
+    channel = f'lockstep_{request.node.name}'
+    codec = FrameCodec()
+    params = FakeCarParams(duration_s=0.01, lockstep_timeout_s=2.0, status_every_n=1000)
+    car_bus = can.Bus(interface='virtual', channel=channel)
+    plant = standin_plant.KinematicPlant(params.period_s, WHEELS)
+    car = FakeCar(params, car_bus, plant, codec, now_ns=0)
+    bridge = _Bridge(channel, codec)
+    yield car, bridge, plant
+    car_bus.shutdown()
+    bridge.bus.shutdown()
+
+
+def test_lockstep_advances_only_when_both_wheels_answered(lockstep):
+    car, bridge, plant = lockstep
+    result = {}
+    stop = threading.Event()
+    t = threading.Thread(target=lambda: result.update(run_lockstep(car, stop)))
+    t.start()
+    try:
+        for k in range(10):
+            frames = bridge.encoders()
+            assert {f.alive_counter for f in frames} == {k % 16}
+            assert plant.steps == k
+            bridge.answer('rear_left', 1.0 + k)
+            # one wheel answered: the car waits (virtual time does not advance)
+            assert bridge.bus.recv(timeout=0.05) is None and plant.steps == k
+            bridge.answer('rear_right', -2.0)
+        t.join(timeout=10)
+    finally:
+        stop.set()
+        t.join(timeout=10)
+    assert not t.is_alive()
+    assert plant.steps == 10 and result['steps'] == 10
+    # sample k's answers were applied over [k, k + 1]
+    assert [list(x) for x in plant.torques] == [[1.0 + k, -2.0] for k in range(10)]
+    assert result['timing']['mode'] == 'lockstep' and result['timing']['extra_frames'] == 0
+    # the inverters' watchdogs ran on virtual time: no fault however long the test took
+    assert all(i['fault'] == 'NONE' for i in result['inverters'].values())
+
+
+def test_lockstep_without_an_answer_fails_after_its_timeout(lockstep):
+    car, bridge, plant = lockstep
+    car.params = dataclasses.replace(car.params, lockstep_timeout_s=0.2)
+    ticks = iter(range(0, 10**12, 50 * MS))
+    err = []
+
+    def clock():
+        # injected monotonic clock: it stands still until rear_left's answer was taken, then
+        # every reading is 50 ms later (the timeout is a matter of the clock, not of the test)
+        return next(ticks) if car.inverters[0].counts['commands'] else 0
+
+    def run():
+        try:
+            run_lockstep(car, threading.Event(), clock_ns=clock, recv_timeout_s=0.001)
+        except LockstepError as e:
+            err.append(str(e))
+
+    t = threading.Thread(target=run)
+    t.start()
+    bridge.encoders()
+    bridge.answer('rear_left', 1.0)
+    t.join(timeout=10)
+    assert err and 'no torque frame from rear_right answering sample 0' in err[0]
+    assert plant.steps == 0
+
+
+# -- the codec's fast paths (CRC table, DBC-driven bit layout) against the references ----------
+def test_crc_table_equals_crccheck_and_the_check_value():
+    import random
+
+    from rgiwm_can_bridge.codec import checksum, checksum_reference
+    rng = random.Random(11)
+    for aid in (0x000, 0x100, 0x113, 0x121, 0x7FF):
+        for n in range(8):
+            for _ in range(100):
+                payload = bytes(rng.randrange(256) for _ in range(n))
+                assert checksum(aid, payload) == checksum_reference(aid, payload)
+    from crccheck.crc import Crc8SaeJ1850
+    assert Crc8SaeJ1850.calc(b'123456789') == 0x4B
+
+
+def test_fast_layout_gives_cantools_bytes_and_values_for_every_frame():
+    import random
+    codec = FrameCodec()
+    rng = random.Random(7)
+    for msg_key, msg in codec._by_key.items():
+        fast = codec._fast[msg.frame_id]
+        for _ in range(500):
+            values = {}
+            for sig in msg.signals:
+                if sig.scale == 1:
+                    values[sig.name] = rng.randint(int(sig.minimum), int(sig.maximum))
+                else:
+                    values[sig.name] = round(rng.uniform(sig.minimum, sig.maximum), 2)
+            ref = bytes(msg.encode(values, scaling=True, padding=False, strict=True))
+            assert bytes(fast.encode(values)) == ref, (msg.name, values)
+            assert fast.decode(ref) == msg.decode(ref, decode_choices=False, scaling=True)
+        sig = msg.signals[-1]
+        bad = {s.name: (s.minimum if s.minimum is not None else 0) for s in msg.signals}
+        bad[sig.name] = sig.maximum + 1
+        import cantools
+        with pytest.raises(cantools.database.EncodeError):
+            fast.encode(bad)
