@@ -97,17 +97,26 @@ class _Truth:
         self._velocity = TwistStamped()
         self._velocity.header.frame_id = 'base_link'
 
+    def snapshot(self, k: int) -> tuple:
+        """The plant's present state (sample ``k``), copied: cheap, on the loop's path."""
+        p = self.plant
+        return (k, p.motor_angle_rad().copy(), p.load_angle_rad().copy(),
+                p.motor_velocity_radps().copy(), p.load_velocity_radps().copy(),
+                p.torsion_angle_rad().copy(), p.torsional_velocity_radps().copy(),
+                p.joint_torque_nm().copy(), p.motor_torque_nm().copy(), p.slip().copy(),
+                p.friction_coefficient().copy(), p.driving_force_n().copy(),
+                float(p.vehicle_speed_mps()))
+
     def publish(self, k: int) -> None:
         """Ground truth of sample ``k`` (the plant's present state), stamped ``k * T``."""
+        self.publish_snapshot(self.snapshot(k))
+
+    def publish_snapshot(self, snap: tuple) -> None:
+        """Publish one :meth:`snapshot` (any thread; snapshots in sample order)."""
         from rgiwm_common.contract_ros import to_time_msg
+        k, thm, thl, wm, wl, dth, dw, ts, tm, slip, mu, fd, speed = snap
         stamp_ns = k * self.period_ns
         stamp = to_time_msg(stamp_ns)
-        p = self.plant
-        thm, thl = p.motor_angle_rad(), p.load_angle_rad()
-        wm, wl = p.motor_velocity_radps(), p.load_velocity_radps()
-        dth, dw = p.torsion_angle_rad(), p.torsional_velocity_radps()
-        ts, tm = p.joint_torque_nm(), p.motor_torque_nm()
-        slip, mu, fd = p.slip(), p.friction_coefficient(), p.driving_force_n()
         WGT = self._WheelGroundTruth
         for j, i in enumerate(self._index):
             half = 0.5 * self._backlash[j]
@@ -140,8 +149,46 @@ class _Truth:
                 self.collision_pub.publish(event)
         v = self._velocity
         v.header.stamp = stamp
-        v.twist.linear.x = float(p.vehicle_speed_mps())
+        v.twist.linear.x = speed
         self.vehicle_pub.publish(v)
+
+
+class _TruthThread:
+    """Real time: the ground truth is published by a thread of its own, off the loop's path
+    (an rclpy publish costs more than the rest of a step on a loaded machine: measured ~0.2 ms
+    each, 3 per step); the loop only queues snapshots. ``close()`` publishes what is left."""
+
+    def __init__(self, truth: _Truth) -> None:
+        import collections
+        import threading
+        self.truth = truth
+        self._queue: collections.deque = collections.deque()
+        self._cv = threading.Condition()
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name='ground_truth', daemon=True)
+        self._thread.start()
+
+    def publish(self, k: int) -> None:
+        snap = self.truth.snapshot(k)
+        with self._cv:
+            self._queue.append(snap)
+            self._cv.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while not self._queue and not self._closed:
+                    self._cv.wait(0.1)
+                if not self._queue and self._closed:
+                    return
+                snap = self._queue.popleft()
+            self.truth.publish_snapshot(snap)
+
+    def close(self) -> None:
+        with self._cv:
+            self._closed = True
+            self._cv.notify()
+        self._thread.join()
 
 
 class _LabCar(FakeCar):
@@ -152,7 +199,7 @@ class _LabCar(FakeCar):
 
     def send_encoders(self) -> None:
         super().send_encoders()
-        self.truth.publish(self.step_count)
+        self.truth.publish(self.step_count)      # after the frames: they go out first
         self.diagnostics.maybe_publish(self)
 
 
@@ -274,12 +321,18 @@ def main(argv: Sequence[str] | None = None) -> int:
                 car = _LabCar(params, bus, SimPlantAdapter(plant, plant.params.wheel_names,
                                                            params.wheels), codec,
                               now_ns=0 if args.mode == 'lockstep' else None)
-                car.truth, car.diagnostics = node.truth, node.diag
+                truth_thread = _TruthThread(node.truth) if args.mode == 'realtime' else None
+                car.truth = truth_thread or node.truth
+                car.diagnostics = node.diag
                 print(f'fake_car: {args.mode}, {params.bus.interface}:{params.bus.channel}, '
                       f'{len(params.wheels)} wheels, period {params.period_s * 1e3:g} ms, '
                       f'{params.duration_s:g} s', file=sys.stderr, flush=True)
                 run = run_lockstep if args.mode == 'lockstep' else run_realtime
-                stats = run(car, stop.event)
+                try:
+                    stats = run(car, stop.event)
+                finally:
+                    if truth_thread is not None:
+                        truth_thread.close()
         except LockstepError as err:
             print(f'fake_car: {err}', file=sys.stderr, flush=True)
             return EXIT_LOOP_BROKEN
@@ -293,7 +346,8 @@ def main(argv: Sequence[str] | None = None) -> int:
               file=sys.stderr, flush=True)
         return 0
 
-    return run_node(LabCarNode, main=drive)
+    from rgiwm_can_bridge.node import profiled
+    return profiled('fake_car', lambda: run_node(LabCarNode, main=drive))
 
 
 if __name__ == '__main__':

@@ -51,7 +51,7 @@ from rgiwm_can_bridge.params import BridgeParams, ParameterError, bus_kwargs, lo
 from rgiwm_can_bridge.safety import (BusActivity, CommandWatchdog, EncoderAssembler,
                                      FaultReason, TorqueDecision)
 from rgiwm_can_bridge.sampleclock import SampleClock
-from rgiwm_common.noderun import run_node
+from rgiwm_common.noderun import SubscriptionWaiter, run_node
 
 __all__ = ['CanBridge', 'main', 'DATA_QOS']
 
@@ -146,7 +146,8 @@ class CanBridge(Node):
         self._diag_timer = self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
         self._stop = threading.Event()
         self._closed = False
-        self._rx_thread = threading.Thread(target=self._rx_loop, name='can_rx', daemon=True)
+        self._rx_thread = threading.Thread(
+            target=lambda: profiled('can_bridge_rx', self._rx_loop), name='can_rx', daemon=True)
         self._rx_thread.start()
         self.get_logger().info(
             f'{p.bus.interface}:{p.bus.channel} ({self.codec.dbc_path.name}), wheels '
@@ -429,7 +430,50 @@ def main(args: list[str] | None = None) -> int:
     sys.setswitchinterval(0.0005)
     if args is not None:
         sys.argv = list(args)
-    return run_node(_make_bridge, on_stop=lambda node: node.close())
+    return profiled('can_bridge', lambda: run_node(_make_bridge, main=_command_loop,
+                                                   on_stop=lambda node: node.close()))
+
+
+#: The executor (diagnostics timer, the command-listening timer) runs every this many s.
+_EXECUTOR_PERIOD_S = 0.01
+
+
+def _command_loop(node: CanBridge, executor, stop) -> int:
+    """The bridge's main thread: the torque commands through a SubscriptionWaiter (rclpy's
+    executor costs ~10x a command's own work; measured: ~30 % of this thread), the executor
+    only every ``_EXECUTOR_PERIOD_S`` for the timers. A ParameterError of a timer (the bridge
+    refusing a bus without encoders) ends the run with exit 2 (run_node)."""
+    waiter = None
+    next_spin = 0.0
+    while not stop:
+        subs = [w.subscription for w in node.wheels]
+        if any(s is None for s in subs):
+            executor.spin_once(timeout_sec=0.05)
+            continue
+        if waiter is None:
+            waiter = SubscriptionWaiter(node, subs)
+        waiter.wait_and_take(_EXECUTOR_PERIOD_S)
+        now = time.monotonic()
+        if now >= next_spin:
+            next_spin = now + _EXECUTOR_PERIOD_S
+            executor.spin_once(timeout_sec=0.0)
+    return 0
+
+
+def profiled(name: str, run):
+    """``run()``, under cProfile when ``RGIWM_PROFILE_DIR`` is set (scripts/bench_lab.py
+    --profile): the statistics go to ``$RGIWM_PROFILE_DIR/<name>.prof``, every thread's main
+    function included only for the thread that calls this."""
+    import os
+    out = os.environ.get('RGIWM_PROFILE_DIR')
+    if not out:
+        return run()
+    import cProfile
+    prof = cProfile.Profile()
+    try:
+        return prof.runcall(run)
+    finally:
+        prof.dump_stats(str(Path(out) / f'{name}.prof'))
 
 
 if __name__ == '__main__':

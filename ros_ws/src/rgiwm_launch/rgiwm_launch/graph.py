@@ -265,7 +265,7 @@ def _can_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanCo
             (executable('rgiwm_can_bridge', 'lab_car'), '--params-file', str(can.car_params),
              '--plant', str(run.plant_file), '--mode', can.mode,
              '--duration-s', repr(run.duration_s), '--expected-recorders', '1'),
-            FAKE_CAR_NODE, stop_rank=0, driver=True, echo=('fake_car:', 'error', 'Error')))
+            FAKE_CAR_NODE, stop_rank=0, driver=True, echo=('fake_car:', 'error:', 'Error')))
     return Graph(
         backend='lab' if lab else 'car', processes=tuple(procs),
         publishers=can_publishers(wheels, lab), recorder_node=RECORDER_NODE,
