@@ -1,0 +1,113 @@
+#!/usr/bin/env python3
+"""Benchmark of the CAN path in real time (issue 11, section 2): lab.sh --realtime, the figures.
+
+    python3 scripts/bench_lab.py [--duration 10] [--method proposed] [--runs 1] [--profile]
+
+Runs ``scripts/lab.sh --realtime --duration S --methods M`` (which makes its own private
+network namespace; nothing here starts a node itself) ``--runs`` times and prints, per run, the
+acceptance figures read from the bags' last diagnostics (rgiwm_bags.cansummary): watchdog trips
+(TIMEOUT + NO_ENCODER), LATE and UNANSWERED answers, the loop age p50/p99/max per wheel (encoder
+frame received at the bridge -> its answer back at the bridge, the bridge's monotonic clock),
+the fake car's missed deadlines, plus the machine: cores and the load average before and after
+(the figures mean little on a loaded machine: run it on an idle one). Acceptance (printed as
+PASS/FAIL): 0 watchdog trips, 0 LATE, loop age p99 <= 5 ms. ``--profile`` also writes cProfile
+statistics of the bridge (main and receive thread) and the fake car (RGIWM_PROFILE_DIR) and
+prints their top entries. Exit code 0 when every run passed, 1 otherwise, 2 bad arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+P99_MAX_MS = 5.0
+
+
+def _loadavg() -> str:
+    try:
+        return ' '.join(Path('/proc/loadavg').read_text().split()[:3])
+    except OSError:
+        return '?'
+
+
+def _figures(report: str) -> dict:
+    """The acceptance figures from a lab report's CAN section."""
+    out: dict = {'wheels': {}}
+    for m in re.finditer(r'^  (rear_\w+): .*watchdog trips (\d+) .*LATE (\d+), UNANSWERED (\d+)'
+                         r'.*loop age p50/p99/max ([0-9.]+)/([0-9.]+)/([0-9.]+) ms', report, re.M):
+        out['wheels'][m[1]] = {'trips': int(m[2]), 'late': int(m[3]), 'unanswered': int(m[4]),
+                               'p50_ms': float(m[5]), 'p99_ms': float(m[6]),
+                               'max_ms': float(m[7])}
+    m = re.search(r'fake car: (\d+) steps.*?(\d+) of \d+ deadlines missed \(([0-9.]+) %\)', report)
+    if m:
+        out['steps'], out['misses'], out['miss_pct'] = int(m[1]), int(m[2]), float(m[3])
+    m = re.search(r'verdict: (.*)', report)
+    out['verdict'] = m[1] if m else '?'
+    return out
+
+
+def _profile_top(prof_dir: Path, n: int = 12) -> None:
+    import pstats
+    for f in sorted(prof_dir.glob('*.prof')):
+        print(f'--- cProfile {f.name} (top {n} by own time)')
+        pstats.Stats(str(f), stream=sys.stdout).sort_stats('tottime').print_stats(n)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog='bench_lab', description=__doc__.split('\n')[0])
+    ap.add_argument('--duration', default='10')
+    ap.add_argument('--method', default='proposed', choices=('proposed', 'conventional'))
+    ap.add_argument('--runs', type=int, default=1)
+    ap.add_argument('--profile', action='store_true')
+    args = ap.parse_args(argv)
+    if not 1 <= args.runs <= 20:
+        print(f'bench_lab: --runs: must be 1..20, got {args.runs}', file=sys.stderr)
+        return 2
+    ok_all = True
+    print(f'bench_lab: {os.cpu_count()} cores, load average {_loadavg()} before; lab.sh '
+          f'--realtime --duration {args.duration} --methods {args.method}, {args.runs} run(s)')
+    for i in range(args.runs):
+        with tempfile.TemporaryDirectory(prefix='bench_lab_') as tmp:
+            env = dict(os.environ)
+            prof = Path(tmp) / 'prof'
+            if args.profile:
+                prof.mkdir()
+                env['RGIWM_PROFILE_DIR'] = str(prof)
+            done = subprocess.run(['bash', str(ROOT / 'scripts' / 'lab.sh'), '--realtime',
+                                   '--duration', args.duration, '--methods', args.method,
+                                   '--bags-dir', tmp], cwd=ROOT, capture_output=True, text=True,
+                                  env=env)
+            reports = list(Path(tmp).glob('*/report.txt'))
+            if not reports:
+                print(f'run {i + 1}: lab.sh exit {done.returncode}, no report:\n'
+                      + done.stderr[-3000:])
+                ok_all = False
+                continue
+            fig = _figures(reports[0].read_text())
+            ok = bool(fig['wheels']) and all(
+                w['trips'] == 0 and w['late'] == 0 and w['p99_ms'] <= P99_MAX_MS
+                for w in fig['wheels'].values())
+            ok_all &= ok
+            print(f'run {i + 1}: {"PASS" if ok else "FAIL"} (lab.sh exit {done.returncode}); '
+                  f'load average after {_loadavg()}')
+            for wheel, w in fig['wheels'].items():
+                print(f'  {wheel}: watchdog trips {w["trips"]}, LATE {w["late"]}, UNANSWERED '
+                      f'{w["unanswered"]}, loop age p50/p99/max {w["p50_ms"]:.2f}/'
+                      f'{w["p99_ms"]:.2f}/{w["max_ms"]:.2f} ms')
+            if 'steps' in fig:
+                print(f'  fake car: {fig["misses"]} of {fig["steps"]} deadlines missed '
+                      f'({fig["miss_pct"]:.1f} %)')
+            print(f'  verdict: {fig["verdict"]}')
+            if args.profile:
+                _profile_top(prof)
+    return 0 if ok_all else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())
