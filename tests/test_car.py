@@ -156,3 +156,16 @@ def test_ctrl_c_stops_in_order_with_zero_torque_last_on_the_bus(tmp_path):
     report = next(bags.glob('*_car/report.txt')).read_text()
     assert 'NO GROUND TRUTH' in report and 'estimated gear collisions' in report
     assert 'CAN path, proposed' in report
+
+
+def test_dry_run_prints_what_would_start_and_starts_nothing(tmp_path):
+    require_confined()
+    p = _car_sh('--dry-run', '--bags-dir', str(tmp_path))
+    out, err = p.communicate(timeout=HANG_S)
+    assert p.returncode == 0, err
+    names = [ln.split(' ', 1)[0] for ln in out.splitlines() if ' stop rank ' in ln]
+    assert names == ['recorder', 'can_bridge', 'reference', 'controller_rear_left',
+                     'controller_rear_right']
+    assert 'publishers /rear_left/encoders: /can_bridge' in out
+    assert 'a real run would refuse: --channel: CAN interface can0 does not exist' in err
+    assert not any(tmp_path.iterdir()) and _left_behind(str(tmp_path)) == []

@@ -56,8 +56,9 @@ def runs(tmp_path_factory):
     require_confined()
     base = tmp_path_factory.mktemp('lab')
     sim = _script('sim.sh', base / 'sim')
-    lab1 = _script('lab.sh', base / 'lab1', '--lockstep')
-    lab2 = _script('lab.sh', base / 'lab2')          # lockstep is the default
+    # a group of this test's own (the bridge's process tests use 239.74.163.2)
+    lab1 = _script('lab.sh', base / 'lab1', '--lockstep', '--channel', '239.74.163.73')
+    lab2 = _script('lab.sh', base / 'lab2', '--channel', '239.74.163.73')   # lockstep: default
     return sim, lab1, lab2
 
 
