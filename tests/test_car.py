@@ -124,13 +124,13 @@ def test_ctrl_c_stops_in_order_with_zero_torque_last_on_the_bus(tmp_path):
     reader.start()
     try:
         end = time.monotonic() + HANG_S
-        # Torque with Enable = 1 reached the bus for both wheels: the run is on.
-        while not all(any(f.wheel == w and f.enable for f in list(ear.frames)) for w in WHEELS):
+        # Torque with Enable = 1 reached the bus for both wheels, and the launcher has seen
+        # every controller armed (it looks every 0.5 s, so either may come first): the run is on.
+        while not (all(any(f.wheel == w and f.enable for f in list(ear.frames)) for w in WHEELS)
+                   and any('all controllers armed' in ln for ln in lines)):
             assert p.poll() is None, ''.join(lines)
             assert time.monotonic() < end, 'no Enable = 1 frame:\n' + ''.join(lines)
             time.sleep(0.05)
-        armed = [ln for ln in lines if 'all controllers armed' in ln]
-        assert armed, ''.join(lines)
         p.send_signal(signal.SIGINT)          # Ctrl-C
         out, _ = p.communicate(timeout=HANG_S)
         reader.join(timeout=10)
