@@ -1,0 +1,49 @@
+"""The CAN path's verdict (rgiwm_bags.cansummary.summarize) on diagnostics as data."""
+
+from rgiwm_bags.cansummary import summarize
+
+
+def _diags(mode='realtime', p99='2.0', late='0', trips='0', misses='0', steps='10000'):
+    wheel = {'torque_frames': '9990', 'zero_frames': '10', 'command_LATE': late,
+             'command_NO_ENCODER': trips, 'command_TIMEOUT': '0', 'command_STOPPED': '1',
+             'loop_age_run_p50_ms': '1.0', 'loop_age_run_p99_ms': p99,
+             'loop_age_run_max_ms': '9.0', 'loop_age_run_n': '10000'}
+    bridge = {'can_bridge: bus': {'rx': '42000', 'accepted': '42000',
+                                  'time_source': f'{mode}, epoch zero'},
+              'can_bridge: rear_left': dict(wheel), 'can_bridge: rear_right': dict(wheel)}
+    loop = {'mode': mode, 'steps': steps, 'tx_frames': '42000', 'timing_misses': misses,
+            'timing_resyncs': '0'}
+    car = {'fake_car: loop': loop,
+           'fake_car: rear_left inverter': {'_message': 'RUNNING NONE', 'commands': '10000'}}
+    return {'/can_bridge/diagnostics': bridge, '/fake_car/diagnostics': car}
+
+
+def test_a_healthy_realtime_run_held_its_rate():
+    lines, ok = summarize('proposed', _diags())
+    assert ok and lines[-1].startswith('  verdict: the loop held its rate')
+    assert any('stopped 1' in ln for ln in lines)
+
+
+def test_realtime_that_did_not_hold_says_so_plainly_and_why():
+    for kw, why in ((dict(p99='5.5'), 'loop age p99 5.50 ms > 5 ms'),
+                    (dict(late='3'), '3 LATE'),
+                    (dict(trips='1'), '1 watchdog trips'),
+                    (dict(misses='101'), '101 deadlines missed (1.0 % > 1 %)')):
+        lines, ok = summarize('proposed', _diags(**kw))
+        assert not ok, kw
+        assert lines[-1].startswith('  verdict: THE LOOP DID NOT HOLD ITS RATE: ') and \
+            why in lines[-1], (kw, lines[-1])
+    lines, ok = summarize('proposed', _diags(misses='100'))
+    assert ok                                  # 1 % of the deadlines is the limit
+
+
+def test_lockstep_fails_on_any_trip_and_ignores_wall_clock_figures():
+    lines, ok = summarize('proposed', _diags(mode='lockstep', p99='300.0', misses='0'))
+    assert ok and lines[-1] == '  verdict: lockstep, no safety check tripped'
+    lines, ok = summarize('proposed', _diags(mode='lockstep', late='1'))
+    assert not ok and 'FAILED: safety checks tripped in a lockstep run' in lines[-1]
+
+
+def test_no_bridge_diagnostics_is_not_a_pass():
+    lines, ok = summarize('proposed', {})
+    assert not ok and 'no /can_bridge/diagnostics' in lines[0]
