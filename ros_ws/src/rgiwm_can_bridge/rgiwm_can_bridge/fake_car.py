@@ -15,6 +15,10 @@ The schedule is absolute: each deadline is the previous deadline plus the period
 plus the period", which drifts); a period that ends after its deadline is a miss; a lag of more
 than ``max_lag_periods_n`` periods resynchronises the schedule (counted) instead of bursting.
 
+Lockstep (``run_lockstep``, the lab's default through ``lab_car``): no clock, virtual time
+``k * T``; sample ``k + 1`` is sent only after both wheels' torque frames answering sample ``k``
+arrived, the inverters' watchdogs run on virtual time (docs/can.md, "Time").
+
 Run: ``python -m rgiwm_can_bridge.fake_car --params-file config/fake_car.yaml [--duration-s 10]``
 (entry point ``fake_car``); SIGINT ends it and it prints one JSON line of statistics on stdout.
 """

@@ -5,7 +5,8 @@ Thin wrapper around the pure cores (``codec``, ``safety``, ``params``):
 - a receive thread (``bus.recv`` with a short timeout; the kernel socket is the deep queue)
   validates every frame (codec), pairs motor and load frames into samples (``EncoderAssembler``)
   and publishes ``<wheel>/encoders`` (sensor_msgs/JointState, position = [theta_m, theta_l] rad,
-  stamp = sample time on the car's clock); it also applies the command timeout and, while a
+  stamp = the sample's time on the car's sample clock, ``epoch + n T``, ``sampleclock``; in
+  lockstep the safety checks run on that virtual time, docs/can.md "Time"); it also applies the command timeout and, while a
   wheel is faulted, sends zero-torque frames every ``fault_frame_period_s``;
 - each published sample is recorded in the wheel's ``CommandWatchdog`` (stamp, monotonic time)
   before it leaves; each ``<wheel>/motor_torque_command`` (JointState, effort = [T_m] N m,
