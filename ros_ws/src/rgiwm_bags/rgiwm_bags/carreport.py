@@ -30,18 +30,23 @@ __all__ = ['has_ground_truth', 'CarRun', 'load_car_run', 'format_car_run', 'car_
 
 
 def has_ground_truth(bag: str | Path) -> bool:
-    """True when the bag has ``<wheel>/ground_truth`` messages (sim or lab), False otherwise
-    (or when it cannot be read: the full reader then says why)."""
+    """True when the bag has ``<wheel>/ground_truth`` messages (sim or lab); False for a car
+    run (encoder messages, no ground truth). A bag that cannot be read or has neither counts
+    as True: the full reader (bagdata.load_run) then says what is wrong."""
     from rosbags.highlevel import AnyReader
     bag = Path(bag)
     if bag.is_file():
         bag = bag.parent
     try:
         with AnyReader([bag]) as reader:
-            return any(c.topic.endswith('/ground_truth') and c.msgcount
-                       for c in reader.connections)
+            truth = any(c.topic.endswith('/ground_truth') and c.msgcount
+                        for c in reader.connections)
+            encoders = any(c.topic.endswith('/encoders') and c.msgcount
+                           for c in reader.connections)
     except Exception:  # noqa: BLE001 - let load_run report an unreadable bag
         return True
+    # A bag with neither (nothing recorded) is no car run either: load_run says what is missing.
+    return truth or not encoders
 
 
 class CarRun:
