@@ -132,8 +132,12 @@ def test_ctrl_c_stops_in_order_with_zero_torque_last_on_the_bus(tmp_path):
             assert time.monotonic() < end, 'no Enable = 1 frame:\n' + ''.join(lines)
             time.sleep(0.05)
         p.send_signal(signal.SIGINT)          # Ctrl-C
-        out, _ = p.communicate(timeout=HANG_S)
-        reader.join(timeout=10)
+        out: list[str] = []
+        out_reader = threading.Thread(target=lambda: out.extend(p.stdout), daemon=True)
+        out_reader.start()
+        p.wait(timeout=HANG_S)
+        reader.join(timeout=30)
+        out_reader.join(timeout=30)
         time.sleep(0.5)                       # anything the bridge might still send arrives
     finally:
         if p.poll() is None:
