@@ -17,3 +17,4 @@ fake_car:
     plant_file: ''              # '' = Table III; a plant file (rgiwm_sim config/plant.yaml layout, e.g. plant_car.yaml)
     duration_s: 0.0             # 0 = until SIGINT
     max_lag_periods_n: 20
+    lockstep_timeout_s: 30.0    # lockstep: wall s to wait for the answers to one sample

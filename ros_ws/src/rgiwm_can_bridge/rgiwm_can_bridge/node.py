@@ -5,7 +5,8 @@ Thin wrapper around the pure cores (``codec``, ``safety``, ``params``):
 - a receive thread (``bus.recv`` with a short timeout; the kernel socket is the deep queue)
   validates every frame (codec), pairs motor and load frames into samples (``EncoderAssembler``)
   and publishes ``<wheel>/encoders`` (sensor_msgs/JointState, position = [theta_m, theta_l] rad,
-  stamp = sample time on the car's clock); it also applies the command timeout and, while a
+  stamp = the sample's time on the car's sample clock, ``epoch + n T``, ``sampleclock``; in
+  lockstep the safety checks run on that virtual time, docs/can.md "Time"); it also applies the command timeout and, while a
   wheel is faulted, sends zero-torque frames every ``fault_frame_period_s``;
 - each published sample is recorded in the wheel's ``CommandWatchdog`` (stamp, monotonic time)
   before it leaves; each ``<wheel>/motor_torque_command`` (JointState, effort = [T_m] N m,
@@ -26,6 +27,7 @@ network namespace when the bus is udp_multicast):
 
 from __future__ import annotations
 
+import array
 import collections
 import dataclasses
 import math
@@ -47,10 +49,11 @@ from rgiwm_can_bridge.errors import CodecError
 from rgiwm_can_bridge.params import BridgeParams, ParameterError, bus_kwargs, load_bridge_params
 from rgiwm_can_bridge.safety import (BusActivity, CommandWatchdog, EncoderAssembler,
                                      FaultReason, TorqueDecision)
+from rgiwm_can_bridge.sampleclock import SampleClock
 from rgiwm_common.contract import (CAN_BRIDGE_DIAGNOSTICS, ENCODERS, MOTOR_TORQUE_COMMAND,
                                    encoder_joints, header_stamp_ns, motor_joint)
 from rgiwm_common.contract_ros import topic_qos, to_time_msg
-from rgiwm_common.noderun import run_node
+from rgiwm_common.noderun import SubscriptionWaiter, run_node
 
 __all__ = ['CanBridge', 'main', 'DATA_QOS']
 
@@ -82,9 +85,14 @@ class _Wheel:
     reported_fault: FaultReason | None = FaultReason.NO_COMMAND
     status: InverterStatusFrame | None = None
     counts: collections.Counter = dataclasses.field(default_factory=collections.Counter)
-    #: age of each command's stamp on arrival (ns) since the last diagnostics: the loop's round
-    #: trip from the encoder frame's reception to its answer
+    #: age of each answer on arrival (ns, bridge's monotonic clock) since the last
+    #: diagnostics: the loop's round trip from the encoder frame's reception to its answer
     ages_ns: list = dataclasses.field(default_factory=list)
+    #: the same over the whole run (for the final diagnostics and the lab report)
+    run_ages_ns: array.array = dataclasses.field(default_factory=lambda: array.array('q'))
+    #: stamp -> monotonic receive time of the sample's first frame (the last few samples)
+    rx_mono: collections.OrderedDict = dataclasses.field(
+        default_factory=collections.OrderedDict)
 
 
 class CanBridge(Node):
@@ -97,7 +105,9 @@ class CanBridge(Node):
         self.params: BridgeParams = load_bridge_params(path)
         p = self.params
         self.codec = FrameCodec(p.dbc_file or None, p.wheels)
-        now_mono = time.monotonic_ns()
+        # The car's sample clock: the encoder stamps, and in lockstep the safety clock.
+        self.clock = SampleClock(p.time_source)
+        now_mono = self._safety_now()
         self.wheels: list[_Wheel] = [
             _Wheel(name=w, cmd_id=self.codec.arbitration_id(FrameKind.TORQUE_COMMAND, w),
                    watchdog=CommandWatchdog(p.safety, now_mono),
@@ -117,27 +127,78 @@ class CanBridge(Node):
         self._counts: collections.Counter[str] = collections.Counter()
         # idle = no encoder frame for idle_bus_s; counted from the start, so that a bus without
         # a car is reported once, idle_bus_s after start-up
-        self._bus_activity = BusActivity(p.idle_bus_s, now_mono)
+        self._bus_activity = BusActivity(p.idle_bus_s, time.monotonic_ns())
         self._idle = False
         self._last_errors = 0
         for wheel in self.wheels:
             wheel.publisher = self.create_publisher(JointState, ENCODERS.name(wheel.name),
                                                     topic_qos(ENCODERS))
-            wheel.subscription = self.create_subscription(
-                JointState, MOTOR_TORQUE_COMMAND.name(wheel.name),
-                lambda msg, w=wheel: self._on_command(w, msg), topic_qos(MOTOR_TORQUE_COMMAND))
+        self._opened_mono = time.monotonic_ns()
+        self._commands_timer = None
+        if p.encoders_before_commands_s > 0:
+            self._commands_timer = self.create_timer(0.01, self._listen_when_encoders_seen)
+        else:
+            self._listen_to_commands()
         self._diag_pub = self.create_publisher(DiagnosticArray, CAN_BRIDGE_DIAGNOSTICS.name(),
                                                topic_qos(CAN_BRIDGE_DIAGNOSTICS))
         self._diag_timer = self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
         self._stop = threading.Event()
         self._closed = False
-        self._rx_thread = threading.Thread(target=self._rx_loop, name='can_rx', daemon=True)
+        self._rx_thread = threading.Thread(
+            target=lambda: profiled('can_bridge_rx', self._rx_loop), name='can_rx', daemon=True)
         self._rx_thread.start()
         self.get_logger().info(
             f'{p.bus.interface}:{p.bus.channel} ({self.codec.dbc_path.name}), wheels '
-            f'{", ".join(p.wheels)}; command timeout {p.safety.command_timeout_s * 1e3:g} ms, '
+            f'{", ".join(p.wheels)}; time source {p.time_source.mode} (stamps: epoch '
+            f'{p.time_source.stamp_epoch} + n * {p.time_source.sample_period_s * 1e3:g} ms); '
+            f'command timeout {p.safety.command_timeout_s * 1e3:g} ms, '
             f'|T_m| <= {p.safety.max_abs_torque_nm:g} N m; zero torque until '
             f'{p.safety.recovery_good_commands_n} valid commands arrive')
+
+    # -- commands only after the encoders (car) -------------------------------------------
+    def _listen_to_commands(self) -> None:
+        for wheel in self.wheels:
+            wheel.subscription = self.create_subscription(
+                JointState, MOTOR_TORQUE_COMMAND.name(wheel.name),
+                lambda msg, w=wheel: self._on_command(w, msg), topic_qos(MOTOR_TORQUE_COMMAND))
+
+    def _listen_when_encoders_seen(self) -> None:
+        """Timer (executor thread): subscribe to the commands once every wheel's encoder
+        samples were published; refuse to run when none came in time."""
+        p = self.params
+        silent = [w.name for w in self.wheels if not w.watchdog.counts['samples']]
+        if not silent:
+            self.destroy_timer(self._commands_timer)
+            self._commands_timer = None
+            self._listen_to_commands()
+            self.get_logger().info('encoder samples of every wheel seen: listening to the '
+                                   'torque commands')
+            return
+        if time.monotonic_ns() - self._opened_mono > p.encoders_before_commands_s * 1e9:
+            raise ParameterError(
+                f'can_bridge: refusing to start: no encoder samples from {", ".join(silent)} '
+                f'within encoders_before_commands_s = {p.encoders_before_commands_s:g} s on '
+                f'{p.bus.interface}:{p.bus.channel} (is the car on and the bus wired?)')
+
+    # -- time (docs/can.md, "Time") -------------------------------------------------------
+    def _safety_now(self) -> int:
+        """The clock of every safety check (ns): the bridge's monotonic clock, or in lockstep
+        the virtual time of the latest encoder sample received (rgiwm_can_bridge.sampleclock)."""
+        return self.clock.now_ns() if self.clock.lockstep else time.monotonic_ns()
+
+    def _loop_age(self, wheel: _Wheel, stamp_ns: int, now_mono: int) -> None:
+        """Record the loop age of an answer to the sample stamped ``stamp_ns``."""
+        rx = wheel.rx_mono.pop(stamp_ns, None)
+        if rx is not None:
+            age = now_mono - rx
+            wheel.ages_ns.append(age)
+            wheel.run_ages_ns.append(age)
+
+    def _sample_received(self, wheel: _Wheel, stamp_ns: int) -> None:
+        if stamp_ns not in wheel.rx_mono:
+            wheel.rx_mono[stamp_ns] = time.monotonic_ns()
+            while len(wheel.rx_mono) > 256:
+                wheel.rx_mono.popitem(last=False)
 
     # -- transmit --------------------------------------------------------------------------
     def _send_torque(self, wheel: _Wheel, decision: TorqueDecision, now_mono_ns: int,
@@ -170,12 +231,12 @@ class CanBridge(Node):
 
     # -- commands (executor thread) ------------------------------------------------------------
     def _on_command(self, wheel: _Wheel, msg: JointState) -> None:
-        now_mono = time.monotonic_ns()
+        now_mono = self._safety_now()
         malformed = len(msg.effort) != 1 or (len(msg.name) > 0
                                              and list(msg.name) != [motor_joint(wheel.name)])
         torque = float(msg.effort[0]) if len(msg.effort) >= 1 else math.nan
         stamp_ns = header_stamp_ns(msg)
-        wheel.ages_ns.append(time.time_ns() - stamp_ns)
+        self._loop_age(wheel, stamp_ns, time.monotonic_ns())
         with self._state_lock:
             decision = wheel.watchdog.on_command(torque, stamp_ns, now_mono, malformed)
         self._send_torque(wheel, decision, now_mono)
@@ -196,7 +257,7 @@ class CanBridge(Node):
                                           throttle_duration_sec=p.log_throttle_s)
                 time.sleep(tick_s)
                 continue
-            now_mono = time.monotonic_ns()
+            now_mono = self._safety_now()
             # This thread is also the watchdog's clock: nothing may end it but close().
             try:
                 if msg is not None:
@@ -220,27 +281,33 @@ class CanBridge(Node):
                                           throttle_duration_sec=self.params.log_throttle_s)
             return
         if isinstance(frame, EncoderFrame):
-            self._bus_activity.on_encoder_frame(now_mono)
+            self._bus_activity.on_encoder_frame(time.monotonic_ns())
             now_wall = time.time_ns()
-            stamp_ns = int(round(msg.timestamp * 1e9)) if msg.timestamp else 0
-            if abs(stamp_ns - now_wall) > _STAMP_PLAUSIBLE_NS:
+            rx_ns = int(round(msg.timestamp * 1e9)) if msg.timestamp else 0
+            if abs(rx_ns - now_wall) > _STAMP_PLAUSIBLE_NS:
                 self._counts['bus_stamp_unusable'] += 1
-                stamp_ns = now_wall
+                rx_ns = now_wall
             wheel = self._by_name[frame.wheel]
-            sample = wheel.assembler.add(frame, stamp_ns, now_wall)
+            # The sample's stamp on the car's sample clock (epoch + n T, n from the counter).
+            stamp_ns = self.clock.sample(frame.wheel, frame.alive_counter, rx_ns)
+            self._sample_received(wheel, stamp_ns)
+            if self.clock.lockstep:        # staleness in virtual time: both halves are at n T
+                sample = wheel.assembler.add(frame, stamp_ns, stamp_ns)
+            else:
+                sample = wheel.assembler.add(frame, rx_ns, now_wall)
             if sample is not None:
                 out = JointState()
-                out.header.stamp = to_time_msg(sample.stamp_ns)
+                out.header.stamp = to_time_msg(stamp_ns)
                 out.name = wheel.joint_names
                 out.position = [sample.theta_m_rad, sample.theta_l_rad]
                 with self._state_lock:     # recorded before it leaves: no answer overtakes it
-                    wheel.watchdog.on_sample_published(sample.stamp_ns, time.monotonic_ns())
+                    wheel.watchdog.on_sample_published(stamp_ns, self._safety_now())
                 wheel.publisher.publish(out)
         elif isinstance(frame, InverterStatusFrame):
             self._by_name[frame.wheel].status = frame
 
     def _periodic(self, now_mono: int, fault_period_ns: int) -> None:
-        now_wall = time.time_ns()
+        now_wall = now_mono if self.clock.lockstep else time.time_ns()
         for wheel in self.wheels:
             with self._state_lock:
                 fault = wheel.watchdog.check(now_mono)
@@ -248,7 +315,7 @@ class CanBridge(Node):
             if fault is not None and now_mono - wheel.last_tx_ns >= fault_period_ns:
                 self._send_torque(wheel, TorqueDecision(0.0, False, fault), now_mono)
             self._report_fault(wheel)
-        idle = self._bus_activity.idle(now_mono)
+        idle = self._bus_activity.idle(time.monotonic_ns())
         if idle != self._idle:
             self._idle = idle
             if idle:
@@ -259,7 +326,8 @@ class CanBridge(Node):
                 self.get_logger().info('encoder frames arriving')
 
     # -- diagnostics -----------------------------------------------------------------------
-    def _publish_diagnostics(self) -> None:
+    def _publish_diagnostics(self, final: bool = False) -> None:
+        """Every counter; ``final`` (on close) adds the whole run's loop age."""
         p = self.params
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
@@ -271,14 +339,19 @@ class CanBridge(Node):
         bus.level = DiagnosticStatus.WARN if self._idle or errors else DiagnosticStatus.OK
         bus.message = ('idle: no encoder frames' if self._idle else 'receiving') + \
             (f', {errors} frames dropped' if errors else '')
+        clock = {f'sample_clock_{k}': v for k, v in dict(self.clock.counts).items()}
+        clock['time_source'] = f'{p.time_source.mode}, epoch {p.time_source.stamp_epoch}'
         bus.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(rx.items())] + \
-            [KeyValue(key=k, value=str(v)) for k, v in sorted(dict(self._counts).items())]
+            [KeyValue(key=k, value=str(v)) for k, v in sorted(dict(self._counts).items())] + \
+            [KeyValue(key=k, value=str(v)) for k, v in sorted(clock.items())]
         arr.status.append(bus)
         for wheel in self.wheels:
             st = DiagnosticStatus(name=f'can_bridge: {wheel.name}',
                                   hardware_id=f'{p.bus.interface}:{p.bus.channel}')
             fault = wheel.watchdog.fault
-            if fault is None and self._idle:     # cannot happen (encoder timeout <= idle)
+            if fault is None and self._idle and not self.clock.lockstep:
+                # cannot happen in real time (encoder timeout <= idle); in lockstep the safety
+                # clock is virtual and a stalled loop is only reported on the bus status
                 fault = FaultReason.NO_ENCODER
             if fault is None:
                 st.level, st.message = DiagnosticStatus.OK, 'commands valid, torque enabled'
@@ -296,6 +369,8 @@ class CanBridge(Node):
                 values['command_age_p50_ms'] = f'{np.percentile(a, 50):.3f}'
                 values['command_age_p99_ms'] = f'{np.percentile(a, 99):.3f}'
                 values['command_age_max_ms'] = f'{a.max():.3f}'
+            if final:
+                values.update(_run_ages(wheel.run_ages_ns))
             if wheel.status is not None:
                 values['inverter_state'] = wheel.status.state.name
                 values['inverter_fault'] = wheel.status.fault.name
@@ -306,19 +381,34 @@ class CanBridge(Node):
 
     # -- shutdown --------------------------------------------------------------------------
     def close(self) -> None:
-        """Stop the receive thread, send zero torque to every inverter, close the bus."""
+        """Stop the receive thread, send zero torque to every inverter, close the bus; the
+        final diagnostics (whole-run figures) go out after the last frame."""
         if self._closed:
             return
         self._closed = True
         self._stop.set()
         self._rx_thread.join(timeout=2.0)
-        now_mono = time.monotonic_ns()
+        now_mono = self._safety_now()
         for wheel in self.wheels:
             with self._state_lock:
                 decision = wheel.watchdog.force(FaultReason.SHUTDOWN)
             for _ in range(self.params.shutdown_zero_frames_n):
                 self._send_torque(wheel, decision, now_mono, closing=True)
         self.bus.shutdown()
+        try:
+            self._publish_diagnostics(final=True)
+        except Exception as err:  # noqa: BLE001 - the frames are out; report and go on
+            print(f'can_bridge: final diagnostics not published: {err}', file=sys.stderr)
+
+
+def _run_ages(ages_ns: list) -> dict[str, str]:
+    """Loop age over the whole run so far: p50/p99/max (ms) and the number of answers."""
+    if not ages_ns:
+        return {}
+    a = np.asarray(ages_ns, dtype=np.float64) / 1e6
+    return {'loop_age_run_p50_ms': f'{np.percentile(a, 50):.3f}',
+            'loop_age_run_p99_ms': f'{np.percentile(a, 99):.3f}',
+            'loop_age_run_max_ms': f'{a.max():.3f}', 'loop_age_run_n': str(a.size)}
 
 
 def _make_bridge() -> CanBridge:
@@ -338,7 +428,50 @@ def main(args: list[str] | None = None) -> int:
     sys.setswitchinterval(0.0005)
     if args is not None:
         sys.argv = list(args)
-    return run_node(_make_bridge, on_stop=lambda node: node.close())
+    return profiled('can_bridge', lambda: run_node(_make_bridge, main=_command_loop,
+                                                   on_stop=lambda node: node.close()))
+
+
+#: The executor (diagnostics timer, the command-listening timer) runs every this many s.
+_EXECUTOR_PERIOD_S = 0.01
+
+
+def _command_loop(node: CanBridge, executor, stop) -> int:
+    """The bridge's main thread: the torque commands through a SubscriptionWaiter (rclpy's
+    executor costs ~10x a command's own work; measured: ~30 % of this thread), the executor
+    only every ``_EXECUTOR_PERIOD_S`` for the timers. A ParameterError of a timer (the bridge
+    refusing a bus without encoders) ends the run with exit 2 (run_node)."""
+    waiter = None
+    next_spin = 0.0
+    while not stop:
+        subs = [w.subscription for w in node.wheels]
+        if any(s is None for s in subs):
+            executor.spin_once(timeout_sec=0.05)
+            continue
+        if waiter is None:
+            waiter = SubscriptionWaiter(node, subs)
+        waiter.wait_and_take(_EXECUTOR_PERIOD_S)
+        now = time.monotonic()
+        if now >= next_spin:
+            next_spin = now + _EXECUTOR_PERIOD_S
+            executor.spin_once(timeout_sec=0.0)
+    return 0
+
+
+def profiled(name: str, run):
+    """``run()``, under cProfile when ``RGIWM_PROFILE_DIR`` is set (scripts/bench_lab.py
+    --profile): the statistics go to ``$RGIWM_PROFILE_DIR/<name>.prof``, every thread's main
+    function included only for the thread that calls this."""
+    import os
+    out = os.environ.get('RGIWM_PROFILE_DIR')
+    if not out:
+        return run()
+    import cProfile
+    prof = cProfile.Profile()
+    try:
+        return prof.runcall(run)
+    finally:
+        prof.dump_stats(str(Path(out) / f'{name}.prof'))
 
 
 if __name__ == '__main__':

@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import IO, Protocol, Sequence
 
 from rgiwm_launch.graph import Graph, ProcessSpec
-from rgiwm_launch.policy import (EXIT_INTERRUPTED, Failure, driver_failure, foreign_failure,
+from rgiwm_launch.policy import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, Failure, refusal_failure, driver_failure, foreign_failure,
                                  foreign_publishers, process_failure, startup_failure,
                                  stop_failure, unidentified_failure, unidentified_topics)
 
@@ -147,6 +147,8 @@ class Runner:
 
     def _failure_of_ended(self, r: Running, phase: str) -> Failure | None:
         rc = r.proc.returncode
+        if rc == EXIT_BAD_INPUT and not r.spec.driver:
+            return refusal_failure(r.spec.name, str(r.log))
         if r.spec.driver and phase == 'during the run':
             return None if rc == 0 else driver_failure(r.spec.name, rc, str(r.log))
         if r.spec.driver and rc != 0:
@@ -234,9 +236,15 @@ class Runner:
         armed: set[str] = set()
         next_check = 0.0
         arm_deadline = time.monotonic() + self.ready_timeout_s
+        armed_at: float | None = None
         while True:
             if self.stop_event.is_set():
                 return self._interrupted()
+            if (self.graph.run_for_s is not None and armed_at is not None
+                    and time.monotonic() - armed_at >= self.graph.run_for_s):
+                self.say(f'{self.graph.run_for_s:g} s since every controller armed: the run '
+                         'ends')
+                return None
             ended = self._ended()
             if ended is not None:
                 return self._failure_of_ended(ended, 'during the run')
@@ -252,6 +260,7 @@ class Runner:
                             armed.add(node)
                             self.say(f'armed: {node} subscribed to {topic}')
                     if len(armed) == len(self.graph.armed_on):
+                        armed_at = time.monotonic()
                         self.say('all controllers armed: the run is on')
                     elif now > arm_deadline:
                         node, topic = next((n, t) for n, t in self.graph.armed_on.items()
