@@ -53,7 +53,7 @@ def _figures(report: str) -> dict:
 
 
 def _profile_top(prof_dir: Path, n: int = 12) -> None:
-    import pstats
+    import pstats  # noqa: PLC0415 - only with --profile
     for f in sorted(prof_dir.glob('*.prof')):
         print(f'--- cProfile {f.name} (top {n} by own time)')
         pstats.Stats(str(f), stream=sys.stdout).sort_stats('tottime').print_stats(n)

@@ -64,16 +64,16 @@ def runs(tmp_path_factory):
 
 def test_lab_lockstep_matches_the_simulator(runs):
     sim, lab, _ = runs
-    s, l = _metrics(sim), _metrics(lab)
-    assert sorted(s) == sorted(l) == sorted((m, w) for m in ('conventional', 'proposed')
+    s, lb = _metrics(sim), _metrics(lab)
+    assert sorted(s) == sorted(lb) == sorted((m, w) for m in ('conventional', 'proposed')
                                             for w in ('rear_left', 'rear_right'))
     for key in s:
-        assert l[key]['n_collisions'] == s[key]['n_collisions'] >= 1, key
+        assert lb[key]['n_collisions'] == s[key]['n_collisions'] >= 1, key
         for peak in ('first_impact_peak_nm', 'largest_impact_peak_nm'):
-            assert l[key][peak] == pytest.approx(s[key][peak], rel=0.01), (key, peak)
+            assert lb[key][peak] == pytest.approx(s[key][peak], rel=0.01), (key, peak)
     # The collisions happen at the same samples: the stamps are the plant's virtual time k T.
     for key in s:
-        assert [c['stamp_ns'] for c in l[key]['collisions']] == \
+        assert [c['stamp_ns'] for c in lb[key]['collisions']] == \
             [c['stamp_ns'] for c in s[key]['collisions']], key
 
 

@@ -21,7 +21,11 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
+
+import yaml
+from rosbags.highlevel import AnyReader
 
 __all__ = ['read_can_diagnostics', 'summarize', 'main', 'LOOP_AGE_P99_MAX_MS',
            'MISSES_MAX_SHARE', 'EXIT_NOT_HELD']
@@ -39,7 +43,6 @@ _FRAME_ERRORS = ('ChecksumError', 'DlcError', 'CounterJumpError', 'RepeatedCount
 def read_can_diagnostics(bag: str | Path) -> dict[str, dict[str, dict[str, str]]]:
     """{'/can_bridge/diagnostics' | '/fake_car/diagnostics': {status name: {key: value}}} of
     the last message of each topic in ``bag`` (missing topics are left out)."""
-    from rosbags.highlevel import AnyReader
     out: dict[str, dict[str, dict[str, str]]] = {}
     topics = ('/can_bridge/diagnostics', '/fake_car/diagnostics')
     with AnyReader([Path(bag)]) as reader:
@@ -182,7 +185,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         except Exception as err:  # noqa: BLE001 - rosbags raises several unrelated types
             print(f'can_summary: {bag}: cannot read the bag: {err}', file=sys.stderr)
             return 2
-        import yaml
         info: Any = {}
         if (path / 'run.yaml').is_file():
             info = yaml.safe_load((path / 'run.yaml').read_text(encoding='utf-8')) or {}

@@ -25,6 +25,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from rosbags.highlevel import AnyReader
+
+from rgiwm_bags.bagdata import _find_drivetrain
+from rgiwm_common import WHEELS, read_yaml
+from rgiwm_common.metrics import detect_collisions
+from rgiwm_common.plant_params import WheelParams
 
 __all__ = ['has_ground_truth', 'CarRun', 'load_car_run', 'format_car_run', 'car_run_json']
 
@@ -33,7 +39,6 @@ def has_ground_truth(bag: str | Path) -> bool:
     """True when the bag has ``<wheel>/ground_truth`` messages (sim or lab); False for a car
     run (encoder messages, no ground truth). A bag that cannot be read or has neither counts
     as True: the full reader (bagdata.load_run) then says what is wrong."""
-    from rosbags.highlevel import AnyReader
     bag = Path(bag)
     if bag.is_file():
         bag = bag.parent
@@ -65,11 +70,6 @@ class CarRun:
 
 def load_car_run(bag: str | Path) -> CarRun:
     """Read the encoder, command and controller-state topics of a bag without ground truth."""
-    from rosbags.highlevel import AnyReader
-
-    from rgiwm_bags.bagdata import _find_drivetrain
-    from rgiwm_common import WHEELS, read_yaml
-    from rgiwm_common.plant_params import WheelParams
     bag = Path(bag)
     info: dict[str, Any] = {}
     if (bag / 'run.yaml').is_file():
@@ -104,7 +104,6 @@ def load_car_run(bag: str | Path) -> CarRun:
 
 
 def _wheel_figures(run: CarRun, wheel: str) -> dict[str, Any]:
-    from rgiwm_common.metrics import detect_collisions
     out: dict[str, Any] = {'wheel': wheel}
     e = run.encoders.get(wheel)
     c = run.commands.get(wheel)

@@ -27,6 +27,7 @@ import numpy as np
 from rgiwm_common.cli import ArgumentParser, existing_file, finite_float, output_file, run_cli
 
 from rgiwm_bags.bagdata import BagDataError, RunData, load_run
+from rgiwm_bags.carreport import car_run_json, format_car_run, has_ground_truth, load_car_run
 from rgiwm_bags.panels import (DEFAULT_ZOOM_S, FIG7_PANELS, FIG8_PANELS, MAX_ZOOM_S,
                                is_experiment, y_range)
 from rgiwm_bags.premesh_data import pre_mesh_report_lines
@@ -417,7 +418,6 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 def _car_runs(paths: list, args: argparse.Namespace) -> list:
     """Bags without ground truth (the car, rgiwm_bags.carreport): printed here, what they can
     show; returns the other paths (the full report). Only the JSON gets the car's figures."""
-    from rgiwm_bags.carreport import car_run_json, format_car_run, has_ground_truth, load_car_run
     others = [p for p in paths if has_ground_truth(p)]
     cars = [load_car_run(p) for p in paths if p not in others]
     for run in cars:
