@@ -27,6 +27,8 @@ from typing import Any
 import yaml
 from rosbags.highlevel import AnyReader
 
+from rgiwm_common.contract import CAN_BRIDGE_DIAGNOSTICS, FAKE_CAR_DIAGNOSTICS
+
 __all__ = ['read_can_diagnostics', 'summarize', 'main', 'LOOP_AGE_P99_MAX_MS',
            'MISSES_MAX_SHARE', 'EXIT_NOT_HELD']
 
@@ -44,7 +46,7 @@ def read_can_diagnostics(bag: str | Path) -> dict[str, dict[str, dict[str, str]]
     """{'/can_bridge/diagnostics' | '/fake_car/diagnostics': {status name: {key: value}}} of
     the last message of each topic in ``bag`` (missing topics are left out)."""
     out: dict[str, dict[str, dict[str, str]]] = {}
-    topics = ('/can_bridge/diagnostics', '/fake_car/diagnostics')
+    topics = (CAN_BRIDGE_DIAGNOSTICS.name(), FAKE_CAR_DIAGNOSTICS.name())
     with AnyReader([Path(bag)]) as reader:
         conns = [c for c in reader.connections if c.topic in topics]
         for conn, _, raw in reader.messages(connections=conns):
@@ -74,8 +76,8 @@ def _float(values: dict[str, str], key: str) -> float | None:
 
 def summarize(label: str, diags: dict[str, dict[str, dict[str, str]]]) -> tuple[list[str], bool]:
     """The lines of one run and whether it passed its verdict."""
-    bridge = diags.get('/can_bridge/diagnostics')
-    car = diags.get('/fake_car/diagnostics', {})
+    bridge = diags.get(CAN_BRIDGE_DIAGNOSTICS.name())
+    car = diags.get(FAKE_CAR_DIAGNOSTICS.name(), {})
     if not bridge:
         return [f'CAN path, {label}: no /can_bridge/diagnostics in the bag'], False
     loop = car.get('fake_car: loop', {})

@@ -29,6 +29,7 @@ from rosbags.highlevel import AnyReader
 
 from rgiwm_bags.bagdata import _find_drivetrain
 from rgiwm_common import WHEELS, read_yaml
+from rgiwm_common.contract import ENCODERS, GROUND_TRUTH, header_stamp_ns
 from rgiwm_common.metrics import detect_collisions
 from rgiwm_common.plant_params import WheelParams
 
@@ -44,9 +45,9 @@ def has_ground_truth(bag: str | Path) -> bool:
         bag = bag.parent
     try:
         with AnyReader([bag]) as reader:
-            truth = any(c.topic.endswith('/ground_truth') and c.msgcount
+            truth = any(c.topic in GROUND_TRUTH.names() and c.msgcount
                         for c in reader.connections)
-            encoders = any(c.topic.endswith('/encoders') and c.msgcount
+            encoders = any(c.topic in ENCODERS.names() and c.msgcount
                            for c in reader.connections)
     except Exception:  # noqa: BLE001 - let load_run report an unreadable bag
         return True
@@ -85,7 +86,7 @@ def load_car_run(bag: str | Path) -> CarRun:
         for conn, _, raw in reader.messages(connections=conns):
             m = reader.deserialize(raw, conn.msgtype)
             wheel, leaf = conn.topic.strip('/').split('/', 1)
-            stamp = int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
+            stamp = header_stamp_ns(m)
             if leaf == 'encoders' and len(m.position) == 2:
                 enc.setdefault(wheel, []).append((stamp, m.position[0], m.position[1]))
             elif leaf == 'motor_torque_command' and len(m.effort) == 1:

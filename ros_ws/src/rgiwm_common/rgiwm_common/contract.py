@@ -134,7 +134,10 @@ def topic_publishers(topic: Topic, hardware: str) -> tuple[str, ...]:
     if hardware not in HARDWARE_SIDES:
         raise ValueError(f'hardware: {hardware!r} is not a hardware side (known: '
                          f'{", ".join(HARDWARE_SIDES)})')
-    return tuple(k for k in topic.publishers if k not in HARDWARE_SIDES or k == hardware)
+    # the lab's fake car stands in for the car's ground truth: never part of a sim or car run
+    # as the contract's hardware side (the lab's launcher names it itself)
+    sides = (*HARDWARE_SIDES, 'fake_car')
+    return tuple(k for k in topic.publishers if k not in sides or k == hardware)
 
 
 def graph_topics(hardware: str) -> tuple[Topic, ...]:

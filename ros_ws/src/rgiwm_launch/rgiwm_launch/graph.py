@@ -220,25 +220,27 @@ def can_topics(wheels: tuple[str, ...], ground_truth: bool) -> tuple[str, ...]:
 
 def can_publishers(wheels: tuple[str, ...], lab: bool) -> dict[str, dict[str, int]]:
     """Expected publishers of the lab / car graph (docs/topics.md)."""
+    from rgiwm_common.contract import (CAN_BRIDGE_DIAGNOSTICS, CLOCK, CONTROLLER_STATE, ENCODERS,
+                                       FAKE_CAR_DIAGNOSTICS, GEAR_COLLISIONS, GROUND_TRUTH,
+                                       MOTOR_TORQUE_COMMAND, SIM_DIAGNOSTICS, TORQUE_REFERENCE,
+                                       VEHICLE_VELOCITY)
     table: dict[str, dict[str, int]] = {}
     for w in wheels:
-        table[f'/{w}/encoders'] = {CAN_BRIDGE_NODE: 1}
-        table[f'/{w}/motor_torque_command'] = {controller_node(w): 1}
-        table[f'/{w}/controller_state'] = {controller_node(w): 1}
-        table[f'/{w}/torque_reference'] = {REFERENCE_NODE: 1}
+        table[ENCODERS.name(w)] = {CAN_BRIDGE_NODE: 1}
+        table[MOTOR_TORQUE_COMMAND.name(w)] = {controller_node(w): 1}
+        table[CONTROLLER_STATE.name(w)] = {controller_node(w): 1}
+        table[TORQUE_REFERENCE.name(w)] = {REFERENCE_NODE: 1}
+        # the lab's ground truth comes from the fake car; on the car none may exist
+        table[GROUND_TRUTH.name(w)] = {FAKE_CAR_NODE: 1} if lab else {}
+    table[CAN_BRIDGE_DIAGNOSTICS.name()] = {CAN_BRIDGE_NODE: 1}
+    for topic in (VEHICLE_VELOCITY, GEAR_COLLISIONS, FAKE_CAR_DIAGNOSTICS):
         if lab:
-            table[f'/{w}/ground_truth'] = {FAKE_CAR_NODE: 1}
-    table['/can_bridge/diagnostics'] = {CAN_BRIDGE_NODE: 1}
-    if lab:
-        for topic in ('/vehicle/velocity', '/gear_collisions', '/fake_car/diagnostics'):
-            table[topic] = {FAKE_CAR_NODE: 1}
+            table[topic.name()] = {FAKE_CAR_NODE: 1}
+        elif topic is not FAKE_CAR_DIAGNOSTICS:
+            table[topic.name()] = {}
     # The simulator's own topics must stay silent: a simulator on this domain is foreign.
-    for topic in ('/clock', '/sim/diagnostics') + (() if lab else (
-            '/vehicle/velocity', '/gear_collisions')):
-        table[topic] = {}
-    if not lab:
-        for w in wheels:
-            table[f'/{w}/ground_truth'] = {}
+    for topic in (CLOCK, SIM_DIAGNOSTICS):
+        table[topic.name()] = {}
     return table
 
 
@@ -289,7 +291,7 @@ def _can_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanCo
         backend='lab' if lab else 'car', processes=tuple(procs),
         publishers=can_publishers(wheels, lab), recorder_node=RECORDER_NODE,
         recorder_topics=tuple(t.partition('=')[0] for t in topics),
-        armed_on={controller_node(w): f'/{w}/encoders' for w in wheels},
+        armed_on={controller_node(w): ENCODERS.name(w) for w in wheels},
         run_for_s=None if lab else run.duration_s)
 
 
