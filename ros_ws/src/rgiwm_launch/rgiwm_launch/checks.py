@@ -23,16 +23,24 @@ launcher prints it as one line and exits 2 before any node starts.
 
 from __future__ import annotations
 
+import ipaddress
 import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
+from collections.abc import Mapping, Sequence
+
+import can
 
 from rgiwm_common import ParameterError
+from rgiwm_control.design import load_controller_params
+from rgiwm_control.reference import load_scenario
+from rgiwm_sim.plant import load_plant_params
 
-__all__ = ['check_can_bus', 'CheckError', 'RunFiles', 'load_run_files', 'check_periods', 'check_wheels',
-           'check_backlash', 'check_scenario_name', 'check_run_files', 'BacklashSource']
+__all__ = ['check_can_bus', 'CheckError', 'RunFiles', 'load_run_files', 'check_periods',
+           'check_wheels', 'check_backlash', 'check_scenario_name', 'check_run_files',
+           'BacklashSource']
 
 _SAFE_NAME = re.compile(r'^[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}$')
 
@@ -55,9 +63,6 @@ class RunFiles:
 
 def load_run_files(scenario_file: Path, plant_file: Path, controller_file: Path) -> RunFiles:
     """Read all three with their own readers; a ParameterError becomes a CheckError."""
-    from rgiwm_control.design import load_controller_params
-    from rgiwm_control.reference import load_scenario
-    from rgiwm_sim.plant import load_plant_params
     try:
         scenario = load_scenario(scenario_file)
         plant = load_plant_params(plant_file)
@@ -179,12 +184,7 @@ def check_can_bus(interface: str, channel: str, lab: bool,
     ``udp_multicast``: ``channel`` must be a multicast group address. ``virtual`` only for the
     lab (one process: the bridge would talk to nobody on the car).
     """
-    import ipaddress
-    try:
-        import can
-        known = set(can.interfaces.VALID_INTERFACES)
-    except ImportError:   # pragma: no cover - python-can is a dependency of the bridge
-        known = {'socketcan', 'udp_multicast', 'virtual'}
+    known = set(can.interfaces.VALID_INTERFACES)
     if interface not in known:
         raise CheckError(f'--interface: unknown python-can interface {interface!r} (known: '
                          f'{", ".join(sorted(known))})')

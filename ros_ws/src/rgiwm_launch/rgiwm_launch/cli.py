@@ -29,7 +29,7 @@ import signal
 import sys
 import threading
 from pathlib import Path
-from typing import Sequence
+from collections.abc import Sequence
 
 from rgiwm_common.contract import ENCODERS, GROUND_TRUTH
 from rgiwm_common.plant_params import load_plant_params
@@ -47,7 +47,7 @@ PROG = 'rgiwm_launch'
 class _Parser(argparse.ArgumentParser):
     """argparse, but a usage error is one line and exit code 2."""
 
-    def error(self, message: str):  # noqa: D102
+    def error(self, message: str):
         print(f'{self.prog}: {message} (see --help)', file=sys.stderr)
         sys.exit(EXIT_BAD_INPUT)
 

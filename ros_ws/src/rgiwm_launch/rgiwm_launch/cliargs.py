@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import sys
-from typing import Sequence
+from collections.abc import Sequence
 
 __all__ = ['METHODS', 'MAX_DURATION_S', 'ArgumentError', 'parse_duration', 'parse_methods',
            'parse_domain_id', 'DOMAIN_ID_MAX']

@@ -16,11 +16,16 @@ The runner (rgiwm_launch.runner) executes a Graph; nothing here starts a process
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Mapping
+from collections.abc import Callable, Mapping
 
-from rgiwm_common.contract import ENCODERS, Topic, graph_topics, recorded_topics, topic_publishers
+from rgiwm_common.contract import (CAN_BRIDGE_DIAGNOSTICS, CLOCK, CONTROLLER_STATE, ENCODERS,
+                                   FAKE_CAR_DIAGNOSTICS, GEAR_COLLISIONS, GROUND_TRUTH,
+                                   MOTOR_TORQUE_COMMAND, SIM_DIAGNOSTICS, TORQUE_REFERENCE,
+                                   VEHICLE_VELOCITY, Topic, graph_topics, recorded_topics,
+                                   topic_publishers)
 
 __all__ = ['ProcessSpec', 'Graph', 'RunConfig', 'sim_graph', 'BACKENDS', 'recorder_topics',
            'SIM_NODE', 'REFERENCE_NODE', 'RECORDER_NODE', 'controller_node', 'CanConfig',
@@ -203,10 +208,6 @@ def can_topics(wheels: tuple[str, ...], ground_truth: bool) -> tuple[str, ...]:
     """What the recorder records on the CAN path, as recorder ``--topics`` arguments
     (``NAME=TYPE``): the simulator's topics without /clock and /sim/diagnostics, plus the
     bridge's diagnostics, and in the lab the fake car's ground truth and diagnostics."""
-    from rgiwm_common.contract import (CAN_BRIDGE_DIAGNOSTICS, CONTROLLER_STATE, ENCODERS,
-                                       FAKE_CAR_DIAGNOSTICS, GEAR_COLLISIONS, GROUND_TRUTH,
-                                       MOTOR_TORQUE_COMMAND, TORQUE_REFERENCE,
-                                       VEHICLE_VELOCITY)
     per_wheel = [ENCODERS, MOTOR_TORQUE_COMMAND, CONTROLLER_STATE, TORQUE_REFERENCE]
     if ground_truth:
         per_wheel.insert(2, GROUND_TRUTH)
@@ -220,10 +221,6 @@ def can_topics(wheels: tuple[str, ...], ground_truth: bool) -> tuple[str, ...]:
 
 def can_publishers(wheels: tuple[str, ...], lab: bool) -> dict[str, dict[str, int]]:
     """Expected publishers of the lab / car graph (docs/topics.md)."""
-    from rgiwm_common.contract import (CAN_BRIDGE_DIAGNOSTICS, CLOCK, CONTROLLER_STATE, ENCODERS,
-                                       FAKE_CAR_DIAGNOSTICS, GEAR_COLLISIONS, GROUND_TRUTH,
-                                       MOTOR_TORQUE_COMMAND, SIM_DIAGNOSTICS, TORQUE_REFERENCE,
-                                       VEHICLE_VELOCITY)
     table: dict[str, dict[str, int]] = {}
     for w in wheels:
         table[ENCODERS.name(w)] = {CAN_BRIDGE_NODE: 1}
@@ -323,7 +320,6 @@ def bridge_params_text(template: Mapping, interface: str, channel: str, mode: st
                        lab: bool, period_s: float, encoder_wait_s: float) -> dict:
     """The bridge's parameter file of a run: the package's file (``template``, as read) with
     the bus, the time source (docs/can.md, "Time") and the start-up wait of this run."""
-    import copy
     doc = copy.deepcopy(dict(template))
     p = doc['can_bridge']['ros__parameters']
     p['bus'] = {'interface': interface, 'channel': channel,
@@ -345,7 +341,6 @@ def bridge_params_text(template: Mapping, interface: str, channel: str, mode: st
 def fake_car_params_text(template: Mapping, interface: str, channel: str,
                          period_s: float) -> dict:
     """The fake car's parameter file of a lab run (bus and period of this run)."""
-    import copy
     doc = copy.deepcopy(dict(template))
     p = doc['fake_car']['ros__parameters']
     p['bus'] = {'interface': interface, 'channel': channel, 'bitrate': 0}

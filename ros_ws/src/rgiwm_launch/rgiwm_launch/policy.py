@@ -27,7 +27,7 @@ from pathlib import Path
 
 import signal
 from dataclasses import dataclass
-from typing import Iterable, Mapping
+from collections.abc import Iterable, Mapping
 
 __all__ = ['EXIT_OK', 'EXIT_BAD_INPUT', 'EXIT_PROCESS_FAILED', 'EXIT_FOREIGN_PUBLISHER',
            'EXIT_STARTUP', 'EXIT_INTERRUPTED', 'Failure', 'describe_status',

@@ -32,12 +32,14 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Protocol, Sequence
+from typing import IO, Protocol
+from collections.abc import Sequence
 
 from rgiwm_launch.graph import Graph, ProcessSpec
-from rgiwm_launch.policy import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, Failure, refusal_failure, driver_failure, foreign_failure,
-                                 foreign_publishers, process_failure, startup_failure,
-                                 stop_failure, unidentified_failure, unidentified_topics)
+from rgiwm_launch.policy import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, Failure, driver_failure,
+                                 foreign_failure, foreign_publishers, process_failure,
+                                 refusal_failure, startup_failure, stop_failure,
+                                 unidentified_failure, unidentified_topics)
 
 __all__ = ['GraphView', 'Runner', 'Running']
 
@@ -120,7 +122,7 @@ class Runner:
     def start(self, spec: ProcessSpec) -> Running:
         """Start ``spec`` with its log file."""
         log_path = self.log_of(spec.name)
-        log = open(log_path, 'wb')  # noqa: SIM115 - owned by the echo thread or closed below
+        log = open(log_path, 'wb')
         if spec.echo:
             proc = subprocess.Popen(spec.argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                     stderr=subprocess.STDOUT, env=self.env,

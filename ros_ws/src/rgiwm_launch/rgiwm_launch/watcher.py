@@ -7,6 +7,9 @@ a publisher on a graph topic. Graph queries (``get_publishers_info_by_topic``,
 
 from __future__ import annotations
 
+import rclpy
+from rclpy.signals import SignalHandlerOptions
+
 from rgiwm_launch.policy import UNKNOWN_NODE
 
 __all__ = ['RclpyGraphView']
@@ -23,8 +26,6 @@ class RclpyGraphView:
     """A GraphView (rgiwm_launch.runner) on the ROS domain ``domain_id``."""
 
     def __init__(self, domain_id: int, node_name: str = 'rgiwm_launch') -> None:
-        import rclpy
-        from rclpy.signals import SignalHandlerOptions
         self._rclpy = rclpy
         self._context = rclpy.Context()
         rclpy.init(context=self._context, domain_id=domain_id,
