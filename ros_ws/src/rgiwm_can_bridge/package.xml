@@ -9,6 +9,8 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
   <exec_depend>rgiwm_common</exec_depend>
   <!-- fake_car steps the simulator's plant core -->
   <exec_depend>rgiwm_sim</exec_depend>

@@ -23,6 +23,7 @@ setup(
         'console_scripts': [
             'can_bridge_node=rgiwm_can_bridge.node:main',
             'fake_car=rgiwm_can_bridge.fake_car:main',
+            'estop=rgiwm_can_bridge.estop:main',
         ],
     },
 )

@@ -185,6 +185,8 @@ class FakeCar:
         self._tx = AliveCounters()
         self.step_count = 0
         self.counts: collections.Counter[str] = collections.Counter()
+        #: fault injection (rgiwm_can_bridge.faults, tests only): message -> message or None
+        self.tx_hook: Callable[[can.Message], can.Message | None] | None = None
 
     def _drain(self, now_ns: int) -> None:
         while (msg := self.bus.recv(timeout=0.0)) is not None:
@@ -200,7 +202,10 @@ class FakeCar:
 
     def _send(self, frame: Any) -> None:
         try:
-            self.bus.send(self.codec.encode(frame))
+            msg = self.codec.encode(frame)
+            if self.tx_hook is not None and (msg := self.tx_hook(msg)) is None:
+                return
+            self.bus.send(msg)
             self.counts['tx'] += 1
         except can.CanError:
             self.counts['tx_errors'] += 1
@@ -297,6 +302,16 @@ def _default_params_file() -> Path:
     raise FileNotFoundError('fake_car.yaml not found; pass --params-file')
 
 
+def _fault_injection(car: FakeCar, mode: str):
+    """Tests only: a TxFaultInjector in the car's transmit path, toggled by SIGUSR2."""
+    from rgiwm_can_bridge.faults import TxFaultInjector, install_signal
+    ids = [car.codec.arbitration_id(FrameKind.ENCODER, w, s) for w in car.wheels for s in Side]
+    injector = TxFaultInjector(mode, ids)
+    car.tx_hook = injector
+    install_signal(injector)
+    return injector
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point ``fake_car``."""
     parser = argparse.ArgumentParser(prog='fake_car', description=__doc__.split('\n')[0])
@@ -305,6 +320,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                              'default: config/fake_car.yaml')
     parser.add_argument('--duration-s', type=float, default=None,
                         help='override duration_s (0 = until SIGINT)')
+    parser.add_argument('--inject', default=None, metavar='FAULT',
+                        help='tests only: SIGUSR2 toggles this transmit fault '
+                             '(silence, corrupt, replay; rgiwm_can_bridge.faults)')
     args = parser.parse_args(argv)
     try:
         params = load_fake_car_params(args.params_file or _default_params_file())
@@ -312,6 +330,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             if not (math.isfinite(args.duration_s) and args.duration_s >= 0):
                 raise ValueError(f'--duration-s must be >= 0, got {args.duration_s}')
             params = dataclasses.replace(params, duration_s=args.duration_s)
+        if args.inject is not None:
+            from rgiwm_can_bridge.faults import FAULT_MODES
+            if args.inject not in FAULT_MODES:
+                raise ValueError(f'--inject must be one of {", ".join(FAULT_MODES)}, '
+                                 f'got {args.inject!r}')
         plant = load_plant_factory(params.plant_factory)(params.period_s, params.wheels)
         codec = FrameCodec(params.dbc_file or None, params.wheels)
     except (ValueError, FileNotFoundError) as err:
@@ -325,10 +348,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     # the FrameReceiver ignores other frames cheaply instead.
     with can.Bus(**bus_kwargs(params.bus)) as bus:
         car = FakeCar(params, bus, plant, codec)
+        injector = _fault_injection(car, args.inject) if args.inject else None
         print(f'fake_car: {params.bus.interface}:{params.bus.channel}, '
               f'{len(params.wheels)} wheels, period {params.period_s * 1e3:g} ms', file=sys.stderr,
               flush=True)
         stats = run_realtime(car, stop)
+    if injector is not None:
+        stats['injected'] = injector.stats()
     print(json.dumps(stats), flush=True)
     return 0
 

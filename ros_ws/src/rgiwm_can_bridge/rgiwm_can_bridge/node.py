@@ -13,6 +13,10 @@ Thin wrapper around the pure cores (``codec``, ``safety``, ``params``):
   answers one of those samples, fresh and for the first time, and becomes one torque frame;
 - ``/can_bridge/diagnostics`` (diagnostic_msgs/DiagnosticArray) every ``diagnostics_period_s``
   with every counter; warnings are logged on state changes and throttled (an idle bus logs once);
+- ``/emergency_stop`` (std_msgs/Bool, latched) and the service
+  ``/can_bridge/reset_emergency_stop`` (std_srvs/Trigger) feed the ``EmergencyStop`` core:
+  data=true sends zero torque with Enable = 0 to every wheel from the callback itself, then
+  holds it until a reset and a fresh stream of valid commands (docs/can.md "Emergency stop");
 - it runs and stops like every rgiwm node (``rgiwm_common.noderun.run_node``: SIGINT/SIGTERM
   set a flag, the spin loop ends); on stop: the receive thread joined, then zero torque with
   Enable = 0 to every inverter as the last frames, the bus closed.
@@ -42,13 +46,17 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+from std_srvs.srv import Trigger
 
 from rgiwm_can_bridge.codec import (EncoderFrame, FrameCodec, FrameKind, FrameReceiver,
                                     AliveCounters, InverterStatusFrame, Side, TorqueCommandFrame)
 from rgiwm_can_bridge.errors import CodecError
 from rgiwm_can_bridge.params import BridgeParams, ParameterError, bus_kwargs, load_bridge_params
-from rgiwm_can_bridge.safety import (BusActivity, CommandWatchdog, EncoderAssembler,
-                                     FaultReason, TorqueDecision)
+from rgiwm_can_bridge.safety import (BusActivity, CommandWatchdog, EmergencyStop,
+                                     EncoderAssembler, FaultReason, TorqueDecision)
+from rgiwm_common.contract import EMERGENCY_STOP, EMERGENCY_STOP_RESET_SERVICE
+from rgiwm_common.contract_ros import topic_qos
 from rgiwm_common.noderun import run_node
 
 __all__ = ['CanBridge', 'main', 'DATA_QOS']
@@ -132,6 +140,7 @@ class CanBridge(Node):
                 lambda msg, w=wheel: self._on_command(w, msg), DATA_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/can_bridge/diagnostics', 10)
         self._diag_timer = self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
+        self._init_emergency_stop()
         self._stop = threading.Event()
         self._closed = False
         self._rx_thread = threading.Thread(target=self._rx_loop, name='can_rx', daemon=True)
@@ -261,6 +270,62 @@ class CanBridge(Node):
             else:
                 self.get_logger().info('encoder frames arriving')
 
+    # -- emergency stop (executor thread) --------------------------------------------------
+    def _init_emergency_stop(self) -> None:
+        self.estop = EmergencyStop([w.watchdog for w in self.wheels])
+        self._estop_frames_n = 0
+        self._estop_sub = self.create_subscription(Bool, EMERGENCY_STOP.name(),
+                                                   self._on_emergency_stop,
+                                                   topic_qos(EMERGENCY_STOP))
+        self._estop_srv = self.create_service(Trigger, EMERGENCY_STOP_RESET_SERVICE,
+                                              self._on_reset_emergency_stop)
+
+    def _on_emergency_stop(self, msg: Bool) -> None:
+        now_mono = time.monotonic_ns()
+        was_engaged = self.estop.engaged
+        with self._state_lock:
+            decisions = self.estop.on_message(bool(msg.data), now_mono)
+        # at once, from this callback: both wheels' zero frames, before anything else is sent
+        for wheel, decision in zip(self.wheels, decisions):
+            self._send_torque(wheel, decision, now_mono)
+            self._estop_frames_n += 1
+        if decisions and not was_engaged:
+            self.get_logger().warning('EMERGENCY STOP: zero torque on every wheel until '
+                                      f'{EMERGENCY_STOP_RESET_SERVICE} and fresh commands')
+            self._publish_diagnostics()
+        elif not decisions:
+            self.get_logger().warning(
+                f'{EMERGENCY_STOP.name()} data=false ignored: only '
+                f'{EMERGENCY_STOP_RESET_SERVICE} resets the stop',
+                throttle_duration_sec=self.params.log_throttle_s)
+        for wheel in self.wheels:
+            self._report_fault(wheel)
+
+    def _on_reset_emergency_stop(self, _request: Trigger.Request,
+                                 response: Trigger.Response) -> Trigger.Response:
+        with self._state_lock:
+            response.success, response.message = self.estop.reset(time.monotonic_ns())
+        self.get_logger().info(response.message)
+        self._publish_diagnostics()
+        return response
+
+    def _estop_status(self) -> DiagnosticStatus:
+        p = self.params
+        st = DiagnosticStatus(name='can_bridge: emergency_stop',
+                              hardware_id=f'{p.bus.interface}:{p.bus.channel}')
+        if self.estop.engaged:
+            st.level = DiagnosticStatus.ERROR
+            st.message = f'ENGAGED: zero torque on every wheel until {EMERGENCY_STOP_RESET_SERVICE}'
+        else:
+            st.level, st.message = DiagnosticStatus.OK, 'not engaged'
+        values = dict(self.estop.counts)
+        values['engaged_now'] = int(self.estop.engaged)
+        values['zero_frames_at_stop'] = self._estop_frames_n
+        if self.estop.engaged_at_ns is not None:
+            values['engaged_for_s'] = f'{(time.monotonic_ns() - self.estop.engaged_at_ns) / 1e9:.3f}'
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(values.items())]
+        return st
+
     # -- diagnostics -----------------------------------------------------------------------
     def _publish_diagnostics(self) -> None:
         p = self.params
@@ -293,6 +358,7 @@ class CanBridge(Node):
             values.update({f'command_{k}': v for k, v in dict(wheel.watchdog.counts).items()})
             values.update(dict(wheel.counts))
             values['fault'] = fault.name if fault else 'NONE'
+            values['emergency_stop_held'] = int(wheel.watchdog.estop_held)
             ages, wheel.ages_ns = wheel.ages_ns, []
             if ages:
                 a = np.asarray(ages, dtype=np.float64) / 1e6
@@ -305,6 +371,7 @@ class CanBridge(Node):
                 values['inverter_actual_torque_nm'] = f'{wheel.status.actual_torque_nm:.2f}'
             st.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(values.items())]
             arr.status.append(st)
+        arr.status.append(self._estop_status())
         self._diag_pub.publish(arr)
 
     # -- shutdown --------------------------------------------------------------------------

@@ -22,6 +22,11 @@ Every fault ends in zero torque with Enable = 0:
   the pair is complete. Everything else is dropped and counted (corrupt frames never get here:
   the codec's ``FrameReceiver`` drops them first).
 - ``BusActivity``: the bus is idle when no encoder frame arrived for ``idle_bus_s``.
+- ``EmergencyStop``: the operator's stop, for all wheels at once: ``/emergency_stop`` data=true
+  engages it (latched); only an explicit reset (the bridge's Trigger service) releases it, and
+  then every wheel's ``CommandWatchdog`` still holds zero torque (fault ``EMERGENCY_STOP``)
+  until ``recovery_good_commands_n`` valid answering commands arrived *after* the reset.
+  data=false is counted and otherwise ignored (see the class doc).
 """
 
 from __future__ import annotations
@@ -30,11 +35,12 @@ import collections
 import dataclasses
 import enum
 import math
+from typing import Sequence
 
 from rgiwm_can_bridge.codec import (TORQUE_LSB_NM, EncoderFrame, MultiTurnUnwrapper, Side)
 
 __all__ = ['SafetyParams', 'FaultReason', 'TorqueDecision', 'ZERO_TORQUE', 'CommandWatchdog',
-           'EncoderSample', 'EncoderAssembler', 'BusActivity', 'MAX_FRAME_TORQUE_NM',
+           'EncoderSample', 'EncoderAssembler', 'BusActivity', 'EmergencyStop', 'MAX_FRAME_TORQUE_NM',
            'TIMEOUT_MIN_S', 'TIMEOUT_MAX_S']
 
 #: Largest torque the TorqueCommand signal can carry (int16 * 0.01 N m).
@@ -85,6 +91,7 @@ class FaultReason(str, enum.Enum):
     DUPLICATE = 'encoder sample answered twice (replayed command)'
     NO_ENCODER = 'no encoder sample (encoder timeout or idle bus)'
     MALFORMED = 'malformed command message'
+    EMERGENCY_STOP = 'emergency stop (reset, then a fresh stream of valid commands)'
     SHUTDOWN = 'bridge shutting down'
 
 
@@ -127,6 +134,8 @@ class CommandWatchdog:
         self._good_n = 0
         self.fault: FaultReason | None = FaultReason.NO_COMMAND
         self.counts: collections.Counter[str] = collections.Counter()
+        #: True while the emergency stop is engaged (``emergency_stop``/``release_emergency_stop``)
+        self.estop_held = False
 
     @property
     def healthy(self) -> bool:
@@ -181,6 +190,9 @@ class CommandWatchdog:
             self._latch(reason)
             return self._zero()
         self._last_valid_ns = now_ns
+        if self.estop_held:                  # emergency stop: nothing counts toward recovery
+            self._good_n = 0
+            return self._zero()
         if self.fault is not None:
             self._good_n += 1
             if self._good_n < self.params.recovery_good_commands_n:
@@ -203,6 +215,22 @@ class CommandWatchdog:
                 else:
                     self._good_n = 0     # a recovery streak must be a stream, not a trickle
         return self.fault
+
+    # -- emergency stop (driven by EmergencyStop through the node) ---------------------------
+    def emergency_stop(self) -> TorqueDecision:
+        """Engage the emergency stop on this wheel: latch ``EMERGENCY_STOP`` and hold zero
+        torque, whatever arrives, until ``release_emergency_stop``; return the zero decision."""
+        self.estop_held = True
+        return self.force(FaultReason.EMERGENCY_STOP)
+
+    def release_emergency_stop(self) -> None:
+        """The stop was reset: the fault stays latched; it clears like any other, after
+        ``recovery_good_commands_n`` valid commands from now on (none before the reset count)."""
+        if self.estop_held:
+            self.estop_held = False
+            self._good_n = 0
+            if self.fault is None:           # cannot happen (engaging latched it); be sure
+                self._latch(FaultReason.EMERGENCY_STOP)
 
     def force(self, reason: FaultReason) -> TorqueDecision:
         """Latch ``reason`` (for example SHUTDOWN) and return the zero decision."""
@@ -297,3 +325,61 @@ class EncoderAssembler:
         if self._pending is not None and now_ns - self._pending.stamp_ns > self._timeout_ns:
             self._pending = None
             self.counts['stale'] += 1
+
+
+class EmergencyStop:
+    """The operator's emergency stop, one for the whole bridge: it acts on every wheel's
+    ``CommandWatchdog`` at once.
+
+    - ``on_message(True, now_ns)`` engages it (counted ``stop_messages``; ``engaged`` counts
+      the transitions) and returns one zero decision per wheel: the node sends those frames at
+      once, from the thread that received the message (the stop does not wait for the next
+      command). Each watchdog then holds zero torque whatever arrives (fault ``EMERGENCY_STOP``).
+    - ``on_message(False, now_ns)`` does **not** release it (counted ``release_messages``;
+      returns no decision). A Bool on a topic is not a deliberate act: it can be a late or
+      replayed message, a second publisher, the latched last value of a tool that is started
+      again, or a script that publishes false when it starts. Ending a stop must be a request
+      that gets an answer (the reset service), as a machine's emergency stop is reset by a
+      separate deliberate action, never by releasing the button.
+    - ``reset(now_ns)`` releases it and returns (success, message for the service's reply); each
+      wheel then still holds zero torque until ``recovery_good_commands_n`` valid answering
+      commands arrived after the reset (the watchdog's recovery rule; commands received while
+      the stop was engaged never count). A reset while not engaged changes nothing and says so
+      (success: the bridge is in the state asked for).
+
+    Times are integer ns of the bridge's monotonic clock.
+    """
+
+    def __init__(self, watchdogs: Sequence[CommandWatchdog]) -> None:
+        self._watchdogs = list(watchdogs)
+        self.engaged = False
+        self.engaged_at_ns: int | None = None
+        self.counts: collections.Counter[str] = collections.Counter()
+
+    def on_message(self, stop: bool, now_ns: int) -> list[TorqueDecision]:
+        """One ``/emergency_stop`` message; the decisions to send now, one per watchdog in the
+        order given (empty for data=false)."""
+        if not stop:
+            self.counts['release_messages'] += 1
+            return []
+        self.counts['stop_messages'] += 1
+        if not self.engaged:
+            self.engaged = True
+            self.engaged_at_ns = now_ns
+            self.counts['engaged'] += 1
+        return [wd.emergency_stop() for wd in self._watchdogs]
+
+    def reset(self, now_ns: int) -> tuple[bool, str]:
+        """The reset request: (success, message for the reply)."""
+        if not self.engaged:
+            self.counts['resets_not_engaged'] += 1
+            return True, 'emergency stop not engaged: nothing to reset'
+        held_s = (now_ns - self.engaged_at_ns) / 1e9 if self.engaged_at_ns is not None else 0.0
+        self.engaged = False
+        self.engaged_at_ns = None
+        self.counts['resets'] += 1
+        for wd in self._watchdogs:
+            wd.release_emergency_stop()
+        n = self._watchdogs[0].params.recovery_good_commands_n if self._watchdogs else 0
+        return True, (f'emergency stop reset after {held_s:.3f} s; each wheel stays at zero '
+                      f'torque until {n} valid commands in a row')

@@ -20,7 +20,8 @@ __all__ = [
     'WHEELS', 'NS_PER_S', 'QosSpec', 'STREAM_QOS', 'LATCHED_QOS', 'EVENT_QOS',
     'DIAGNOSTICS_QOS', 'Topic', 'ENCODERS', 'MOTOR_TORQUE_COMMAND', 'GROUND_TRUTH',
     'CONTROLLER_STATE', 'TORQUE_REFERENCE', 'VEHICLE_VELOCITY', 'GEAR_COLLISIONS', 'CLOCK',
-    'SIM_DIAGNOSTICS', 'CAN_BRIDGE_DIAGNOSTICS', 'TOPICS', 'WHEEL_TOPICS', 'topic_by_name',
+    'SIM_DIAGNOSTICS', 'CAN_BRIDGE_DIAGNOSTICS', 'EMERGENCY_STOP',
+    'EMERGENCY_STOP_RESET_SERVICE', 'TOPICS', 'WHEEL_TOPICS', 'topic_by_name',
     'motor_joint', 'load_joint', 'encoder_joints', 'reference_joint', 'wheel_of_namespace',
     'stamp_ns', 'split_stamp_ns', 'time_ns', 'header_stamp_ns', 'duration_s', 'seconds_to_ns', 'ns_to_seconds',
     'encoder_subscribers_expected',
@@ -101,10 +102,18 @@ SIM_DIAGNOSTICS = Topic('/sim/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray
 CAN_BRIDGE_DIAGNOSTICS = Topic('/can_bridge/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray',
                                DIAGNOSTICS_QOS, False, ('can_bridge',), '1 Hz')
 
+#: The operator's emergency stop (data=true stops every wheel of the CAN bridge, latched; only
+#: EMERGENCY_STOP_RESET_SERVICE ends it; docs/can.md "Emergency stop"). Latched, so that a
+#: bridge that starts after the stop was sent still gets it while its publisher lives.
+EMERGENCY_STOP = Topic('/emergency_stop', 'std_msgs/msg/Bool', LATCHED_QOS, False,
+                       ('operator',), 'event (latched)')
+#: std_srvs/srv/Trigger of the CAN bridge that resets the emergency stop.
+EMERGENCY_STOP_RESET_SERVICE = '/can_bridge/reset_emergency_stop'
+
 #: Every topic of the contract, in the order of docs/topics.md.
 TOPICS: tuple[Topic, ...] = (ENCODERS, MOTOR_TORQUE_COMMAND, GROUND_TRUTH, VEHICLE_VELOCITY,
                              GEAR_COLLISIONS, CLOCK, SIM_DIAGNOSTICS, CAN_BRIDGE_DIAGNOSTICS,
-                             TORQUE_REFERENCE, CONTROLLER_STATE)
+                             EMERGENCY_STOP, TORQUE_REFERENCE, CONTROLLER_STATE)
 #: The per-wheel ones.
 WHEEL_TOPICS: tuple[Topic, ...] = tuple(t for t in TOPICS if t.per_wheel)
 

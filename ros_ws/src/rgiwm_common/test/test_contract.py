@@ -6,7 +6,8 @@ from pathlib import Path
 import pytest
 
 from rgiwm_common import contract
-from rgiwm_common.contract import (ENCODERS, MOTOR_TORQUE_COMMAND, TOPICS, TORQUE_REFERENCE,
+from rgiwm_common.contract import (EMERGENCY_STOP, ENCODERS, MOTOR_TORQUE_COMMAND, TOPICS,
+                                   TORQUE_REFERENCE,
                                    VEHICLE_VELOCITY, WHEELS, encoder_joints, reference_joint,
                                    split_stamp_ns, stamp_ns, topic_by_name, wheel_of_namespace)
 
@@ -49,9 +50,10 @@ def test_names_are_absolute_and_per_wheel():
         topic_by_name('/rear_left/bogus')
 
 
-def test_latched_only_the_reference():
-    assert [t for t in TOPICS if t.qos.transient_local] == [TORQUE_REFERENCE]
+def test_latched_only_the_emergency_stop_and_the_reference():
+    assert [t for t in TOPICS if t.qos.transient_local] == [EMERGENCY_STOP, TORQUE_REFERENCE]
     assert TORQUE_REFERENCE.qos.depth == 1 and ENCODERS.qos.depth == 1000
+    assert EMERGENCY_STOP.qos.depth == 1 and EMERGENCY_STOP.msgtype == 'std_msgs/msg/Bool'
 
 
 def test_joints_and_namespaces():
