@@ -188,9 +188,11 @@ class CanBridge(Node):
         torque = float(msg.effort[0]) if len(msg.effort) >= 1 else math.nan
         stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         wheel.ages_ns.append(time.time_ns() - stamp_ns)
+        # decided and sent under one lock: a frame on the bus always reflects the state in
+        # force when it left, so no enabled frame can follow a fault's first zero frame
         with self._state_lock:
             decision = wheel.watchdog.on_command(torque, stamp_ns, now_mono, malformed)
-        self._send_torque(wheel, decision, now_mono)
+            self._send_torque(wheel, decision, now_mono)
         self._report_fault(wheel)
 
     # -- receive (own thread) --------------------------------------------------------------
@@ -256,9 +258,9 @@ class CanBridge(Node):
         for wheel in self.wheels:
             with self._state_lock:
                 fault = wheel.watchdog.check(now_mono)
+                if fault is not None and now_mono - wheel.last_tx_ns >= fault_period_ns:
+                    self._send_torque(wheel, TorqueDecision(0.0, False, fault), now_mono)
             wheel.assembler.expire(now_wall)
-            if fault is not None and now_mono - wheel.last_tx_ns >= fault_period_ns:
-                self._send_torque(wheel, TorqueDecision(0.0, False, fault), now_mono)
             self._report_fault(wheel)
         idle = self._bus_activity.idle(now_mono)
         if idle != self._idle:
@@ -285,10 +287,10 @@ class CanBridge(Node):
         was_engaged = self.estop.engaged
         with self._state_lock:
             decisions = self.estop.on_message(bool(msg.data), now_mono)
-        # at once, from this callback: both wheels' zero frames, before anything else is sent
-        for wheel, decision in zip(self.wheels, decisions):
-            self._send_torque(wheel, decision, now_mono)
-            self._estop_frames_n += 1
+            # at once, from this callback: both wheels' zero frames, before anything else
+            for wheel, decision in zip(self.wheels, decisions):
+                self._send_torque(wheel, decision, now_mono)
+                self._estop_frames_n += 1
         if decisions and not was_engaged:
             self.get_logger().warning('EMERGENCY STOP: zero torque on every wheel until '
                                       f'{EMERGENCY_STOP_RESET_SERVICE} and fresh commands')
