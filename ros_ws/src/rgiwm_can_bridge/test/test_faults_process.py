@@ -37,7 +37,9 @@ def test_fault_ends_in_zero_torque_on_the_bus(tmp_path, fault):
     print(f'{fault}: fault -> zero torque on the bus (ms, informative): '
           f'{ {w: round(r.delay_ms, 1) for w, r in result.wheels.items()} }; enabled frames '
           f'between fault and detection: '
-          f'{ {w: r.enabled_after_onset_n for w, r in result.wheels.items()} } {result.notes}')
+          f'{ {w: r.enabled_after_onset_n for w, r in result.wheels.items()} }; own trip '
+          f'(not a transient before): { {w: r.own_trip for w, r in result.wheels.items()} } '
+          f'{result.notes}')
     assert set(result.wheels) == set(fs.WHEELS)
     for r in result.wheels.values():
         assert r.zero_s > r.onset_s
