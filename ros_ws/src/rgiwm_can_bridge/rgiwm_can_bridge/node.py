@@ -317,14 +317,16 @@ class CanBridge(Node):
                               hardware_id=f'{p.bus.interface}:{p.bus.channel}')
         if self.estop.engaged:
             st.level = DiagnosticStatus.ERROR
-            st.message = f'ENGAGED: zero torque on every wheel until {EMERGENCY_STOP_RESET_SERVICE}'
+            st.message = ('ENGAGED: zero torque on every wheel until '
+                          f'{EMERGENCY_STOP_RESET_SERVICE}')
         else:
             st.level, st.message = DiagnosticStatus.OK, 'not engaged'
         values = dict(self.estop.counts)
         values['engaged_now'] = int(self.estop.engaged)
         values['zero_frames_at_stop'] = self._estop_frames_n
         if self.estop.engaged_at_ns is not None:
-            values['engaged_for_s'] = f'{(time.monotonic_ns() - self.estop.engaged_at_ns) / 1e9:.3f}'
+            held_ns = time.monotonic_ns() - self.estop.engaged_at_ns
+            values['engaged_for_s'] = f'{held_ns / 1e9:.3f}'
         st.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(values.items())]
         return st
 

@@ -40,7 +40,8 @@ from typing import Sequence
 from rgiwm_can_bridge.codec import (TORQUE_LSB_NM, EncoderFrame, MultiTurnUnwrapper, Side)
 
 __all__ = ['SafetyParams', 'FaultReason', 'TorqueDecision', 'ZERO_TORQUE', 'CommandWatchdog',
-           'EncoderSample', 'EncoderAssembler', 'BusActivity', 'EmergencyStop', 'MAX_FRAME_TORQUE_NM',
+           'EncoderSample', 'EncoderAssembler', 'BusActivity', 'EmergencyStop',
+           'MAX_FRAME_TORQUE_NM',
            'TIMEOUT_MIN_S', 'TIMEOUT_MAX_S']
 
 #: Largest torque the TorqueCommand signal can carry (int16 * 0.01 N m).
