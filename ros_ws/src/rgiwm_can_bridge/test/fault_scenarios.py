@@ -120,33 +120,43 @@ class Ear:
 class Frames:
     """The ear's frames decoded: torque, status and encoder frames, with CRC/counter verdicts."""
 
-    def __init__(self, codec: FrameCodec, msgs: list[can.Message]) -> None:
+    def __init__(self, codec: FrameCodec, msgs: list[can.Message] = ()) -> None:
         self.codec = codec
-        torque_ids = {codec.arbitration_id(FrameKind.TORQUE_COMMAND, w): w for w in WHEELS}
-        status_ids = {codec.arbitration_id(FrameKind.INVERTER_STATUS, w): w for w in WHEELS}
-        enc_ids = {codec.arbitration_id(FrameKind.ENCODER, w, s): w for w in WHEELS
-                   for s in Side}
+        self._torque_ids = {codec.arbitration_id(FrameKind.TORQUE_COMMAND, w): w
+                            for w in WHEELS}
+        self._status_ids = {codec.arbitration_id(FrameKind.INVERTER_STATUS, w): w
+                            for w in WHEELS}
+        self._enc_ids = {codec.arbitration_id(FrameKind.ENCODER, w, s): w for w in WHEELS
+                         for s in Side}
         self.torque = {w: [] for w in WHEELS}     # (ts, TorqueCommandFrame)
         self.status = {w: [] for w in WHEELS}     # (ts, InverterStatusFrame)
         self.encoder = {w: [] for w in WHEELS}    # (ts, good: bool, why)
         self.undecodable = 0                      # torque/status frames that fail the codec
-        last_counter: dict[int, int] = {}
-        for msg in list(msgs):
+        self._last_counter: dict[int, int] = {}
+        self.n_fed = 0
+        self.feed(msgs)
+
+    def feed(self, msgs) -> None:
+        """Decode more frames (in bus order, after those fed before)."""
+        codec = self.codec
+        for msg in msgs:
+            self.n_fed += 1
             aid, ts = msg.arbitration_id, msg.timestamp
-            if aid in enc_ids:
+            if aid in self._enc_ids:
+                wheel = self._enc_ids[aid]
                 try:
                     frame = codec.decode(msg)
                 except CodecError as err:
-                    self.encoder[enc_ids[aid]].append((ts, False, type(err).__name__))
+                    self.encoder[wheel].append((ts, False, type(err).__name__))
                     continue
-                prev = last_counter.get(aid)
-                last_counter[aid] = frame.alive_counter
+                prev = self._last_counter.get(aid)
+                self._last_counter[aid] = frame.alive_counter
                 if prev is not None and frame.alive_counter == prev:
-                    self.encoder[enc_ids[aid]].append((ts, False, 'repeated'))
+                    self.encoder[wheel].append((ts, False, 'repeated'))
                 else:
-                    self.encoder[enc_ids[aid]].append((ts, True, ''))
+                    self.encoder[wheel].append((ts, True, ''))
                 continue
-            wheel = torque_ids.get(aid) or status_ids.get(aid)
+            wheel = self._torque_ids.get(aid) or self._status_ids.get(aid)
             if wheel is None:
                 continue
             try:
@@ -230,6 +240,7 @@ class Lab:
         self.codec = FrameCodec()
         self.procs: list[subprocess.Popen] = []
         self.ear: Ear | None = None
+        self._frames: Frames | None = None
 
     # files and processes
     def _write_params(self) -> tuple[Path, Path]:
@@ -322,7 +333,12 @@ class Lab:
 
     # observation
     def frames(self) -> Frames:
-        return Frames(self.codec, self.ear.msgs)
+        """Everything the ear has heard so far, decoded (incrementally: cheap to call often)."""
+        if self._frames is None:
+            self._frames = Frames(self.codec)
+        msgs = self.ear.msgs
+        self._frames.feed(msgs[self._frames.n_fed:len(msgs)])
+        return self._frames
 
     def wait_torque(self, since_s: float = 0.0, timeout_s: float = 60, what: str = '') -> None:
         """Until both wheels have an enabled frame with the controller's torque after since_s."""
