@@ -7,8 +7,10 @@
                      # bridge started meanwhile gets it too
 
 It waits (``--wait-s``, default 5 s) until the bridge (node ``can_bridge``) subscribes to the
-topic or offers the service, sends, waits until the bridge acknowledged the message (reliable
-QoS) or answered, and prints one line. Exit 0: delivered (stop) or reset succeeded; 1: no
+topic (and ``--subscribers`` subscribers in all, e.g. 2 with one recorder) or offers the
+service, sends, keeps the latched message published ``--linger-s`` (1 s) for subscribers
+discovered late, waits until every subscriber acknowledged it (reliable QoS) or the bridge
+answered, and prints one line. Exit 0: delivered (stop) or reset succeeded; 1: no
 bridge within ``--wait-s`` or the reset failed; 2: bad arguments. Run with the project's
 environment (``source scripts/env.sh``), in the bridge's network namespace and ROS domain.
 ``--json`` prints the line as JSON (``t_ns``: wall-clock time just before the message left,
@@ -43,11 +45,23 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
                             'for tests and demonstrations)')
     parser.add_argument('--wait-s', type=float, default=5.0,
                         help='how long to wait for the bridge (s, 0.1..600; default 5)')
+    parser.add_argument('--subscribers', type=int, default=1,
+                        help='wait until this many subscribers (the bridge and, say, the '
+                             'recorders) are matched before sending (1..100; default 1)')
+    parser.add_argument('--linger-s', type=float, default=1.0,
+                        help='after sending, keep the latched message published this long '
+                             'for subscribers discovered late (s, 0..60; default 1)')
     parser.add_argument('--json', action='store_true', help='print the result as JSON')
     args, ros_args = parser.parse_known_args(argv)
     if not (math.isfinite(args.wait_s) and 0.1 <= args.wait_s <= 600):
         parser.exit(2, f'estop: error: argument --wait-s: must be in 0.1..600 s, '
                        f'got {args.wait_s}\n')
+    if not 1 <= args.subscribers <= 100:
+        parser.exit(2, f'estop: error: argument --subscribers: must be in 1..100, '
+                       f'got {args.subscribers}\n')
+    if not (math.isfinite(args.linger_s) and 0 <= args.linger_s <= 60):
+        parser.exit(2, f'estop: error: argument --linger-s: must be in 0..60 s, '
+                       f'got {args.linger_s}\n')
     args.ros_args = ros_args
     return args
 
@@ -80,12 +94,22 @@ def _send(node, args, data: bool) -> int:
                         f'after {args.wait_s:g} s: nothing sent (is the bridge running, in '
                         'this network namespace and ROS domain?)')
         rclpy.spin_once(node, timeout_sec=0.02)
+    # the others asked for (recorders); the stop goes out anyway when they do not come
+    while pub.get_subscription_count() < args.subscribers and time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.02)
+    matched = pub.get_subscription_count()
     t_ns = time.time_ns()
     pub.publish(Bool(data=data))
     acked = pub.wait_for_all_acked(Duration(seconds=max(0.1, end - time.monotonic())))
+    linger_end = time.monotonic() + args.linger_s      # latched: late joiners get it too
+    while time.monotonic() < linger_end:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    acked = pub.wait_for_all_acked(Duration(seconds=max(0.1, end - time.monotonic()))) and acked
     what = 'emergency stop sent (data=true)' if data else 'data=false sent (does not reset)'
+    if matched < args.subscribers:
+        what += f' to {matched} of the {args.subscribers} subscribers asked for'
     code = _say(args, bool(acked), what + ('' if acked else ': NOT acknowledged in time'),
-                event='estop' if data else 'false', t_ns=t_ns)
+                event='estop' if data else 'false', t_ns=t_ns, subscribers=matched)
     if args.hold and acked:
         print('estop: holding the stop (latched) until Ctrl-C', file=sys.stderr, flush=True)
         while rclpy.ok():

@@ -59,7 +59,8 @@ def test_emergency_stop_is_recorded_in_the_bag(tmp_path):
         rec_out = fs.Lines(rec.stdout)
         rec_out.wait(lambda e: 'recorder: ready' in e.get('raw', ''), 60, 'recorder ready')
         lab.healthy_stream()
-        lab.estop()
+        sent = lab.estop('--subscribers', '2')          # the bridge and the recorder
+        assert sent['subscribers'] == 2, sent
         lab.diagnostics(lambda e: fs.counter(e, 'emergency_stop', 'engaged_now') == 1,
                         what='the stop in the diagnostics')
         lab.diagnostics(lambda e: True, what='one more report')
