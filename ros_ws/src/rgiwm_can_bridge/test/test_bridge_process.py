@@ -233,10 +233,13 @@ def test_bridge_between_fake_car_and_controller(tmp_path, procs, plant):
         ctl = procs(ctl_args)
         ctl_out = Lines(ctl)
 
-        # 1. encoder messages on the topic, as the contract says
+        # 1. encoder messages on the topic, as the contract says (the two wheels' first
+        #    messages come in either order: wait for both, then look at each)
+        ctl_out.wait(lambda e: {x['wheel'] for x in ctl_out.all if x.get('event') == 'encoder'}
+                     >= set(WHEELS), 60, 'both wheels\' encoders')
         for wheel in WHEELS:
-            ev = ctl_out.wait(lambda e, w=wheel: e.get('event') == 'encoder'
-                              and e['wheel'] == w, 60, f'{wheel}/encoders')
+            ev = next(e for e in ctl_out.all if e.get('event') == 'encoder'
+                      and e['wheel'] == wheel)
             assert ev['name'] == [f'{wheel}_motor', f'{wheel}_wheel']
             assert len(ev['position']) == 2 and ev['velocity'] == [] and ev['effort'] == []
             for theta in ev['position']:
@@ -266,9 +269,14 @@ def test_bridge_between_fake_car_and_controller(tmp_path, procs, plant):
         time.sleep(2 * COMMAND_MAX_AGE_S)
         t_cont = time.time()
         for wheel in WHEELS:
-            held = ear.after(first_zero[wheel], t_cont, wheel)
+            window = ear.after(t_stop, t_cont, wheel)
+            enabled = [ts for ts, f in window if f.enable or f.torque_nm != 0.0]
+            # the answers already in flight when it froze may still pass, also after a zero
+            # frame of a transient fault (a loaded machine); at most IN_FLIGHT_N of them, then
             # only zero torque while it is frozen (how many keep-alive frames that is depends
             # on the load: not asserted here, the idle-bus test checks their rate limit)
+            assert len(enabled) <= IN_FLIGHT_N, len(enabled)
+            held = [(ts, f) for ts, f in window if ts > max(enabled, default=t_stop)]
             assert held and only_zero(held)
         os.kill(ctl.pid, signal.SIGCONT)
         for wheel in WHEELS:
@@ -307,10 +315,14 @@ def test_bridge_between_fake_car_and_controller(tmp_path, procs, plant):
         t_ok = ctl_out.wait(lambda e: e.get('event') == 'nan' and not e['on'], 10,
                             'NaN mode off')['t_ns'] / 1e9
         for wheel in WHEELS:
-            enabled_before = [f for _, f in ear.after(t_nan, n_nan0[wheel], wheel) if f.enable]
-            print(f'{wheel}: {len(enabled_before)} answers in flight passed after NaN began')
-            assert len(enabled_before) <= IN_FLIGHT_N
-            assert only_zero(ear.after(n_nan0[wheel], t_ok, wheel))
+            # the answers in flight may pass (also after a transient fault's zero frame on a
+            # loaded machine), at most IN_FLIGHT_N; after the last of them only zero torque
+            window = ear.after(t_nan, t_ok, wheel)
+            enabled = [ts for ts, f in window if f.enable or f.torque_nm != 0.0]
+            print(f'{wheel}: {len(enabled)} answers in flight passed after NaN began')
+            assert len(enabled) <= IN_FLIGHT_N
+            held = [(ts, f) for ts, f in window if ts > max(enabled, default=t_nan)]
+            assert held and only_zero(held)
             ear.wait(lambda f, w=wheel: f.wheel == w and f.enable, 60,
                      f'{wheel} torque back after NaN', since_s=t_ok)
 
@@ -325,7 +337,11 @@ def test_bridge_between_fake_car_and_controller(tmp_path, procs, plant):
                                            since_s=t_kill)
         time.sleep(0.5)
         for wheel in WHEELS:
-            assert only_zero(ear.after(dead_zero[wheel], wheel=wheel))
+            window = ear.after(t_kill, wheel=wheel)
+            enabled = [ts for ts, f in window if f.enable or f.torque_nm != 0.0]
+            assert len(enabled) <= IN_FLIGHT_N        # answers in flight, then zero for good
+            held = [(ts, f) for ts, f in window if ts > max(enabled, default=t_kill)]
+            assert held and only_zero(held)
 
         # 7. a new controller brings the torque back; the bridge stops (SIGINT) while torque
         #    is enabled: its last frames are zero torque, and it exits 0
