@@ -24,6 +24,7 @@ setup(
             'can_bridge_node=rgiwm_can_bridge.node:main',
             'fake_car=rgiwm_can_bridge.fake_car:main',
             'lab_car=rgiwm_can_bridge.lab_car:main',
+            'estop=rgiwm_can_bridge.estop:main',
         ],
     },
 )

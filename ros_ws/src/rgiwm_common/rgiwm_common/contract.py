@@ -20,7 +20,8 @@ __all__ = [
     'WHEELS', 'NS_PER_S', 'QosSpec', 'STREAM_QOS', 'LATCHED_QOS', 'EVENT_QOS',
     'DIAGNOSTICS_QOS', 'Topic', 'ENCODERS', 'MOTOR_TORQUE_COMMAND', 'GROUND_TRUTH',
     'CONTROLLER_STATE', 'TORQUE_REFERENCE', 'VEHICLE_VELOCITY', 'GEAR_COLLISIONS', 'CLOCK',
-    'SIM_DIAGNOSTICS', 'CAN_BRIDGE_DIAGNOSTICS', 'FAKE_CAR_DIAGNOSTICS', 'TOPICS', 'WHEEL_TOPICS', 'topic_by_name',
+    'SIM_DIAGNOSTICS', 'CAN_BRIDGE_DIAGNOSTICS', 'FAKE_CAR_DIAGNOSTICS', 'EMERGENCY_STOP',
+    'EMERGENCY_STOP_RESET_SERVICE', 'TOPICS', 'WHEEL_TOPICS', 'topic_by_name',
     'motor_joint', 'load_joint', 'encoder_joints', 'reference_joint', 'wheel_of_namespace',
     'stamp_ns', 'split_stamp_ns', 'time_ns', 'header_stamp_ns', 'duration_s', 'duration_ns',
     'seconds_to_ns', 'ns_to_seconds', 'encoder_subscribers_expected', 'HARDWARE_SIDES',
@@ -115,10 +116,19 @@ CAN_BRIDGE_DIAGNOSTICS = Topic('/can_bridge/diagnostics', 'diagnostic_msgs/msg/D
 FAKE_CAR_DIAGNOSTICS = Topic('/fake_car/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray',
                              DIAGNOSTICS_QOS, False, ('fake_car',), '1 Hz wall and at the end')
 
+#: The operator's emergency stop (data=true stops every wheel of the CAN bridge, latched; only
+#: EMERGENCY_STOP_RESET_SERVICE ends it; docs/can.md "Emergency stop"). Latched, so that a
+#: bridge that starts after the stop was sent still gets it while its publisher lives.
+EMERGENCY_STOP = Topic('/emergency_stop', 'std_msgs/msg/Bool', LATCHED_QOS, False,
+                       ('operator',), 'event (latched)')
+#: std_srvs/srv/Trigger of the CAN bridge that resets the emergency stop.
+EMERGENCY_STOP_RESET_SERVICE = '/can_bridge/reset_emergency_stop'
+
 #: Every topic of the contract, in the order of docs/topics.md.
 TOPICS: tuple[Topic, ...] = (ENCODERS, MOTOR_TORQUE_COMMAND, GROUND_TRUTH, VEHICLE_VELOCITY,
                              GEAR_COLLISIONS, CLOCK, SIM_DIAGNOSTICS, CAN_BRIDGE_DIAGNOSTICS,
-                             FAKE_CAR_DIAGNOSTICS, TORQUE_REFERENCE, CONTROLLER_STATE)
+                             FAKE_CAR_DIAGNOSTICS, EMERGENCY_STOP, TORQUE_REFERENCE,
+                             CONTROLLER_STATE)
 #: The per-wheel ones.
 WHEEL_TOPICS: tuple[Topic, ...] = tuple(t for t in TOPICS if t.per_wheel)
 
@@ -137,7 +147,10 @@ def topic_publishers(topic: Topic, hardware: str) -> tuple[str, ...]:
     # the lab's fake car stands in for the car's ground truth: never part of a sim or car run
     # as the contract's hardware side (the lab's launcher names it itself)
     sides = (*HARDWARE_SIDES, 'fake_car')
-    return tuple(k for k in topic.publishers if k not in sides or k == hardware)
+    # the operator's emergency stop may have any number of publishers (none in a normal run):
+    # it is never an expected publisher of a graph, and never a foreign one
+    return tuple(k for k in topic.publishers
+                 if k != 'operator' and (k not in sides or k == hardware))
 
 
 def graph_topics(hardware: str) -> tuple[Topic, ...]:

@@ -21,11 +21,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from collections.abc import Callable, Mapping
 
-from rgiwm_common.contract import (CAN_BRIDGE_DIAGNOSTICS, CLOCK, CONTROLLER_STATE, ENCODERS,
-                                   FAKE_CAR_DIAGNOSTICS, GEAR_COLLISIONS, GROUND_TRUTH,
-                                   MOTOR_TORQUE_COMMAND, SIM_DIAGNOSTICS, TORQUE_REFERENCE,
-                                   VEHICLE_VELOCITY, Topic, graph_topics, recorded_topics,
-                                   topic_publishers)
+from rgiwm_common.contract import (CAN_BRIDGE_DIAGNOSTICS, CLOCK, CONTROLLER_STATE,
+                                   EMERGENCY_STOP, ENCODERS, FAKE_CAR_DIAGNOSTICS,
+                                   GEAR_COLLISIONS, GROUND_TRUTH, MOTOR_TORQUE_COMMAND,
+                                   SIM_DIAGNOSTICS, TORQUE_REFERENCE, VEHICLE_VELOCITY, Topic,
+                                   graph_topics, recorded_topics, topic_publishers)
 
 __all__ = ['ProcessSpec', 'Graph', 'RunConfig', 'sim_graph', 'BACKENDS', 'recorder_topics',
            'SIM_NODE', 'REFERENCE_NODE', 'RECORDER_NODE', 'controller_node', 'CanConfig',
@@ -212,9 +212,10 @@ def can_topics(wheels: tuple[str, ...], ground_truth: bool) -> tuple[str, ...]:
     if ground_truth:
         per_wheel.insert(2, GROUND_TRUTH)
     out = [f'{t.name(w)}={t.msgtype}' for w in wheels for t in per_wheel]
-    glob = [CAN_BRIDGE_DIAGNOSTICS]
+    glob = [CAN_BRIDGE_DIAGNOSTICS, EMERGENCY_STOP]
     if ground_truth:
-        glob = [VEHICLE_VELOCITY, GEAR_COLLISIONS, CAN_BRIDGE_DIAGNOSTICS, FAKE_CAR_DIAGNOSTICS]
+        glob = [VEHICLE_VELOCITY, GEAR_COLLISIONS, CAN_BRIDGE_DIAGNOSTICS, FAKE_CAR_DIAGNOSTICS,
+                EMERGENCY_STOP]
     out += [f'{t.name()}={t.msgtype}' for t in glob]
     return tuple(out)
 
