@@ -17,7 +17,8 @@ setup(
     zip_safe=True,
     maintainer='rgiwm developers',
     maintainer_email='rgiwm@vehicle-motion-lab.org',
-    description='Encoder/inverter CAN bridge of the two rear RG-IWMs (python-can, DBC codec via cantools) with a command watchdog that ends every fault in zero torque.',
+    description=('Encoder/inverter CAN bridge of the two rear RG-IWMs (python-can, DBC codec via '
+                 'cantools) with a command watchdog that ends every fault in zero torque.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -24,7 +24,7 @@ import dataclasses
 import enum
 import math
 from pathlib import Path
-from typing import Iterable, Union
+from collections.abc import Iterable
 
 import can
 import cantools
@@ -130,9 +130,9 @@ class InverterStatusFrame:
     actual_torque_nm: float
 
 
-Frame = Union[EncoderFrame, TorqueCommandFrame, InverterStatusFrame]
+Frame = EncoderFrame | TorqueCommandFrame | InverterStatusFrame
 
-_Key = tuple[FrameKind, str, Union[Side, None]]
+_Key = tuple[FrameKind, str, Side | None]
 
 
 def default_dbc_path() -> Path:
@@ -207,7 +207,7 @@ class _LittleEndianLayout:
     faster, and it runs for every frame at 1 kHz.
     """
 
-    def __init__(self, msg: 'cantools.database.Message') -> None:
+    def __init__(self, msg: cantools.database.Message) -> None:
         self.name = msg.name
         self.length = int(msg.length)
         self.signals = []

@@ -24,9 +24,16 @@ import json
 import math
 import sys
 import time
-from typing import Sequence
+from collections.abc import Sequence
+
+import rclpy
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException
+from std_msgs.msg import Bool
+from std_srvs.srv import Trigger
 
 from rgiwm_common.contract import EMERGENCY_STOP, EMERGENCY_STOP_RESET_SERVICE
+from rgiwm_common.contract_ros import topic_qos
 
 __all__ = ['main']
 
@@ -80,12 +87,6 @@ def _bridge_subscribes(node) -> bool:
 
 
 def _send(node, args, data: bool) -> int:
-    import rclpy
-    from rclpy.duration import Duration
-    from std_msgs.msg import Bool
-
-    from rgiwm_common.contract_ros import topic_qos
-
     pub = node.create_publisher(Bool, EMERGENCY_STOP.name(), topic_qos(EMERGENCY_STOP))
     end = time.monotonic() + args.wait_s
     while not _bridge_subscribes(node):
@@ -118,9 +119,6 @@ def _send(node, args, data: bool) -> int:
 
 
 def _reset(node, args) -> int:
-    import rclpy
-    from std_srvs.srv import Trigger
-
     client = node.create_client(Trigger, EMERGENCY_STOP_RESET_SERVICE)
     if not client.wait_for_service(timeout_sec=args.wait_s):
         return _say(args, False, f'no service {EMERGENCY_STOP_RESET_SERVICE} after '
@@ -138,9 +136,6 @@ def _reset(node, args) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point ``estop``."""
     args = _parse(sys.argv[1:] if argv is None else argv)
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-
     rclpy.init(args=['estop'] + args.ros_args)
     node = rclpy.create_node('estop')
     try:

@@ -41,7 +41,8 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Protocol
+from collections.abc import Callable, Sequence
 
 import can
 import numpy as np
@@ -50,7 +51,9 @@ from rgiwm_can_bridge.codec import (AliveCounters, EncoderFrame, FrameCodec, Fra
                                     FrameReceiver, InverterFault, InverterState,
                                     InverterStatusFrame, Side, TorqueCommandFrame,
                                     angle_to_counts, split_counts)
+from rgiwm_can_bridge.faults import FAULT_MODES, TxFaultInjector, install_signal
 from rgiwm_can_bridge.params import FakeCarParams, bus_kwargs, load_fake_car_params
+from rgiwm_sim.plant import Plant, PlantParams, load_plant_params   # the plant core of rgiwm_sim
 
 __all__ = ['PlantLike', 'SimPlantAdapter', 'table3_plant', 'file_plant', 'make_plant',
            'load_plant_factory', 'Inverter', 'FakeCar', 'run_realtime', 'run_lockstep',
@@ -98,8 +101,6 @@ def table3_plant(period_s: float, wheels: Sequence[str]) -> PlantLike:
     Steps it once and resets it, so that a just-in-time compilation happens before the
     real-time loop starts.
     """
-    from rgiwm_sim.plant import Plant, PlantParams   # the plant core of rgiwm_sim
-
     params = PlantParams.table3()
     if not math.isclose(params.control_period_s, period_s, rel_tol=1e-12):
         params = dataclasses.replace(params, control_period_s=period_s)
@@ -115,8 +116,6 @@ def file_plant(period_s: float, wheels: Sequence[str], plant_file: str | Path) -
 
     Raises ValueError when the file's control period is not ``period_s`` or it lacks a wheel.
     """
-    from rgiwm_sim.plant import Plant, load_plant_params
-
     params = load_plant_params(plant_file)
     if not math.isclose(params.control_period_s, period_s, rel_tol=1e-12):
         raise ValueError(f'plant_file {plant_file}: control_period_s {params.control_period_s:g} '
@@ -340,7 +339,8 @@ def run_realtime(car: FakeCar, stop: threading.Event,
     stats = car.stats()
     p = np.asarray(periods_ns, dtype=np.float64) / 1e3
     stats['timing'] = {
-        'mode': 'realtime', 'period_us': params.period_s * 1e6, 'misses': misses, 'resyncs': resyncs,
+        'mode': 'realtime', 'period_us': params.period_s * 1e6, 'misses': misses,
+        'resyncs': resyncs,
         'period_p50_us': float(np.percentile(p, 50)) if p.size else None,
         'period_p99_us': float(np.percentile(p, 99)) if p.size else None,
         'period_max_us': float(p.max()) if p.size else None,
@@ -424,7 +424,6 @@ def _default_params_file() -> Path:
 
 def _fault_injection(car: FakeCar, mode: str):
     """Tests only: a TxFaultInjector in the car's transmit path, toggled by SIGUSR2."""
-    from rgiwm_can_bridge.faults import TxFaultInjector, install_signal
     ids = [car.codec.arbitration_id(FrameKind.ENCODER, w, s) for w in car.wheels for s in Side]
     injector = TxFaultInjector(mode, ids)
     car.tx_hook = injector
@@ -451,7 +450,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise ValueError(f'--duration-s must be >= 0, got {args.duration_s}')
             params = dataclasses.replace(params, duration_s=args.duration_s)
         if args.inject is not None:
-            from rgiwm_can_bridge.faults import FAULT_MODES
             if args.inject not in FAULT_MODES:
                 raise ValueError(f'--inject must be one of {", ".join(FAULT_MODES)}, '
                                  f'got {args.inject!r}')

@@ -27,21 +27,36 @@ out. Prints the statistics as one JSON line on stdout at the end.
 from __future__ import annotations
 
 import argparse
+import collections
 import dataclasses
 import json
 import math
 import sys
+import threading
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
+from collections.abc import Sequence
 
 import can
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import TwistStamped
+from rclpy.node import Node
 
 from rgiwm_can_bridge.codec import FrameCodec
 from rgiwm_can_bridge.fake_car import (FakeCar, LockstepError, SimPlantAdapter, run_lockstep,
                                        run_realtime)
+from rgiwm_can_bridge.node import profiled
 from rgiwm_can_bridge.params import FakeCarParams, bus_kwargs, load_fake_car_params
+from rgiwm_common import ParameterError
+from rgiwm_common.contract import (ENCODERS, FAKE_CAR_DIAGNOSTICS, GEAR_COLLISIONS, GROUND_TRUTH,
+                                   VEHICLE_VELOCITY, encoder_subscribers_expected)
+from rgiwm_common.contract_ros import qos_profile, to_time_msg
+from rgiwm_common.metrics import CollisionDetector
+from rgiwm_common.noderun import run_node
+from rgiwm_interfaces.msg import GearCollision, WheelGroundTruth
+from rgiwm_sim.plant import Plant, load_plant_params
 
 __all__ = ['main', 'FAKE_CAR_NODE']
 
@@ -66,11 +81,6 @@ class _Truth:
     """Publishes the plant's ground truth of each sample (the rig's instrumentation)."""
 
     def __init__(self, node: Any, plant: Any, wheels: Sequence[str], period_ns: int) -> None:
-        from geometry_msgs.msg import TwistStamped
-        from rgiwm_common.contract import (GEAR_COLLISIONS, GROUND_TRUTH, VEHICLE_VELOCITY)
-        from rgiwm_common.contract_ros import qos_profile
-        from rgiwm_common.metrics import CollisionDetector
-        from rgiwm_interfaces.msg import GearCollision, WheelGroundTruth
         self._GearCollision, self._WheelGroundTruth = GearCollision, WheelGroundTruth
         self.plant = plant
         self.wheels = list(wheels)
@@ -113,7 +123,6 @@ class _Truth:
 
     def publish_snapshot(self, snap: tuple) -> None:
         """Publish one :meth:`snapshot` (any thread; snapshots in sample order)."""
-        from rgiwm_common.contract_ros import to_time_msg
         k, thm, thl, wm, wl, dth, dw, ts, tm, slip, mu, fd, speed = snap
         stamp_ns = k * self.period_ns
         stamp = to_time_msg(stamp_ns)
@@ -159,8 +168,6 @@ class _TruthThread:
     each, 3 per step); the loop only queues snapshots. ``close()`` publishes what is left."""
 
     def __init__(self, truth: _Truth) -> None:
-        import collections
-        import threading
         self.truth = truth
         self._queue: collections.deque = collections.deque()
         self._cv = threading.Condition()
@@ -205,9 +212,6 @@ class _LabCar(FakeCar):
 
 class _Diagnostics:
     def __init__(self, node: Any, mode: str) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rgiwm_common.contract import FAKE_CAR_DIAGNOSTICS
-        from rgiwm_common.contract_ros import qos_profile
         self.pub = node.create_publisher(DiagnosticArray, FAKE_CAR_DIAGNOSTICS.name(),
                                          qos_profile(FAKE_CAR_DIAGNOSTICS.qos))
         self.mode = mode
@@ -220,8 +224,6 @@ class _Diagnostics:
             self.publish(car.stats(), car)
 
     def publish(self, stats: dict, car: FakeCar) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-        from rgiwm_common.contract_ros import to_time_msg
         arr = DiagnosticArray()
         arr.header.stamp = to_time_msg(car.step_count * int(round(car.params.period_s * 1e9)))
         st = DiagnosticStatus(name='fake_car: loop', hardware_id=f'{car.params.bus.interface}:'
@@ -249,7 +251,6 @@ class _Diagnostics:
 def _wait_for_graph(node: Any, executor: Any, stop: Any, wheels: Sequence[str],
                     truth: _Truth, recorders: int, timeout_s: float) -> None:
     """Until the controllers are armed (encoder subscribers) and the recorders listen."""
-    from rgiwm_common.contract import ENCODERS, encoder_subscribers_expected
     need = encoder_subscribers_expected(recorders)
     deadline = time.monotonic() + timeout_s
     while not stop:
@@ -269,8 +270,6 @@ def _wait_for_graph(node: Any, executor: Any, stop: Any, wheels: Sequence[str],
 
 
 def _build(args: argparse.Namespace) -> tuple[FakeCarParams, Any]:
-    from rgiwm_common import ParameterError
-    from rgiwm_sim.plant import Plant, load_plant_params
     if not (math.isfinite(args.duration_s) and args.duration_s > 0):
         raise ParameterError(f'--duration-s: must be > 0 s, got {args.duration_s!r}')
     if not 0 <= args.expected_recorders <= 10:
@@ -295,12 +294,10 @@ def _build(args: argparse.Namespace) -> tuple[FakeCarParams, Any]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point ``lab_car``."""
-    import rclpy.node
-    from rgiwm_common.noderun import run_node
     args = _parse(sys.argv[1:] if argv is None else argv)
     holder: dict[str, Any] = {}
 
-    class LabCarNode(rclpy.node.Node):
+    class LabCarNode(Node):
         def __init__(self) -> None:
             super().__init__(FAKE_CAR_NODE.lstrip('/'))
             params, plant = _build(args)
@@ -346,7 +343,6 @@ def main(argv: Sequence[str] | None = None) -> int:
               file=sys.stderr, flush=True)
         return 0
 
-    from rgiwm_can_bridge.node import profiled
     return profiled('fake_car', lambda: run_node(LabCarNode, main=drive))
 
 

@@ -6,8 +6,9 @@ Thin wrapper around the pure cores (``codec``, ``safety``, ``params``):
   validates every frame (codec), pairs motor and load frames into samples (``EncoderAssembler``)
   and publishes ``<wheel>/encoders`` (sensor_msgs/JointState, position = [theta_m, theta_l] rad,
   stamp = the sample's time on the car's sample clock, ``epoch + n T``, ``sampleclock``; in
-  lockstep the safety checks run on that virtual time, docs/can.md "Time"); it also applies the command timeout and, while a
-  wheel is faulted, sends zero-torque frames every ``fault_frame_period_s``;
+  lockstep the safety checks run on that virtual time, docs/can.md "Time"); it also applies the
+  command timeout and, while a wheel is faulted, sends zero-torque frames every
+  ``fault_frame_period_s``;
 - each published sample is recorded in the wheel's ``CommandWatchdog`` (stamp, monotonic time)
   before it leaves; each ``<wheel>/motor_torque_command`` (JointState, effort = [T_m] N m,
   stamp = the encoder stamp answered) goes through that watchdog, which passes it only if it
@@ -33,8 +34,10 @@ from __future__ import annotations
 
 import array
 import collections
+import cProfile
 import dataclasses
 import math
+import os
 import sys
 import threading
 import time
@@ -43,6 +46,7 @@ from pathlib import Path
 import can
 import numpy as np
 import rclpy
+from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -71,7 +75,6 @@ _STAMP_PLAUSIBLE_NS = 1_000_000_000
 
 
 def _default_params_file() -> Path:
-    from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
     try:
         return Path(get_package_share_directory('rgiwm_can_bridge')) / 'config' / \
             'can_bridge.yaml'
@@ -534,11 +537,9 @@ def profiled(name: str, run):
     """``run()``, under cProfile when ``RGIWM_PROFILE_DIR`` is set (scripts/bench_lab.py
     --profile): the statistics go to ``$RGIWM_PROFILE_DIR/<name>.prof``, every thread's main
     function included only for the thread that calls this."""
-    import os
     out = os.environ.get('RGIWM_PROFILE_DIR')
     if not out:
         return run()
-    import cProfile
     prof = cProfile.Profile()
     try:
         return prof.runcall(run)

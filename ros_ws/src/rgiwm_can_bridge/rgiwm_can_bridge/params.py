@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Any, Mapping, TypeVar
+from typing import Any, TypeVar
+from collections.abc import Mapping
 
 from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
 

@@ -35,7 +35,7 @@ import collections
 import dataclasses
 import enum
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 from rgiwm_can_bridge.codec import (TORQUE_LSB_NM, EncoderFrame, MultiTurnUnwrapper, Side)
 

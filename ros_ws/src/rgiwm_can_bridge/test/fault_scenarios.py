@@ -272,7 +272,7 @@ class Lab:
         env = dict(os.environ)
         env['PYTHONPATH'] = os.pathsep.join(x for x in (str(HERE), env.get('PYTHONPATH')) if x)
         env['PYTHONUNBUFFERED'] = '1'
-        err = open(self.dir / f'{name}.{len(self.procs)}.stderr', 'w')   # noqa: SIM115
+        err = open(self.dir / f'{name}.{len(self.procs)}.stderr', 'w')
         proc = subprocess.Popen([sys.executable] + args, stdout=subprocess.PIPE, stderr=err,
                                 text=True, env=env)
         proc.name = name
@@ -298,7 +298,7 @@ class Lab:
         assert proc.returncode == 0 and lines, (proc.returncode, out, self.stderr_of(proc))
         return lines[-1]
 
-    def __enter__(self) -> 'Lab':
+    def __enter__(self) -> Lab:
         bridge_yaml, car_yaml = self._write_params()
         self.ear = Ear()
         car_args = ['-m', 'rgiwm_can_bridge.fake_car', '--params-file', str(car_yaml)]

@@ -117,7 +117,7 @@ class Ear:
                 continue
             try:
                 self.frames.append((msg.timestamp, self.codec.decode(msg)))
-            except Exception:
+            except Exception:  # noqa: BLE001 - every failure counts (tests assert errors == 0)
                 self.errors += 1
 
     def wait(self, pred, timeout_s, what, since_s=0.0):

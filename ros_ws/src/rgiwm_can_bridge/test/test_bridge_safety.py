@@ -163,7 +163,7 @@ def test_timeout_gives_zero_torque_and_latches():
 
 def test_recovery_needs_a_stream_not_a_trickle():
     wd, loop = healthy()
-    for k in range(3 * P.recovery_good_commands_n):          # one answer per 30 ms > timeout
+    for _answer in range(3 * P.recovery_good_commands_n):    # one answer per 30 ms > timeout
         for _ in range(30):
             wd.on_sample_published(WALL0 + loop.t, loop.t)
             loop.t += MS

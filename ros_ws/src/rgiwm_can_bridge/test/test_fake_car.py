@@ -18,7 +18,7 @@ from rgiwm_can_bridge.fake_car import FakeCar, run_realtime, table3_plant
 from rgiwm_can_bridge.params import FakeCarParams
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))   # the stand-in lives next to us
-import standin_plant  # noqa: E402
+import standin_plant
 
 MS = 1_000_000
 WHEELS = ('rear_left', 'rear_right')

@@ -13,7 +13,7 @@ from rgiwm_can_bridge.faults import TxFaultInjector
 from rgiwm_can_bridge.params import FakeCarParams
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import standin_plant  # noqa: E402
+import standin_plant
 
 WHEELS = ('rear_left', 'rear_right')
 MS = 1_000_000

@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import fault_scenarios as fs  # noqa: E402  (a helper next to this file, not a package)
+import fault_scenarios as fs   # a helper next to this file, not a package
 
 only_loopback = [name for _, name in socket.if_nameindex()] == ['lo']
 pytestmark = [

@@ -9,14 +9,15 @@ from pathlib import Path
 import can
 import pytest
 
-from rgiwm_can_bridge.codec import (AliveCounters, EncoderFrame, FrameCodec, FrameKind, TorqueCommandFrame)
+from rgiwm_can_bridge.codec import (AliveCounters, EncoderFrame, FrameCodec, FrameKind,
+                                    TorqueCommandFrame)
 from rgiwm_can_bridge.fake_car import FakeCar, LockstepError, run_lockstep
 from rgiwm_can_bridge.params import FakeCarParams, ParameterError, load_bridge_params
 from rgiwm_can_bridge.safety import CommandWatchdog, FaultReason, SafetyParams
 from rgiwm_can_bridge.sampleclock import SampleClock, TimeSourceParams
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import standin_plant  # noqa: E402
+import standin_plant
 
 MS = 1_000_000
 WHEELS = ('rear_left', 'rear_right')
@@ -215,7 +216,7 @@ def test_fast_layout_gives_cantools_bytes_and_values_for_every_frame():
     import random
     codec = FrameCodec()
     rng = random.Random(7)
-    for msg_key, msg in codec._by_key.items():
+    for msg in codec._by_key.values():
         fast = codec._fast[msg.frame_id]
         for _ in range(500):
             values = {}
