@@ -9,6 +9,9 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import ExternalShutdownException
 
+from rgiwm_common.contract import CAN_BRIDGE_DIAGNOSTICS
+from rgiwm_common.contract_ros import topic_qos
+
 
 def main():
     rclpy.init(args=sys.argv)
@@ -21,7 +24,8 @@ def main():
              'message': s.message, 'values': {kv.key: kv.value for kv in s.values}}
             for s in msg.status]}), flush=True)
 
-    node.create_subscription(DiagnosticArray, '/can_bridge/diagnostics', on_diag, 10)
+    node.create_subscription(DiagnosticArray, CAN_BRIDGE_DIAGNOSTICS.name(), on_diag,
+                             topic_qos(CAN_BRIDGE_DIAGNOSTICS))
     print(json.dumps({'event': 'ready'}), flush=True)
     try:
         rclpy.spin(node)

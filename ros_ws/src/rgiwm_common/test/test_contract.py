@@ -94,9 +94,10 @@ def test_publishers_per_hardware_side():
     car = graph_topics('can_bridge')
     assert CAN_BRIDGE_DIAGNOSTICS not in sim and CAN_BRIDGE_DIAGNOSTICS in car
     assert GROUND_TRUTH in sim and GROUND_TRUTH not in car
-    # every topic belongs to a sim or a car run, but the lab's fake car's own diagnostics
-    from rgiwm_common.contract import FAKE_CAR_DIAGNOSTICS
-    assert set(sim) | set(car) == set(TOPICS) - {FAKE_CAR_DIAGNOSTICS}
+    # every topic belongs to a sim or a car run, but the lab's fake car's own diagnostics and
+    # the operator's emergency stop (any number of publishers, never expected nor foreign)
+    from rgiwm_common.contract import EMERGENCY_STOP, FAKE_CAR_DIAGNOSTICS
+    assert set(sim) | set(car) == set(TOPICS) - {FAKE_CAR_DIAGNOSTICS, EMERGENCY_STOP}
     with pytest.raises(ValueError, match='not a hardware side'):
         topic_publishers(ENCODERS, 'controller')
 

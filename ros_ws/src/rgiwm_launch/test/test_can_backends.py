@@ -37,6 +37,9 @@ def test_every_recorded_topic_has_its_publisher_and_the_stop_order(tmp_path, bac
     g = _graph(tmp_path, backend)
     nodes = {p.node for p in g.processes}
     for topic in g.recorder_topics:
+        if topic == '/emergency_stop':   # the operator's: recorded, never an expected publisher
+            assert topic not in g.publishers
+            continue
         pubs = g.publishers[topic]
         assert pubs and set(pubs) <= nodes, topic
     assert g.publishers['/rear_left/encoders'] == {CAN_BRIDGE_NODE: 1}
