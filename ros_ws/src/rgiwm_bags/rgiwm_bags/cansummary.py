@@ -98,7 +98,8 @@ def summarize(label: str, diags: dict[str, dict[str, dict[str, str]]]) -> tuple[
     problems: list[str] = [f'{sum(errors.values())} corrupt frames'] if errors else []
     worst_p99 = None
     for name, v in sorted(bridge.items()):
-        if not name.startswith('can_bridge: ') or name == 'can_bridge: bus':
+        if not name.startswith('can_bridge: ') or name in ('can_bridge: bus',
+                                                            'can_bridge: emergency_stop'):
             continue
         wheel = name[len('can_bridge: '):]
         trips = {k: _int(v, f'command_{k}') for k in _TRIPS}

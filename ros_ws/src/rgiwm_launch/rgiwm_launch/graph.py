@@ -275,6 +275,8 @@ def _can_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanCo
             f'controller_{w}',
             (executable('rgiwm_control', 'controller_node'), '--ros-args', '-r', f'__ns:=/{w}',
              '-p', f'params_file:={run.controller_file}', '-p', f'method:={run.method}',
+             # the scenario's pre_mesh namespace, as in the simulator's graph
+             '-p', f'scenario_file:={run.scenario_file}',
              '-p', 'expected_recorders:=1'),
             controller_node(w), stop_rank=2))
     if lab:

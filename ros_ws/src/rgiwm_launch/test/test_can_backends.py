@@ -50,6 +50,9 @@ def test_every_recorded_topic_has_its_publisher_and_the_stop_order(tmp_path, bac
         < rank['recorder']
     assert [p.name for p in g.processes][:2] == ['recorder', 'can_bridge']
     assert g.armed_on == {controller_node(w): f'/{w}/encoders' for w in WHEELS}
+    # the controllers get the scenario (its pre-meshing phase), as in the simulator's graph
+    for w in WHEELS:
+        assert any(a.startswith('scenario_file:=') for a in g.process(f'controller_{w}').argv)
     ref = g.process('reference')
     if backend == 'lab':
         assert [p.name for p in g.processes if p.driver] == ['fake_car']
