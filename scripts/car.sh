@@ -84,6 +84,7 @@ if [ -n "$dry_run" ]; then
 fi
 echo "== car: $method, $scenario_name, ${duration} s, $interface:$channel ==" >&2
 echo "   stop: Ctrl-C (or SIGTERM to $$): zero torque, Enable = 0 as the last frames" >&2
+echo "   emergency stop, from another shell: source scripts/env.sh && ROS_DOMAIN_ID=<the domain the launcher prints> estop   (reset: estop --reset)" >&2
 
 launcher=
 trap '[ -z "$launcher" ] || kill -INT "$launcher" 2>/dev/null || true' INT TERM

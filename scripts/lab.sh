@@ -88,6 +88,7 @@ bags=()
 for method in $methods; do
     bag=$bags_dir/${stamp}_${scenario_name}_lab-${mode}_${method}
     echo "== $method: $scenario_name, ${duration} s, lab ($mode, $interface:$channel) ==" >&2
+    echo "   emergency stop, from another shell (as root): nsenter -t $$ -n bash -c 'source scripts/env.sh && ROS_DOMAIN_ID=<the domain the launcher prints> estop'" >&2
     rgiwm_launch lab --method "$method" "${files[@]}" --bag "$bag" --log-dir "$session/logs/$method" \
         --mode "$mode" --interface "$interface" --channel "$channel" \
         ${RGIWM_SIM_DOMAIN_ID:+--domain-id "$RGIWM_SIM_DOMAIN_ID"} &
