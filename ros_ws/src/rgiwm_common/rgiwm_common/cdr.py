@@ -105,6 +105,9 @@ WHEEL_CONTROLLER_STATE_FIELDS: tuple[tuple[str, str], ...] = (
     ('motor_velocity_estimate_radps', 'double'), ('load_velocity_estimate_radps', 'double'),
     ('motor_torque_unlimited_nm', 'double'), ('motor_torque_command_nm', 'double'),
     ('limited', 'boolean'),
+    # issue 12: the pre-meshing phase (WheelControllerState.PHASE_*) and its figures
+    ('phase', 'uint8'), ('reference_time_s', 'double'), ('torsion_angle_measured_rad', 'double'),
+    ('mesh_detected_time_s', 'double'), ('torsion_angle_at_mesh_rad', 'double'),
 )
 TWIST_STAMPED_FIELDS: tuple[tuple[str, str], ...] = (
     ('header', 'std_msgs/Header'), ('twist', 'geometry_msgs/Twist'))

@@ -307,10 +307,14 @@ def test_other_encapsulations_are_rejected(case):
 
 def test_bool_other_than_0_1_is_rejected():
     codec = cdr.wheel_controller_state('rear_left', 'proposed')
-    values = (7,) + (1.0,) * 10 + (1,)
+    tail = (0,) + (1.0,) * 4            # phase, then the pre-meshing figures (issue 12)
+    values = (7,) + (1.0,) * 10 + (1,) + tail
     data = bytearray(codec.pack(NS, *values))
-    assert codec.unpack(data)[1][-1] == 1
-    data[codec.size - 1] = 2
+    assert codec.unpack(data)[1][11] == 1
+    # the byte of `limited`: where the message with limited = 0 differs
+    other = codec.pack(NS, *((7,) + (1.0,) * 10 + (0,) + tail))
+    (at,) = [i for i, (a, b) in enumerate(zip(data, other)) if a != b]
+    data[at] = 2
     assert codec.unpack(data) is None
 
 
