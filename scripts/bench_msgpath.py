@@ -474,7 +474,8 @@ def bench_codec() -> list[dict]:
         ('WheelGroundTruth', gt, WheelGroundTruth, cdr.wheel_ground_truth(WHEEL),
          (0.5,) * 12 + (1,)),
         ('WheelControllerState', cs, WheelControllerState,
-         cdr.wheel_controller_state(WHEEL, 'proposed'), (7,) + (0.5,) * 10 + (0,)),
+         cdr.wheel_controller_state(WHEEL, 'proposed'),
+         (7,) + (0.5,) * 10 + (0,) + (0,) + (0.5,) * 4),   # ... limited, phase, issue 12's figures
         ('TwistStamped', tw, TwistStamped, cdr.twist_stamped(), (1.0,) + (0.0,) * 5),
         ('Clock', Clock(), Clock, cdr.clock(), ()),
     ]
