@@ -75,6 +75,18 @@ def test_refuses_when_no_encoder_frames_arrive(tmp_path):
     assert _left_behind(str(tmp_path)) == []
 
 
+def _hang_report(bags, stderr: str) -> str:
+    """What a hung run was doing: the process tree of its bags dir, the tail of every log."""
+    out = subprocess.run(['ps', '-eo', 'pid,ppid,stat,etimes,args', '--forest'],
+                         capture_output=True, text=True).stdout
+    parts = ['processes:', *[ln for ln in out.splitlines() if str(bags) in ln],
+             'car.sh stderr (tail):', *stderr.splitlines()[-20:]]
+    for log in sorted(bags.glob('*/logs/*.log')):
+        tail = log.read_text(errors='replace').splitlines()[-8:]
+        parts += [f'--- {log.name} (tail)', *tail]
+    return '\n'.join(parts)
+
+
 class _Ear:
     """The test's listener on the bus: every torque frame, in the order received."""
 
@@ -133,7 +145,11 @@ def test_ctrl_c_stops_in_order_with_zero_torque_last_on_the_bus(tmp_path):
         out: list[str] = []
         out_reader = threading.Thread(target=lambda: out.extend(p.stdout), daemon=True)
         out_reader.start()
-        p.wait(timeout=HANG_S)
+        try:
+            p.wait(timeout=HANG_S)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f'car.sh still running {HANG_S:g} s after Ctrl-C:\n'
+                                 + _hang_report(bags, ''.join(lines))) from None
         reader.join(timeout=30)
         out_reader.join(timeout=30)
         time.sleep(0.5)                       # anything the bridge might still send arrives
@@ -158,6 +174,34 @@ def test_ctrl_c_stops_in_order_with_zero_torque_last_on_the_bus(tmp_path):
     report = next(bags.glob('*_car/report.txt')).read_text()
     assert 'NO GROUND TRUTH' in report and 'estimated gear collisions' in report
     assert 'CAN path, proposed' in report
+
+
+def test_a_run_that_ends_by_its_duration_exits_0_with_a_report(tmp_path):
+    """The car's run has no simulator steps to count: its bag is complete when every message
+    received was written (the lockstep one-message-per-step check is not for real time)."""
+    require_confined()
+    channel = '239.74.163.73'
+    car_yaml = tmp_path / 'fake_car.yaml'
+    car_yaml.write_text(f"""fake_car:
+  ros__parameters:
+    bus: {{interface: udp_multicast, channel: '{channel}', bitrate: 0}}
+""")
+    fake = subprocess.Popen([sys.executable, '-m', 'rgiwm_can_bridge.fake_car', '--params-file',
+                             str(car_yaml)], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    bags = tmp_path / 'bags'
+    try:
+        p = _car_sh('--interface', 'udp_multicast', '--channel', channel, '--duration', '1',
+                    '--bags-dir', str(bags))
+        out, err = p.communicate(timeout=HANG_S)
+    finally:
+        fake.send_signal(signal.SIGINT)
+        fake.communicate(timeout=30)
+    assert p.returncode == 0, err
+    assert '1 s since every controller armed: the run ends' in err
+    report = next(bags.glob('*_car/report.txt')).read_text()
+    assert 'NO GROUND TRUTH' in report and 'encoder samples:' in report
+    assert _left_behind(str(bags)) == []
 
 
 def test_dry_run_prints_what_would_start_and_starts_nothing(tmp_path):

@@ -10,8 +10,11 @@ car's steps, deadline misses and inverter faults, and a verdict line:
 
 - lockstep: any safety trip is a failure (a healthy lockstep run never trips one);
 - real time: the loop held its rate only with 0 watchdog trips, 0 LATE, 0 UNANSWERED, loop age
-  p99 <= ``LOOP_AGE_P99_MAX_MS`` and at most ``MISSES_MAX_SHARE`` of the fake car's deadlines
-  missed; otherwise the line says plainly ``DID NOT HOLD ITS RATE`` and why.
+  p99 <= ``LOOP_AGE_P99_MAX_MS``, at most ``MISSES_MAX_SHARE`` of the fake car's deadlines
+  missed and every step's sample published (none stale or unpaired at the bridge); otherwise
+  the line says plainly ``DID NOT HOLD ITS RATE`` and why;
+- always: every encoder sample the bridge published is in the bag (its ``encoder_samples``
+  against the bag's ``run.yaml`` count of ``/<wheel>/encoders``), or the run failed.
 
 Exit code 0, or 9 when a run failed its verdict (lab.sh/car.sh pass it on), 2 for a bad bag.
 No ROS import (rosbags).
@@ -27,13 +30,16 @@ from typing import Any
 import yaml
 from rosbags.highlevel import AnyReader
 
-from rgiwm_common.contract import CAN_BRIDGE_DIAGNOSTICS, FAKE_CAR_DIAGNOSTICS
+from rgiwm_common.contract import CAN_BRIDGE_DIAGNOSTICS, ENCODERS, FAKE_CAR_DIAGNOSTICS
 
 __all__ = ['read_can_diagnostics', 'summarize', 'main', 'LOOP_AGE_P99_MAX_MS',
            'MISSES_MAX_SHARE', 'EXIT_NOT_HELD']
 
 LOOP_AGE_P99_MAX_MS = 5.0
 MISSES_MAX_SHARE = 0.01
+#: samples of a real-time run that may go unpublished: those the fake car sent before the
+#: bridge had opened the bus and paired its first frames
+SAMPLES_START_MARGIN = 2
 EXIT_NOT_HELD = 9
 #: the bridge's safety counters that a healthy run never increments (per wheel)
 _TRIPS = ('TIMEOUT', 'NO_ENCODER')
@@ -74,8 +80,10 @@ def _float(values: dict[str, str], key: str) -> float | None:
         return None
 
 
-def summarize(label: str, diags: dict[str, dict[str, dict[str, str]]]) -> tuple[list[str], bool]:
-    """The lines of one run and whether it passed its verdict."""
+def summarize(label: str, diags: dict[str, dict[str, dict[str, str]]],
+              written: dict[str, int] | None = None) -> tuple[list[str], bool]:
+    """The lines of one run and whether it passed its verdict. ``written``: messages written
+    per topic (the bag's run.yaml); without it the bag's completeness is not checked."""
     bridge = diags.get(CAN_BRIDGE_DIAGNOSTICS.name())
     car = diags.get(FAKE_CAR_DIAGNOSTICS.name(), {})
     if not bridge:
@@ -97,6 +105,7 @@ def summarize(label: str, diags: dict[str, dict[str, dict[str, str]]]) -> tuple[
     ok = not errors
     problems: list[str] = [f'{sum(errors.values())} corrupt frames'] if errors else []
     worst_p99 = None
+    samples: dict[str, tuple[int, int, int]] = {}
     for name, v in sorted(bridge.items()):
         if not name.startswith('can_bridge: ') or name in ('can_bridge: bus',
                                                             'can_bridge: emergency_stop'):
@@ -116,6 +125,17 @@ def summarize(label: str, diags: dict[str, dict[str, dict[str, str]]]) -> tuple[
             + ', '.join(f'{k} {n}' for k, n in faults.items())
             + f'; latches {_int(v, "command_latches")}, stopped {_int(v, "command_STOPPED")}; '
             + age)
+        published = _int(v, 'encoder_samples')
+        stale, unpaired = _int(v, 'encoder_stale'), _int(v, 'encoder_unpaired')
+        lines.append(f'    encoder samples: {published} published, {stale} stale, '
+                     f'{unpaired} unpaired'
+                     + ('' if written is None else
+                        f', {written.get(ENCODERS.name(wheel), 0)} in the bag'))
+        if written is not None and written.get(ENCODERS.name(wheel), 0) < published:
+            ok = False
+            problems.append(f'{wheel}: {published - written.get(ENCODERS.name(wheel), 0)} '
+                            'published encoder samples are not in the bag')
+        samples[wheel] = (published, stale, unpaired)
         bad = sum(trips.values()) + sum(faults.values())
         if bad:
             ok = False
@@ -149,6 +169,14 @@ def summarize(label: str, diags: dict[str, dict[str, dict[str, str]]]) -> tuple[
                 ok = False
                 problems.append(f'{misses} deadlines missed ({100.0 * misses / max(steps, 1):.1f}'
                                 f' % > {100 * MISSES_MAX_SHARE:g} %)')
+            for wheel, (published, stale, unpaired) in samples.items():
+                # the fake car sends step 0 .. steps (steps + 1 samples); the first few may
+                # precede the bridge's opening, hence the margin of the start-up
+                if published + SAMPLES_START_MARGIN < steps:
+                    ok = False
+                    problems.append(f'{wheel}: {steps - published} of {steps} samples never '
+                                    f'reached the controllers ({stale} stale, {unpaired} '
+                                    'unpaired at the bridge)')
         lines.append(f'  fake car: {steps} steps, {_int(loop, "tx_frames")} frames sent; '
                      f'{timing}; inverters: {"; ".join(inv)}')
     if mode == 'realtime' and (worst_p99 is None or worst_p99 > LOOP_AGE_P99_MAX_MS):
@@ -192,7 +220,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if (path / 'run.yaml').is_file():
             info = yaml.safe_load((path / 'run.yaml').read_text(encoding='utf-8')) or {}
         label = f'{info.get("method", "?")} ({path.name})'
-        lines, ok = summarize(label, diags)
+        written = {name: int((counts or {}).get('written', 0))
+                   for name, counts in (info.get('topics') or {}).items()} \
+            if info.get('topics') else None
+        lines, ok = summarize(label, diags, written)
         all_ok &= ok
         print('\n'.join(lines))
     return 0 if all_ok else EXIT_NOT_HELD

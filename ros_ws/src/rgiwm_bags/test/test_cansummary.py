@@ -3,8 +3,10 @@
 from rgiwm_bags.cansummary import summarize
 
 
-def _diags(mode='realtime', p99='2.0', late='0', trips='0', misses='0', steps='10000'):
-    wheel = {'torque_frames': '9990', 'zero_frames': '10', 'command_LATE': late,
+def _diags(mode='realtime', p99='2.0', late='0', trips='0', misses='0', steps='10000',
+           samples='10001', stale='0'):
+    wheel = {'encoder_samples': samples, 'encoder_stale': stale, 'torque_frames': '9990',
+             'zero_frames': '10', 'command_LATE': late,
              'command_NO_ENCODER': trips, 'command_TIMEOUT': '0', 'command_STOPPED': '1',
              'loop_age_run_p50_ms': '1.0', 'loop_age_run_p99_ms': p99,
              'loop_age_run_max_ms': '9.0', 'loop_age_run_n': '10000'}
@@ -47,3 +49,23 @@ def test_lockstep_fails_on_any_trip_and_ignores_wall_clock_figures():
 def test_no_bridge_diagnostics_is_not_a_pass():
     lines, ok = summarize('proposed', {})
     assert not ok and 'no /can_bridge/diagnostics' in lines[0]
+
+
+def test_realtime_samples_that_never_reached_the_controllers_are_a_failure():
+    lines, ok = summarize('proposed', _diags(samples='8386', stale='1615'))
+    assert not ok and 'rear_left: 1614 of 10000 samples never reached the controllers ' \
+        '(1615 stale, 0 unpaired at the bridge)' in lines[-1], lines[-1]
+    lines, ok = summarize('proposed', _diags(samples='9998'))   # the start-up margin
+    assert ok, lines[-1]
+
+
+def test_published_samples_missing_from_the_bag_fail_any_run():
+    full = {'/rear_left/encoders': 10001, '/rear_right/encoders': 10001}
+    for mode in ('realtime', 'lockstep'):
+        lines, ok = summarize('proposed', _diags(mode=mode), full)
+        assert ok and '    encoder samples: 10001 published, 0 stale, 0 unpaired, 10001 in ' \
+            'the bag' in lines, lines
+        lines, ok = summarize('proposed', _diags(mode=mode),
+                              dict(full, **{'/rear_right/encoders': 9000}))
+        assert not ok and 'rear_right: 1001 published encoder samples are not in the bag' \
+            in lines[-1], lines[-1]

@@ -317,8 +317,12 @@ def _sim(args) -> int:
         info = None
         if run_yaml.is_file():
             info = yaml.safe_load(run_yaml.read_text(encoding='utf-8'))
+        # one message per step and topic only in virtual time (sim, lab --mode lockstep); in
+        # real time (lab --mode realtime, the car) the report's CAN section compares the bag
+        # with what the bridge published and the car sent (rgiwm_bags.cansummary)
+        lockstep = args.command == 'sim' or getattr(args, 'mode', 'realtime') == 'lockstep'
         problem = bag_problem(info, list(ENCODERS.names(run.wheels)),
-                              lockstep_counts(run))
+                              lockstep_counts(run) if lockstep else None)
         if problem:
             failure = Failure(EXIT_PROCESS_FAILED,
                               f'recorder: the bag {bag} is incomplete: {problem}; log: '
