@@ -21,5 +21,5 @@ rgiwm_controller:
       sigmoid_gain_rad: 0.05  # tuned (Ksig [rad]; base 0.025), rgiwm_batch.tune
       sigmoid_similarity_per_rad: 10000.0  # tuned (a [1/rad]; base 10000), rgiwm_batch.tune
       reaction_torque_compensation: true  # as the base file
-      motor_torque_limit_nm: 200.0  # as the base file
+      motor_torque_limit_nm: 100.0  # as the base file
       motor_torque_rate_limit_nm_per_s: 100000.0  # as the base file

@@ -30,5 +30,5 @@ rgiwm_controller:
       sigmoid_gain_rad: 0.025                     # rad, Ksig of the sigmoid, eq. (12) (Table III, Fig. 6)
       sigmoid_similarity_per_rad: 10000.0         # 1/rad, a of the sigmoid, eq. (12) (Table III); needs Ksig * a > 4
       reaction_torque_compensation: true          # bool, add the RFOB estimate to Tm (our reading of Fig. 5, docs/control.md)
-      motor_torque_limit_nm: 200.0                # N m, |Tm| limit, both methods (not in the paper: our choice, far above the 70 N m the scenario needs)
+      motor_torque_limit_nm: 100.0                # N m, |Tm| limit, both methods (not in the paper: our choice, above the 70 N m the scenario needs; must be <= the CAN bridge's safety.max_abs_torque_nm, checked at start-up)
       motor_torque_rate_limit_nm_per_s: 100000.0  # N m/s, |dTm/dt| limit, both methods (100 N m per 1 ms period; not in the paper)

@@ -68,7 +68,7 @@ class ControllerParams:
     #: inertia alone (see docs/control.md: without it the PI plant is not Kn/s).
     reaction_torque_compensation: bool = True
     #: |Tm| limit [N m], both methods.
-    motor_torque_limit_nm: float = field(default=200.0, metadata={'gt': 0.0})
+    motor_torque_limit_nm: float = field(default=100.0, metadata={'gt': 0.0})
     #: |dTm/dt| limit [N m/s], both methods.
     motor_torque_rate_limit_nm_per_s: float = field(default=100000.0, metadata={'gt': 0.0})
 

@@ -38,9 +38,9 @@ from rgiwm_control.design import load_controller_params
 from rgiwm_control.reference import load_scenario
 from rgiwm_sim.plant import load_plant_params
 
-__all__ = ['check_can_bus', 'CheckError', 'RunFiles', 'load_run_files', 'check_periods',
-           'check_wheels', 'check_backlash', 'check_scenario_name', 'check_run_files',
-           'BacklashSource']
+__all__ = ['check_can_bus', 'check_torque_limits', 'CheckError', 'RunFiles', 'load_run_files',
+           'check_periods', 'check_wheels', 'check_backlash', 'check_scenario_name',
+           'check_run_files', 'BacklashSource']
 
 _SAFE_NAME = re.compile(r'^[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}$')
 
@@ -172,6 +172,30 @@ def check_pre_mesh_tolerance(files: RunFiles) -> None:
             f'{files.scenario_file}: scenario.pre_mesh.tolerance_rad = '
             f'{pre_mesh.tolerance_rad:g} rad is not below half of {files.controller_file}: '
             f'controller.nominal_backlash_width_rad = {2 * half:g} rad ({half:g} rad)')
+
+
+def check_torque_limits(controller_file: Path, controller_limit_nm: float, bridge_file: Path,
+                        bridge_limit_nm: float, car_file: Path | None = None,
+                        inverter_limit_nm: float | None = None) -> None:
+    """The torque limits must nest: controller <= bridge (<= the fake car's inverter).
+
+    The controller saturates its command at ``motor_torque_limit_nm`` (a designed limit); the
+    bridge latches OVER_LIMIT (zero torque, not clamped) beyond ``safety.max_abs_torque_nm``, a
+    backstop against a broken controller; the inverter faults beyond its own limit. A
+    controller allowed more than the bridge turns a healthy saturated command into a latched
+    fault (seen in real time: 177 OVER_LIMIT in 10 s with 200 N m against 100 N m).
+    """
+    if controller_limit_nm > bridge_limit_nm:
+        raise CheckError(
+            f'{controller_file}: controller.motor_torque_limit_nm = {controller_limit_nm:g} N m '
+            f'exceeds {bridge_file}: safety.max_abs_torque_nm = {bridge_limit_nm:g} N m (the '
+            f'bridge latches zero torque beyond it: the controller\'s limit must be <= the '
+            f'bridge\'s)')
+    if inverter_limit_nm is not None and bridge_limit_nm > inverter_limit_nm:
+        raise CheckError(
+            f'{bridge_file}: safety.max_abs_torque_nm = {bridge_limit_nm:g} N m exceeds '
+            f'{car_file}: inverter_max_abs_torque_nm = {inverter_limit_nm:g} N m (the bridge '
+            f'must stop a command before the inverter faults on it)')
 
 
 def check_can_bus(interface: str, channel: str, lab: bool,

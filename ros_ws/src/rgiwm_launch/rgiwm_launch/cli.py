@@ -232,12 +232,18 @@ def _can_config(args, run, period_s: float):
     # Both files through their own validating readers now: a bad one is one line, exit 2.
     from rgiwm_can_bridge.params import load_bridge_params, load_fake_car_params
     from rgiwm_common import ParameterError
+    from rgiwm_control.design import load_controller_params
+    from rgiwm_launch.checks import check_torque_limits
     try:
-        load_bridge_params(bridge)
-        if car is not None:
-            load_fake_car_params(car)
+        bridge_p = load_bridge_params(bridge)
+        car_p = load_fake_car_params(car) if car is not None else None
+        controller_p = load_controller_params(run.controller_file)
     except ParameterError as err:
         raise ArgumentError(str(err)) from None
+    check_torque_limits(run.controller_file, controller_p.motor_torque_limit_nm,
+                        args.bridge_params, bridge_p.safety.max_abs_torque_nm,
+                        args.car_params if car is not None else None,
+                        car_p.inverter_max_abs_torque_nm if car_p is not None else None)
     return CanConfig(bridge_params=bridge, car_params=car, mode=mode, interface=args.interface,
                      channel=args.channel)
 

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from rgiwm_launch.checks import CheckError, check_can_bus
+from rgiwm_launch.checks import CheckError, check_can_bus, check_torque_limits
 from rgiwm_launch.graph import (BACKENDS, CAN_BRIDGE_NODE, FAKE_CAR_NODE, CanConfig, RunConfig,
                                 bridge_params_text, controller_node, fake_car_params_text)
 from rgiwm_launch.policy import EXIT_BAD_INPUT, refusal_failure
@@ -118,3 +118,21 @@ def test_a_refusal_is_exit_2_with_the_process_own_line(tmp_path):
     f = refusal_failure('can_bridge', str(log))
     assert f.code == EXIT_BAD_INPUT
     assert f.line == 'can_bridge refused to run: can_bridge: refusing to start: no encoder samples'
+
+
+def test_the_shipped_torque_limits_nest_and_a_looser_controller_is_refused():
+    """controller <= bridge <= inverter, read from the shipped files; then each violation."""
+    from rgiwm_can_bridge.params import load_bridge_params, load_fake_car_params
+    from rgiwm_control.design import load_controller_params
+    tc = load_controller_params(CONTROLLER).motor_torque_limit_nm
+    tb = load_bridge_params(BRIDGE_YAML).safety.max_abs_torque_nm
+    ti = load_fake_car_params(CAR_YAML).inverter_max_abs_torque_nm
+    check_torque_limits(CONTROLLER, tc, BRIDGE_YAML, tb, CAR_YAML, ti)
+    assert tc <= tb <= ti
+    with pytest.raises(CheckError, match=r'controller.motor_torque_limit_nm = 200 N m exceeds '
+                       r'.*safety.max_abs_torque_nm = 100 N m'):
+        check_torque_limits(CONTROLLER, 200.0, BRIDGE_YAML, 100.0)
+    with pytest.raises(CheckError, match=r'safety.max_abs_torque_nm = 160 N m exceeds .*'
+                       r'inverter_max_abs_torque_nm = 150 N m'):
+        check_torque_limits(CONTROLLER, 100.0, BRIDGE_YAML, 160.0, CAR_YAML, 150.0)
+    check_torque_limits(CONTROLLER, 100.0, BRIDGE_YAML, 100.0)      # equal is allowed
