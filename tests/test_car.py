@@ -75,6 +75,18 @@ def test_refuses_when_no_encoder_frames_arrive(tmp_path):
     assert _left_behind(str(tmp_path)) == []
 
 
+def _fake_car(tmp_path, channel: str) -> subprocess.Popen:
+    """The car on the test bus: the fake car (real time) on udp_multicast group ``channel``."""
+    car_yaml = tmp_path / 'fake_car.yaml'
+    car_yaml.write_text(f"""fake_car:
+  ros__parameters:
+    bus: {{interface: udp_multicast, channel: '{channel}', bitrate: 0}}
+""")
+    return subprocess.Popen([sys.executable, '-m', 'rgiwm_can_bridge.fake_car', '--params-file',
+                             str(car_yaml)], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
 def _hang_report(bags, stderr: str) -> str:
     """What a hung run was doing: the process tree of its bags dir, the tail of every log."""
     out = subprocess.run(['ps', '-eo', 'pid,ppid,stat,etimes,args', '--forest'],
@@ -117,15 +129,8 @@ class _Ear:
 def test_ctrl_c_stops_in_order_with_zero_torque_last_on_the_bus(tmp_path):
     require_confined()
     channel = '239.74.163.72'
-    car_yaml = tmp_path / 'fake_car.yaml'
-    car_yaml.write_text(f"""fake_car:
-  ros__parameters:
-    bus: {{interface: udp_multicast, channel: '{channel}', bitrate: 0}}
-""")
     ear = _Ear(channel)
-    fake = subprocess.Popen([sys.executable, '-m', 'rgiwm_can_bridge.fake_car', '--params-file',
-                             str(car_yaml)], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    fake = _fake_car(tmp_path, channel)
     bags = tmp_path / 'bags'
     p = _car_sh('--interface', 'udp_multicast', '--channel', channel, '--duration', '300',
                 '--bags-dir', str(bags))
@@ -181,14 +186,7 @@ def test_a_run_that_ends_by_its_duration_exits_0_with_a_report(tmp_path):
     received was written (the lockstep one-message-per-step check is not for real time)."""
     require_confined()
     channel = '239.74.163.73'
-    car_yaml = tmp_path / 'fake_car.yaml'
-    car_yaml.write_text(f"""fake_car:
-  ros__parameters:
-    bus: {{interface: udp_multicast, channel: '{channel}', bitrate: 0}}
-""")
-    fake = subprocess.Popen([sys.executable, '-m', 'rgiwm_can_bridge.fake_car', '--params-file',
-                             str(car_yaml)], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    fake = _fake_car(tmp_path, channel)
     bags = tmp_path / 'bags'
     try:
         p = _car_sh('--interface', 'udp_multicast', '--channel', channel, '--duration', '1',
