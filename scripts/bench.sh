@@ -4,18 +4,9 @@
 #   scripts/bench.sh [--quick] [--skip-graph] [--skip-realtime] [--skip-sweep]
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
-if [ -z "${RGIWM_IN_NETNS:-}" ]; then
+if [ -z "${RGIWM_IN_NETNS:-}${RGIWM_NETNS_HERE:-}" ]; then
     bash "$root/scripts/setup.sh" >&2
-    if [ "$(id -u)" = 0 ]; then
-        exec unshare -n env RGIWM_IN_NETNS=1 bash "$0" "$@"
-    elif unshare -rn true 2>/dev/null; then
-        exec unshare -rn env RGIWM_IN_NETNS=1 bash "$0" "$@"
-    fi
-    echo "bench.sh: no private network namespace here; DDS stays on loopback through" \
-         "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST" >&2
-else
-    ip link set lo up
-    ip link set lo multicast on 2>/dev/null || true
+    exec bash "$root/scripts/netns.sh" --or-here bash "$0" "$@"
 fi
 # shellcheck source=scripts/env.sh
 source "$root/scripts/env.sh"

@@ -37,7 +37,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 TEST_DIR = ROOT / 'ros_ws' / 'src' / 'rgiwm_can_bridge' / 'test'
-NETNS_MARK = 'RGIWM_BENCH_FAULTS_NETNS'
 FAULTS = ('controller_kill', 'bridge_kill', 'corrupt', 'replay', 'silence', 'estop')
 PLANTS = {'standin': 'standin_plant:make_plant', 'sim': 'rgiwm_can_bridge.fake_car:table3_plant'}
 
@@ -83,28 +82,6 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
 
 def _load() -> str:
     return ' '.join(f'{x:.2f}' for x in os.getloadavg())
-
-
-def _confined_already() -> bool:
-    if os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') != 'LOCALHOST':
-        return False
-    import socket
-    return [name for _, name in socket.if_nameindex()] == ['lo']
-
-
-def _enter_namespace(argv: list[str]) -> int:
-    if os.geteuid() == 0:
-        netns = ['unshare', '--net']
-    elif subprocess.run(['unshare', '-rn', 'true'], capture_output=True).returncode == 0:
-        netns = ['unshare', '--user', '--map-root-user', '--net']
-    else:
-        print('bench_faults: cannot create a private network namespace (root or unprivileged '
-              'user namespaces needed); the lab starts only inside one', file=sys.stderr)
-        return 1
-    script = ('set -e; ip link set lo up; ip link set lo multicast on; '
-              'ip route add 224.0.0.0/4 dev lo; source "$0/scripts/env.sh" || exit 97; '
-              f'export {NETNS_MARK}=1; exec python "$0/scripts/bench_faults.py" "$@"')
-    return subprocess.call([*netns, 'bash', '-c', script, str(ROOT), *argv])
 
 
 def _percentile(values: list[float], q: float) -> float:
@@ -185,11 +162,12 @@ def table(results: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = parse_args(argv)
-    if not os.environ.get(NETNS_MARK) and not _confined_already():
+    if not os.environ.get('RGIWM_IN_NETNS'):      # scripts/netns.sh: loopback only, env.sh
         if not args.no_setup:
             subprocess.run(['bash', str(ROOT / 'scripts/setup.sh')], check=True,
                            stdout=sys.stderr)
-        return _enter_namespace([*argv, '--no-setup'])
+        return subprocess.call(['bash', str(ROOT / 'scripts/netns.sh'), 'python', __file__,
+                                *argv, '--no-setup'])
     results, failed = run(args)
     print(table(results))
     for fault, e in results['faults'].items():

@@ -46,7 +46,6 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-NETNS_MARK = 'RGIWM_BENCH_MSGPATH_IN_NETNS'
 WHEEL = 'rear_left'   # the joint names of the encoder message measured (its real layout)
 BENCH_NS = 'bench_msgpath'   # the topics' namespace, apart from a running graph's
 VARIANTS = ('message', 'bytes', 'bytearray')   # publish(msg), publish(bytes), publish_raw(buf)
@@ -755,28 +754,6 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     return args
 
 
-def _confined_already() -> bool:
-    if os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') != 'LOCALHOST':
-        return False
-    out = subprocess.run(['ip', '-j', 'link', 'show'], capture_output=True, text=True)
-    return out.returncode == 0 and [x['ifname'] for x in json.loads(out.stdout)] == ['lo']
-
-
-def _enter_namespace(argv: list[str]) -> int:
-    if os.geteuid() == 0:
-        netns = ['unshare', '--net']
-    elif subprocess.run(['unshare', '-rn', 'true'], capture_output=True).returncode == 0:
-        netns = ['unshare', '--user', '--map-root-user', '--net']
-    else:
-        print('bench_msgpath: cannot create a private network namespace (root or unprivileged '
-              'user namespaces needed); nodes start only inside one', file=sys.stderr)
-        return 1
-    script = ('set -e; ip link set lo up; ip link set lo multicast on; '
-              'ip route add 224.0.0.0/4 dev lo; source "$0/scripts/env.sh" || exit 97; '
-              f'export {NETNS_MARK}=1; exec python "$0/scripts/bench_msgpath.py" "$@"')
-    return subprocess.call([*netns, 'bash', '-c', script, str(ROOT), *argv])
-
-
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = parse_args(argv)
@@ -786,11 +763,12 @@ def main(argv: list[str] | None = None) -> int:
         return role_pong()
     if args.role == 'worker':
         return role_worker(args.count, args.period_us, args.pingpong)
-    if not os.environ.get(NETNS_MARK) and not _confined_already():
+    if not os.environ.get('RGIWM_IN_NETNS'):      # scripts/netns.sh: loopback only, env.sh
         if not args.no_setup:
             subprocess.run(['bash', str(ROOT / 'scripts/setup.sh')], check=True,
                            stdout=sys.stderr)
-        return _enter_namespace([*argv, '--no-setup'])
+        return subprocess.call(['bash', str(ROOT / 'scripts/netns.sh'), 'python', __file__,
+                                *argv, '--no-setup'])
     if os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') != 'LOCALHOST':
         print('bench_msgpath: ROS_AUTOMATIC_DISCOVERY_RANGE is not LOCALHOST', file=sys.stderr)
         return 1

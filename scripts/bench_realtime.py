@@ -52,7 +52,6 @@ ROOT = Path(__file__).resolve().parents[1]
 P99_TARGET_US = 500.0
 MISS_TARGET = 0.001
 REF_WHEEL = 'bench_ref'
-NETNS_MARK = 'RGIWM_BENCH_IN_NETNS'
 PROFILE_DIR: Path | None = None
 
 
@@ -422,8 +421,8 @@ def _sim_loop_lines(graph: dict) -> list[str]:
         counters = [(int(m['status'][name]['steps']), int(m['status'][name]['late_commands']))
                     for m in graph['diagnostics'] if name in m['status']]
         inside = [c for c in counters if c[0] >= start_step]
-        if len(inside) >= 2:
-            steps = inside[-1][0] - inside[0][0]
+        steps = inside[-1][0] - inside[0][0] if len(inside) >= 2 else 0
+        if steps > 0:                  # two diagnostics a second apart inside the window
             late = inside[-1][1] - inside[0][1]
             lines.append(f'simulator, {w}: {late} late commands in {steps} ticks from step '
                          f'{inside[0][0]} ({100 * late / steps:.3f} %; the command was not there '
@@ -535,41 +534,17 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     return args
 
 
-def _confined_already() -> bool:
-    """Inside a namespace with nothing but lo and the project's environment (scripts/bench.sh
-    runs this script that way)?"""
-    if os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') != 'LOCALHOST':
-        return False
-    out = subprocess.run(['ip', '-j', 'link', 'show'], capture_output=True, text=True)
-    return out.returncode == 0 and [x['ifname'] for x in json.loads(out.stdout)] == ['lo']
-
-
-def _enter_namespace(argv: list[str]) -> int:
-    """Re-run this script inside a private network namespace with the project's environment."""
-    if os.geteuid() == 0:
-        netns = ['unshare', '--net']
-    elif subprocess.run(['unshare', '-rn', 'true'], capture_output=True).returncode == 0:
-        netns = ['unshare', '--user', '--map-root-user', '--net']
-    else:
-        print('bench_realtime: cannot create a private network namespace (root or unprivileged '
-              'user namespaces needed); nodes start only inside one', file=sys.stderr)
-        return 1
-    script = ('set -e; ip link set lo up; ip link set lo multicast on; '
-              'ip route add 224.0.0.0/4 dev lo; source "$0/scripts/env.sh" || exit 97; '
-              f'export {NETNS_MARK}=1; exec python "$0/scripts/bench_realtime.py" "$@"')
-    return subprocess.call([*netns, 'bash', '-c', script, str(ROOT), *argv])
-
-
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = parse_args(argv)
     if args.role:
         return _pingpong(args.role, args.duration, args.period)
-    if not os.environ.get(NETNS_MARK) and not _confined_already():
+    if not os.environ.get('RGIWM_IN_NETNS'):      # scripts/netns.sh: loopback only, env.sh
         if not args.no_setup:
             subprocess.run(['bash', str(ROOT / 'scripts/setup.sh')], check=True,
                            stdout=sys.stderr)
-        return _enter_namespace([*argv, '--no-setup'])
+        return subprocess.call(['bash', str(ROOT / 'scripts/netns.sh'), 'python', __file__,
+                                *argv, '--no-setup'])
     if os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') != 'LOCALHOST':
         print('bench_realtime: ROS_AUTOMATIC_DISCOVERY_RANGE is not LOCALHOST', file=sys.stderr)
         return 1

@@ -57,18 +57,10 @@ if [ -z "${RGIWM_IN_NETNS:-}" ]; then
     args=(--"$mode" --scenario "$scenario_file" --plant "$plant_file" --controller "$controller_file"
           --methods "$methods" --bags-dir "$bags_dir" --interface "$interface" --channel "$channel"
           ${duration:+--duration "$duration"})
-    ns=(-n); [ "$(id -u)" = 0 ] || ns=(-rn)
-    if unshare "${ns[@]}" true 2>/dev/null; then
-        exec unshare "${ns[@]}" env RGIWM_IN_NETNS=1 bash "$0" "${args[@]}"
-    fi
-    echo "lab.sh: no private network namespace here: refusing (udp_multicast must not reach a" \
-         "real network; docs/can.md)" >&2
-    exit 2
+    # loopback only, multicast routed to it (python-can's udp_multicast; docs/can.md); no
+    # namespace: refused (udp_multicast must not reach a real network)
+    exec bash "$root/scripts/netns.sh" bash "$0" "${args[@]}"
 fi
-# Loopback only, with multicast routed to it (python-can's udp_multicast; docs/can.md).
-ip link set lo up
-ip link set lo multicast on
-ip route add 224.0.0.0/4 dev lo 2>/dev/null || true
 
 # shellcheck source=scripts/env.sh
 source "$root/scripts/env.sh"

@@ -42,18 +42,11 @@ for f in "$scenario_file" "$plant_file" "$controller_file"; do
     [ -f "$f" ] || { echo "sim.sh: no such file: $f" >&2; exit 2; }
 done
 
-if [ -z "${RGIWM_IN_NETNS:-}" ]; then
+if [ -z "${RGIWM_IN_NETNS:-}${RGIWM_NETNS_HERE:-}" ]; then
     bash "$root/scripts/setup.sh" >&2
     args=(--scenario "$scenario_file" --plant "$plant_file" --controller "$controller_file"
           --methods "$methods" --bags-dir "$bags_dir" ${duration:+--duration "$duration"})
-    ns=(-n); [ "$(id -u)" = 0 ] || ns=(-rn)
-    if unshare "${ns[@]}" true 2>/dev/null; then
-        exec unshare "${ns[@]}" env RGIWM_IN_NETNS=1 bash "$0" "${args[@]}"
-    fi
-    echo "sim.sh: no private network namespace here; DDS stays on loopback through" \
-         "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST" >&2
-else
-    ip link set lo up
+    exec bash "$root/scripts/netns.sh" --or-here bash "$0" "${args[@]}"
 fi
 
 # shellcheck source=scripts/env.sh

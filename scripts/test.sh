@@ -33,11 +33,8 @@ if ! "$ROOT/.venv/bin/ruff" check --no-cache --config "$ROOT/ruff.toml" --quiet 
 fi
 
 # A private network namespace: as root directly, otherwise in a user namespace of our own.
-if [ "$(id -u)" = 0 ]; then
-    netns=(unshare --net)
-elif unshare --user --map-root-user --net true 2>/dev/null; then
-    netns=(unshare --user --map-root-user --net)
-else
+# (made by scripts/netns.sh, the one place that enters it; checked here first for the message)
+if [ "$(id -u)" != 0 ] && ! unshare --user --map-root-user --net true 2>/dev/null; then
     cat >&2 <<'EOF'
 scripts/test.sh: cannot create a private network namespace. The tests start ROS 2 nodes and
 python-can's udp_multicast bus and must not reach any real network, so they run only inside one.
@@ -64,21 +61,10 @@ fi
 
 echo "[test] pytest in a private network namespace: ${paths[*]:-} $*"
 set +e
-"${netns[@]}" bash -c '
-    set -euo pipefail
-    ip link set lo up
-    ip link set lo multicast on
-    ip route add 224.0.0.0/4 dev lo
-    others=$(ip -o link show | awk -F": " "\$2 != \"lo\" {print \$2}")
-    if [ -n "$others" ]; then
-        echo "scripts/test.sh: the namespace has interfaces besides lo ($others): refusing" >&2
-        exit 1
-    fi
-    source scripts/env.sh
-    # importlib: test files of the same name in several packages (test_node.py, ...) do not
-    # collide; -rfE: a line per failure and error in the summary.
-    exec python -m pytest --import-mode=importlib -rfE "$@"
-' test.sh "${paths[@]}" "$@"
+# importlib: test files of the same name in several packages (test_node.py, ...) do not
+# collide; -rfE: a line per failure and error in the summary.
+# A namespace of its own always (RGIWM_IN_NETNS from the caller does not count).
+env -u RGIWM_IN_NETNS bash "$ROOT/scripts/netns.sh" python -m pytest --import-mode=importlib -rfE "${paths[@]}" "$@"
 rc=$?
 set -e
 case $rc in
