@@ -185,7 +185,7 @@ def test_a_run_that_ends_by_its_duration_exits_0_with_a_report(tmp_path):
     """The car's run has no simulator steps to count: its bag is complete when every message
     received was written (the lockstep one-message-per-step check is not for real time)."""
     require_confined()
-    channel = '239.74.163.73'
+    channel = '239.74.163.74'
     fake = _fake_car(tmp_path, channel)
     bags = tmp_path / 'bags'
     try:

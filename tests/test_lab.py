@@ -101,3 +101,23 @@ def test_two_lab_runs_give_identical_reports(runs):
     assert r1 == r2
     m1, m2 = _metrics(lab1), _metrics(lab2)
     assert m1 == m2
+
+
+def test_realtime_never_passes_silently(tmp_path):
+    """lab.sh --realtime on whatever this machine gives: the report's verdict says whether the
+    loop held its rate, and the exit code agrees with it (0 held, 9 did not: never a silent
+    pass). Which of the two happens depends on the machine's load; the agreement does not."""
+    require_confined()
+    done = subprocess.run(['bash', str(ROOT / 'scripts' / 'lab.sh'), '--realtime', '--duration',
+                           '1', '--methods', 'proposed', '--channel', '239.74.163.75',
+                           '--bags-dir', str(tmp_path)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=HANG_S, env={**os.environ, 'RGIWM_IN_NETNS': '1'})
+    assert done.returncode in (0, 9), f'exit {done.returncode}:\n{done.stderr[-4000:]}'
+    report = next(tmp_path.glob('*/report.txt')).read_text()
+    verdicts = re.findall(r'^  verdict: (.*)$', report, re.M)
+    assert len(verdicts) == 1, report
+    held = verdicts[0].startswith('the loop held its rate')
+    assert held or verdicts[0].startswith('THE LOOP DID NOT HOLD ITS RATE: '), verdicts
+    assert done.returncode == (0 if held else 9), (done.returncode, verdicts)
+    assert re.search(r'encoder samples: \d+ published, \d+ stale, \d+ unpaired, \d+ in the bag',
+                     report), report
