@@ -5,7 +5,8 @@
 #      interpreter) changed since the last successful install (stamp file in .venv),
 #   3. apply the CMake-export fix of the ROS wheels (idempotent, see docs/setup.md),
 #   4. colcon build of ros_ws (--symlink-install).
-# With nothing changed it reinstalls nothing and takes a few seconds (colcon's no-op build).
+# With nothing changed it reinstalls and builds nothing (stamps in .venv and ros_ws/install)
+# and takes about a second.
 #
 # Usage: scripts/setup.sh [--clean] [--reinstall]
 #   --clean      remove ros_ws/build, ros_ws/install and ros_ws/log before building
@@ -118,16 +119,33 @@ if [ "$clean" = 1 ]; then
     rm -rf "$ws/build" "$ws/install" "$ws/log"
 fi
 step "colcon build (ros_ws, --symlink-install)"
-# The environment file, without the workspace's own install (this step creates it); the
-# build sees only the venv as underlay, whatever the calling shell had sourced before.
-RGIWM_ENV_SKIP_WORKSPACE=1 source "$ROOT/scripts/env.sh" || die "sourcing scripts/env.sh failed"
-(
-    cd "$ws"
-    unset COLCON_PREFIX_PATH PYTHONPATH
-    export AMENT_PREFIX_PATH=$VENV CMAKE_PREFIX_PATH=$VENV
-    colcon build --symlink-install \
-        --cmake-args -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF
-) || die "colcon build failed: see the output above and ros_ws/log/latest_build/ (a tree built without --symlink-install needs: scripts/setup.sh --clean)"
+# What a build depends on: the list of files under ros_ws/src, and the content of everything
+# that is not a Python module (package.xml, setup.py/cfg, CMakeLists, .msg, config, resource).
+# Python modules are symlinked into the install (--symlink-install), so editing one needs no
+# build; a new file, an entry point, a message or a parameter file does.
+build_stamp=$ws/install/.rgiwm-build-stamp
+want_build=$("$VENV/bin/python" "$ROOT/scripts/build_stamp.py" "$ws/src" "$VENV" \
+    "--symlink-install -DBUILD_TESTING=OFF") || die "could not compute the build stamp"
+if [ "$clean" = 0 ] && [ -f "$ws/install/setup.bash" ] && [ -d "$ws/build" ] && [ -f "$build_stamp" ] \
+        && [ "$(cat "$build_stamp")" = "$want_build" ]; then
+    progress "ros_ws unchanged since the last build (files, packages, messages, entry points): nothing to build"
+else
+    rm -f "$build_stamp"
+    # A file deleted from a package leaves a dangling symlink in build/ that makes colcon's
+    # symlink install fail ("can't copy ...: doesn't exist"): drop those first.
+    [ ! -d "$ws/build" ] || find "$ws/build" -xtype l -delete
+    # The environment file, without the workspace's own install (this step creates it); the
+    # build sees only the venv as underlay, whatever the calling shell had sourced before.
+    RGIWM_ENV_SKIP_WORKSPACE=1 source "$ROOT/scripts/env.sh" || die "sourcing scripts/env.sh failed"
+    (
+        cd "$ws"
+        unset COLCON_PREFIX_PATH PYTHONPATH
+        export AMENT_PREFIX_PATH=$VENV CMAKE_PREFIX_PATH=$VENV
+        colcon build --symlink-install \
+            --cmake-args -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF
+    ) || die "colcon build failed: see the output above and ros_ws/log/latest_build/ (a tree built without --symlink-install needs: scripts/setup.sh --clean)"
+    echo "$want_build" >"$build_stamp"
+fi
 
 STEP="done"
 progress "done: source scripts/env.sh to use the workspace; scripts/test.sh runs the tests"
