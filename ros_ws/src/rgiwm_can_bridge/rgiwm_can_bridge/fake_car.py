@@ -51,6 +51,7 @@ from rgiwm_can_bridge.codec import (AliveCounters, EncoderFrame, FrameCodec, Fra
                                     FrameReceiver, InverterFault, InverterState,
                                     InverterStatusFrame, Side, TorqueCommandFrame,
                                     angle_to_counts, split_counts)
+from rgiwm_can_bridge.fastrecv import FrameSource
 from rgiwm_can_bridge.faults import FAULT_MODES, TxFaultInjector, install_signal
 from rgiwm_can_bridge.params import FakeCarParams, bus_kwargs, load_fake_car_params
 from rgiwm_sim.plant import Plant, PlantParams, load_plant_params   # the plant core of rgiwm_sim
@@ -225,6 +226,9 @@ class FakeCar:
         self._cmd_ids = {self.codec.arbitration_id(FrameKind.TORQUE_COMMAND, w): i
                          for i, w in enumerate(self.wheels)}
         self.receiver = FrameReceiver(self.codec, self._cmd_ids, params.max_counter_delta)
+        #: every frame of the bus (own ones included, counted as ``ignored`` by the receiver),
+        #: with less Python per frame on udp_multicast (rgiwm_can_bridge.fastrecv)
+        self.source = FrameSource(bus)
         self._tx = AliveCounters()
         self.step_count = 0
         self.counts: collections.Counter[str] = collections.Counter()
@@ -232,7 +236,7 @@ class FakeCar:
         self.tx_hook: Callable[[can.Message], can.Message | None] | None = None
 
     def _drain(self, now_ns: int) -> None:
-        while (msg := self.bus.recv(timeout=0.0)) is not None:
+        while (msg := self.source.recv(0.0)) is not None:
             self.feed(msg, now_ns)
 
     def feed(self, msg: can.Message, now_ns: int) -> int | None:
@@ -383,7 +387,7 @@ def run_lockstep(car: FakeCar, stop: threading.Event,
         answered: set[int] = set()
         t0 = clock_ns()
         while len(answered) < n_wheels and not stop.is_set():
-            msg = car.bus.recv(timeout=recv_timeout_s)
+            msg = car.source.recv(recv_timeout_s)
             if msg is not None:
                 index = car.feed(msg, now_virtual)
                 if index is not None:

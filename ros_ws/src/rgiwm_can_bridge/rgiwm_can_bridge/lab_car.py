@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import collections
 import dataclasses
+import gc
 import json
 import math
 import sys
@@ -50,6 +51,7 @@ from rgiwm_can_bridge.fake_car import (FakeCar, LockstepError, SimPlantAdapter, 
 from rgiwm_can_bridge.node import profiled
 from rgiwm_can_bridge.params import FakeCarParams, bus_kwargs, load_fake_car_params
 from rgiwm_common import ParameterError
+from rgiwm_common.cdr import twist_stamped, wheel_ground_truth
 from rgiwm_common.contract import (ENCODERS, FAKE_CAR_DIAGNOSTICS, GEAR_COLLISIONS, GROUND_TRUTH,
                                    VEHICLE_VELOCITY, encoder_subscribers_expected)
 from rgiwm_common.contract_ros import qos_profile, to_time_msg
@@ -63,6 +65,29 @@ __all__ = ['main', 'FAKE_CAR_NODE']
 FAKE_CAR_NODE = '/fake_car'
 EXIT_LOOP_BROKEN = 3
 _DIAG_PERIOD_NS = 1_000_000_000
+#: The values of a WheelGroundTruth after its header, in the order _Truth packs them; checked
+#: against the codec built from the rclpy class's fields (a changed .msg fails at start-up).
+TRUTH_VALUES = ('motor_angle_rad', 'load_angle_rad', 'motor_velocity_radps',
+                'load_velocity_radps', 'torsion_angle_rad', 'torsional_velocity_radps',
+                'joint_torque_nm', 'motor_torque_nm', 'slip_ratio', 'friction_coefficient',
+                'driving_force_n', 'backlash_width_rad', 'contact')
+#: The values of a TwistStamped after its header (the vehicle speed is twist.linear.x).
+VELOCITY_VALUES = ('twist.linear.x', 'twist.linear.y', 'twist.linear.z',
+                   'twist.angular.x', 'twist.angular.y', 'twist.angular.z')
+
+
+def truth_codecs(wheels: Sequence[str]) -> tuple[list, Any]:
+    """The fixed-layout codecs (rgiwm_common.cdr) of each wheel's ground truth (frame id: the
+    wheel) and of the vehicle velocity (frame id ``base_link``), built from the rclpy classes'
+    fields; raises RuntimeError when their values are not the ones this module packs."""
+    truth = [wheel_ground_truth(w, WheelGroundTruth.get_fields_and_field_types())
+             for w in wheels]
+    velocity = twist_stamped('base_link', TwistStamped.get_fields_and_field_types())
+    for codec, want in [(c, TRUTH_VALUES) for c in truth] + [(velocity, VELOCITY_VALUES)]:
+        if codec.value_names != want:
+            raise RuntimeError(f'{codec.msgtype}: fields {codec.value_names}, lab_car packs '
+                               f'{want}: update lab_car.py with the .msg')
+    return truth, velocity
 
 
 def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -98,14 +123,11 @@ class _Truth:
         self._backlash = [p.backlash_width_rad for p in wp]
         self.detectors = [CollisionDetector(b) for b in self._backlash]
         self.collisions = [0] * len(self.wheels)
-        self._truths = []
-        for w, b in zip(self.wheels, self._backlash):
-            t = WheelGroundTruth()
-            t.header.frame_id = w
-            t.backlash_width_rad = float(b)
-            self._truths.append(t)
-        self._velocity = TwistStamped()
-        self._velocity.header.frame_id = 'base_link'
+        # published as their serialized bytes (docs/can.md, "Message path"): the same
+        # messages as the objects rclpy would serialize, without building them
+        self._truth_codecs, self._velocity_codec = truth_codecs(self.wheels)
+        self._half_backlash = [0.5 * b for b in self._backlash]
+        self._backlash_f = [float(b) for b in self._backlash]
 
     def snapshot(self, k: int) -> tuple:
         """The plant's present state (sample ``k``), copied: cheap, on the loop's path."""
@@ -125,41 +147,30 @@ class _Truth:
         """Publish one :meth:`snapshot` (any thread; snapshots in sample order)."""
         k, thm, thl, wm, wl, dth, dw, ts, tm, slip, mu, fd, speed = snap
         stamp_ns = k * self.period_ns
-        stamp = to_time_msg(stamp_ns)
         WGT = self._WheelGroundTruth
         for j, i in enumerate(self._index):
-            half = 0.5 * self._backlash[j]
-            t = self._truths[j]
-            t.header.stamp = stamp
-            t.motor_angle_rad = float(thm[i])
-            t.load_angle_rad = float(thl[i])
-            t.motor_velocity_radps = float(wm[i])
-            t.load_velocity_radps = float(wl[i])
-            t.torsion_angle_rad = float(dth[i])
-            t.torsional_velocity_radps = float(dw[i])
-            t.joint_torque_nm = float(ts[i])
-            t.motor_torque_nm = float(tm[i])
-            t.slip_ratio = float(slip[i])
-            t.friction_coefficient = float(mu[i])
-            t.driving_force_n = float(fd[i])
-            t.contact = (WGT.CONTACT_POSITIVE if dth[i] > half else
-                         WGT.CONTACT_NEGATIVE if dth[i] < -half else WGT.CONTACT_GAP)
-            self.truth_pubs[j].publish(t)
-            hit = self.detectors[j].update(stamp_ns, float(dth[i]), float(dw[i]))
+            half = self._half_backlash[j]
+            theta_s, dtheta_s = float(dth[i]), float(dw[i])
+            contact = (WGT.CONTACT_POSITIVE if theta_s > half else
+                       WGT.CONTACT_NEGATIVE if theta_s < -half else WGT.CONTACT_GAP)
+            # TRUTH_VALUES' order
+            self.truth_pubs[j].publish(self._truth_codecs[j].pack(
+                stamp_ns, float(thm[i]), float(thl[i]), float(wm[i]), float(wl[i]), theta_s,
+                dtheta_s, float(ts[i]), float(tm[i]), float(slip[i]), float(mu[i]),
+                float(fd[i]), self._backlash_f[j], contact))
+            hit = self.detectors[j].update(stamp_ns, theta_s, dtheta_s)
             if hit is not None:
                 self.collisions[j] += 1
                 event = self._GearCollision()
-                event.header.stamp = stamp
+                event.header.stamp = to_time_msg(stamp_ns)
                 event.header.frame_id = self.wheels[j]
                 event.wheel = self.wheels[j]
                 event.index = hit.index
                 event.flank = hit.flank
                 event.torsional_velocity_radps = hit.torsional_velocity_radps
                 self.collision_pub.publish(event)
-        v = self._velocity
-        v.header.stamp = stamp
-        v.twist.linear.x = speed
-        self.vehicle_pub.publish(v)
+        self.vehicle_pub.publish(self._velocity_codec.pack(stamp_ns, speed, 0.0, 0.0, 0.0, 0.0,
+                                                           0.0))
 
 
 class _TruthThread:
@@ -172,7 +183,8 @@ class _TruthThread:
         self._queue: collections.deque = collections.deque()
         self._cv = threading.Condition()
         self._closed = False
-        self._thread = threading.Thread(target=self._run, name='ground_truth', daemon=True)
+        self._thread = threading.Thread(target=lambda: profiled('fake_car_truth', self._run),
+                                        name='ground_truth', daemon=True)
         self._thread.start()
 
     def publish(self, k: int) -> None:
@@ -325,6 +337,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                       f'{len(params.wheels)} wheels, period {params.period_s * 1e3:g} ms, '
                       f'{params.duration_s:g} s', file=sys.stderr, flush=True)
                 run = run_lockstep if args.mode == 'lockstep' else run_realtime
+                # start-up done: the collector's full passes no longer walk what exists now
+                gc.collect()
+                gc.freeze()
                 try:
                     stats = run(car, stop.event)
                 finally:

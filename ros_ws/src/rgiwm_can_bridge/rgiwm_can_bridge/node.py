@@ -36,7 +36,7 @@ import array
 import collections
 import cProfile
 import dataclasses
-import math
+import gc
 import os
 import sys
 import threading
@@ -56,14 +56,18 @@ from std_srvs.srv import Trigger
 from rgiwm_can_bridge.codec import (EncoderFrame, FrameCodec, FrameKind, FrameReceiver,
                                     AliveCounters, InverterStatusFrame, Side, TorqueCommandFrame)
 from rgiwm_can_bridge.errors import CodecError
+from rgiwm_can_bridge.fastrecv import FrameSource
 from rgiwm_can_bridge.params import BridgeParams, ParameterError, bus_kwargs, load_bridge_params
 from rgiwm_can_bridge.safety import (BusActivity, CommandWatchdog, EmergencyStop,
-                                     EncoderAssembler, FaultReason, TorqueDecision)
+                                     EncoderAssembler, FaultReason, TorqueDecision,
+                                     command_fields)
 from rgiwm_can_bridge.sampleclock import SampleClock
+from rgiwm_common.cdr import FixedCodec, command_codec, encoder_codec
+from rgiwm_common.cdr_ros import JointStateReader
 from rgiwm_common.contract import (CAN_BRIDGE_DIAGNOSTICS, EMERGENCY_STOP,
                                    EMERGENCY_STOP_RESET_SERVICE, ENCODERS, MOTOR_TORQUE_COMMAND,
-                                   encoder_joints, header_stamp_ns, motor_joint)
-from rgiwm_common.contract_ros import topic_qos, to_time_msg
+                                   motor_joint)
+from rgiwm_common.contract_ros import topic_qos
 from rgiwm_common.noderun import SubscriptionWaiter, run_node
 
 __all__ = ['CanBridge', 'main', 'DATA_QOS']
@@ -88,7 +92,13 @@ class _Wheel:
     cmd_id: int
     watchdog: CommandWatchdog
     assembler: EncoderAssembler
-    joint_names: list[str]
+    #: the encoder message's fixed layout (names = the contract's encoder joints): each
+    #: sample is packed into its serialized bytes and published as such
+    encoder_codec: FixedCodec
+    #: the torque commands, taken raw: the strict fixed-layout decoder, rclpy's
+    #: deserialize_message for anything else, None for bytes that are no JointState
+    command_reader: JointStateReader
+    motor_joint: str
     publisher: object = None
     subscription: object = None
     last_tx_ns: int = 0
@@ -117,12 +127,15 @@ class CanBridge(Node):
         self.codec = FrameCodec(p.dbc_file or None, p.wheels)
         # The car's sample clock: the encoder stamps, and in lockstep the safety clock.
         self.clock = SampleClock(p.time_source)
+        self._lockstep = self.clock.lockstep
         now_mono = self._safety_now()
         self.wheels: list[_Wheel] = [
             _Wheel(name=w, cmd_id=self.codec.arbitration_id(FrameKind.TORQUE_COMMAND, w),
                    watchdog=CommandWatchdog(p.safety, now_mono),
                    assembler=EncoderAssembler(w, p.safety.encoder_timeout_s),
-                   joint_names=list(encoder_joints(w)))
+                   encoder_codec=encoder_codec(w),
+                   command_reader=JointStateReader(command_codec(w), 'effort'),
+                   motor_joint=motor_joint(w))
             for w in p.wheels]
         self._by_name = {w.name: w for w in self.wheels}
         rx_ids = [self.codec.arbitration_id(FrameKind.ENCODER, w, s)
@@ -131,6 +144,8 @@ class CanBridge(Node):
         self.receiver = FrameReceiver(self.codec, rx_ids, p.max_counter_delta)
         self.bus = can.Bus(**bus_kwargs(p.bus),
                            can_filters=[{'can_id': i, 'can_mask': 0x7FF} for i in rx_ids])
+        # the same frames with less Python per frame on udp_multicast (the lab's bus)
+        self._source = FrameSource(self.bus, rx_ids)
         self._tx = AliveCounters()
         self._tx_lock = threading.Lock()
         self._state_lock = threading.Lock()
@@ -140,6 +155,10 @@ class CanBridge(Node):
         self._bus_activity = BusActivity(p.idle_bus_s, time.monotonic_ns())
         self._idle = False
         self._last_errors = 0
+        #: log throttle (monotonic ns) per call site: checked before the rclpy logger, whose
+        #: every call (throttled or not) costs ~6 ms of frame inspection here (cProfile)
+        self._log_next: dict[str, int] = {}
+        self._log_throttle_ns = int(p.log_throttle_s * 1e9)
         for wheel in self.wheels:
             wheel.publisher = self.create_publisher(JointState, ENCODERS.name(wheel.name),
                                                     topic_qos(ENCODERS))
@@ -169,9 +188,12 @@ class CanBridge(Node):
     # -- commands only after the encoders (car) -------------------------------------------
     def _listen_to_commands(self) -> None:
         for wheel in self.wheels:
+            # raw: the bytes as they came (docs/can.md, "Message path"); a message that does
+            # not deserialize reaches the watchdog as MALFORMED instead of being dropped
             wheel.subscription = self.create_subscription(
                 JointState, MOTOR_TORQUE_COMMAND.name(wheel.name),
-                lambda msg, w=wheel: self._on_command(w, msg), topic_qos(MOTOR_TORQUE_COMMAND))
+                lambda data, w=wheel: self._on_command(w, data), topic_qos(MOTOR_TORQUE_COMMAND),
+                raw=True)
 
     def _listen_when_encoders_seen(self) -> None:
         """Timer (executor thread): subscribe to the commands once every wheel's encoder
@@ -195,7 +217,16 @@ class CanBridge(Node):
     def _safety_now(self) -> int:
         """The clock of every safety check (ns): the bridge's monotonic clock, or in lockstep
         the virtual time of the latest encoder sample received (rgiwm_can_bridge.sampleclock)."""
-        return self.clock.now_ns() if self.clock.lockstep else time.monotonic_ns()
+        return self.clock.now_ns() if self._lockstep else time.monotonic_ns()
+
+    def _log_due(self, site: str) -> bool:
+        """True when the throttled message of call site ``site`` may be logged now (at most
+        once per ``log_throttle_s``, like rclpy's throttle_duration_sec, checked first)."""
+        now = time.monotonic_ns()
+        if now < self._log_next.get(site, 0):
+            return False
+        self._log_next[site] = now + self._log_throttle_ns
+        return True
 
     def _loop_age(self, wheel: _Wheel, stamp_ns: int, now_mono: int) -> None:
         """Record the loop age of an answer to the sample stamped ``stamp_ns``."""
@@ -223,8 +254,8 @@ class CanBridge(Node):
                 self.bus.send(self.codec.encode(frame), timeout=0.001)
             except (can.CanError, CodecError) as err:
                 wheel.counts['tx_errors'] += 1
-                self.get_logger().warning(f'{wheel.name}: torque frame not sent: {err}',
-                                          throttle_duration_sec=self.params.log_throttle_s)
+                if self._log_due('tx'):
+                    self.get_logger().warning(f'{wheel.name}: torque frame not sent: {err}')
                 return
             wheel.last_tx_ns = now_mono_ns
             wheel.counts['zero_frames' if not decision.enable else 'torque_frames'] += 1
@@ -236,18 +267,17 @@ class CanBridge(Node):
         wheel.reported_fault = fault
         if fault is None:
             self.get_logger().info(f'{wheel.name}: commands valid again, torque enabled')
-        else:
-            self.get_logger().warning(f'{wheel.name}: {fault.value}: zero torque',
-                                      throttle_duration_sec=self.params.log_throttle_s)
+        elif self._log_due('fault'):
+            self.get_logger().warning(f'{wheel.name}: {fault.value}: zero torque')
 
     # -- commands (executor thread) ------------------------------------------------------------
-    def _on_command(self, wheel: _Wheel, msg: JointState) -> None:
+    def _on_command(self, wheel: _Wheel, data: bytes) -> None:
+        """One serialized ``<wheel>/motor_torque_command`` (taken raw)."""
         now_mono = self._safety_now()
-        malformed = len(msg.effort) != 1 or (len(msg.name) > 0
-                                             and list(msg.name) != [motor_joint(wheel.name)])
-        torque = float(msg.effort[0]) if len(msg.effort) >= 1 else math.nan
-        stamp_ns = header_stamp_ns(msg)
-        self._loop_age(wheel, stamp_ns, time.monotonic_ns())
+        torque, stamp_ns, malformed = command_fields(wheel.command_reader.read(data),
+                                                     wheel.motor_joint)
+        if stamp_ns is not None:
+            self._loop_age(wheel, stamp_ns, time.monotonic_ns())
         # decided and sent under one lock: a frame on the bus always reflects the state in
         # force when it left, so no enabled frame can follow a fault's first zero frame
         with self._state_lock:
@@ -263,11 +293,11 @@ class CanBridge(Node):
         last_periodic = 0
         while not self._stop.is_set():
             try:
-                msg = self.bus.recv(timeout=tick_s)
+                msg = self._source.recv(tick_s)
             except can.CanError as err:
                 self._counts['rx_errors'] += 1
-                self.get_logger().warning(f'CAN receive failed: {err}',
-                                          throttle_duration_sec=p.log_throttle_s)
+                if self._log_due('rx'):
+                    self.get_logger().warning(f'CAN receive failed: {err}')
                 time.sleep(tick_s)
                 continue
             now_mono = self._safety_now()
@@ -282,16 +312,16 @@ class CanBridge(Node):
                 if not rclpy.ok(context=self.context):
                     continue           # shutting down: publishers are gone, close() follows
                 self._counts['rx_thread_errors'] += 1
-                self.get_logger().error(f'receive thread: {type(err).__name__}: {err}',
-                                        throttle_duration_sec=p.log_throttle_s)
+                if self._log_due('rx_thread'):
+                    self.get_logger().error(f'receive thread: {type(err).__name__}: {err}')
 
     def _handle(self, msg: can.Message, now_mono: int) -> None:
         frame = self.receiver.receive(msg)
         if frame is None:
             if self.receiver.errors() > self._last_errors:
                 self._last_errors = self.receiver.errors()
-                self.get_logger().warning(f'dropped frame: {self.receiver.last_error}',
-                                          throttle_duration_sec=self.params.log_throttle_s)
+                if self._log_due('dropped'):
+                    self.get_logger().warning(f'dropped frame: {self.receiver.last_error}')
             return
         if isinstance(frame, EncoderFrame):
             self._bus_activity.on_encoder_frame(time.monotonic_ns())
@@ -304,15 +334,14 @@ class CanBridge(Node):
             # The sample's stamp on the car's sample clock (epoch + n T, n from the counter).
             stamp_ns = self.clock.sample(frame.wheel, frame.alive_counter, rx_ns)
             self._sample_received(wheel, stamp_ns)
-            if self.clock.lockstep:        # staleness in virtual time: both halves are at n T
+            if self._lockstep:             # staleness in virtual time: both halves are at n T
                 sample = wheel.assembler.add(frame, stamp_ns, stamp_ns)
             else:
                 sample = wheel.assembler.add(frame, rx_ns, now_wall)
             if sample is not None:
-                out = JointState()
-                out.header.stamp = to_time_msg(stamp_ns)
-                out.name = wheel.joint_names
-                out.position = [sample.theta_m_rad, sample.theta_l_rad]
+                # the serialized JointState (rgiwm_common.cdr): what rclpy would write for the
+                # message object, without building one (docs/can.md, "Message path")
+                out = wheel.encoder_codec.pack(stamp_ns, sample.theta_m_rad, sample.theta_l_rad)
                 with self._state_lock:     # recorded before it leaves: no answer overtakes it
                     wheel.watchdog.on_sample_published(stamp_ns, self._safety_now())
                 wheel.publisher.publish(out)
@@ -320,7 +349,7 @@ class CanBridge(Node):
             self._by_name[frame.wheel].status = frame
 
     def _periodic(self, now_mono: int, fault_period_ns: int) -> None:
-        now_wall = now_mono if self.clock.lockstep else time.time_ns()
+        now_wall = now_mono if self._lockstep else time.time_ns()
         for wheel in self.wheels:
             with self._state_lock:
                 fault = wheel.watchdog.check(now_mono)
@@ -331,10 +360,9 @@ class CanBridge(Node):
         idle = self._bus_activity.idle(time.monotonic_ns())
         if idle != self._idle:
             self._idle = idle
-            if idle:
+            if idle and self._log_due('idle'):
                 self.get_logger().warning(
-                    f'no encoder frames for {self.params.idle_bus_s:g} s (idle bus)',
-                    throttle_duration_sec=self.params.log_throttle_s)
+                    f'no encoder frames for {self.params.idle_bus_s:g} s (idle bus)')
             else:
                 self.get_logger().info('encoder frames arriving')
 
@@ -361,11 +389,10 @@ class CanBridge(Node):
             self.get_logger().warning('EMERGENCY STOP: zero torque on every wheel until '
                                       f'{EMERGENCY_STOP_RESET_SERVICE} and fresh commands')
             self._publish_diagnostics()
-        elif not decisions:
+        elif not decisions and self._log_due('estop_false'):
             self.get_logger().warning(
                 f'{EMERGENCY_STOP.name()} data=false ignored: only '
-                f'{EMERGENCY_STOP_RESET_SERVICE} resets the stop',
-                throttle_duration_sec=self.params.log_throttle_s)
+                f'{EMERGENCY_STOP_RESET_SERVICE} resets the stop')
         for wheel in self.wheels:
             self._report_fault(wheel)
 
@@ -432,6 +459,9 @@ class CanBridge(Node):
                 st.level, st.message = DiagnosticStatus.ERROR, f'zero torque: {fault.value}'
             values = {f'encoder_{k}': v for k, v in dict(wheel.assembler.counts).items()}
             values.update({f'command_{k}': v for k, v in dict(wheel.watchdog.counts).items()})
+            reader = wheel.command_reader    # how the raw commands were read (Message path)
+            values.update({'command_read_fast': reader.fast, 'command_read_general':
+                           reader.general, 'command_read_unreadable': reader.unreadable})
             values.update(dict(wheel.counts))
             values['fault'] = fault.name if fault else 'NONE'
             values['emergency_stop_held'] = int(wheel.watchdog.estop_held)
@@ -467,6 +497,7 @@ class CanBridge(Node):
                 decision = wheel.watchdog.force(FaultReason.SHUTDOWN)
             for _ in range(self.params.shutdown_zero_frames_n):
                 self._send_torque(wheel, decision, now_mono, closing=True)
+        self._source.close()
         self.bus.shutdown()
         try:
             self._publish_diagnostics(final=True)
@@ -525,6 +556,10 @@ def _command_loop(node: CanBridge, executor, stop) -> int:
             # the emergency stop in the same wait set: served as soon as it arrives, not at
             # the executor's next turn (within one control period, docs/can.md)
             waiter = SubscriptionWaiter(node, [*subs, node._estop_sub])
+            # start-up done: what exists now lives until the end; the collector's full passes
+            # no longer walk it (rclpy, numpy, cantools: most of the heap)
+            gc.collect()
+            gc.freeze()
         waiter.wait_and_take(_EXECUTOR_PERIOD_S)
         now = time.monotonic()
         if now >= next_spin:

@@ -22,6 +22,9 @@ Every fault ends in zero torque with Enable = 0:
   the pair is complete. Everything else is dropped and counted (corrupt frames never get here:
   the codec's ``FrameReceiver`` drops them first).
 - ``BusActivity``: the bus is idle when no encoder frame arrived for ``idle_bus_s``.
+- ``command_fields``: what the watchdog gets of one torque command message as read from its
+  bytes: ``(torque_nm, stamp_ns, malformed)``; bytes that are no JointState at all are
+  malformed (and answer no sample).
 - ``EmergencyStop``: the operator's stop, for all wheels at once: ``/emergency_stop`` data=true
   engages it (latched); only an explicit reset (the bridge's Trigger service) releases it, and
   then every wheel's ``CommandWatchdog`` still holds zero torque (fault ``EMERGENCY_STOP``)
@@ -40,6 +43,7 @@ from collections.abc import Sequence
 from rgiwm_can_bridge.codec import (TORQUE_LSB_NM, EncoderFrame, MultiTurnUnwrapper, Side)
 
 __all__ = ['SafetyParams', 'FaultReason', 'TorqueDecision', 'ZERO_TORQUE', 'CommandWatchdog',
+           'command_fields',
            'EncoderSample', 'EncoderAssembler', 'BusActivity', 'EmergencyStop',
            'MAX_FRAME_TORQUE_NM',
            'TIMEOUT_MIN_S', 'TIMEOUT_MAX_S']
@@ -245,6 +249,22 @@ class CommandWatchdog:
         self.counts[reason.name] += 1
         self._latch(reason)
         return self._zero()
+
+
+def command_fields(sample: tuple[int, Sequence[str], Sequence[float]] | None,
+                   joint: str) -> tuple[float, int | None, bool]:
+    """``(torque_nm, stamp_ns, malformed)`` of one ``<wheel>/motor_torque_command`` as read
+    from its bytes (``sample``: ``(stamp_ns, names, effort)``, or None for bytes that are no
+    JointState at all, rgiwm_common.cdr_ros.JointStateReader), for
+    :meth:`CommandWatchdog.on_command`. Malformed: unreadable, ``effort`` not exactly one
+    value, or names given that are not exactly ``[joint]`` (the wheel's motor joint); the
+    torque is ``effort[0]`` (NaN when there is none), the stamp None when unreadable."""
+    if sample is None:
+        return math.nan, None, True
+    stamp_ns, names, effort = sample
+    malformed = len(effort) != 1 or (len(names) > 0 and list(names) != [joint])
+    torque = float(effort[0]) if len(effort) >= 1 else math.nan
+    return torque, stamp_ns, malformed
 
 
 class BusActivity:

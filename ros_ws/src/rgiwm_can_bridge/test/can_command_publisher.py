@@ -5,9 +5,10 @@ Subscribes ``<wheel>/encoders`` and answers every message with a constant motor 
 SIGUSR1 toggles a broken controller that answers NaN instead (``event: nan`` with the wall time
 ``t_ns`` from which every command it publishes is NaN). ``--free-running-hz F``: the dangerous
 source of issue 9 instead, a publisher that answers nothing and sends the torque F times a
-second stamped with the current wall-clock time. Prints JSON lines on stdout: the first encoder
-message of each wheel (``event: encoder``), every diagnostics array of the bridge
-(``event: diagnostics``), and counts every 0.5 s.
+second stamped with the current wall-clock time. ``--garbage``: answers every encoder message
+with bytes that are no JointState at all (published raw on the typed topic). Prints JSON lines
+on stdout: the first encoder message of each wheel (``event: encoder``), every diagnostics
+array of the bridge (``event: diagnostics``), and counts every 0.5 s.
 Run with the project's environment, inside the private network namespace.
 """
 
@@ -29,6 +30,10 @@ from rgiwm_common.contract import (CAN_BRIDGE_DIAGNOSTICS, ENCODERS, MOTOR_TORQU
 from rgiwm_common.contract_ros import topic_qos
 
 QOS = topic_qos(MOTOR_TORQUE_COMMAND)
+#: No JointState: the CDR header, then a name count of 2^32 - 1 (the sequence would exceed
+#: the buffer; rclpy's deserialize_message raises on it), then noise.
+GARBAGE = b'\x00\x01\x00\x00' + b'\x00' * 8 + b'\x01\x00\x00\x00\x00\x00\x00\x00' + \
+    b'\xff\xff\xff\xff' + bytes(range(40))
 
 
 def emit(**kwargs):
@@ -36,9 +41,10 @@ def emit(**kwargs):
 
 
 class CommandPublisher(Node):
-    def __init__(self, wheels, torque_nm, free_running_hz=0.0):
+    def __init__(self, wheels, torque_nm, free_running_hz=0.0, garbage=False):
         super().__init__('can_command_publisher')
         self.torque_nm = torque_nm
+        self.garbage = garbage
         self.nan = False
         self.nan_pending = False
         signal.signal(signal.SIGUSR1, self.toggle_nan)
@@ -81,6 +87,9 @@ class CommandPublisher(Node):
                  effort=list(msg.effort),
                  stamp_ns=header_stamp_ns(msg))
         self.counts[wheel] += 1
+        if self.garbage:
+            self.pubs[wheel].publish(GARBAGE)
+            return
         out = JointState()
         out.header.stamp = msg.header.stamp
         out.name = [motor_joint(wheel)]
@@ -100,9 +109,10 @@ def main():
     parser.add_argument('--torque-nm', type=float, default=5.0)
     parser.add_argument('--wheels', nargs='+', default=list(WHEELS))
     parser.add_argument('--free-running-hz', type=float, default=0.0)
+    parser.add_argument('--garbage', action='store_true')
     args, ros_args = parser.parse_known_args()
     rclpy.init(args=[sys.argv[0]] + ros_args)
-    node = CommandPublisher(args.wheels, args.torque_nm, args.free_running_hz)
+    node = CommandPublisher(args.wheels, args.torque_nm, args.free_running_hz, args.garbage)
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -34,6 +34,9 @@ import pytest
 
 from rgiwm_can_bridge.codec import (RAD_PER_COUNT, FrameCodec, FrameKind, InverterFault,
                                     InverterState, InverterStatusFrame, TorqueCommandFrame)
+from rgiwm_can_bridge.safety import FaultReason
+
+MALFORMED_MESSAGE = FaultReason.MALFORMED.value
 
 HERE = Path(__file__).resolve().parent
 GROUP = '239.74.163.2'
@@ -422,6 +425,52 @@ def test_commands_without_encoder_frames_never_enable(tmp_path, procs):
         if e.get('event') == 'diagnostics':
             for s in wheel_values(e).values():
                 assert 'torque enabled' not in s['message'], s['message']
+
+
+def test_garbage_command_bytes_are_malformed_zero_torque(tmp_path, procs):
+    """The bridge takes the commands raw: a controller that answers every encoder sample with
+    bytes that are no JointState at all (published raw on the typed topic) gets every one
+    counted MALFORMED (unreadable), and not one frame with Enable = 1 or a non-zero torque
+    reaches the bus; the encoder messages go on (the bridge's receive path is unaffected)."""
+    codec = FrameCodec()
+    bridge_yaml, car_yaml = write_params(tmp_path, 'standin_plant:make_plant')
+    ear = Ear(codec)
+    try:
+        car = procs(['-m', 'rgiwm_can_bridge.fake_car', '--params-file', str(car_yaml)])
+        bridge = procs(['-m', 'rgiwm_can_bridge.node', '--ros-args',
+                        '-p', f'params_file:={bridge_yaml}'])
+        pub = procs([str(HERE / 'can_command_publisher.py'), '--garbage'])
+        pub_out = Lines(pub)
+
+        def many_malformed(e):
+            wheels = wheel_values(e) if e.get('event') == 'diagnostics' else {}
+            return len(wheels) == 2 and all(
+                int(s['values'].get('command_MALFORMED', 0)) >= 200 for s in wheels.values())
+
+        diag = pub_out.wait(many_malformed, 60, '200 MALFORMED commands per wheel')
+        code, _, err = stop(bridge)
+        assert code == 0, err
+        assert 'Traceback' not in err, err
+        time.sleep(0.3)
+        stop(pub)
+        stop(car)
+    finally:
+        ear.close()
+    frames = ear.after(0.0)
+    print(f'{len(frames)} torque frames; diagnostics: '
+          f'{ {n: s["message"] for n, s in wheel_values(diag).items()} }')
+    assert only_zero(frames), [f for _, f in frames if f.enable or f.torque_nm][:3]
+    assert ear.errors == 0
+    for name, s in wheel_values(diag).items():
+        v = s['values']
+        n_cmd = int(v['command_commands'])
+        assert int(v['encoder_samples']) >= n_cmd
+        # every command taken was unreadable, each one MALFORMED, none passed
+        assert int(v['command_read_unreadable']) == n_cmd
+        assert int(v['command_read_fast']) == int(v['command_read_general']) == 0
+        assert int(v['command_MALFORMED']) == n_cmd
+        assert int(v.get('command_passed', 0)) == 0 and int(v.get('torque_frames', 0)) == 0
+        assert s['message'] == f'zero torque: {MALFORMED_MESSAGE}', (name, s['message'])
 
 
 def test_bridge_killed_leaves_the_inverter_watchdog(tmp_path, procs):

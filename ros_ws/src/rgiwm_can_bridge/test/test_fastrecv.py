@@ -1,0 +1,132 @@
+"""rgiwm_can_bridge.fastrecv.FrameSource gives exactly the frames python-can's own recv gives on
+udp_multicast (same messages, same filtering, same errors), and falls back to ``bus.recv`` on
+any other interface. Needs the private loopback-only namespace of scripts/test.sh."""
+
+import socket
+import time
+
+import can
+import pytest
+
+from rgiwm_can_bridge.fastrecv import FrameSource
+
+GROUP = '239.74.163.9'        # apart from the other tests' bus
+PORT = 43199
+ACCEPT = (0x101, 0x102, 0x201)
+
+only_loopback = [name for _, name in socket.if_nameindex()] == ['lo']
+pytestmark = pytest.mark.skipif(not only_loopback,
+                                reason='needs a private network namespace with only loopback '
+                                       '(run through scripts/test.sh)')
+
+
+def bus(**kw):
+    return can.Bus(interface='udp_multicast', channel=GROUP, port=PORT, **kw)
+
+
+def fields(msg):
+    return (msg.arbitration_id, bytes(msg.data), msg.dlc, msg.is_extended_id, msg.is_fd,
+            msg.is_remote_frame, msg.is_error_frame, msg.bitrate_switch,
+            msg.error_state_indicator, msg.channel)
+
+
+def frames():
+    out = []
+    for i in range(60):
+        aid = (0x101, 0x102, 0x201, 0x300, 0x7FF)[i % 5]
+        out.append(can.Message(arbitration_id=aid, is_extended_id=False, is_fd=False,
+                               data=bytes([(i * 7 + j) & 0xFF for j in range(i % 9)])))
+    # an extended identifier whose low 11 bits match: python-can's filter passes it too
+    out.append(can.Message(arbitration_id=0x1F0000 | 0x101, is_extended_id=True, data=b'\x01'))
+    out.append(can.Message(arbitration_id=0x102, is_fd=True, data=bytes(range(12))))
+    return out
+
+
+def test_same_frames_as_python_can():
+    filters = [{'can_id': i, 'can_mask': 0x7FF} for i in ACCEPT]
+    tx, fast_bus, ref, every = bus(), bus(can_filters=filters), bus(can_filters=filters), bus()
+    source = FrameSource(fast_bus, ACCEPT)
+    unfiltered = FrameSource(every)
+    try:
+        assert source.fast and unfiltered.fast
+        sent = frames()
+        t0 = time.time()
+        for msg in sent:
+            tx.send(msg)
+        got, want, got_all = [], [], []
+        while (m := source.recv(0.2)) is not None:
+            got.append(m)
+        while (m := ref.recv(timeout=0.2)) is not None:
+            want.append(m)
+        while (m := unfiltered.recv(0.2)) is not None:
+            got_all.append(m)
+        assert [fields(m) for m in got] == [fields(m) for m in want]
+        assert len(got) == sum(1 for m in sent if m.arbitration_id & 0x7FF in ACCEPT)
+        assert source.dropped == len(sent) - len(got)
+        assert [fields(m) for m in got_all] == [fields(m) for m in sent]
+        for m in got + got_all:
+            assert isinstance(m.timestamp, float) and abs(m.timestamp - t0) < 60
+    finally:
+        source.close()
+        unfiltered.close()
+        for b in (tx, fast_bus, ref, every):
+            b.shutdown()
+
+
+def test_timeout_gives_none():
+    """Also after a send with a timeout on the same bus (python-can then puts a timeout on
+    its socket object; the bridge sends that way)."""
+    rx = bus()
+    source = FrameSource(rx)
+    try:
+        assert source.recv(0.0) is None
+        assert source.recv(0.02) is None
+        rx.send(can.Message(arbitration_id=0x101, is_extended_id=False, data=b''), timeout=0.5)
+        m = source.recv(1.0)           # its own frame, looped back by multicast
+        assert m is not None and m.arbitration_id == 0x101
+        t0 = time.monotonic()
+        assert source.recv(0.0) is None
+        assert source.recv(0.0) is None
+        assert time.monotonic() - t0 < 0.4       # no wait for the socket's 0.5 s timeout
+    finally:
+        source.close()
+        rx.shutdown()
+
+
+def test_a_datagram_that_is_no_frame_is_an_error_like_python_can():
+    rx, ref = bus(), bus()
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    source = FrameSource(rx)
+    try:
+        tx.sendto(b'\xc1 not msgpack', (GROUP, PORT))
+        with pytest.raises(can.CanOperationError):
+            ref.recv(timeout=1.0)
+        with pytest.raises(can.CanOperationError):
+            source.recv(1.0)
+        # and the next good frame is read as usual
+        good = bus()
+        try:
+            good.send(can.Message(arbitration_id=0x101, is_extended_id=False, data=b'\x05'))
+        finally:
+            good.shutdown()
+        m = source.recv(1.0)
+        assert m is not None and m.arbitration_id == 0x101 and bytes(m.data) == b'\x05'
+    finally:
+        source.close()
+        tx.close()
+        rx.shutdown()
+        ref.shutdown()
+
+
+def test_other_interfaces_use_their_own_recv():
+    a = can.Bus(interface='virtual', channel='fastrecv_test')
+    b = can.Bus(interface='virtual', channel='fastrecv_test')
+    try:
+        source = FrameSource(b, ACCEPT)
+        assert not source.fast
+        a.send(can.Message(arbitration_id=0x101, is_extended_id=False, data=b'\x01'))
+        m = source.recv(1.0)
+        assert m is not None and m.arbitration_id == 0x101
+    finally:
+        a.shutdown()
+        b.shutdown()
