@@ -226,14 +226,24 @@ class FakeCar:
         self._cmd_ids = {self.codec.arbitration_id(FrameKind.TORQUE_COMMAND, w): i
                          for i, w in enumerate(self.wheels)}
         self.receiver = FrameReceiver(self.codec, self._cmd_ids, params.max_counter_delta)
-        #: every frame of the bus (own ones included, counted as ``ignored`` by the receiver),
-        #: with less Python per frame on udp_multicast (rgiwm_can_bridge.fastrecv)
-        self.source = FrameSource(bus)
+        #: every frame of the bus, with less Python per frame on udp_multicast
+        #: (rgiwm_can_bridge.fastrecv): its own frames (looped back) are dropped there and
+        #: counted exactly as the receiver counts them (``rx``, ``ignored``)
+        own = [self.codec.arbitration_id(FrameKind.ENCODER, w, s) for w in self.wheels
+               for s in Side] + [self.codec.arbitration_id(FrameKind.INVERTER_STATUS, w)
+                                 for w in self.wheels]
+        self.source = FrameSource(bus, ignore_ids=own, on_ignored=self._own_frame)
         self._tx = AliveCounters()
         self.step_count = 0
         self.counts: collections.Counter[str] = collections.Counter()
         #: fault injection (rgiwm_can_bridge.faults, tests only): message -> message or None
         self.tx_hook: Callable[[can.Message], can.Message | None] | None = None
+
+    def _own_frame(self) -> None:
+        """One of the car's own frames, looped back (FrameReceiver's ``ignored`` path)."""
+        counts = self.receiver.counts
+        counts['rx'] += 1
+        counts['ignored'] += 1
 
     def _drain(self, now_ns: int) -> None:
         while (msg := self.source.recv(0.0)) is not None:

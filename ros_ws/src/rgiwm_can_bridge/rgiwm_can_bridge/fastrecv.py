@@ -24,7 +24,7 @@ import select
 import socket
 import struct
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
 import can
 
@@ -40,11 +40,18 @@ class FrameSource:
 
     ``accept_ids``: only these 11-bit identifiers are returned (the same as python-can
     filters ``{'can_id': i, 'can_mask': 0x7FF}``); None returns every frame.
+    ``ignore_ids`` (fast path only): data frames with exactly these identifiers (a sender's
+    own frames, looped back) are dropped before a ``can.Message`` is built and reported to
+    ``on_ignored()`` instead (the fake car counts them as its receiver would: ``ignored``).
     """
 
-    def __init__(self, bus: can.BusABC, accept_ids: Iterable[int] | None = None) -> None:
+    def __init__(self, bus: can.BusABC, accept_ids: Iterable[int] | None = None,
+                 ignore_ids: Iterable[int] = (),
+                 on_ignored: Callable[[], None] | None = None) -> None:
         self.bus = bus
         self.accept = frozenset(accept_ids) if accept_ids is not None else None
+        self.ignore = frozenset(ignore_ids)
+        self._on_ignored = on_ignored
         self.dropped = 0     #: frames of other identifiers dropped before becoming a Message
         mc = getattr(bus, '_multicast', None)
         sock = getattr(mc, '_socket', None)
@@ -116,6 +123,11 @@ class FrameSource:
         if self.accept is not None and type(aid) is int \
                 and (aid & _STANDARD_MASK) not in self.accept:
             self.dropped += 1
+            return None
+        if aid in self.ignore and fields.get('is_error_frame') is False:
+            self.dropped += 1
+            if self._on_ignored is not None:
+                self._on_ignored()
             return None
         fields['timestamp'] = sec + nsec * 1.0e-9
         try:

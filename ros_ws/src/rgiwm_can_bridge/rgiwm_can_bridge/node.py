@@ -536,8 +536,10 @@ def main(args: list[str] | None = None) -> int:
                                                    on_stop=lambda node: node.close()))
 
 
-#: The executor (diagnostics timer, the command-listening timer) runs every this many s.
-_EXECUTOR_PERIOD_S = 0.01
+#: The executor (diagnostics timer, the command-listening timer, the reset service) runs every
+#: this many s: one turn of it costs ~1 ms of the main thread here (cProfile), at 10 ms that was
+#: ~10 % of the thread; the commands and the emergency stop never wait for it.
+_EXECUTOR_PERIOD_S = 0.05
 
 
 def _command_loop(node: CanBridge, executor, stop) -> int:

@@ -130,3 +130,28 @@ def test_other_interfaces_use_their_own_recv():
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def test_ignored_ids_are_dropped_and_reported():
+    """The fake car's own frames: dropped before a Message, each one reported; an error frame
+    with such an identifier, and every other frame, still come through."""
+    tx, rx = bus(), bus()
+    ignored = []
+    source = FrameSource(rx, ignore_ids=(0x300,), on_ignored=lambda: ignored.append(1))
+    try:
+        sent = [can.Message(arbitration_id=aid, is_extended_id=False, data=b'\x01\x02')
+                for aid in (0x300, 0x101, 0x300, 0x300, 0x102)]
+        sent.append(can.Message(arbitration_id=0x300, is_extended_id=False, is_error_frame=True,
+                                data=b''))
+        for msg in sent:
+            tx.send(msg)
+        got = []
+        while (m := source.recv(0.2)) is not None:
+            got.append(m)
+        assert [(m.arbitration_id, m.is_error_frame) for m in got] == \
+            [(0x101, False), (0x102, False), (0x300, True)]
+        assert len(ignored) == 3 and source.dropped == 3
+    finally:
+        source.close()
+        tx.shutdown()
+        rx.shutdown()
