@@ -8,8 +8,13 @@ network namespace; nothing here starts a node itself) ``--runs`` times and print
 acceptance figures read from the bags' last diagnostics (rgiwm_bags.cansummary): watchdog trips
 (TIMEOUT + NO_ENCODER), LATE and UNANSWERED answers, the loop age p50/p99/max per wheel (encoder
 frame received at the bridge -> its answer back at the bridge, the bridge's monotonic clock),
-the fake car's missed deadlines, plus the machine: cores and the load average before and after
-(the figures mean little on a loaded machine: run it on an idle one). Acceptance (printed as
+the fake car's missed deadlines, the CPU seconds each process used during the run (the
+launcher's ``CPU s at stop`` line: /proc/<pid>/stat utime + stime, every thread, read when the
+graph is stopped, the driver as last seen <= 0.5 s before its end; ``--runs`` > 1 adds the
+mean), plus the machine: cores and the load average before and after (the figures mean little
+on a loaded machine: run it on an idle one). ``--priority none|fifo`` goes to lab.sh (the
+launcher's real-time priorities, docs/architecture.md); ``RGIWM_RECORDER_EXECUTOR`` in the
+environment chooses the recorder's loop (docs/bags.md) for a before/after. Acceptance (printed as
 PASS/FAIL): 0 watchdog trips, 0 LATE, loop age p99 <= 5 ms. ``--profile`` also writes cProfile
 statistics of the bridge (main and receive thread) and the fake car (RGIWM_PROFILE_DIR) and
 prints their top entries. Exit code 0 when every run passed, 1 otherwise, 2 bad arguments.
@@ -52,6 +57,19 @@ def _figures(report: str) -> dict:
     return out
 
 
+def _cpu_table(stderr: str) -> dict[str, float]:
+    """process -> CPU s from the launcher's 'CPU s at stop: name 1.23, ...' line."""
+    m = re.search(r'\[launch\] CPU s at stop: (.*)', stderr)
+    out: dict[str, float] = {}
+    for item in (m[1].split(', ') if m else []):
+        name, _, value = item.rpartition(' ')
+        try:
+            out[name] = float(value)
+        except ValueError:
+            pass
+    return out
+
+
 def _profile_top(prof_dir: Path, n: int = 12) -> None:
     import pstats  # noqa: PLC0415 - only with --profile
     for f in sorted(prof_dir.glob('*.prof')):
@@ -65,13 +83,18 @@ def main(argv=None) -> int:
     ap.add_argument('--method', default='proposed', choices=('proposed', 'conventional'))
     ap.add_argument('--runs', type=int, default=1)
     ap.add_argument('--profile', action='store_true')
+    ap.add_argument('--priority', choices=('none', 'fifo'), default=None,
+                    help="lab.sh --priority (default: lab.sh's, fifo)")
     args = ap.parse_args(argv)
     if not 1 <= args.runs <= 20:
         print(f'bench_lab: --runs: must be 1..20, got {args.runs}', file=sys.stderr)
         return 2
     ok_all = True
     print(f'bench_lab: {os.cpu_count()} cores, load average {_loadavg()} before; lab.sh '
-          f'--realtime --duration {args.duration} --methods {args.method}, {args.runs} run(s)')
+          f'--realtime --duration {args.duration} --methods {args.method}'
+          f'{" --priority " + args.priority if args.priority else ""}, {args.runs} run(s); '
+          f'recorder loop {os.environ.get("RGIWM_RECORDER_EXECUTOR", "(default)")}')
+    cpu_runs: list[dict[str, float]] = []
     for i in range(args.runs):
         with tempfile.TemporaryDirectory(prefix='bench_lab_') as tmp:
             env = dict(os.environ)
@@ -81,7 +104,9 @@ def main(argv=None) -> int:
                 env['RGIWM_PROFILE_DIR'] = str(prof)
             done = subprocess.run(['bash', str(ROOT / 'scripts' / 'lab.sh'), '--realtime',
                                    '--duration', args.duration, '--methods', args.method,
-                                   '--bags-dir', tmp], cwd=ROOT, capture_output=True, text=True,
+                                   '--bags-dir', tmp,
+                                   *(['--priority', args.priority] if args.priority else [])],
+                                  cwd=ROOT, capture_output=True, text=True,
                                   env=env)
             reports = list(Path(tmp).glob('*/report.txt'))
             if not reports:
@@ -104,8 +129,25 @@ def main(argv=None) -> int:
                 print(f'  fake car: {fig["misses"]} of {fig["steps"]} deadlines missed '
                       f'({fig["miss_pct"]:.1f} %)')
             print(f'  verdict: {fig["verdict"]}')
+            cpu = _cpu_table(done.stderr)
+            if cpu:
+                cpu_runs.append(cpu)
+                print(f'  CPU s during the run ({args.duration} s): '
+                      + ', '.join(f'{k} {v:.2f}' for k, v in cpu.items())
+                      + f', total {sum(cpu.values()):.2f}')
+            prio = re.findall(r'\[launch\] (priority: .*|real-time priority.*)', done.stderr)
+            for line in prio:
+                print(f'  {line}')
             if args.profile:
                 _profile_top(prof)
+    if len(cpu_runs) > 1:
+        names = list(dict.fromkeys(k for c in cpu_runs for k in c))
+        print(f'CPU s per run, mean of {len(cpu_runs)}:')
+        for name in names:
+            vals = [c[name] for c in cpu_runs if name in c]
+            each = ', '.join(f'{v:.2f}' for v in vals)
+            print(f'  {name:<22} {sum(vals) / len(vals):6.2f}  ({each})')
+    print(f'bench_lab: load average {_loadavg()} at the end')
     return 0 if ok_all else 1
 
 

@@ -4,7 +4,7 @@
 #
 #   scripts/lab.sh [--lockstep | --realtime] [--duration S] [--scenario FILE] [--plant FILE]
 #                  [--controller FILE] [--methods "conventional proposed"] [--bags-dir DIR]
-#                  [--interface I] [--channel C]
+#                  [--interface I] [--channel C] [--priority none|fifo]
 #
 # For each method, the graph launcher (rgiwm_launch lab: recorder, CAN bridge, reference
 # generator, one controller per wheel, fake car with the plant, each with its log;
@@ -13,7 +13,9 @@
 # statistics). --lockstep (default): virtual time, deterministic, as fast as the machine allows;
 # --realtime: the fake car on its absolute 1 kHz schedule (the report says when the loop did not
 # hold its rate). The bus: any python-can interface (default udp_multicast 239.74.163.2, inside
-# the private network namespace this script makes). Exit code: the launcher's, 2 bad input.
+# the private network namespace this script makes). --priority (--realtime): the launcher's
+# SCHED_FIFO data path (default fifo; none = normal priority; docs/architecture.md).
+# Exit code: the launcher's, 2 bad input.
 set -euo pipefail
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -26,8 +28,9 @@ bags_dir=$root/bags
 mode=lockstep
 interface=udp_multicast
 channel=239.74.163.2
+priority=
 
-usage() { sed -n '2,16p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'; }
 need() { [ $# -ge 2 ] || { echo "lab.sh: $1 needs a value (see --help)" >&2; exit 2; }; }
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -41,6 +44,8 @@ while [ $# -gt 0 ]; do
         --bags-dir) need "$@"; bags_dir=$(realpath -m "$2"); shift 2 ;;
         --interface) need "$@"; interface=$2; shift 2 ;;
         --channel) need "$@"; channel=$2; shift 2 ;;
+        --priority) need "$@"; priority=$2; shift 2
+            case "$priority" in none|fifo) ;; *) echo "lab.sh: --priority: must be none or fifo, got '$priority'" >&2; exit 2 ;; esac ;;
         -h|--help) usage; exit 0 ;;
         *) echo "lab.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
     esac
@@ -56,7 +61,7 @@ if [ -z "${RGIWM_IN_NETNS:-}" ]; then
     bash "$root/scripts/setup.sh" >&2
     args=(--"$mode" --scenario "$scenario_file" --plant "$plant_file" --controller "$controller_file"
           --methods "$methods" --bags-dir "$bags_dir" --interface "$interface" --channel "$channel"
-          ${duration:+--duration "$duration"})
+          ${duration:+--duration "$duration"} ${priority:+--priority "$priority"})
     ns=(-n); [ "$(id -u)" = 0 ] || ns=(-rn)
     if unshare "${ns[@]}" true 2>/dev/null; then
         exec unshare "${ns[@]}" env RGIWM_IN_NETNS=1 bash "$0" "${args[@]}"
@@ -90,7 +95,7 @@ for method in $methods; do
     echo "== $method: $scenario_name, ${duration} s, lab ($mode, $interface:$channel) ==" >&2
     echo "   emergency stop, from another shell (as root): nsenter -t $$ -n bash -c 'source scripts/env.sh && ROS_DOMAIN_ID=<the domain the launcher prints> estop'" >&2
     rgiwm_launch lab --method "$method" "${files[@]}" --bag "$bag" --log-dir "$session/logs/$method" \
-        --mode "$mode" --interface "$interface" --channel "$channel" \
+        --mode "$mode" --interface "$interface" --channel "$channel" ${priority:+--priority "$priority"} \
         ${RGIWM_SIM_DOMAIN_ID:+--domain-id "$RGIWM_SIM_DOMAIN_ID"} &
     launcher=$!
     code=0; wait "$launcher" || code=$?

@@ -8,6 +8,17 @@ Thin wrapper around :class:`rgiwm_bags.bagwriter.BagWriter`:
 - QoS: reliable, keep-last with a deep history (``--depth``, 10000 by default, 10 s at 1 kHz)
   so that it may fall behind for a while without losing a message; transient-local depth 1
   on the latched ``<wheel>/torque_reference``;
+- takes its messages in batches (``--executor batch``, the default): one rcl wait set over
+  all its raw subscriptions (``rgiwm_common.noderun.SubscriptionWaiter``), woken at most every
+  ``--batch-period`` s (5 ms), then every queued message of every subscription in one go, in
+  arrival order per topic (:class:`BatchPace`). A 1 kHz topic queues 5 messages per 5 ms batch
+  against a history of ``--depth`` (10000): the batch uses 0.05 % of it. The rclpy executor
+  is never spun (no parameter services: nothing else of the node needs it). ``events`` and
+  ``single`` take each message through rclpy's executors instead (the earlier loop);
+  ``RGIWM_RECORDER_EXECUTOR`` sets the default (benchmarks);
+- time stamps: the MCAP log time is the take time (``time.time_ns()`` when the message is
+  taken, wall clock): in batch mode up to one batch period (+ the take) after the DDS
+  reception; monotonic in file order like a receive time; the analysis uses ``header.stamp``;
 - prints ``recorder: ready`` (stdout, flushed) once every subscription exists;
 - runs and stops like every rgiwm node (``rgiwm_common.noderun.run_node``: SIGINT/SIGTERM set
   a flag that the loop checks); on the first signal it drains what is already queued (until
@@ -29,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import os
 import re
 import sys
@@ -47,12 +59,12 @@ from rgiwm_common.cli import (SAFE_NAME_PATTERN, ArgumentParser, existing_file, 
                               int_range, one_line, safe_name)
 from rgiwm_common.contract import LATCHED_QOS, RECORDER_DEPTH, QosSpec, topic_by_name
 from rgiwm_common.contract_ros import qos_profile, topic_qos
-from rgiwm_common.noderun import StopFlag, run_node
+from rgiwm_common.noderun import StopFlag, SubscriptionWaiter, run_node
 
 from rgiwm_bags.bagwriter import (WHEELS, BagWriter, BagWriterError, TopicSpec, default_output_dir,
                                   default_topics, git_info, make_typestore, parse_topic_args)
 
-__all__ = ['Drain', 'main', 'parse_args']
+__all__ = ['BatchPace', 'Drain', 'main', 'parse_args']
 
 
 #: ROS node names: a letter or '_', then letters, digits and '_'.
@@ -61,6 +73,9 @@ _NODE_NAME = re.compile(r'[A-Za-z_][A-Za-z0-9_]{0,63}')
 MAX_DEPTH = 100_000
 MAX_PERIOD_S = 60.0
 MAX_DRAIN_TIMEOUT_S = 600.0
+MAX_BATCH_PERIOD_S = 1.0
+#: The recorder's loops (--executor).
+EXECUTORS = ('batch', 'events', 'single')
 
 
 def _node_name(text: str) -> str:
@@ -110,9 +125,19 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     ap.add_argument('--drain-timeout',
                     type=finite_float(0.0, MAX_DRAIN_TIMEOUT_S, lo_open=True, unit='s'),
                     default=5.0, help='on stop: close after this many seconds at the latest')
-    ap.add_argument('--executor', choices=('events', 'single'), default='events',
-                    help="rclpy executor: 'events' (rclpy.experimental.EventsExecutor, about a "
-                         "third of the CPU per message) or 'single' (SingleThreadedExecutor)")
+    default_executor = os.environ.get('RGIWM_RECORDER_EXECUTOR', 'batch')
+    if default_executor not in EXECUTORS:
+        ap.error(f'environment RGIWM_RECORDER_EXECUTOR: must be one of {", ".join(EXECUTORS)}, '
+                 f'got {default_executor!r}')
+    ap.add_argument('--executor', choices=EXECUTORS, default=default_executor,
+                    help="'batch' (default: one wait set, every queued message taken every "
+                         "--batch-period s), or rclpy's executors per message: 'events' "
+                         "(rclpy.experimental.EventsExecutor) or 'single' "
+                         "(SingleThreadedExecutor)")
+    ap.add_argument('--batch-period',
+                    type=finite_float(0.0, MAX_BATCH_PERIOD_S, lo_open=True, unit='s'),
+                    default=0.005, help=f'batch: at most one take per this many s, in (0, '
+                                        f'{MAX_BATCH_PERIOD_S:g}] (default 0.005)')
     ap.add_argument('--node-name', type=_node_name, default='recorder')
     args = ap.parse_args(argv)
     if args.output is not None:
@@ -150,6 +175,30 @@ def _qos(spec: TopicSpec, depth: int) -> Any:
     if topic is not None and topic.qos.transient_local == spec.latched:
         return topic_qos(topic, depth)
     return qos_profile(LATCHED_QOS if spec.latched else QosSpec(depth=depth))
+
+
+class BatchPace:
+    """When the batch recorder takes its next batch (ROS-free; s of one monotonic clock).
+
+    The loop waits until some message is queued (any subscription), then
+    ``sleep_s(now_s)`` says how long to let more queue up so that two takes are at least
+    ``period_s`` apart; after the take, ``taken(now_s)``. An idle recorder thus sleeps in
+    the wait; a busy one wakes once per period and takes everything queued.
+    """
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+        self.last_take_s = -math.inf
+        self.takes = 0
+
+    def sleep_s(self, now_s: float) -> float:
+        """Seconds to sleep before the next take (0: take now)."""
+        return max(0.0, self.last_take_s + self.period_s - now_s)
+
+    def taken(self, now_s: float) -> None:
+        """A take ended at ``now_s``."""
+        self.last_take_s = now_s
+        self.takes += 1
 
 
 class Drain:
@@ -197,20 +246,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         info = {'scenario': args.scenario, 'method': args.method,
                 'git': git_info(root), 'recorder': {
                     'argv': argv[1:], 'depth': args.depth, 'flush_period_s': args.flush_period,
-                    'executor': args.executor, 'log_time': 'receive time, wall clock (ns)'}}
+                    'executor': args.executor,
+                    **({'batch_period_s': args.batch_period} if args.executor == 'batch'
+                       else {}),
+                    'log_time': ('take time, wall clock (ns): up to batch_period_s after the '
+                                 'DDS reception' if args.executor == 'batch'
+                                 else 'receive time, wall clock (ns)')}}
         writer = BagWriter(out, topics, typestore, info, args.attach, args.flush_period)
     except (BagWriterError, ParameterError, OSError) as err:
         print(f'recorder: error: {one_line(err)}', file=sys.stderr)
         return 2
 
+    batch = args.executor == 'batch'
+    subscriptions: list[Any] = []
+
     def make_node() -> Any:
-        node = rclpy.create_node(args.node_name)
+        # batch: the executor is never spun, so no parameter services that nobody would serve
+        node = rclpy.create_node(args.node_name, start_parameter_services=not batch)
         write = writer.write
         for i, (spec, cls) in enumerate(zip(topics, classes)):
             def callback(data: bytes, i: int = i) -> None:
                 write(i, time.time_ns(), data)
-            node.create_subscription(cls, spec.name, callback, _qos(spec, args.depth),
-                                     raw=True)
+            subscriptions.append(node.create_subscription(
+                cls, spec.name, callback, _qos(spec, args.depth), raw=True))
         return node
 
     def make_executor() -> Any:
@@ -218,8 +276,24 @@ def main(argv: Sequence[str] | None = None) -> int:
             return EventsExecutor()
         return SingleThreadedExecutor()
 
+    def sink(i: int, data: Any) -> None:
+        writer.write(i, time.time_ns(), data)
+
     def record(node: Any, executor: Any, stop: StopFlag) -> int:
-        del node
+        if batch:
+            waiter = SubscriptionWaiter(node, subscriptions)
+            pace = BatchPace(args.batch_period)
+
+            def spin() -> None:
+                if waiter.wait(0.05):
+                    pause = pace.sleep_s(time.monotonic())
+                    if pause > 0.0 and not stop:
+                        time.sleep(pause)
+                    waiter.take_batch(sink)
+                    pace.taken(time.monotonic())
+        else:
+            def spin() -> None:
+                executor.spin_once(timeout_sec=0.05)
         print(f'recorder: recording {len(topics)} topics into {writer.path}', file=sys.stderr)
         print('recorder: ready', flush=True)
         cpu0 = time.process_time()
@@ -229,7 +303,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         announced = False
         try:
             while True:
-                executor.spin_once(timeout_sec=0.05)
+                spin()
                 now = time.monotonic()
                 drain.poll(sum(writer.received), now)
                 writer.maybe_flush()
@@ -248,7 +322,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             writer.close()
         n = sum(writer.written)
         print(f'recorder: closed {writer.path}: {n} messages in {wall:.1f} s '
-              f'({cpu:.1f} s CPU, {1e6 * cpu / n if n else 0:.0f} us/message)', file=sys.stderr)
+              f'({cpu:.1f} s CPU, {1e6 * cpu / n if n else 0:.0f} us/message, '
+              f'{args.executor}{f" {pace.takes} takes" if batch else ""})', file=sys.stderr)
         for name, c in writer.counts().items():
             if c['received']:
                 print(f'recorder:   {name}: received {c["received"]}, written {c["written"]}',

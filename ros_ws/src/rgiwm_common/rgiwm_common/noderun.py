@@ -129,6 +129,34 @@ class SubscriptionWaiter:
         return n
 
 
+    def wait(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` until a message is queued on any of the subscriptions;
+        take nothing. True when one is (a batch consumer then takes with ``take_batch``)."""
+        ws = self._wait_set
+        ws.clear_entities()
+        for sub in self._subs:
+            ws.add_subscription(sub.handle)
+        ws.wait(int(timeout_s * 1e9))
+        return bool(ws.get_ready_entities('subscription'))
+
+    def take_batch(self, sink: Callable[[int, object], None]) -> int:
+        """Without waiting: take every message already queued, subscription by subscription
+        (in the order given to the constructor), each in its arrival order, and hand it to
+        ``sink(index of the subscription, message)`` instead of the subscription's callback
+        (the recorder's batch). Returns how many were taken."""
+        n = 0
+        for i, sub in enumerate(self._subs):
+            take = sub.handle.take_message
+            msg_type, raw = sub.msg_type, sub.raw
+            while True:
+                taken = take(msg_type, raw)
+                if taken is None:
+                    break
+                sink(i, taken[0])
+                n += 1
+        return n
+
+
 def make_executor() -> Executor:
     """The executor of rgiwm's nodes: ``RGIWM_EXECUTOR=events`` takes rclpy's experimental
     EventsExecutor (C++), anything else the SingleThreadedExecutor."""

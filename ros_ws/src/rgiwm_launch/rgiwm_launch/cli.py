@@ -125,6 +125,10 @@ def _parser() -> argparse.ArgumentParser:
                        default=_default('rgiwm_can_bridge', 'config', 'can_bridge.yaml'),
                        help='the bridge\'s parameter file to start from (bus and time source '
                             'are set by the launcher)')
+        p.add_argument('--priority', choices=('none', 'fifo'), default=None,
+                       help='real-time priorities of the data path once the run is on '
+                            '(rgiwm_launch.priority): fifo (default on the real-time paths: '
+                            'lab --mode realtime, car) or none')
         if name == 'lab':
             p.add_argument('--mode', choices=('lockstep', 'realtime'), default='lockstep')
             p.add_argument('--car-params', type=Path,
@@ -272,7 +276,9 @@ def _sim(args) -> int:
     if args.dry_run:
         for p in graph.processes:
             print(f'{p.name} [{p.node}] stop rank {p.stop_rank}'
-                  f'{" (driver)" if p.driver else ""}: {" ".join(p.argv)}')
+                  f'{" (driver)" if p.driver else ""}'
+                  f'{f" rt rank {p.rt_rank}" if p.rt_rank else ""}'
+                  f'{f" nice {p.nice}" if p.nice else ""}: {" ".join(p.argv)}')
         for topic, nodes in sorted(graph.publishers.items()):
             print(f'publishers {topic}: {", ".join(sorted(nodes))}')
         return EXIT_OK
@@ -305,8 +311,9 @@ def _sim(args) -> int:
     from rgiwm_launch.watcher import RclpyGraphView
     view = RclpyGraphView(lease.domain_id)
     try:
+        priority = getattr(args, 'priority', None) or 'fifo'
         runner = Runner(graph, log_dir, env, view, lease.domain_id, stop_event=stop,
-                        prefix=prefix, ready_timeout_s=args.ready_timeout)
+                        prefix=prefix, ready_timeout_s=args.ready_timeout, priority=priority)
         failure = runner.run()
     finally:
         view.close()

@@ -68,6 +68,11 @@ class ProcessSpec:
     echo: tuple[str, ...] = ()
     #: Seconds to wait for it after SIGINT before SIGKILL.
     stop_timeout_s: float = 15.0
+    #: Real-time layer of the data path (rgiwm_launch.priority): 0 = normal priority; the
+    #: higher, the higher its SCHED_FIFO priority once the run is on (real-time backends only).
+    rt_rank: int = 0
+    #: Nice value set with the real-time priorities (0 = unchanged).
+    nice: int = 0
 
 
 @dataclass(frozen=True)
@@ -249,6 +254,10 @@ def _can_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanCo
     files = (str(run.scenario_file), str(run.plant_file), str(run.controller_file),
              str(can.bridge_params)) + ((str(can.car_params),) if can.car_params else ())
     topics = can_topics(wheels, ground_truth=lab)
+    # Real-time priorities (rgiwm_launch.priority) on the real-time paths only: fake car 3,
+    # bridge 2, controllers 1; the recorder batches behind its deep history, at nice 5.
+    realtime = can.mode == 'realtime' or not lab
+    rank = (lambda r: r) if realtime else (lambda r: 0)
     latched = [t.partition('=')[0] for t in topics if '/torque_reference=' in t]
     procs = [ProcessSpec(
         'recorder',
@@ -256,12 +265,12 @@ def _can_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanCo
          '--scenario', run.scenario_name, '--method', run.method, '--node-name', 'recorder',
          '--wheels', *wheels, '--topics', *topics, '--latched', *latched, '--attach', *files),
         RECORDER_NODE, stop_rank=4, echo=('recorder: closed', 'error', 'Error'),
-        stop_timeout_s=30.0)]
+        stop_timeout_s=30.0, nice=5 if realtime else 0)]
     procs.append(ProcessSpec(
         'can_bridge',
         (executable('rgiwm_can_bridge', 'can_bridge_node'), '--ros-args',
          '-p', f'params_file:={can.bridge_params}'),
-        CAN_BRIDGE_NODE, stop_rank=3, echo=('error', 'Error', 'refus')))
+        CAN_BRIDGE_NODE, stop_rank=3, echo=('error', 'Error', 'refus'), rt_rank=rank(2)))
     # Lab: the reference's time is the plant's virtual time (use_sim_time without a /clock:
     # t = 0, the stamp of sample 0). Car: wall time, like the bridge's stamps there.
     procs.append(ProcessSpec(
@@ -278,7 +287,7 @@ def _can_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanCo
              # the scenario's pre_mesh namespace, as in the simulator's graph
              '-p', f'scenario_file:={run.scenario_file}',
              '-p', 'expected_recorders:=1'),
-            controller_node(w), stop_rank=2))
+            controller_node(w), stop_rank=2, rt_rank=rank(1)))
     if lab:
         assert can.car_params is not None
         procs.append(ProcessSpec(
@@ -286,7 +295,8 @@ def _can_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanCo
             (executable('rgiwm_can_bridge', 'lab_car'), '--params-file', str(can.car_params),
              '--plant', str(run.plant_file), '--mode', can.mode,
              '--duration-s', repr(run.duration_s), '--expected-recorders', '1'),
-            FAKE_CAR_NODE, stop_rank=0, driver=True, echo=('fake_car:', 'error:', 'Error')))
+            FAKE_CAR_NODE, stop_rank=0, driver=True, echo=('fake_car:', 'error:', 'Error'),
+            rt_rank=rank(3)))
     return Graph(
         backend='lab' if lab else 'car', processes=tuple(procs),
         publishers=can_publishers(wheels, lab), recorder_node=RECORDER_NODE,

@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import IO, Protocol
 from collections.abc import Sequence
 
+from rgiwm_launch import priority as prio
 from rgiwm_launch.graph import Graph, ProcessSpec
 from rgiwm_launch.policy import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, Failure, driver_failure,
                                  foreign_failure, foreign_publishers, process_failure,
@@ -74,6 +75,9 @@ class Running:
     echo: threading.Thread | None = None
     stop_requested: bool = False
     killed: bool = False
+    #: CPU seconds (user + system, every thread) the process had used when it was asked to
+    #: stop (or when it was last seen running): /proc/<pid>/stat; None if never read.
+    cpu_s: float | None = None
 
 
 @dataclass
@@ -97,6 +101,11 @@ class Runner:
     #: Seconds a publisher may stay unidentified (node not yet known) before it counts as
     #: foreign (rgiwm_launch.policy.UNKNOWN_NODE).
     unknown_grace_s: float = 10.0
+    #: rgiwm_launch.priority: 'none' or 'fifo' (set on the processes with an rt_rank or a
+    #: nice value once every controller armed); ``permission``: priority.Permission (default:
+    #: this process's, probed when needed).
+    priority: str = 'none'
+    permission: object | None = None
     _unknown_since: dict[str, float] = field(default_factory=dict)
 
     # --- messages -----------------------------------------------------------------------------
@@ -253,6 +262,7 @@ class Runner:
             now = time.monotonic()
             if now >= next_check:
                 next_check = now + self.check_period_s
+                self._sample_cpu()
                 failure = self._foreign()
                 if failure is not None:
                     return failure
@@ -264,6 +274,7 @@ class Runner:
                     if len(armed) == len(self.graph.armed_on):
                         armed_at = time.monotonic()
                         self.say('all controllers armed: the run is on')
+                        self._set_priorities()
                     elif now > arm_deadline:
                         node, topic = next((n, t) for n, t in self.graph.armed_on.items()
                                            if n not in armed)
@@ -274,8 +285,35 @@ class Runner:
                             self.ready_timeout_s, str(self.log_of(name)), name)
             time.sleep(self.poll_s)
 
+    def _set_priorities(self) -> None:
+        """The real-time priorities, once the run is on (rgiwm_launch.priority)."""
+        if self.priority == 'none':
+            return
+        permission = self.permission or prio.probe_permission()
+        settings, warning = prio.plan([r.spec for r in self.running], self.priority, permission)
+        if warning:
+            self.say(warning)
+        by_name = {r.spec.name: r for r in self.running}
+        for s in settings:
+            r = by_name[s.process]
+            if r.proc.poll() is None:
+                self.say(f'priority: {prio.apply(s, r.proc.pid)}')
+
+    def _sample_cpu(self) -> None:
+        for r in self.running:
+            if r.proc.returncode is None:
+                cpu = process_cpu_s(r.proc.pid)
+                if cpu is not None:
+                    r.cpu_s = cpu
+
     def _stop_all(self) -> list[Failure]:
         failures: list[Failure] = []
+        # The CPU of the run itself (before any shutdown work): every process still running
+        # now, the ones that ended (the driver) as last seen by the watch loop (<= 0.5 s before).
+        self._sample_cpu()
+        if any(r.cpu_s is not None for r in self.running):
+            self.say('CPU s at stop: ' + ', '.join(
+                f'{r.spec.name} {r.cpu_s:.2f}' for r in self.running if r.cpu_s is not None))
         for rank in sorted({r.spec.stop_rank for r in self.running}):
             group = [r for r in self.running if r.spec.stop_rank == rank]
             for r in group:
@@ -305,6 +343,22 @@ class Runner:
                 if failure is not None:
                     failures.append(failure)
         return failures
+
+
+def parse_proc_stat_cpu_s(stat: str, ticks_per_s: float) -> float:
+    """utime + stime of a /proc/<pid>/stat line, in s (fields 14 and 15; the command name in
+    parentheses may itself contain spaces and parentheses)."""
+    fields = stat[stat.rindex(')') + 2:].split()
+    return (int(fields[11]) + int(fields[12])) / ticks_per_s
+
+
+def process_cpu_s(pid: int) -> float | None:
+    """CPU seconds (user + system, all threads) of a running process; None if unreadable."""
+    try:
+        stat = Path(f'/proc/{pid}/stat').read_text()
+        return parse_proc_stat_cpu_s(stat, os.sysconf('SC_CLK_TCK'))
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def tail(path: Path, n: int = 5) -> Sequence[str]:
