@@ -178,10 +178,12 @@ def test_sigkill_keeps_a_gap_free_prefix(tmp_path):
         assert make_reader(f).get_summary() is not None
 
 
-def test_keeps_up_with_the_main_job_rates(tmp_path):
-    """9 topics at 1 kHz and /clock at 100 Hz for 3 s: no message lost."""
+@pytest.mark.parametrize('executor', ['batch', 'events'])
+def test_keeps_up_with_the_main_job_rates(tmp_path, executor):
+    """9 topics at 1 kHz and /clock at 100 Hz for 3 s: no message lost (the batch loop and
+    the per-message EventsExecutor loop; the printed CPU per message compares them)."""
     bag = tmp_path / 'bag'
-    rec = start_recorder('-o', bag)
+    rec = start_recorder('-o', bag, '--executor', executor)
     pubs = []
     streams = [f'/{w}/{leaf}' for w in ('rear_left', 'rear_right')
                for leaf in ('encoders:joint_state', 'motor_torque_command:joint_state',
@@ -211,3 +213,38 @@ def test_keeps_up_with_the_main_job_rates(tmp_path):
     # what it cost: 'closed ...: N messages in T s (C s CPU, U us/message)'
     (stats,) = [line for line in rec.err_lines if 'us/message' in line]
     print(stats)
+
+
+def test_batches_keep_every_message_in_order_per_topic(tmp_path):
+    """A long batch period (0.2 s): many messages of two topics queue up between two takes;
+    every one is in the bag, each topic in publication order, the log times never go back in
+    file order, and the recorder took far fewer batches than messages (so it did batch)."""
+    bag = tmp_path / 'bag'
+    rec = start_recorder('-o', bag, '--executor', 'batch', '--batch-period', 0.2)
+    pub = None
+    n = 2000
+    try:
+        rec.wait_line('recorder: ready')
+        pub = start_publisher('--spec', '/rear_left/encoders:joint_state',
+                              '/rear_right/encoders:joint_state', '--count', n, '--rate', 2000,
+                              '--depth', n)
+        assert pub.wait_line('publisher: done', 60).endswith('acked True')
+        assert pub.stop() == 0
+        assert rec.stop(signal.SIGINT) == 0
+    finally:
+        for p in (pub, rec):
+            if p is not None:
+                p.ensure_dead()
+    for topic in ('/rear_left/encoders', '/rear_right/encoders'):
+        ks = [k for k, _ in _read(bag, topic)]
+        assert ks == list(range(n)), topic
+    with open(next(bag.glob('*.mcap')), 'rb') as f:
+        times = [m.log_time for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert len(times) == 2 * n
+    assert all(a <= b for a, b in zip(times, times[1:]))
+    (stats,) = [line for line in rec.err_lines if 'us/message' in line]
+    takes = int(re.search(r'batch (\d+) takes', stats)[1])
+    assert 0 < takes < n, stats
+    run = yaml.safe_load((bag / 'run.yaml').read_text())
+    assert run['recorder']['executor'] == 'batch'
+    assert run['recorder']['batch_period_s'] == 0.2

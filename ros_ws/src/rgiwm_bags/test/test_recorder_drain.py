@@ -1,6 +1,8 @@
 """When the recorder closes its bag after a stop request (rgiwm_bags.recorder.Drain), in-process
 with injected time."""
 
+import pytest
+
 from rgiwm_bags.recorder import Drain
 
 
@@ -37,3 +39,16 @@ def test_a_second_signal_closes_at_once():
     d.poll(5, 1.0)
     assert not d.done(1.0, signals=1, stop_at_s=1.0)
     assert d.done(1.0, signals=2, stop_at_s=1.0)
+
+
+def test_batch_pace_takes_at_most_once_per_period():
+    from rgiwm_bags.recorder import BatchPace
+    pace = BatchPace(0.005)
+    assert pace.sleep_s(100.0) == 0.0          # the first take: at once
+    pace.taken(100.0)
+    assert pace.sleep_s(100.001) == pytest.approx(0.004)
+    assert pace.sleep_s(100.005) == 0.0
+    assert pace.sleep_s(100.2) == 0.0          # after an idle wait: at once, no catch-up
+    pace.taken(100.2)
+    assert pace.sleep_s(100.2) == pytest.approx(0.005)
+    assert pace.takes == 2

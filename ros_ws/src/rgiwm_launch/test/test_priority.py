@@ -166,7 +166,8 @@ class _View:
 
 
 def _runner_graph():
-    sleep = (sys.executable, '-c', 'import time\ntime.sleep(60)')
+    sleep = (sys.executable, '-c', 'import signal, sys, time\n'
+             'signal.signal(signal.SIGINT, lambda *_: sys.exit(0))\ntime.sleep(60)')
     procs = (ProcessSpec('recorder', sleep, RECORDER_NODE, 1, nice=5),
              ProcessSpec('ctl', sleep, '/ctl', 0, rt_rank=1),
              ProcessSpec('car', (sys.executable, '-c', 'import time\ntime.sleep(1.0)'), '/car',
