@@ -9,8 +9,9 @@ acceptance figures read from the bags' last diagnostics (rgiwm_bags.cansummary):
 (TIMEOUT + NO_ENCODER), LATE and UNANSWERED answers, the loop age p50/p99/max per wheel (encoder
 frame received at the bridge -> its answer back at the bridge, the bridge's monotonic clock),
 the fake car's missed deadlines, the CPU seconds each process used during the run (the
-launcher's ``CPU s at stop`` line: /proc/<pid>/stat utime + stime, every thread, read when the
-graph is stopped, the driver as last seen <= 0.5 s before its end; ``--runs`` > 1 adds the
+launcher's ``CPU s since the run was on`` line: /proc/<pid>/stat utime + stime, every thread,
+from "the run is on" (every controller armed) to the stop, the driver as last seen <= 0.5 s
+before its end; start-up excluded; ``--runs`` > 1 adds the
 mean), plus the machine: cores and the load average before and after (the figures mean little
 on a loaded machine: run it on an idle one). ``--priority none|fifo`` goes to lab.sh (the
 launcher's real-time priorities, docs/architecture.md); ``RGIWM_RECORDER_EXECUTOR`` in the
@@ -58,8 +59,9 @@ def _figures(report: str) -> dict:
 
 
 def _cpu_table(stderr: str) -> dict[str, float]:
-    """process -> CPU s from the launcher's 'CPU s at stop: name 1.23, ...' line."""
-    m = re.search(r'\[launch\] CPU s at stop: (.*)', stderr)
+    """process -> CPU s from the launcher's 'CPU s since the run was on: name 1.23, ...'
+    line (start-up excluded; the driver as last seen <= 0.5 s before its end)."""
+    m = re.search(r'\[launch\] CPU s since the run was on: (.*)', stderr)
     out: dict[str, float] = {}
     for item in (m[1].split(', ') if m else []):
         name, _, value = item.rpartition(' ')
@@ -132,7 +134,7 @@ def main(argv=None) -> int:
             cpu = _cpu_table(done.stderr)
             if cpu:
                 cpu_runs.append(cpu)
-                print(f'  CPU s during the run ({args.duration} s): '
+                print(f'  CPU s while the run was on ({args.duration} s): '
                       + ', '.join(f'{k} {v:.2f}' for k, v in cpu.items())
                       + f', total {sum(cpu.values()):.2f}')
             prio = re.findall(r'\[launch\] (priority: .*|real-time priority.*)', done.stderr)

@@ -73,6 +73,10 @@ class ProcessSpec:
     rt_rank: int = 0
     #: Nice value set with the real-time priorities (0 = unchanged).
     nice: int = 0
+    #: Which of its threads take the rt_rank: 'all' (its Python threads and Fast DDS's
+    #: shared-memory receive threads) or 'dds' (only the latter: the recorder, whose DDS
+    #: reception must keep up while its Python batches behind the history).
+    rt_threads: str = 'all'
 
 
 @dataclass(frozen=True)
@@ -254,8 +258,10 @@ def _can_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanCo
     files = (str(run.scenario_file), str(run.plant_file), str(run.controller_file),
              str(can.bridge_params)) + ((str(can.car_params),) if can.car_params else ())
     topics = can_topics(wheels, ground_truth=lab)
-    # Real-time priorities (rgiwm_launch.priority) on the real-time paths only: fake car 3,
-    # bridge 2, controllers 1; the recorder batches behind its deep history, at nice 5.
+    # Real-time priorities (rgiwm_launch.priority) on the real-time paths only: fake car 4,
+    # bridge 3, controllers 2, the recorder's DDS reception 1 (so that a busy data path never
+    # starves it: the publishers' keep-last histories would drop what it had not received);
+    # the recorder's own Python batches behind its deep history, at nice 5.
     realtime = can.mode == 'realtime' or not lab
     rank = (lambda r: r) if realtime else (lambda r: 0)
     latched = [t.partition('=')[0] for t in topics if '/torque_reference=' in t]
@@ -265,12 +271,12 @@ def _can_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanCo
          '--scenario', run.scenario_name, '--method', run.method, '--node-name', 'recorder',
          '--wheels', *wheels, '--topics', *topics, '--latched', *latched, '--attach', *files),
         RECORDER_NODE, stop_rank=4, echo=('recorder: closed', 'error', 'Error'),
-        stop_timeout_s=30.0, nice=5 if realtime else 0)]
+        stop_timeout_s=30.0, nice=5 if realtime else 0, rt_rank=rank(1), rt_threads='dds')]
     procs.append(ProcessSpec(
         'can_bridge',
         (executable('rgiwm_can_bridge', 'can_bridge_node'), '--ros-args',
          '-p', f'params_file:={can.bridge_params}'),
-        CAN_BRIDGE_NODE, stop_rank=3, echo=('error', 'Error', 'refus'), rt_rank=rank(2)))
+        CAN_BRIDGE_NODE, stop_rank=3, echo=('error', 'Error', 'refus'), rt_rank=rank(3)))
     # Lab: the reference's time is the plant's virtual time (use_sim_time without a /clock:
     # t = 0, the stamp of sample 0). Car: wall time, like the bridge's stamps there.
     procs.append(ProcessSpec(
@@ -287,7 +293,7 @@ def _can_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanCo
              # the scenario's pre_mesh namespace, as in the simulator's graph
              '-p', f'scenario_file:={run.scenario_file}',
              '-p', 'expected_recorders:=1'),
-            controller_node(w), stop_rank=2, rt_rank=rank(1)))
+            controller_node(w), stop_rank=2, rt_rank=rank(2)))
     if lab:
         assert can.car_params is not None
         procs.append(ProcessSpec(
@@ -296,7 +302,7 @@ def _can_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanCo
              '--plant', str(run.plant_file), '--mode', can.mode,
              '--duration-s', repr(run.duration_s), '--expected-recorders', '1'),
             FAKE_CAR_NODE, stop_rank=0, driver=True, echo=('fake_car:', 'error:', 'Error'),
-            rt_rank=rank(3)))
+            rt_rank=rank(4)))
     return Graph(
         backend='lab' if lab else 'car', processes=tuple(procs),
         publishers=can_publishers(wheels, lab), recorder_node=RECORDER_NODE,

@@ -2,9 +2,10 @@
 
 As real rigs and ros2_control do, the real-time backends (``lab --mode realtime``, ``car``) run
 their data path at SCHED_FIFO when the launcher may: layered, the fake car (the hardware's
-stand-in) highest, then the CAN bridge, then the controllers (``ProcessSpec.rt_rank`` 3, 2,
-1); the reference generator, the recorder and the launcher stay at normal priority (the
-recorder, which batches behind a deep history, at ``ProcessSpec.nice``).
+stand-in) highest, then the CAN bridge, then the controllers, then the recorder's DDS
+reception only (``ProcessSpec.rt_rank`` 4, 3, 2, 1; ``ProcessSpec.rt_threads``); the
+reference generator, the launcher and the recorder's own Python (which batches behind a deep
+history, at ``ProcessSpec.nice``) stay at normal priority.
 
 When: once the run is on (every controller armed), not at start: discovery is over by then
 (Fast DDS's discovery bursts at a real-time priority stalled the loops for 100-300 ms in an
@@ -59,6 +60,8 @@ class Setting:
     process: str
     fifo: int = 0
     nice: int = 0
+    #: 'all' or 'dds' (ProcessSpec.rt_threads; see :func:`rt_threads`).
+    threads: str = 'all'
 
 
 def permission_from(euid: int, cap_eff: int, rtprio_soft: int) -> Permission:
@@ -117,16 +120,19 @@ def plan(processes: Iterable, mode: str, permission: Permission) -> tuple[list[S
     for p in procs:
         fifo = FIFO_BASE + p.rt_rank - 1 - shift if (fifo_ok and p.rt_rank > 0) else 0
         if fifo or p.nice > 0:
-            out.append(Setting(p.name, fifo, max(0, p.nice)))
+            out.append(Setting(p.name, fifo, max(0, p.nice), getattr(p, 'rt_threads', 'all')))
     return out, warning
 
 
-def rt_threads(threads: Sequence[tuple[int, str]], main_tid: int) -> list[int]:
-    """Of a process's threads ``(tid, comm)``, those that take its SCHED_FIFO: every thread
-    named like the main thread (Python threads keep the process's name) and Fast DDS's
-    shared-memory receive threads (``dds.shm.*``); not Fast DDS's other threads."""
+def rt_threads(threads: Sequence[tuple[int, str]], main_tid: int,
+               which: str = 'all') -> list[int]:
+    """Of a process's threads ``(tid, comm)``, those that take its SCHED_FIFO: ``which``
+    'all': every thread named like the main thread (Python threads keep the process's name)
+    and Fast DDS's shared-memory receive threads (``dds.shm.*``), not Fast DDS's other
+    threads; 'dds': only the ``dds.shm.*`` ones."""
     main_comm = next((c for t, c in threads if t == main_tid), None)
-    return [t for t, c in threads if c == main_comm or c.startswith('dds.shm')]
+    return [t for t, c in threads
+            if c.startswith('dds.shm') or (which == 'all' and c == main_comm)]
 
 
 def _threads(pid: int) -> list[tuple[int, str]]:
@@ -150,7 +156,7 @@ def apply(setting: Setting, pid: int) -> str:
     threads = _threads(pid)
     done_fifo = done_nice = 0
     errors = []
-    targets = rt_threads(threads, pid) if setting.fifo else []
+    targets = rt_threads(threads, pid, setting.threads) if setting.fifo else []
     for tid in targets:
         try:
             os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(setting.fifo))
@@ -166,7 +172,8 @@ def apply(setting: Setting, pid: int) -> str:
                 errors.append(f'{tid}: {err.strerror}')
     parts = []
     if setting.fifo:
-        parts.append(f'SCHED_FIFO {setting.fifo} on {done_fifo} of {len(threads)} threads')
+        parts.append(f'SCHED_FIFO {setting.fifo} on {done_fifo} of {len(threads)} threads'
+                     + (' (DDS receive only)' if setting.threads == 'dds' else ''))
     if setting.nice:
         parts.append(f'nice {setting.nice} on {done_nice} threads')
     text = f'{setting.process} ' + ', '.join(parts)

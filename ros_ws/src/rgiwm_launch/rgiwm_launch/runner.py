@@ -78,6 +78,8 @@ class Running:
     #: CPU seconds (user + system, every thread) the process had used when it was asked to
     #: stop (or when it was last seen running): /proc/<pid>/stat; None if never read.
     cpu_s: float | None = None
+    #: The same when the run was on (every controller armed): cpu_s - cpu_on_s is the run's.
+    cpu_on_s: float | None = None
 
 
 @dataclass
@@ -274,6 +276,9 @@ class Runner:
                     if len(armed) == len(self.graph.armed_on):
                         armed_at = time.monotonic()
                         self.say('all controllers armed: the run is on')
+                        self._sample_cpu()
+                        for r in self.running:
+                            r.cpu_on_s = r.cpu_s
                         self._set_priorities()
                     elif now > arm_deadline:
                         node, topic = next((n, t) for n, t in self.graph.armed_on.items()
@@ -314,6 +319,10 @@ class Runner:
         if any(r.cpu_s is not None for r in self.running):
             self.say('CPU s at stop: ' + ', '.join(
                 f'{r.spec.name} {r.cpu_s:.2f}' for r in self.running if r.cpu_s is not None))
+        if any(r.cpu_on_s is not None and r.cpu_s is not None for r in self.running):
+            self.say('CPU s since the run was on: ' + ', '.join(
+                f'{r.spec.name} {r.cpu_s - r.cpu_on_s:.2f}' for r in self.running
+                if r.cpu_s is not None and r.cpu_on_s is not None))
         for rank in sorted({r.spec.stop_rank for r in self.running}):
             group = [r for r in self.running if r.spec.stop_rank == rank]
             for r in group:

@@ -53,10 +53,13 @@ def test_lab_realtime_is_layered_fake_car_bridge_controllers(tmp_path):
     settings, warning = plan(_graph(tmp_path, 'lab').processes, 'fifo', FULL)
     assert warning == ''
     got = _by_name(settings)
-    assert got == {'fake_car': (FIFO_BASE + 2, 0), 'can_bridge': (FIFO_BASE + 1, 0),
-                   'controller_rear_left': (FIFO_BASE, 0),
-                   'controller_rear_right': (FIFO_BASE, 0), 'recorder': (0, 5)}
+    assert got == {'fake_car': (FIFO_BASE + 3, 0), 'can_bridge': (FIFO_BASE + 2, 0),
+                   'controller_rear_left': (FIFO_BASE + 1, 0),
+                   'controller_rear_right': (FIFO_BASE + 1, 0), 'recorder': (FIFO_BASE, 5)}
     assert 'reference' not in got
+    # the recorder's Python stays normal: only its DDS reception is real-time
+    threads = {s.process: s.threads for s in settings}
+    assert threads['recorder'] == 'dds' and threads['fake_car'] == 'all'
 
 
 def test_car_has_the_bridge_above_the_controllers(tmp_path):
@@ -81,10 +84,11 @@ def test_none_sets_nothing(tmp_path):
 def test_a_low_rlimit_shifts_every_layer_down_in_order(tmp_path):
     got = _by_name(plan(_graph(tmp_path, 'lab').processes, 'fifo',
                         Permission(5, 'RLIMIT_RTPRIO 5'))[0])
-    assert (got['fake_car'][0], got['can_bridge'][0], got['controller_rear_left'][0]) == (5, 4, 3)
+    assert (got['fake_car'][0], got['can_bridge'][0], got['controller_rear_left'][0],
+            got['recorder'][0]) == (5, 4, 3, 2)
 
 
-@pytest.mark.parametrize('limit', [0, 2])
+@pytest.mark.parametrize('limit', [0, 3])
 def test_not_permitted_is_one_warning_and_normal_priority(tmp_path, limit):
     why = f'RLIMIT_RTPRIO {limit}'
     settings, warning = plan(_graph(tmp_path, 'lab').processes, 'fifo', Permission(limit, why))
@@ -102,6 +106,7 @@ def test_thread_selection_python_threads_and_dds_shm_only():
     threads = [(100, 'python3'), (101, 'dds.udp.7412'), (102, 'dds.shm.7413'),
                (103, 'dds.ev.1'), (104, 'python3'), (105, 'dds.tmr.1')]
     assert prio.rt_threads(threads, 100) == [100, 102, 104]
+    assert prio.rt_threads(threads, 100, 'dds') == [102]
 
 
 _CHILD = '''
