@@ -86,7 +86,7 @@ def main(argv=None) -> int:
     ap.add_argument('--runs', type=int, default=1)
     ap.add_argument('--profile', action='store_true')
     ap.add_argument('--priority', choices=('none', 'fifo'), default=None,
-                    help="lab.sh --priority (default: lab.sh's, fifo)")
+                    help="lab.sh --priority (default: lab.sh's, none)")
     args = ap.parse_args(argv)
     if not 1 <= args.runs <= 20:
         print(f'bench_lab: --runs: must be 1..20, got {args.runs}', file=sys.stderr)

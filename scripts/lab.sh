@@ -14,7 +14,7 @@
 # --realtime: the fake car on its absolute 1 kHz schedule (the report says when the loop did not
 # hold its rate). The bus: any python-can interface (default udp_multicast 239.74.163.2, inside
 # the private network namespace this script makes). --priority (--realtime): the launcher's
-# SCHED_FIFO data path (default fifo; none = normal priority; docs/architecture.md).
+# SCHED_FIFO data path (default none, measured: docs/can.md; fifo = layered SCHED_FIFO).
 # Exit code: the launcher's, 2 bad input.
 set -euo pipefail
 

@@ -126,9 +126,9 @@ def _parser() -> argparse.ArgumentParser:
                        help='the bridge\'s parameter file to start from (bus and time source '
                             'are set by the launcher)')
         p.add_argument('--priority', choices=('none', 'fifo'), default=None,
-                       help='real-time priorities of the data path once the run is on '
-                            '(rgiwm_launch.priority): fifo (default on the real-time paths: '
-                            'lab --mode realtime, car) or none')
+                       help='SCHED_FIFO on the data path of the real-time paths (lab --mode '
+                            'realtime, car) once the run is on (rgiwm_launch.priority); '
+                            'default none (measured, docs/can.md)')
         if name == 'lab':
             p.add_argument('--mode', choices=('lockstep', 'realtime'), default='lockstep')
             p.add_argument('--car-params', type=Path,
@@ -311,7 +311,8 @@ def _sim(args) -> int:
     from rgiwm_launch.watcher import RclpyGraphView
     view = RclpyGraphView(lease.domain_id)
     try:
-        priority = getattr(args, 'priority', None) or 'fifo'
+        from rgiwm_launch.priority import DEFAULT_PRIORITY
+        priority = getattr(args, 'priority', None) or DEFAULT_PRIORITY
         runner = Runner(graph, log_dir, env, view, lease.domain_id, stop_event=stop,
                         prefix=prefix, ready_timeout_s=args.ready_timeout, priority=priority)
         failure = runner.run()

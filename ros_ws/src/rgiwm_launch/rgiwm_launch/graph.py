@@ -259,9 +259,9 @@ def _can_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanCo
              str(can.bridge_params)) + ((str(can.car_params),) if can.car_params else ())
     topics = can_topics(wheels, ground_truth=lab)
     # Real-time priorities (rgiwm_launch.priority) on the real-time paths only: fake car 4,
-    # bridge 3, controllers 2, the recorder's DDS reception 1 (so that a busy data path never
-    # starves it: the publishers' keep-last histories would drop what it had not received);
-    # the recorder's own Python batches behind its deep history, at nice 5.
+    # bridge 3, controllers 2, the recorder 1: a busy data path must never starve it (at nice
+    # 5 with only its DDS reception real-time, 8,194 of 10,000 encoder samples of a run were
+    # missing from the bag); batching, it costs ~0.2 s of CPU per 10 s run.
     realtime = can.mode == 'realtime' or not lab
     rank = (lambda r: r) if realtime else (lambda r: 0)
     latched = [t.partition('=')[0] for t in topics if '/torque_reference=' in t]
@@ -271,7 +271,7 @@ def _can_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanCo
          '--scenario', run.scenario_name, '--method', run.method, '--node-name', 'recorder',
          '--wheels', *wheels, '--topics', *topics, '--latched', *latched, '--attach', *files),
         RECORDER_NODE, stop_rank=4, echo=('recorder: closed', 'error', 'Error'),
-        stop_timeout_s=30.0, nice=5 if realtime else 0, rt_rank=rank(1), rt_threads='dds')]
+        stop_timeout_s=30.0, rt_rank=rank(1))]
     procs.append(ProcessSpec(
         'can_bridge',
         (executable('rgiwm_can_bridge', 'can_bridge_node'), '--ros-args',

@@ -2,10 +2,11 @@
 
 As real rigs and ros2_control do, the real-time backends (``lab --mode realtime``, ``car``) run
 their data path at SCHED_FIFO when the launcher may: layered, the fake car (the hardware's
-stand-in) highest, then the CAN bridge, then the controllers, then the recorder's DDS
-reception only (``ProcessSpec.rt_rank`` 4, 3, 2, 1; ``ProcessSpec.rt_threads``); the
-reference generator, the launcher and the recorder's own Python (which batches behind a deep
-history, at ``ProcessSpec.nice``) stay at normal priority.
+stand-in) highest, then the CAN bridge, then the controllers, then the recorder
+(``ProcessSpec.rt_rank`` 4, 3, 2, 1: a starved recorder loses samples, and batching it costs
+little); the reference generator and the launcher stay at normal priority.
+``ProcessSpec.rt_threads`` 'dds' (only Fast DDS's receive threads) and ``ProcessSpec.nice``
+exist for a process whose Python may lag behind (tried on the recorder: it lost samples).
 
 When: once the run is on (every controller armed), not at start: discovery is over by then
 (Fast DDS's discovery bursts at a real-time priority stalled the loops for 100-300 ms in an
@@ -33,10 +34,15 @@ import os
 from dataclasses import dataclass
 from collections.abc import Iterable, Sequence
 
-__all__ = ['PRIORITY_MODES', 'FIFO_BASE', 'Permission', 'Setting', 'permission_from',
-           'probe_permission', 'plan', 'rt_threads', 'apply', 'CAP_SYS_NICE']
+__all__ = ['PRIORITY_MODES', 'DEFAULT_PRIORITY', 'FIFO_BASE', 'Permission', 'Setting',
+           'permission_from', 'probe_permission', 'plan', 'rt_threads', 'apply', 'CAP_SYS_NICE']
 
 PRIORITY_MODES = ('none', 'fifo')
+#: The launcher's default (--priority), decided by measurement (docs/can.md, "Real-time
+#: priorities"): on this 2-core machine the 1 kHz graph needs about the whole machine, and a
+#: FIFO data path then starves the rest (loop age p50 ~100 ms, UNANSWERED commands) instead
+#: of helping; switch to 'fifo' where the data path has headroom.
+DEFAULT_PRIORITY = 'none'
 #: SCHED_FIFO priority of rank 1 (the controllers); rank r runs at FIFO_BASE + r - 1. Low in
 #: 1..99 on purpose: the kernel's own threads (migration, watchdogs at 99) stay above.
 FIFO_BASE = 10

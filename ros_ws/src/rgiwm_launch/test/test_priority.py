@@ -55,11 +55,9 @@ def test_lab_realtime_is_layered_fake_car_bridge_controllers(tmp_path):
     got = _by_name(settings)
     assert got == {'fake_car': (FIFO_BASE + 3, 0), 'can_bridge': (FIFO_BASE + 2, 0),
                    'controller_rear_left': (FIFO_BASE + 1, 0),
-                   'controller_rear_right': (FIFO_BASE + 1, 0), 'recorder': (FIFO_BASE, 5)}
+                   'controller_rear_right': (FIFO_BASE + 1, 0), 'recorder': (FIFO_BASE, 0)}
     assert 'reference' not in got
-    # the recorder's Python stays normal: only its DDS reception is real-time
-    threads = {s.process: s.threads for s in settings}
-    assert threads['recorder'] == 'dds' and threads['fake_car'] == 'all'
+    assert {s.threads for s in settings} == {'all'}
 
 
 def test_car_has_the_bridge_above_the_controllers(tmp_path):
@@ -94,7 +92,13 @@ def test_not_permitted_is_one_warning_and_normal_priority(tmp_path, limit):
     settings, warning = plan(_graph(tmp_path, 'lab').processes, 'fifo', Permission(limit, why))
     assert warning.startswith('warning: real-time priority not permitted')
     assert why in warning and '\n' not in warning
-    assert _by_name(settings) == {'recorder': (0, 5)}   # nice needs no permission
+    assert settings == []
+
+
+def test_nice_needs_no_permission_and_dds_only_is_passed_on():
+    spec = ProcessSpec('r', ('x',), '/r', 0, rt_rank=1, nice=5, rt_threads='dds')
+    assert plan([spec], 'fifo', Permission(0, 'x'))[0] == [Setting('r', 0, 5, 'dds')]
+    assert plan([spec], 'fifo', FULL)[0] == [Setting('r', FIFO_BASE, 5, 'dds')]
 
 
 def test_a_bad_mode_is_refused():
