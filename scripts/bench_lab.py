@@ -137,6 +137,8 @@ def main(argv=None) -> int:
                 print(f'  CPU s while the run was on ({args.duration} s): '
                       + ', '.join(f'{k} {v:.2f}' for k, v in cpu.items())
                       + f', total {sum(cpu.values()):.2f}')
+            for line in re.findall(r'recorder: closed .*us/message.*', done.stderr):
+                print(f'  {line}')
             prio = re.findall(r'\[launch\] (priority: .*|real-time priority.*)', done.stderr)
             for line in prio:
                 print(f'  {line}')
