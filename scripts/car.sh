@@ -4,7 +4,7 @@
 #
 #   scripts/car.sh [--interface socketcan] [--channel can0] [--method proposed]
 #                  [--scenario FILE] [--controller FILE] [--plant FILE] [--duration S]
-#                  [--bags-dir DIR] [--encoder-wait S] [--dry-run]
+#                  [--bags-dir DIR] [--encoder-wait S] [--priority none|fifo] [--dry-run]
 #
 # Refuses to start (one line, exit 2, nothing left running) when the interface or channel does
 # not exist or is down, or when the bridge sees no encoder samples of every wheel within
@@ -13,7 +13,9 @@
 # zero-torque command), then the bridge, whose zero-torque frames with Enable = 0 are the last
 # on the bus, then the recorder. Every run is recorded (bag with /can_bridge/diagnostics) and
 # reported (no ground truth on the car: see the report). --dry-run prints what would start.
-# Exit code: the launcher's (docs/architecture.md); 2 bad input or refused; 130 interrupted.
+# --priority fifo: the launcher's layered SCHED_FIFO data path once the run is on (default none;
+# docs/architecture.md). Exit code: the launcher's (docs/architecture.md); 2 bad input or
+# refused; 130 interrupted.
 set -euo pipefail
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -27,8 +29,9 @@ interface=socketcan
 channel=can0
 encoder_wait=2
 dry_run=
+priority=
 
-usage() { sed -n '2,17p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'; }
 need() { [ $# -ge 2 ] || { echo "car.sh: $1 needs a value (see --help)" >&2; exit 2; }; }
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -41,6 +44,8 @@ while [ $# -gt 0 ]; do
         --controller) need "$@"; controller_file=$(realpath -m "$2"); shift 2 ;;
         --bags-dir) need "$@"; bags_dir=$(realpath -m "$2"); shift 2 ;;
         --encoder-wait) need "$@"; encoder_wait=$2; shift 2 ;;
+        --priority) need "$@"; priority=$2; shift 2
+            case "$priority" in none|fifo) ;; *) echo "car.sh: --priority: must be none or fifo, got '$priority'" >&2; exit 2 ;; esac ;;
         --dry-run) dry_run=1; shift ;;
         -h|--help) usage; exit 0 ;;
         *) echo "car.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
@@ -77,7 +82,7 @@ bag=$bags_dir/${stamp}_${scenario_name}_car_${method}
 session=$bags_dir/${stamp}_${scenario_name}_car
 car=(rgiwm_launch car --method "$method" "${files[@]}" --bag "$bag" --log-dir "$session/logs"
      --interface "$interface" --channel "$channel" --encoder-wait "$encoder_wait"
-     ${RGIWM_SIM_DOMAIN_ID:+--domain-id "$RGIWM_SIM_DOMAIN_ID"})
+     ${priority:+--priority "$priority"} ${RGIWM_SIM_DOMAIN_ID:+--domain-id "$RGIWM_SIM_DOMAIN_ID"})
 if [ -n "$dry_run" ]; then
     "${car[@]}" --log-dir "$(mktemp -d)" --dry-run
     exit 0
