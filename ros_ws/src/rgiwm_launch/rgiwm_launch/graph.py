@@ -73,10 +73,10 @@ class ProcessSpec:
     rt_rank: int = 0
     #: Nice value set with the real-time priorities (0 = unchanged).
     nice: int = 0
-    #: Which of its threads take the rt_rank: 'all' (its Python threads and Fast DDS's
-    #: shared-memory receive threads) or 'dds' (only the latter: the recorder, whose DDS
-    #: reception must keep up while its Python batches behind the history).
-    rt_threads: str = 'all'
+    #: Which of its threads take the rt_rank (rgiwm_launch.priority.rt_threads): 'python' (its
+    #: Python threads; measured the least bad), 'all' (and Fast DDS's shared-memory receive
+    #: threads) or 'dds' (only those).
+    rt_threads: str = 'python'
 
 
 @dataclass(frozen=True)

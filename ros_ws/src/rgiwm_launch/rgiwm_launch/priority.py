@@ -14,12 +14,13 @@ earlier attempt, docs/performance.md), and a process's start-up (imports, numba 
 never runs at a priority that could starve the machine.
 
 Which threads (:func:`rt_threads`): on Linux a scheduling policy belongs to a thread (the
-launcher sets it per thread id from ``/proc/<pid>/task``). Every Python thread of the process
-gets it (the main loop, the bridge's receive thread, which is the watchdog's clock, the fake
-car's ground-truth thread: they share the GIL, and a normal-priority thread holding the GIL
-would stall the FIFO ones), and Fast DDS's shared-memory receive threads (``dds.shm.*``: the
-local user data, i.e. the messages of the data path); Fast DDS's other threads (discovery,
-UDP, event, timers) stay normal.
+launcher sets it per thread id from ``/proc/<pid>/task``). By default ('python') every Python
+thread of the process (the main loop, the bridge's receive thread, which is the watchdog's
+clock, the fake car's ground-truth thread: they share the GIL, and a normal-priority thread
+holding the GIL would stall the FIFO ones); Fast DDS's threads stay normal. With 'all' Fast
+DDS's shared-memory receive threads (``dds.shm.*``) were at FIFO too: measured, the bridge and
+the fake car then used a whole core each and starved everything below them (the recorder took
+7 batches in 43 s), so that is not the default.
 
 Permission (:func:`permission_from`): root or CAP_SYS_NICE allow any priority 1..99,
 otherwise RLIMIT_RTPRIO (soft) is the highest allowed. When not allowed: one warning line and
@@ -66,8 +67,8 @@ class Setting:
     process: str
     fifo: int = 0
     nice: int = 0
-    #: 'all' or 'dds' (ProcessSpec.rt_threads; see :func:`rt_threads`).
-    threads: str = 'all'
+    #: 'python', 'all' or 'dds' (ProcessSpec.rt_threads; see :func:`rt_threads`).
+    threads: str = 'python'
 
 
 def permission_from(euid: int, cap_eff: int, rtprio_soft: int) -> Permission:
@@ -126,17 +127,19 @@ def plan(processes: Iterable, mode: str, permission: Permission) -> tuple[list[S
     for p in procs:
         fifo = FIFO_BASE + p.rt_rank - 1 - shift if (fifo_ok and p.rt_rank > 0) else 0
         if fifo or p.nice > 0:
-            out.append(Setting(p.name, fifo, max(0, p.nice), getattr(p, 'rt_threads', 'all')))
+            out.append(Setting(p.name, fifo, max(0, p.nice), getattr(p, 'rt_threads', 'python')))
     return out, warning
 
 
 def rt_threads(threads: Sequence[tuple[int, str]], main_tid: int,
-               which: str = 'all') -> list[int]:
+               which: str = 'python') -> list[int]:
     """Of a process's threads ``(tid, comm)``, those that take its SCHED_FIFO: ``which``
-    'all': every thread named like the main thread (Python threads keep the process's name)
-    and Fast DDS's shared-memory receive threads (``dds.shm.*``), not Fast DDS's other
-    threads; 'dds': only the ``dds.shm.*`` ones."""
+    'python': every thread named like the main thread (Python threads keep the process's
+    name; Fast DDS names its own ``dds.*``); 'all': those and Fast DDS's shared-memory receive
+    threads (``dds.shm.*``); 'dds': only the ``dds.shm.*`` ones."""
     main_comm = next((c for t, c in threads if t == main_tid), None)
+    if which == 'python':
+        return [t for t, c in threads if c == main_comm]
     return [t for t, c in threads
             if c.startswith('dds.shm') or (which == 'all' and c == main_comm)]
 

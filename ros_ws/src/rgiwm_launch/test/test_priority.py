@@ -57,7 +57,7 @@ def test_lab_realtime_is_layered_fake_car_bridge_controllers(tmp_path):
                    'controller_rear_left': (FIFO_BASE + 1, 0),
                    'controller_rear_right': (FIFO_BASE + 1, 0), 'recorder': (FIFO_BASE, 0)}
     assert 'reference' not in got
-    assert {s.threads for s in settings} == {'all'}
+    assert {s.threads for s in settings} == {'python'}
 
 
 def test_car_has_the_bridge_above_the_controllers(tmp_path):
@@ -109,7 +109,8 @@ def test_a_bad_mode_is_refused():
 def test_thread_selection_python_threads_and_dds_shm_only():
     threads = [(100, 'python3'), (101, 'dds.udp.7412'), (102, 'dds.shm.7413'),
                (103, 'dds.ev.1'), (104, 'python3'), (105, 'dds.tmr.1')]
-    assert prio.rt_threads(threads, 100) == [100, 102, 104]
+    assert prio.rt_threads(threads, 100) == [100, 104]
+    assert prio.rt_threads(threads, 100, 'all') == [100, 102, 104]
     assert prio.rt_threads(threads, 100, 'dds') == [102]
 
 
