@@ -23,6 +23,17 @@ stamped with its own stamp, no controller state, and a log line (docs/control.md
 namespace adds the pre-meshing start (rgiwm_control.premesh); a pre-meshing timeout answers
 zero torque for the rest of the run and the node exits with code 8 when stopped.
 
+Message path (issue 13, docs/performance.md): the encoder samples are taken raw and read by
+:class:`rgiwm_common.cdr_ros.JointStateReader` (the fixed-layout codec of
+:mod:`rgiwm_common.cdr` for the expected layout, rclpy's ``deserialize_message`` for any other),
+so the core gets the same ``(stamp, names, positions)`` as from a message object. Bytes that are
+no JointState at all carry no stamp to answer: they are counted and logged, nothing else (a
+typed take dropped them without a trace). The command and the controller state go out as codec
+bytes through the typed publishers (subscribers, bags and ``ros2 topic echo`` see the standard
+messages), stamped with the sample's own stamp; a sample whose stamp is not in the canonical
+form (``nanosec`` >= 1e9, another encoding) is answered with that stamp as it came, through
+message objects, as before.
+
 Reference generator::
 
     ros2 run rgiwm_control reference_node --ros-args -p params_file:=config/paper_start.yaml \
@@ -36,16 +47,18 @@ import math
 import sys
 
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 
 from rgiwm_interfaces.msg import WheelControllerState
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from rgiwm_common import ParameterError
+from rgiwm_common import ParameterError, cdr
+from rgiwm_common.cdr_ros import JointStateReader
 from rgiwm_common.contract import (CONTROLLER_STATE, ENCODERS, MOTOR_TORQUE_COMMAND,
                                    TORQUE_REFERENCE, WHEELS, duration_s, reference_joint, time_ns,
                                    wheel_of_namespace)
-from rgiwm_common.contract_ros import qos_profile, to_duration_msg, to_time_msg
+from rgiwm_common.contract_ros import qos_profile, to_duration_msg
 from rgiwm_common.noderun import SubscriptionWaiter, run_node
 from rgiwm_control.core import ControllerCore
 from rgiwm_control.design import ControllerParams, load_controller_params
@@ -54,6 +67,18 @@ from rgiwm_control.premesh import PHASE_FAULT, PRE_MESH_FAULT_EXIT_CODE
 from rgiwm_control.reference import Trajectory, load_scenario
 
 __all__ = ['ControllerNode', 'ReferenceNode', 'controller_main', 'reference_main']
+
+#: The values of WheelControllerState after ``method``, in the order _on_encoders packs them.
+STATE_VALUES = (
+    'step', 'reference_nm', 'joint_torque_reference_filtered_nm', 'joint_torque_estimate_nm',
+    'torsional_velocity_feedforward_radps', 'torsional_velocity_reference_radps',
+    'motor_velocity_reference_radps', 'motor_velocity_estimate_radps',
+    'load_velocity_estimate_radps', 'motor_torque_unlimited_nm', 'motor_torque_command_nm',
+    'limited', 'phase', 'reference_time_s', 'torsion_angle_measured_rad', 'mesh_detected_time_s',
+    'torsion_angle_at_mesh_rad')
+#: Where the stamp of a serialized message with a std_msgs/Header first lies (CDR, after the
+#: 4-byte encapsulation header): sec (int32) and nanosec (uint32).
+_STAMP_BYTES = slice(4, 12)
 
 
 class ControllerNode(Node):
@@ -105,11 +130,18 @@ class ControllerNode(Node):
                                                  qos_profile(TORQUE_REFERENCE.qos))
         self._enc_sub = None
         self._arm_timer = None
-        self._cmd = JointState()
-        self._cmd.name = [self.core.motor_joint]
-        self._state = WheelControllerState()
-        self._state.header.frame_id = wheel
-        self._state.method = params.method
+        # The per-step messages as fixed-layout codecs (built once; issue 13).
+        self._reader = JointStateReader(cdr.encoder_codec(wheel), 'position')
+        self._cmd_codec = cdr.command_codec(wheel)
+        if self._cmd_codec.joint_names != (self.core.motor_joint,):
+            raise RuntimeError(f'command codec for {self._cmd_codec.joint_names}, the core '
+                               f'answers for {self.core.motor_joint}')
+        self._state_codec = cdr.wheel_controller_state(
+            wheel, params.method, fields=WheelControllerState.get_fields_and_field_types())
+        if self._state_codec.value_names != STATE_VALUES:
+            raise RuntimeError(
+                f'WheelControllerState carries {", ".join(self._state_codec.value_names)}; '
+                f'this node packs {", ".join(STATE_VALUES)}: update rgiwm_control.nodes')
         self.get_logger().info(
             f'{wheel}: {params.method} controller, T = {params.control_period_s * 1e3:g} ms; '
             f'waiting for {TORQUE_REFERENCE.name(wheel)} ({self.reference_joint})')
@@ -145,7 +177,8 @@ class ControllerNode(Node):
         gc.collect()
         gc.freeze()   # start-up objects out of the collector's way on the 1 kHz path
         self._enc_sub = self.create_subscription(JointState, ENCODERS.name(self.wheel),
-                                                 self._on_encoders, qos_profile(ENCODERS.qos))
+                                                 self._on_encoders, qos_profile(ENCODERS.qos),
+                                                 raw=True)
         self.get_logger().info(f'armed: {len(self.core.trajectory.times_s)} reference points, '
                                f'subscribed to {ENCODERS.name(self.wheel)}')
 
@@ -153,14 +186,40 @@ class ControllerNode(Node):
         """On the way out: a last zero-torque command stamped 1 ns after the last accepted
         sample (never after a rejected one: its stamp may be anything)."""
         if self.core.last_accepted_stamp_ns is not None:
-            self._publish_command(to_time_msg(self.core.last_accepted_stamp_ns + 1), 0.0)
+            self._cmd_pub.publish(self._cmd_codec.pack(self.core.last_accepted_stamp_ns + 1,
+                                                       0.0))
+
+    def read_counts(self) -> str:
+        """How the encoder samples were read (the controller's last log line)."""
+        r = self._reader
+        return (f'{self.wheel}: encoder samples read: {r.fast} fast, {r.general} general, '
+                f'{r.unreadable} unreadable')
 
     # -- control step ------------------------------------------------------------------------
-    def _on_encoders(self, msg: JointState) -> None:
-        torque_nm, out, fault = self.core.on_sample(time_ns(msg.header.stamp), msg.name,
-                                                    msg.position)
+    def _on_encoders(self, data: bytes) -> None:
+        """One serialized encoder sample (a raw take)."""
+        sample = self._reader.read(data)
+        if sample is None:
+            n = self._reader.unreadable
+            if not n & (n - 1):   # the 1st, 2nd, 4th, 8th ...
+                self.get_logger().error(
+                    f'{self.wheel}: unreadable encoder sample ({len(data)} bytes that are no '
+                    f'sensor_msgs/JointState): no stamp to answer, ignored ({n} so far)')
+            return
+        stamp_ns, names, positions = sample
+        torque_nm, out, fault = self.core.on_sample(stamp_ns, names, positions)
         # The answer carries the sample's own stamp, accepted or not (the lockstep pairing).
-        self._publish_command(msg.header.stamp, torque_nm)
+        try:
+            cmd = self._cmd_codec.pack(stamp_ns, torque_nm)
+        except ValueError:   # a stamp outside int32 seconds (only a foreign sample's)
+            cmd = None
+        stamp = None    # the sample's stamp as a message, when not canonical (see the module doc)
+        if cmd is not None and cmd[_STAMP_BYTES] == data[_STAMP_BYTES]:
+            self._cmd_pub.publish(cmd)
+        else:
+            stamp = deserialize_message(data, JointState).header.stamp
+            self._cmd_pub.publish(_restamped(self._cmd_codec.pack(0, torque_nm), JointState,
+                                             stamp))
         if self.core.clock_warning is not None:
             self.get_logger().warning(self.core.clock_warning)
             self.core.clock_warning = None
@@ -168,50 +227,40 @@ class ControllerNode(Node):
             self.get_logger().error(f'zero torque commanded: {fault}: {self.core.fault_detail}',
                                     throttle_duration_sec=1.0)
             return
-        state = self._state     # reused: only the values change from step to step
-        self._fill_phase(state, time_ns(msg.header.stamp))
-        state.header.stamp = msg.header.stamp
-        state.step = self._step
-        state.reference_nm = out.reference_nm
-        state.joint_torque_reference_filtered_nm = out.joint_torque_reference_filtered_nm
-        state.joint_torque_estimate_nm = out.joint_torque_estimate_nm
-        state.torsional_velocity_feedforward_radps = out.torsional_velocity_feedforward_radps
-        state.torsional_velocity_reference_radps = out.torsional_velocity_reference_radps
-        state.motor_velocity_reference_radps = out.motor_velocity_reference_radps
-        state.motor_velocity_estimate_radps = out.motor_velocity_estimate_radps
-        state.load_velocity_estimate_radps = out.load_velocity_estimate_radps
-        state.motor_torque_unlimited_nm = out.motor_torque_unlimited_nm
-        state.motor_torque_command_nm = out.motor_torque_command_nm
-        state.limited = out.limited
-        self._state_pub.publish(state)
-        self._step += 1
-
-    def _fill_phase(self, state: WheelControllerState, stamp_ns: int) -> None:
-        """The pre-meshing fields of the state (and its log lines, once per phase change)."""
         core = self.core
         pm = core.premesh
-        state.phase = core.phase
-        state.reference_time_s = core.reference_time_s(stamp_ns)
-        state.torsion_angle_measured_rad = core.torsion_angle_rad
         if pm is None:
-            state.mesh_detected_time_s = math.nan
-            state.torsion_angle_at_mesh_rad = math.nan
-            return
-        state.mesh_detected_time_s = (math.nan if pm.detected_ns is None
-                                      else pm.detected_ns * 1e-9)
-        state.torsion_angle_at_mesh_rad = pm.detected_dtheta_rad
-        if pm.event is not None:
-            if pm.phase == PHASE_FAULT:
-                self.get_logger().error(f'{self.wheel}: {pm.event}')
-            else:
-                self.get_logger().info(f'{self.wheel}: {pm.event}')
-            pm.event = None
+            detected_s = at_mesh_rad = math.nan
+        else:
+            detected_s = math.nan if pm.detected_ns is None else pm.detected_ns * 1e-9
+            at_mesh_rad = pm.detected_dtheta_rad
+            if pm.event is not None:   # its log line, once per phase change
+                if pm.phase == PHASE_FAULT:
+                    self.get_logger().error(f'{self.wheel}: {pm.event}')
+                else:
+                    self.get_logger().info(f'{self.wheel}: {pm.event}')
+                pm.event = None
+        # The values in STATE_VALUES' order (checked against the .msg at start-up).
+        state = self._state_codec.pack(
+            0 if stamp is not None else stamp_ns, self._step, out.reference_nm,
+            out.joint_torque_reference_filtered_nm, out.joint_torque_estimate_nm,
+            out.torsional_velocity_feedforward_radps, out.torsional_velocity_reference_radps,
+            out.motor_velocity_reference_radps, out.motor_velocity_estimate_radps,
+            out.load_velocity_estimate_radps, out.motor_torque_unlimited_nm,
+            out.motor_torque_command_nm, 1 if out.limited else 0, core.phase,
+            core.reference_time_s(stamp_ns), core.torsion_angle_rad, detected_s, at_mesh_rad)
+        if stamp is None:
+            self._state_pub.publish(state)
+        else:
+            self._state_pub.publish(_restamped(state, WheelControllerState, stamp))
+        self._step += 1
 
-    def _publish_command(self, stamp, torque_nm: float) -> None:
-        cmd = self._cmd
-        cmd.header.stamp = stamp
-        cmd.effort = [torque_nm]
-        self._cmd_pub.publish(cmd)
+
+def _restamped(data: bytes, msg_type, stamp):
+    """The message of ``data`` with ``header.stamp`` replaced by ``stamp`` (the rare path)."""
+    msg = deserialize_message(data, msg_type)
+    msg.header.stamp = stamp
+    return msg
 
 
 class ReferenceNode(Node):
@@ -266,6 +315,7 @@ def _controller_loop(node: ControllerNode, executor, stop) -> int:
         if n >= 100:
             n = 0
             executor.spin_once(timeout_sec=0.0)
+    node.get_logger().info(node.read_counts())
     if node.core.phase == PHASE_FAULT:
         # The pre-meshing timed out: zero torque was answered since; say so in the exit code.
         print(f'error: {node.wheel}: pre-meshing timed out; exit code {PRE_MESH_FAULT_EXIT_CODE}',

@@ -13,6 +13,12 @@ Real time: at tick k the newest command stamped at most k T is applied (a late a
 earlier step is held, counted as late); a stamp after k T, a wrong joint or a non-finite
 effort is rejected as in lockstep; a stamp not newer than the one applied is stale (counted,
 not a rejection).
+
+Unreadable commands (bytes on the command topic that are no JointState at all, which the node
+takes raw since issue 13) carry no stamp, names or effort to judge: the gate only counts them
+per wheel (:meth:`CommandGate.on_unreadable`), like the typed take before them they are never
+applied and never a rejection (the exit code does not change), but they are no longer lost
+without a trace.
 """
 
 from __future__ import annotations
@@ -56,6 +62,8 @@ class CommandGate:
         self.rejected = [dict.fromkeys(REASONS, 0) for _ in self.wheels]
         self.late = [0] * n
         self.stale = [0] * n
+        #: Bytes per wheel that were no JointState at all (see the module doc).
+        self.unreadable = [0] * n
         self.closed = False
 
     def open_step(self, k: int) -> None:
@@ -106,6 +114,14 @@ class CommandGate:
             reason = 'nonfinite'
         self.rejected[i][reason] += 1
         return reason
+
+    def on_unreadable(self, i: int) -> bool:
+        """Bytes on wheel ``i``'s command topic that are no command at all: counted (not a
+        rejection, nothing applied). False once the run is closed (then not counted)."""
+        if self.closed:
+            return False
+        self.unreadable[i] += 1
+        return True
 
     def waiting(self) -> list[int]:
         """Lockstep: the wheels whose answer to the current step has not come."""

@@ -18,6 +18,15 @@ Modes:
   step, with a wrong joint or non-finite are rejected as in lockstep.
 In both modes a non-finite command is never applied: it is logged and counted, and that wheel
 gets zero torque. The run ends after ``duration_s`` of simulation time (0: never).
+
+Message path (issue 13, docs/performance.md): the per-step messages go out as bytes packed by
+the fixed-layout codecs of :mod:`rgiwm_common.cdr` (built once, from the rclpy classes'
+fields), through the typed publishers, so every subscriber, bag and ``ros2 topic echo`` sees
+the same standard messages. The commands are taken raw and read by
+:class:`rgiwm_common.cdr_ros.JointStateReader`: the codec for the expected layout, rclpy's
+``deserialize_message`` for any other, so the gate gets the same ``(stamp, names, effort)`` as
+from a message object. Bytes that are no JointState at all are counted
+(``unreadable_commands`` on /sim/diagnostics) and logged, never applied.
 """
 
 from __future__ import annotations
@@ -40,9 +49,11 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
+from rgiwm_common import cdr
+from rgiwm_common.cdr_ros import JointStateReader
 from rgiwm_common.contract import (CLOCK, ENCODERS, GEAR_COLLISIONS, GROUND_TRUTH,
                                    MOTOR_TORQUE_COMMAND, SIM_DIAGNOSTICS, VEHICLE_VELOCITY,
-                                   encoder_joints, seconds_to_ns, time_ns)
+                                   seconds_to_ns)
 from rgiwm_common.contract_ros import qos_profile, to_time_msg
 from rgiwm_common.metrics import CollisionDetector
 from rgiwm_common.noderun import SubscriptionWaiter, drain_publishers, run_node
@@ -53,6 +64,24 @@ from rgiwm_sim.schedule import TickSchedule, busy_wait_s_for_policy
 __all__ = ['SimSettings', 'SimNode', 'load_sim_config', 'main']
 
 MODES = ('lockstep', 'realtime')
+
+#: The values of WheelGroundTruth after its header, in the order _publish_step packs them.
+TRUTH_VALUES = ('motor_angle_rad', 'load_angle_rad', 'motor_velocity_radps',
+                'load_velocity_radps', 'torsion_angle_rad', 'torsional_velocity_radps',
+                'joint_torque_nm', 'motor_torque_nm', 'slip_ratio', 'friction_coefficient',
+                'driving_force_n', 'backlash_width_rad', 'contact')
+#: The values of TwistStamped after its header.
+TWIST_VALUES = ('twist.linear.x', 'twist.linear.y', 'twist.linear.z',
+                'twist.angular.x', 'twist.angular.y', 'twist.angular.z')
+
+
+def checked_codec(codec: cdr.FixedCodec, values: tuple[str, ...]) -> cdr.FixedCodec:
+    """``codec`` if it carries exactly ``values`` (the order the node packs them in); a
+    message definition that changed otherwise stops the node at start-up, not mid-run."""
+    if codec.value_names != values:
+        raise RuntimeError(f'{codec.msgtype}: the message carries {", ".join(codec.value_names)}'
+                           f'; this node packs {", ".join(values)}: update rgiwm_sim.node')
+    return codec
 
 
 @dataclass(frozen=True)
@@ -129,11 +158,13 @@ class SimNode(Node):
         self._collision_pub = pub(GearCollision, GEAR_COLLISIONS)
         self._clock_pub = pub(Clock, CLOCK)
         self._diag_pub = pub(DiagnosticArray, SIM_DIAGNOSTICS)
+        # Raw: the callbacks get the serialized bytes (read by self._readers).
         self._command_subs = [
             self.create_subscription(JointState, MOTOR_TORQUE_COMMAND.name(w),
-                                     lambda msg, i=i: self._on_command(i, msg),
-                                     qos_profile(MOTOR_TORQUE_COMMAND.qos))
+                                     lambda data, i=i: self._on_command(i, data),
+                                     qos_profile(MOTOR_TORQUE_COMMAND.qos), raw=True)
             for i, w in enumerate(self.wheels)]
+        self._readers = [JointStateReader(cdr.command_codec(w), 'effort') for w in self.wheels]
         self._detectors = [CollisionDetector(wp.backlash_width_rad) for wp in plant_params.wheels]
         self._backlash = [wp.backlash_width_rad for wp in plant_params.wheels]
         self._gear = [wp.gear_ratio for wp in plant_params.wheels]
@@ -141,34 +172,46 @@ class SimNode(Node):
         self.gate = CommandGate(self.wheels, self.period_ns,
                                 lockstep=settings.mode == 'lockstep')
         self.collisions = [0] * n
-        # Outgoing messages are built once and refilled every step (cheaper than constructing).
-        self._encoders = []
-        self._truths = []
-        for w, wp in zip(self.wheels, plant_params.wheels):
-            msg = JointState()
-            msg.name = list(encoder_joints(w))
-            self._encoders.append(msg)
-            truth = WheelGroundTruth()
-            truth.header.frame_id = w
-            truth.backlash_width_rad = float(wp.backlash_width_rad)
-            self._truths.append(truth)
-        self._velocity = TwistStamped()
-        self._velocity.header.frame_id = 'base_link'
+        # The per-step messages as fixed-layout codecs (built once; issue 13): the encoders'
+        # names and the frame ids are the constants of the layout. The layouts follow the .msg
+        # files through the rclpy classes' fields.
+        self._encoder_codecs = [cdr.encoder_codec(w) for w in self.wheels]
+        self._truth_codecs = [
+            checked_codec(cdr.wheel_ground_truth(
+                w, fields=WheelGroundTruth.get_fields_and_field_types()), TRUTH_VALUES)
+            for w in self.wheels]
+        self._velocity_codec = checked_codec(cdr.twist_stamped(
+            'base_link', fields=TwistStamped.get_fields_and_field_types()), TWIST_VALUES)
+        self._clock_codec = checked_codec(cdr.clock(fields=Clock.get_fields_and_field_types()),
+                                          ())
+        self._contact = (WheelGroundTruth.CONTACT_GAP, WheelGroundTruth.CONTACT_POSITIVE,
+                         WheelGroundTruth.CONTACT_NEGATIVE)
         self.get_logger().info(
             f'{settings.mode} simulation of {", ".join(self.wheels)}, T = '
             f'{plant_params.control_period_s * 1e3:g} ms, {plant_params.substeps} substeps, '
             f'duration {settings.duration_s:g} s')
 
     # -- inputs ------------------------------------------------------------------------------
-    def _on_command(self, i: int, msg: JointState) -> None:
-        stamp = time_ns(msg.header.stamp)
-        reason = self.gate.on_command(i, stamp, msg.name, msg.effort)
+    def _on_command(self, i: int, data: bytes) -> None:
+        """One serialized command of wheel ``i`` (a raw take)."""
+        sample = self._readers[i].read(data)
+        if sample is None:
+            if self.gate.on_unreadable(i):
+                n = self.gate.unreadable[i]
+                if not n & (n - 1):   # the 1st, 2nd, 4th, 8th ...
+                    self.get_logger().error(
+                        f'{self.wheels[i]}: unreadable motor-torque command ({len(data)} bytes '
+                        f'that are no sensor_msgs/JointState; step {self.gate.step}), not '
+                        f'applied ({n} so far)')
+            return
+        stamp, names, efforts = sample
+        reason = self.gate.on_command(i, stamp, names, efforts)
         if reason is None or reason in ('stale', 'closed'):
             return
         n = self.gate.rejected[i][reason]
         if n & (n - 1):
             return   # logged for the 1st, 2nd, 4th, 8th ... of each wheel and reason
-        what = (f'non-finite motor-torque command {list(msg.effort)!r}: zero torque applied'
+        what = (f'non-finite motor-torque command {list(efforts)!r}: zero torque applied'
                 if reason == 'nonfinite' else f'motor-torque command rejected ({REASONS[reason]}'
                 f'; step {self.gate.step}), not applied')
         self.get_logger().error(f'{self.wheels[i]}: {what}, stamp {stamp * 1e-9:.9f} s '
@@ -178,55 +221,39 @@ class SimNode(Node):
     def _publish_step(self, k: int) -> None:
         """Encoders of the current state (stamp k T), then ground truth of the same instant."""
         stamp_ns = k * self.period_ns
-        stamp = to_time_msg(stamp_ns)
         thm_q, thl_q = self.plant.encoder_angles_rad()
+        thm_q, thl_q = thm_q.tolist(), thl_q.tolist()   # Python floats, the same doubles
         for i, pub in enumerate(self._encoder_pubs):
-            msg = self._encoders[i]
-            msg.header.stamp = stamp
-            msg.position = [float(thm_q[i]), float(thl_q[i])]
-            pub.publish(msg)
+            pub.publish(self._encoder_codecs[i].pack(stamp_ns, thm_q[i], thl_q[i]))
         p = self.plant
-        thm, thl = p.motor_angle_rad(), p.load_angle_rad()
-        wm, wl = p.motor_velocity_radps(), p.load_velocity_radps()
-        dth, dw = p.torsion_angle_rad(), p.torsional_velocity_radps()
-        ts, tm = p.joint_torque_nm(), p.motor_torque_nm()
-        slip, mu, fd = p.slip(), p.friction_coefficient(), p.driving_force_n()
+        thm, thl = p.motor_angle_rad().tolist(), p.load_angle_rad().tolist()
+        wm, wl = p.motor_velocity_radps().tolist(), p.load_velocity_radps().tolist()
+        dth, dw = p.torsion_angle_rad().tolist(), p.torsional_velocity_radps().tolist()
+        ts, tm = p.joint_torque_nm().tolist(), p.motor_torque_nm().tolist()
+        slip, mu = p.slip().tolist(), p.friction_coefficient().tolist()
+        fd = p.driving_force_n().tolist()
+        gap, positive, negative = self._contact
         for i, pub in enumerate(self._truth_pubs):
             half = 0.5 * self._backlash[i]
-            truth = self._truths[i]     # reused: only the values change from step to step
-            truth.header.stamp = stamp
-            truth.motor_angle_rad = float(thm[i])
-            truth.load_angle_rad = float(thl[i])
-            truth.motor_velocity_radps = float(wm[i])
-            truth.load_velocity_radps = float(wl[i])
-            truth.torsion_angle_rad = float(dth[i])
-            truth.torsional_velocity_radps = float(dw[i])
-            truth.joint_torque_nm = float(ts[i])
-            truth.motor_torque_nm = float(tm[i])
-            truth.slip_ratio = float(slip[i])
-            truth.friction_coefficient = float(mu[i])
-            truth.driving_force_n = float(fd[i])
-            truth.contact = (WheelGroundTruth.CONTACT_POSITIVE if dth[i] > half else
-                             WheelGroundTruth.CONTACT_NEGATIVE if dth[i] < -half else
-                             WheelGroundTruth.CONTACT_GAP)
-            pub.publish(truth)
-            hit = self._detectors[i].update(stamp_ns, float(dth[i]), float(dw[i]))
+            contact = positive if dth[i] > half else negative if dth[i] < -half else gap
+            pub.publish(self._truth_codecs[i].pack(
+                stamp_ns, thm[i], thl[i], wm[i], wl[i], dth[i], dw[i], ts[i], tm[i], slip[i],
+                mu[i], fd[i], self._backlash[i], contact))
+            hit = self._detectors[i].update(stamp_ns, dth[i], dw[i])
             if hit is not None:
                 self.collisions[i] += 1
                 event = GearCollision()
-                event.header.stamp = stamp
+                event.header.stamp = to_time_msg(stamp_ns)
                 event.header.frame_id = self.wheels[i]
                 event.wheel = self.wheels[i]
                 event.index = hit.index
                 event.flank = hit.flank
                 event.torsional_velocity_radps = hit.torsional_velocity_radps
                 self._collision_pub.publish(event)
-        vel = self._velocity
-        vel.header.stamp = stamp
-        vel.twist.linear.x = float(p.vehicle_speed_mps())
-        self._vehicle_pub.publish(vel)
+        self._vehicle_pub.publish(self._velocity_codec.pack(
+            stamp_ns, float(p.vehicle_speed_mps()), 0.0, 0.0, 0.0, 0.0, 0.0))
         if k % self.clock_every == 0:
-            self._clock_pub.publish(Clock(clock=stamp))
+            self._clock_pub.publish(self._clock_codec.pack(stamp_ns))
 
     def publish_diagnostics(self, k: int, wall_s: float) -> None:
         """Counters on /sim/diagnostics."""
@@ -237,15 +264,18 @@ class SimNode(Node):
             st.name = f'rgiwm_sim/{w}'
             st.hardware_id = w
             gate = self.gate
+            reader = self._readers[i]
             rejected = gate.rejected_total(i)
-            faults = rejected + gate.late[i]
+            faults = rejected + gate.late[i] + gate.unreadable[i]
             st.level = DiagnosticStatus.WARN if faults else DiagnosticStatus.OK
-            st.message = 'ok' if not faults else 'commands rejected or late'
+            st.message = 'ok' if not faults else 'commands rejected, late or unreadable'
             st.values = [KeyValue(key=key, value=str(value)) for key, value in (
                 ('steps', k), ('nonfinite_commands', gate.rejected[i]['nonfinite']),
                 ('late_commands', gate.late[i]), ('stale_commands', gate.stale[i]),
                 ('rejected_commands', rejected),
                 *((f'rejected_{r}', n) for r, n in gate.rejected[i].items()),
+                ('unreadable_commands', gate.unreadable[i]),
+                ('commands_read_fast', reader.fast), ('commands_read_general', reader.general),
                 ('gear_collisions', self.collisions[i]), ('wall_time_s', f'{wall_s:.3f}'))]
             arr.status.append(st)
         self._diag_pub.publish(arr)
@@ -334,7 +364,8 @@ class SimNode(Node):
         self.get_logger().info(
             f'done: {k} steps, {k * self.period_ns * 1e-9:g} s simulated in {wall:.2f} s wall '
             f'(real-time factor {k * self.period_ns * 1e-9 / wall:.2f}x); collisions '
-            + ', '.join(f'{w} {c}' for w, c in zip(self.wheels, self.collisions)))
+            + ', '.join(f'{w} {c}' for w, c in zip(self.wheels, self.collisions))
+            + '; ' + self._read_counts())
 
     def run_realtime(self, executor, stop) -> None:
         """Wall-clock loop at the control period (see the module doc).
@@ -413,7 +444,14 @@ class SimNode(Node):
                 'late commands '
                 + ', '.join(f'{w} {c}' for w, c in zip(self.wheels, self.gate.late))
                 + f'; period jitter |dt - T| p50 {r["period_jitter_p50_us"]:.0f} us, p99 '
-                f'{r["period_jitter_p99_us"]:.0f} us, max {r["period_jitter_max_us"]:.0f} us')
+                f'{r["period_jitter_p99_us"]:.0f} us, max {r["period_jitter_max_us"]:.0f} us; '
+                + self._read_counts())
+
+    def _read_counts(self) -> str:
+        """How the commands were read (the end of the 'done' log line)."""
+        return 'commands read fast/general/unreadable ' + ', '.join(
+            f'{w} {r.fast}/{r.general}/{u}'
+            for w, r, u in zip(self.wheels, self._readers, self.gate.unreadable))
 
 
 def _drive(node: SimNode, executor, stop) -> int:
