@@ -2,7 +2,8 @@
 
 Usage: python rgiwm_controller_probe.py --out FILE [--wheel rear_left]
            [--joint NAME [--joint NAME ...]] [--points T:V [T:V ...]] [--steps 200]
-           [--nan-at STEP] [--bogus-at STEP] [--arm-timeout-s 5] [--answer-timeout-s 5]
+           [--nan-at STEP] [--bogus-at STEP] [--foreign-at STEP] [--odd-stamp-at STEP]
+           [--garbage-at STEP] [--arm-timeout-s 5] [--answer-timeout-s 5]
            [--discovery-timeout-s 20]
 
 1. Waits up to --discovery-timeout-s for the controller's subscription on
@@ -19,15 +20,21 @@ Usage: python rgiwm_controller_probe.py --out FILE [--wheel rear_left]
    0.4 rad/s, quantised to 20 bit), each only after the command for the previous one has arrived
    (lockstep, --answer-timeout-s each); step --nan-at carries NaN as the motor angle. After
    the answer of step --bogus-at, one extra message stamped BOGUS_STAMP_NS (~30 years) with
-   the same angles, and its answer awaited likewise (issue 9 sec. 3). Then listens 0.5 s more
-   for late or duplicate messages.
+   the same angles, and its answer awaited likewise (issue 9 sec. 3). The controller's raw
+   path (issue 13; these count the samples sent, = the step without --bogus-at): sample
+   --foreign-at goes out in a layout the fixed codec refuses (names
+   reversed, [<wheel>_wheel, <wheel>_motor], with the positions to match, and frame id
+   ``foreign_probe``: the same sample all the same); sample --odd-stamp-at carries its stamp
+   in a non-canonical form (sec - 1, nanosec + 1e9: the same instant); just before sample
+   --garbage-at, bytes that are no JointState at all (GARBAGE, no answer awaited). Then
+   listens 0.5 s more for late or duplicate messages.
 4. Writes JSON to FILE: ``reference_matched`` (bool) and ``reference_matched_after_s``,
    ``attempts`` (per joint name: armed or not, seconds waited), ``sent`` (stamps [ns],
-   positions and seconds until the answer came), ``commands`` (stamp, name, effort of every
-   motor_torque_command), ``states`` (stamp, step, method, reference_nm,
-   motor_torque_command_nm of every controller_state), ``missing_answer`` (first stamp that got
-   no command in time, or null). Prints ``probe: wrote FILE``. SIGINT ends it early (JSON still
-   written).
+   positions and seconds until the answer came), ``commands`` (stamp, its (sec, nanosec), name,
+   effort of every motor_torque_command), ``states`` (stamp, its (sec, nanosec), step, method,
+   reference_nm, motor_torque_command_nm of every controller_state), ``missing_answer`` (first
+   stamp that got no command in time, or null), ``garbage_sent``. Prints ``probe: wrote
+   FILE``. SIGINT ends it early (JSON still written).
 """
 
 from __future__ import annotations
@@ -35,11 +42,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import struct
 import sys
 import time
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
+
+from builtin_interfaces.msg import Time
 
 from rgiwm_interfaces.msg import WheelControllerState
 from sensor_msgs.msg import JointState
@@ -53,6 +63,8 @@ from rgiwm_common.contract_ros import to_duration_msg, to_time_msg, topic_qos
 PERIOD_NS = 1_000_000
 BOGUS_STAMP_NS = 30 * 365 * 86400 * 1_000_000_000
 QUANTUM_RAD = 2.0 * math.pi / 2 ** 20
+#: No JointState: the CDR_LE header, a stamp, then a frame_id length far beyond the bytes.
+GARBAGE = b'\x00\x01\x00\x00' + struct.pack('<iII', 0, 0, 0x7FFFFFF0) + b'\xa5' * 12
 
 
 def _point(item: str) -> tuple[float, float]:
@@ -69,6 +81,9 @@ def main() -> int:
     parser.add_argument('--steps', type=int, default=200)
     parser.add_argument('--nan-at', type=int, default=-1)
     parser.add_argument('--bogus-at', type=int, default=-1)
+    parser.add_argument('--foreign-at', type=int, default=-1)
+    parser.add_argument('--odd-stamp-at', type=int, default=-1)
+    parser.add_argument('--garbage-at', type=int, default=-1)
     parser.add_argument('--arm-timeout-s', type=float, default=5.0)
     parser.add_argument('--answer-timeout-s', type=float, default=5.0)
     parser.add_argument('--discovery-timeout-s', type=float, default=20.0)
@@ -79,14 +94,17 @@ def main() -> int:
     rclpy.init()
     node = rclpy.create_node('rgiwm_controller_probe')
     rec: dict = {'attempts': [], 'sent': {'stamp_ns': [], 'position': [], 'answer_s': []},
-                 'commands': [], 'states': [], 'missing_answer': None}
+                 'commands': [], 'states': [], 'missing_answer': None, 'garbage_sent': 0}
 
     def on_command(msg: JointState) -> None:
-        rec['commands'].append({'stamp_ns': header_stamp_ns(msg), 'name': list(msg.name),
-                                'effort': list(msg.effort)})
+        rec['commands'].append({'stamp_ns': header_stamp_ns(msg),
+                                'sec_nanosec': [msg.header.stamp.sec, msg.header.stamp.nanosec],
+                                'name': list(msg.name), 'effort': list(msg.effort)})
 
     def on_state(msg: WheelControllerState) -> None:
-        rec['states'].append({'stamp_ns': header_stamp_ns(msg), 'step': msg.step,
+        rec['states'].append({'stamp_ns': header_stamp_ns(msg),
+                              'sec_nanosec': [msg.header.stamp.sec, msg.header.stamp.nanosec],
+                              'step': msg.step,
                               'method': msg.method, 'frame_id': msg.header.frame_id,
                               'reference_nm': msg.reference_nm,
                               'motor_torque_command_nm': msg.motor_torque_command_nm})
@@ -144,11 +162,21 @@ def main() -> int:
                 samples.append((k * PERIOD_NS, thm, thl))
                 if k == args.bogus_at:
                     samples.append((BOGUS_STAMP_NS, thm, thl))
-            for stamp_ns, thm, thl in samples:
+            for k, (stamp_ns, thm, thl) in enumerate(samples):
+                if k == args.garbage_at:
+                    enc_pub.publish(GARBAGE)    # a typed publisher sends bytes as they are
+                    rec['garbage_sent'] += 1
                 msg = JointState()
                 msg.header.stamp = to_time_msg(stamp_ns)
                 msg.name = list(encoder_joints(wheel))
                 msg.position = [thm, thl]
+                if k == args.foreign_at:
+                    msg.header.frame_id = 'foreign_probe'
+                    msg.name = msg.name[::-1]
+                    msg.position = [thl, thm]
+                if k == args.odd_stamp_at:
+                    sec, nanosec = msg.header.stamp.sec, msg.header.stamp.nanosec
+                    msg.header.stamp = Time(sec=sec - 1, nanosec=nanosec + 1_000_000_000)
                 enc_pub.publish(msg)
                 rec['sent']['stamp_ns'].append(stamp_ns)
                 rec['sent']['position'].append([thm, thl])

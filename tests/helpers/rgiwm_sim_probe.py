@@ -3,6 +3,8 @@
 Usage: python rgiwm_sim_probe.py --out FILE [--respond ramp|none] [--slope-nm-per-s 7]
                                  [--stop-at WHEEL:STEP] [--nan-at WHEEL:STEP]
                                  [--extra WHEEL:STEP:STAMP_S:EFFORT_NM]
+                                 [--foreign-at WHEEL:STEP] [--bad-joint-at WHEEL:STEP]
+                                 [--garbage-at WHEEL:STEP]
                                  [--until-steps N] [--max-wall-s 60] [--ready-file F]
                                  [--record truth,commands,states,vehicle,encoders,clock,...]
 
@@ -18,7 +20,13 @@ every encoder message with a <wheel>/motor_torque_command JointState, ``name`` =
 wheel from step 40 on (step = stamp / 1 ms); ``--nan-at rear_left:100`` sends NaN once, at
 that step. ``--extra rear_left:100:1000:150`` sends, at step 100 and just before the real
 answer (through the same writer, so it arrives first), one more command stamped 1000 s with
-150 N m: a stray or broken command the simulator must reject. All three may be repeated.
+150 N m: a stray or broken command the simulator must reject. The simulator's raw path (issue
+13): ``--foreign-at rear_left:300`` sends the real answer of that step in a layout the fixed
+codec refuses (frame id ``foreign_probe`` and one velocity value; a valid command all the
+same); ``--bad-joint-at rear_right:300`` sends, just before the real answer, a command of the
+right stamp with two names and two efforts (99 N m); ``--garbage-at rear_left:400`` sends, just
+before the real answer, bytes that are no JointState at all (GARBAGE: a string length beyond
+the message; rclpy's deserializer refuses it). All may be repeated.
 
 Prints ``probe: ready`` on stdout (and creates ``--ready-file``) once every endpoint exists.
 Ends on SIGINT, after ``--max-wall-s``, or (``--until-steps N``, needs ``truth`` recorded) once a
@@ -32,6 +40,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import struct
 import sys
 import time
 
@@ -50,6 +59,8 @@ from rgiwm_common.contract import (CLOCK, CONTROLLER_STATE, ENCODERS, GEAR_COLLI
 from rgiwm_common.contract_ros import to_time_msg, topic_qos
 
 PERIOD_NS = 1_000_000
+#: No JointState: the CDR_LE header, a stamp, then a frame_id length far beyond the bytes.
+GARBAGE = b'\x00\x01\x00\x00' + struct.pack('<iII', 0, 0, 0x7FFFFFF0) + b'\xa5' * 12
 
 
 def _wheel_steps(items: list[str], what: str) -> dict[str, set[int]]:
@@ -71,6 +82,9 @@ def main() -> int:
     parser.add_argument('--nan-at', action='append', default=[], metavar='WHEEL:STEP')
     parser.add_argument('--extra', action='append', default=[],
                         metavar='WHEEL:STEP:STAMP_S:EFFORT_NM')
+    parser.add_argument('--foreign-at', action='append', default=[], metavar='WHEEL:STEP')
+    parser.add_argument('--bad-joint-at', action='append', default=[], metavar='WHEEL:STEP')
+    parser.add_argument('--garbage-at', action='append', default=[], metavar='WHEEL:STEP')
     parser.add_argument('--until-steps', type=int, default=0)
     parser.add_argument('--max-wall-s', type=float, default=60.0)
     parser.add_argument('--record', default='all',
@@ -81,6 +95,9 @@ def main() -> int:
     args = parser.parse_args()
     stop_at = {w: min(s) if s else None for w, s in _wheel_steps(args.stop_at, '--stop-at').items()}
     nan_at = _wheel_steps(args.nan_at, '--nan-at')
+    foreign_at = _wheel_steps(args.foreign_at, '--foreign-at')
+    bad_joint_at = _wheel_steps(args.bad_joint_at, '--bad-joint-at')
+    garbage_at = _wheel_steps(args.garbage_at, '--garbage-at')
     extra: dict[tuple[str, int], list[tuple[int, float]]] = {}
     for item in args.extra:
         wheel, step, stamp_s, effort = item.split(':')
@@ -107,7 +124,8 @@ def main() -> int:
         'commands': {w: {'stamp_ns': [], 'effort': []} for w in WHEELS},
         'states': {w: {'stamp_ns': [], 'step': [], 'method': [], 'motor_torque_command_nm': [],
                        'joint_torque_estimate_nm': []} for w in WHEELS},
-        'sent': {w: 0 for w in WHEELS}, 'extra_sent': 0,
+        'sent': {w: 0 for w in WHEELS}, 'extra_sent': 0, 'foreign_sent': 0,
+        'bad_joint_sent': 0, 'garbage_sent': 0,
     }
     done = {'diag': False}
 
@@ -205,11 +223,25 @@ def main() -> int:
                     stray.effort = [effort]
                     pub.publish(stray)
                     rec['extra_sent'] += 1
+                if step in bad_joint_at[wheel]:
+                    bad = JointState()
+                    bad.header.stamp = msg.header.stamp
+                    bad.name = [motor_joint(wheel), f'{wheel}_wheel']
+                    bad.effort = [99.0, 99.0]
+                    pub.publish(bad)
+                    rec['bad_joint_sent'] += 1
+                if step in garbage_at[wheel]:
+                    pub.publish(GARBAGE)      # a typed publisher sends bytes as they are
+                    rec['garbage_sent'] += 1
                 cmd = JointState()
                 cmd.header.stamp = msg.header.stamp
                 cmd.name = [motor_joint(wheel)]
                 cmd.effort = [math.nan if step in nan_at[wheel]
                               else args.slope_nm_per_s * stamp_ns * 1e-9]
+                if step in foreign_at[wheel]:
+                    cmd.header.frame_id = 'foreign_probe'
+                    cmd.velocity = [0.0]
+                    rec['foreign_sent'] += 1
                 pub.publish(cmd)
                 rec['sent'][wheel] += 1
 

@@ -133,6 +133,41 @@ def test_sample_stamped_years_ahead_gets_zero_and_control_goes_on(tmp_path, proc
     assert any(effort[t] != 0.0 for t in clean if t > bogus_at * T_NS)
 
 
+def test_raw_samples_foreign_layout_odd_stamp_and_garbage(tmp_path, procs):
+    # Issue 13: the controller takes its encoder samples raw. A sample the fixed codec refuses
+    # (names reversed, a frame id) is read by rclpy's deserializer and controlled like any
+    # other; a stamp in a non-canonical form (sec - 1, nanosec + 1e9) is the same instant to
+    # the core and is answered with the stamp as it came (command and state); bytes that are
+    # no JointState are counted and logged, nothing answered, and control goes on.
+    steps, foreign_at, odd_at, garbage_at = 120, 40, 60, 80
+    ctrl, data = run_controller(tmp_path, procs, 'proposed', [
+        '--joint', f'{WHEEL}_joint_torque', '--points', '0:0', '10:64', '--steps', str(steps),
+        '--foreign-at', str(foreign_at), '--odd-stamp-at', str(odd_at),
+        '--garbage-at', str(garbage_at)])
+    assert data['missing_answer'] is None, f'no command for stamp {data["missing_answer"]} ns'
+    assert data['garbage_sent'] == 1
+    sent = data['sent']['stamp_ns']
+    assert sent == [k * T_NS for k in range(steps)]
+    # one answer per readable sample, in order; the garbage got none
+    assert [c['stamp_ns'] for c in data['commands']] == sent
+    # every command the core's on the same samples, bit for bit (the foreign one included)
+    effort = {c['stamp_ns']: c['effort'][0] for c in data['commands']}
+    for t_ns, _, torque_nm in core_answers('proposed', data, [0.0, 10.0], [0.0, 64.0]):
+        assert effort[t_ns] == torque_nm, t_ns
+    assert [s['stamp_ns'] for s in data['states']] == sent
+    assert [s['step'] for s in data['states']] == list(range(steps))
+    # the stamps as they came: canonical everywhere but at odd_at
+    odd = [-1, odd_at * T_NS + 1_000_000_000]
+    for items in (data['commands'], data['states']):
+        assert [x['sec_nanosec'] for x in items] == [
+            odd if k == odd_at else [0, k * T_NS] for k in range(steps)]
+    assert 'unreadable encoder sample' in ctrl.stderr and '(1 so far)' in ctrl.stderr
+    # the odd stamp is still the codec's layout (read fast; only its answer is restamped)
+    assert (f'{WHEEL}: encoder samples read: {steps - 1} fast, 1 general, 1 unreadable'
+            in ctrl.stderr), ctrl.stderr
+    assert 'Traceback' not in ctrl.stderr
+
+
 def test_conventional_passes_the_ramp_through(tmp_path, procs):
     steps = 300
     _, data = run_controller(tmp_path, procs, 'conventional', [

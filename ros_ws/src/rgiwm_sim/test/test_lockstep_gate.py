@@ -143,6 +143,23 @@ def test_after_close_nothing_is_counted():
     assert gate.rejected_total() == 0
 
 
+def test_unreadable_bytes_are_counted_per_wheel_but_neither_applied_nor_rejected():
+    # Issue 13: the node takes commands raw; bytes that are no JointState have no stamp,
+    # names or effort to judge. The gate counts them (until closed) and nothing else changes:
+    # the step still waits for its answer, which is then applied as usual.
+    gate = CommandGate(WHEELS, T_NS)
+    gate.open_step(400)
+    gate.torque_nm[0] = 2.5
+    assert gate.on_unreadable(0) and gate.on_unreadable(0)
+    assert gate.unreadable == [2, 0]
+    assert gate.waiting() == [0, 1] and gate.torque_nm[0] == 2.5
+    assert gate.rejected_total() == 0 and gate.summary() == ''
+    assert gate.on_command(0, 400 * T_NS, JOINT['rear_left'], [2.8]) is None
+    assert gate.torque_nm[0] == 2.8 and gate.waiting() == [1]
+    gate.close()
+    assert not gate.on_unreadable(1) and gate.unreadable == [2, 0]
+
+
 def test_realtime_holds_late_answers_and_rejects_the_future():
     gate = CommandGate(WHEELS, T_NS, lockstep=False)
     gate.open_step(5)

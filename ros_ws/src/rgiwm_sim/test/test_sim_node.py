@@ -88,21 +88,30 @@ NAN_WHEEL, NAN_STEP = 'rear_right', 550
 #: 150 N m stamped 1000 s on rear_left at step 100, and 0 N m stamped 2 s ahead on rear_right
 #: at step 200. Both must be rejected: never applied, never held.
 EXTRA = ['rear_left:100:1000:150', 'rear_right:200:2.2:0']
-REJECTED_LINE = ("sim: rejected 3 commands (rear_left: 1 stamp after the current step; "
-                 "rear_right: 1 stamp after the current step, 1 non-finite effort); "
-                 "the run's physics may be wrong")
+#: The raw command path (issue 13): rear_left's real answer of step 300 in a layout the fixed
+#: codec refuses (read by rclpy's deserializer, applied as usual); a two-joint command of the
+#: right stamp before rear_right's answer of step 300 (bad_joint, through the same fallback);
+#: bytes that are no JointState at all before rear_left's answers of steps 400 and 450
+#: (counted as unreadable, logged, never applied, no rejection).
+FOREIGN_AT, BAD_JOINT_AT = 'rear_left:300', 'rear_right:300'
+GARBAGE_AT = ['rear_left:400', 'rear_left:450']
+REJECTED_LINE = ("sim: rejected 4 commands (rear_left: 1 stamp after the current step; "
+                 "rear_right: 1 stamp after the current step, 1 wrong joint name or effort "
+                 "length, 1 non-finite effort); the run's physics may be wrong")
 
 
 @pytest.fixture(scope='module')
 def ramp_run(tmp_path_factory):
-    """0.6 s of lockstep simulation, both wheels answered with 7 t N m, but NaN once, and
-    two foreign commands (EXTRA)."""
+    """0.6 s of lockstep simulation, both wheels answered with 7 t N m, but NaN once, two
+    foreign commands (EXTRA), one answer in a foreign layout, one two-joint command and two
+    unreadable ones."""
     tmp = tmp_path_factory.mktemp('ramp')
     p = Processes()
     try:
         yield run_sim(tmp, p, duration_s=0.6, probe_args=[
             '--until-steps', '600', '--nan-at', f'{NAN_WHEEL}:{NAN_STEP}',
-            *(a for e in EXTRA for a in ('--extra', e))])
+            *(a for e in EXTRA for a in ('--extra', e)), '--foreign-at', FOREIGN_AT,
+            '--bad-joint-at', BAD_JOINT_AT, *(a for g in GARBAGE_AT for a in ('--garbage-at', g))])
     finally:
         p.stop_all()
 
@@ -157,10 +166,47 @@ def test_rejections_are_counted_per_wheel_and_reason_on_diagnostics(ramp_run):
     left, right = wheel_status(data, 'rear_left'), wheel_status(data, 'rear_right')
     assert (left['rejected_commands'], left['rejected_stamp_ahead']) == ('1', '1')
     assert (right['rejected_commands'], right['rejected_stamp_ahead'],
-            right['rejected_nonfinite']) == ('2', '1', '1')
+            right['rejected_bad_joint'], right['rejected_nonfinite']) == ('3', '1', '1', '1')
+    assert left['rejected_bad_joint'] == '0'
     for values in (left, right):
         assert values['rejected_stamp_behind'] == values['rejected_duplicate'] == '0'
-        assert values['rejected_bad_joint'] == '0'
+
+
+def test_raw_commands_of_a_foreign_layout_go_through_the_fallback_and_the_gate(ramp_run):
+    # Issue 13: the sim takes its commands raw. A valid command the fixed codec refuses (frame
+    # id, a velocity) is read by rclpy's deserializer and applied like any answer; a two-joint
+    # one is rejected as bad_joint by the gate, as a message object was.
+    sim, data = ramp_run
+    assert (data['foreign_sent'], data['bad_joint_sent']) == (1, 1)
+    wheel, step = FOREIGN_AT.split(':')
+    truth = dict(zip(data['truth'][wheel]['stamp_ns'], data['truth'][wheel]['motor_torque_nm']))
+    assert truth[(int(step) + 1) * T_NS] == SLOPE_NM_PER_S * int(step) * T_NS * 1e-9
+    left, right = wheel_status(data, 'rear_left'), wheel_status(data, 'rear_right')
+    assert left['commands_read_general'] == right['commands_read_general'] == '1'
+    # every other command on the fast path: the answers of steps 0..599 (600 of 601 may have
+    # come before the last diagnostics), the stray ones; one answer of rear_left was foreign
+    assert int(left['commands_read_fast']) in (600, 601)
+    assert int(right['commands_read_fast']) in (601, 602)
+    assert re.search(r'rear_right: motor-torque command rejected \(wrong joint name or effort '
+                     r'length; step 300\), not applied', sim.stderr), sim.stderr
+
+
+def test_unreadable_commands_are_counted_and_logged_never_applied(ramp_run):
+    # Bytes that are no JointState (a typed take dropped them without a trace): counted per
+    # wheel on /sim/diagnostics, logged, nothing applied, no rejection (REJECTED_LINE does not
+    # count them), and the step still waited for its real answer (the torque test above).
+    sim, data = ramp_run
+    assert data['garbage_sent'] == 2
+    left, right = wheel_status(data, 'rear_left'), wheel_status(data, 'rear_right')
+    assert (left['unreadable_commands'], right['unreadable_commands']) == ('2', '0')
+    for n, step in ((1, 400), (2, 450)):
+        assert re.search(rf'rear_left: unreadable motor-torque command \(\d+ bytes that are no '
+                         rf'sensor_msgs/JointState; step {step}\), not applied \({n} so far\)',
+                         sim.stderr), sim.stderr
+    done = next(x for x in sim.stderr.splitlines() if 'done:' in x)
+    assert re.search(r'commands read fast/general/unreadable rear_left 60[01]/1/2, '
+                     r'rear_right 60[12]/1/0$', done), done
+    assert 'Traceback' not in sim.stderr
 
 
 def test_free_flight_contact_time_is_analytic(ramp_run):
