@@ -23,6 +23,7 @@ can_bridge:
       stamp_epoch: wall         # wall: receive time of the first sample (the car); zero: 0 (lab: the fake car's plant time)
       sample_period_s: 0.001    # T, the car's encoder sample period
       max_offset_s: 0.005       # wall epoch: re-anchor when stamp and receive time drift apart this far
+      lockstep_encoder_subscribers: 0  # lockstep only: hold samples until the encoder publisher matched this many readers (the launcher sets 2)
     fault_frame_period_s: 0.01  # zero-torque frames at 100 Hz while a wheel is faulted
     shutdown_zero_frames_n: 3   # zero-torque frames per wheel on shutdown
     diagnostics_period_s: 1.0   # /can_bridge/diagnostics

@@ -102,6 +102,10 @@ class _Wheel:
     publisher: object = None
     subscription: object = None
     last_tx_ns: int = 0
+    #: lockstep: the encoder publisher has matched every expected reader (no more holding)
+    readers_matched: bool = False
+    #: lockstep: the sample (stamp ns, serialized) held until the readers are matched
+    held: tuple[int, bytes] | None = None
     reported_fault: FaultReason | None = FaultReason.NO_COMMAND
     status: InverterStatusFrame | None = None
     counts: collections.Counter = dataclasses.field(default_factory=collections.Counter)
@@ -342,15 +346,38 @@ class CanBridge(Node):
                 # the serialized JointState (rgiwm_common.cdr): what rclpy would write for the
                 # message object, without building one (docs/can.md, "Message path")
                 out = wheel.encoder_codec.pack(stamp_ns, sample.theta_m_rad, sample.theta_l_rad)
-                with self._state_lock:     # recorded before it leaves: no answer overtakes it
-                    wheel.watchdog.on_sample_published(stamp_ns, self._safety_now())
-                wheel.publisher.publish(out)
+                if self._readers_ready(wheel):
+                    self._publish_sample(wheel, stamp_ns, out)
+                else:
+                    if wheel.held is not None:
+                        wheel.counts['encoder_held_replaced'] += 1
+                    wheel.held = (stamp_ns, out)
+                    wheel.counts['encoder_held'] += 1
         elif isinstance(frame, InverterStatusFrame):
             self._by_name[frame.wheel].status = frame
+
+    def _readers_ready(self, wheel: _Wheel) -> bool:
+        """Whether a sample of ``wheel`` may be published now: always, unless lockstep holds
+        samples until the encoder publisher has matched time_source.lockstep_encoder_subscribers
+        readers (checked until it has, then never again)."""
+        if wheel.readers_matched:
+            return True
+        need = self.params.time_source.lockstep_encoder_subscribers
+        if need == 0 or wheel.publisher.get_subscription_count() >= need:
+            wheel.readers_matched = True
+        return wheel.readers_matched
+
+    def _publish_sample(self, wheel: _Wheel, stamp_ns: int, data: bytes) -> None:
+        with self._state_lock:     # recorded before it leaves: no answer overtakes it
+            wheel.watchdog.on_sample_published(stamp_ns, self._safety_now())
+        wheel.publisher.publish(data)
 
     def _periodic(self, now_mono: int, fault_period_ns: int) -> None:
         now_wall = now_mono if self._lockstep else time.time_ns()
         for wheel in self.wheels:
+            if wheel.held is not None and self._readers_ready(wheel):
+                (stamp_ns, data), wheel.held = wheel.held, None
+                self._publish_sample(wheel, stamp_ns, data)
             with self._state_lock:
                 fault = wheel.watchdog.check(now_mono)
                 if fault is not None and now_mono - wheel.last_tx_ns >= fault_period_ns:

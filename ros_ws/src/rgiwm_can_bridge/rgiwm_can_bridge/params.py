@@ -178,6 +178,11 @@ def _check_time_source(params: BridgeParams, where: str) -> None:
         raise ParameterError(
             f'{where}time_source.mode: lockstep (virtual time) is only for a lab bus '
             f'({", ".join(LAB_INTERFACES)}), got bus.interface {params.bus.interface!r}')
+    if ts.lockstep_encoder_subscribers and ts.mode != 'lockstep':
+        raise ParameterError(
+            f'{where}time_source.lockstep_encoder_subscribers: only with mode lockstep (on the '
+            f'car a sample is published at once), got {ts.lockstep_encoder_subscribers} with '
+            f'mode {ts.mode}')
     if ts.max_offset_s > 8 * ts.sample_period_s:
         raise ParameterError(
             f'{where}time_source.max_offset_s: must be <= 8 sample periods '

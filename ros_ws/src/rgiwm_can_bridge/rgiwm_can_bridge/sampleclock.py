@@ -60,6 +60,14 @@ class TimeSourceParams:
     #: wall epoch only: re-anchor when stamp and receive time differ by more than this (s);
     #: at most 8 sample periods (the 4-bit alive counter is unambiguous up to 8 lost samples)
     max_offset_s: float = dataclasses.field(default=0.005, metadata={'min': 0.0001, 'max': 0.8})
+    #: lockstep only: hold each wheel's encoder samples until its encoder publisher has matched
+    #: this many subscriptions (its controller and the recorders; the launcher sets 2), so that
+    #: no sample is published before every reader can receive it (a reader that the graph
+    #: shows is not yet matched by this writer: seen as 58 samples missing from a bag under
+    #: load); 0 = publish at once. In virtual time waiting costs nothing: the fake car advances
+    #: only on answers. Never on the car: there a sample is for now or never.
+    lockstep_encoder_subscribers: int = dataclasses.field(default=0,
+                                                          metadata={'min': 0, 'max': 10})
 
 
 class SampleClock:

@@ -91,6 +91,26 @@ def test_lockstep_is_refused_on_a_car_bus(tmp_path):
         load_bridge_params(_bridge_file(tmp_path, max_offset_s=0.02))
     with pytest.raises(ParameterError, match="time_source.mode: must be one of"):
         load_bridge_params(_bridge_file(tmp_path, mode='virtual'))
+    with pytest.raises(ParameterError, match='time_source.lockstep_encoder_subscribers: only '
+                       'with mode lockstep .* got 2 with mode realtime'):
+        load_bridge_params(_bridge_file(tmp_path, lockstep_encoder_subscribers=2))
+    with pytest.raises(ParameterError, match='time_source.lockstep_encoder_subscribers'):
+        load_bridge_params(_bridge_file(tmp_path, lockstep_encoder_subscribers=11))
+
+
+def test_the_lab_lockstep_bridge_waits_for_controller_and_recorder():
+    """The launcher's lab lockstep file holds samples for 2 readers; real time never holds."""
+    import yaml
+    from rgiwm_launch.graph import bridge_params_text
+    template = yaml.safe_load((Path(__file__).parents[1] / 'config' / 'can_bridge.yaml')
+                              .read_text())
+    lab = bridge_params_text(template, 'udp_multicast', '239.74.163.2', 'lockstep', True, 0.001,
+                             0.0)['can_bridge']['ros__parameters']['time_source']
+    assert lab['lockstep_encoder_subscribers'] == 2
+    for mode, is_lab in (('realtime', True), ('realtime', False)):
+        ts = bridge_params_text(template, 'udp_multicast', '239.74.163.2', mode, is_lab, 0.001,
+                                1.0)['can_bridge']['ros__parameters']['time_source']
+        assert ts.get('lockstep_encoder_subscribers', 0) == 0, (mode, is_lab)
 
 
 def test_the_controllers_stop_command_is_counted_apart_and_holds_zero():

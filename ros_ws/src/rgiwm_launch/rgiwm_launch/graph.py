@@ -25,6 +25,7 @@ from rgiwm_common.contract import (CAN_BRIDGE_DIAGNOSTICS, CLOCK, CONTROLLER_STA
                                    EMERGENCY_STOP, ENCODERS, FAKE_CAR_DIAGNOSTICS,
                                    GEAR_COLLISIONS, GROUND_TRUTH, MOTOR_TORQUE_COMMAND,
                                    SIM_DIAGNOSTICS, TORQUE_REFERENCE, VEHICLE_VELOCITY, Topic,
+                                   encoder_subscribers_expected,
                                    graph_topics, recorded_topics, topic_publishers)
 
 __all__ = ['ProcessSpec', 'Graph', 'RunConfig', 'sim_graph', 'BACKENDS', 'recorder_topics',
@@ -354,6 +355,8 @@ def bridge_params_text(template: Mapping, interface: str, channel: str, mode: st
         # first 10 periods would run at zero torque while the controller's observer assumes
         # its torque acts (docs/can.md, "Lockstep").
         p.setdefault('safety', {})['recovery_good_commands_n'] = 1
+        # no sample before the controller and the recorder can both receive it
+        p['time_source']['lockstep_encoder_subscribers'] = encoder_subscribers_expected(1)
     return doc
 
 
