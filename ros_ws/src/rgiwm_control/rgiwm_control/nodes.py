@@ -45,6 +45,7 @@ from __future__ import annotations
 import gc
 import math
 import sys
+import time
 
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
@@ -59,6 +60,7 @@ from rgiwm_common.contract import (CONTROLLER_STATE, ENCODERS, MOTOR_TORQUE_COMM
                                    TORQUE_REFERENCE, WHEELS, duration_s, reference_joint, time_ns,
                                    wheel_of_namespace)
 from rgiwm_common.contract_ros import qos_profile, to_duration_msg
+from rgiwm_common.logthrottle import LogThrottle
 from rgiwm_common.noderun import SubscriptionWaiter, run_node
 from rgiwm_control.core import ControllerCore
 from rgiwm_control.design import ControllerParams, load_controller_params
@@ -132,6 +134,7 @@ class ControllerNode(Node):
         self._arm_timer = None
         # The per-step messages as fixed-layout codecs (built once; issue 13).
         self._reader = JointStateReader(cdr.encoder_codec(wheel), 'position')
+        self._log_throttle = LogThrottle(1.0)   # s, per call site of the 1 kHz path
         self._cmd_codec = cdr.command_codec(wheel)
         if self._cmd_codec.joint_names != (self.core.motor_joint,):
             raise RuntimeError(f'command codec for {self._cmd_codec.joint_names}, the core '
@@ -224,8 +227,13 @@ class ControllerNode(Node):
             self.get_logger().warning(self.core.clock_warning)
             self.core.clock_warning = None
         if fault is not None:
-            self.get_logger().error(f'zero torque commanded: {fault}: {self.core.fault_detail}',
-                                    throttle_duration_sec=1.0)
+            # throttled before the logger is called (rgiwm_common.logthrottle: rclpy's own
+            # throttle costs its caller lookup at every sample)
+            if self._log_throttle.due('fault', time.monotonic_ns()):
+                more = self._log_throttle.take_suppressed('fault')
+                self.get_logger().error(f'zero torque commanded: {fault}: '
+                                        f'{self.core.fault_detail}'
+                                        + (f' ({more} more since the last line)' if more else ''))
             return
         core = self.core
         pm = core.premesh
