@@ -49,8 +49,6 @@ import time
 import rclpy
 from rclpy.executors import ExternalShutdownException
 
-from builtin_interfaces.msg import Time
-
 from rgiwm_interfaces.msg import WheelControllerState
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -58,7 +56,8 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from rgiwm_common.contract import (CONTROLLER_STATE, ENCODERS, MOTOR_TORQUE_COMMAND,
                                    TORQUE_REFERENCE, WHEELS, encoder_joints, header_stamp_ns,
                                    reference_joint)
-from rgiwm_common.contract_ros import to_duration_msg, to_time_msg, topic_qos
+from rgiwm_common.contract_ros import (stamp_fields, time_msg_as_written, to_duration_msg,
+                                       to_time_msg, topic_qos)
 
 PERIOD_NS = 1_000_000
 BOGUS_STAMP_NS = 30 * 365 * 86400 * 1_000_000_000
@@ -98,12 +97,12 @@ def main() -> int:
 
     def on_command(msg: JointState) -> None:
         rec['commands'].append({'stamp_ns': header_stamp_ns(msg),
-                                'sec_nanosec': [msg.header.stamp.sec, msg.header.stamp.nanosec],
+                                'sec_nanosec': list(stamp_fields(msg)),
                                 'name': list(msg.name), 'effort': list(msg.effort)})
 
     def on_state(msg: WheelControllerState) -> None:
         rec['states'].append({'stamp_ns': header_stamp_ns(msg),
-                              'sec_nanosec': [msg.header.stamp.sec, msg.header.stamp.nanosec],
+                              'sec_nanosec': list(stamp_fields(msg)),
                               'step': msg.step,
                               'method': msg.method, 'frame_id': msg.header.frame_id,
                               'reference_nm': msg.reference_nm,
@@ -175,8 +174,8 @@ def main() -> int:
                     msg.name = msg.name[::-1]
                     msg.position = [thl, thm]
                 if k == args.odd_stamp_at:
-                    sec, nanosec = msg.header.stamp.sec, msg.header.stamp.nanosec
-                    msg.header.stamp = Time(sec=sec - 1, nanosec=nanosec + 1_000_000_000)
+                    sec, nanosec = stamp_fields(msg)
+                    msg.header.stamp = time_msg_as_written(sec - 1, nanosec + 1_000_000_000)
                 enc_pub.publish(msg)
                 rec['sent']['stamp_ns'].append(stamp_ns)
                 rec['sent']['position'].append([thm, thl])

@@ -14,7 +14,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from rgiwm_common.contract import QosSpec, Topic, split_stamp_ns
 
-__all__ = ['qos_profile', 'topic_qos', 'to_time_msg', 'to_duration_msg']
+__all__ = ['qos_profile', 'topic_qos', 'to_time_msg', 'to_duration_msg', 'stamp_fields',
+           'time_msg_as_written']
 
 
 @functools.cache
@@ -50,3 +51,17 @@ def to_duration_msg(seconds: float) -> Duration:
     """A ``builtin_interfaces/Duration`` of ``seconds`` (>= 0), to the nearest nanosecond."""
     sec = int(math.floor(seconds))
     return Duration(sec=sec, nanosec=int(round((seconds - sec) * 1e9)))
+
+
+def stamp_fields(msg) -> tuple[int, int]:
+    """``(sec, nanosec)`` of ``msg.header.stamp`` as written, canonical or not: for the checks
+    that a node answers a stamp exactly as it came (``nanosec`` >= 1e9 is another writing of
+    the same instant; :func:`rgiwm_common.contract.header_stamp_ns` gives the instant)."""
+    return int(msg.header.stamp.sec), int(msg.header.stamp.nanosec)
+
+
+def time_msg_as_written(sec: int, nanosec: int) -> Time:
+    """A ``builtin_interfaces/Time`` with exactly these fields, canonical or not (tests and
+    probes of how a node answers an unusual writing of a stamp; nodes use
+    :func:`to_time_msg`)."""
+    return Time(sec=sec, nanosec=nanosec)
