@@ -51,7 +51,8 @@ from rgiwm_can_bridge.fake_car import (FakeCar, LockstepError, SimPlantAdapter, 
 from rgiwm_can_bridge.node import profiled
 from rgiwm_can_bridge.params import FakeCarParams, bus_kwargs, load_fake_car_params
 from rgiwm_common import ParameterError
-from rgiwm_common.cdr import twist_stamped, wheel_ground_truth
+from rgiwm_common.cdr import (GROUND_TRUTH_VALUES, TWIST_VALUES, checked_order, twist_stamped,
+                              wheel_ground_truth)
 from rgiwm_common.contract import (ENCODERS, FAKE_CAR_DIAGNOSTICS, GEAR_COLLISIONS, GROUND_TRUTH,
                                    VEHICLE_VELOCITY, encoder_subscribers_expected)
 from rgiwm_common.contract_ros import qos_profile, to_time_msg
@@ -65,17 +66,6 @@ __all__ = ['main', 'FAKE_CAR_NODE']
 FAKE_CAR_NODE = '/fake_car'
 EXIT_LOOP_BROKEN = 3
 _DIAG_PERIOD_NS = 1_000_000_000
-#: The values of a WheelGroundTruth after its header, in the order _Truth packs them; checked
-#: against the codec built from the rclpy class's fields (a changed .msg fails at start-up).
-TRUTH_VALUES = ('motor_angle_rad', 'load_angle_rad', 'motor_velocity_radps',
-                'load_velocity_radps', 'torsion_angle_rad', 'torsional_velocity_radps',
-                'joint_torque_nm', 'motor_torque_nm', 'slip_ratio', 'friction_coefficient',
-                'driving_force_n', 'backlash_width_rad', 'contact')
-#: The values of a TwistStamped after its header (the vehicle speed is twist.linear.x).
-VELOCITY_VALUES = ('twist.linear.x', 'twist.linear.y', 'twist.linear.z',
-                   'twist.angular.x', 'twist.angular.y', 'twist.angular.z')
-
-
 def truth_codecs(wheels: Sequence[str]) -> tuple[list, Any]:
     """The fixed-layout codecs (rgiwm_common.cdr) of each wheel's ground truth (frame id: the
     wheel) and of the vehicle velocity (frame id ``base_link``), built from the rclpy classes'
@@ -83,11 +73,9 @@ def truth_codecs(wheels: Sequence[str]) -> tuple[list, Any]:
     truth = [wheel_ground_truth(w, WheelGroundTruth.get_fields_and_field_types())
              for w in wheels]
     velocity = twist_stamped('base_link', TwistStamped.get_fields_and_field_types())
-    for codec, want in [(c, TRUTH_VALUES) for c in truth] + [(velocity, VELOCITY_VALUES)]:
-        if codec.value_names != want:
-            raise RuntimeError(f'{codec.msgtype}: fields {codec.value_names}, lab_car packs '
-                               f'{want}: update lab_car.py with the .msg')
-    return truth, velocity
+    for codec in truth:
+        checked_order(codec, GROUND_TRUTH_VALUES, 'rgiwm_can_bridge.lab_car')
+    return truth, checked_order(velocity, TWIST_VALUES, 'rgiwm_can_bridge.lab_car')
 
 
 def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -153,7 +141,7 @@ class _Truth:
             theta_s, dtheta_s = float(dth[i]), float(dw[i])
             contact = (WGT.CONTACT_POSITIVE if theta_s > half else
                        WGT.CONTACT_NEGATIVE if theta_s < -half else WGT.CONTACT_GAP)
-            # TRUTH_VALUES' order
+            # GROUND_TRUTH_VALUES' order
             self.truth_pubs[j].publish(self._truth_codecs[j].pack(
                 stamp_ns, float(thm[i]), float(thl[i]), float(wm[i]), float(wl[i]), theta_s,
                 dtheta_s, float(ts[i]), float(tm[i]), float(slip[i]), float(mu[i]),

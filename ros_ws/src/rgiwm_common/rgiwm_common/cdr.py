@@ -58,7 +58,8 @@ __all__ = [
     'joint_state', 'encoder_codec', 'command_codec', 'wheel_ground_truth',
     'wheel_controller_state', 'twist_stamped', 'clock', 'struct_codec',
     'WHEEL_GROUND_TRUTH_FIELDS', 'WHEEL_CONTROLLER_STATE_FIELDS', 'TWIST_STAMPED_FIELDS',
-    'CLOCK_FIELDS',
+    'CLOCK_FIELDS', 'GROUND_TRUTH_VALUES', 'CONTROLLER_STATE_VALUES', 'TWIST_VALUES',
+    'checked_order',
 ]
 
 #: The 4-byte encapsulation header of XCDR1 little endian (CDR_LE), options 0.
@@ -112,6 +113,18 @@ WHEEL_CONTROLLER_STATE_FIELDS: tuple[tuple[str, str], ...] = (
 TWIST_STAMPED_FIELDS: tuple[tuple[str, str], ...] = (
     ('header', 'std_msgs/Header'), ('twist', 'geometry_msgs/Twist'))
 CLOCK_FIELDS: tuple[tuple[str, str], ...] = (('clock', 'builtin_interfaces/Time'),)
+
+# The order in which the nodes pack each message's values (the positional arguments of
+# ``pack`` after the stamp): the declared fields' order. A node checks its codec, built from
+# the rclpy class's fields, against these at start-up (:func:`checked_order`), so a .msg that
+# changed stops it there instead of misordering values mid-run.
+#: WheelGroundTruth after its header (simulator, lab car)
+GROUND_TRUTH_VALUES: tuple[str, ...] = tuple(n for n, _ in WHEEL_GROUND_TRUTH_FIELDS[1:])
+#: WheelControllerState after ``method`` (controller)
+CONTROLLER_STATE_VALUES: tuple[str, ...] = tuple(n for n, _ in WHEEL_CONTROLLER_STATE_FIELDS[2:])
+#: TwistStamped after its header (simulator, lab car: the vehicle speed is twist.linear.x)
+TWIST_VALUES: tuple[str, ...] = ('twist.linear.x', 'twist.linear.y', 'twist.linear.z',
+                                 'twist.angular.x', 'twist.angular.y', 'twist.angular.z')
 
 
 class CdrLayoutError(ValueError):
@@ -326,6 +339,16 @@ class FixedCodec:
             if values[i] > 1:
                 return None
         return t[self._sec_i] * NS_PER_S + t[self._nsec_i], values
+
+
+def checked_order(codec: FixedCodec, values: Sequence[str], packer: str) -> FixedCodec:
+    """``codec`` when it carries exactly ``values``, in that order (the order ``packer``, a
+    module, packs them in); raises CdrLayoutError naming both otherwise."""
+    if codec.value_names != tuple(values):
+        raise CdrLayoutError(f'{codec.msgtype}: the message carries '
+                             f'{", ".join(codec.value_names)}; {packer} packs '
+                             f'{", ".join(values)}: update {packer} with the .msg')
+    return codec
 
 
 def _header(b: _Builder, frame_id: str) -> None:

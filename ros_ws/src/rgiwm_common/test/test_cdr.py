@@ -562,3 +562,22 @@ def test_joint_state_reader_refuses_a_mismatched_codec():
         JointStateReader(cdr.clock(), 'effort')
     with pytest.raises(ValueError, match='field'):
         JointStateReader(cdr.encoder_codec('rear_left'), 'positions')
+
+
+def test_the_packing_orders_are_the_messages_and_a_changed_msg_is_refused():
+    """The nodes' packing orders (cdr.*_VALUES) against the codecs built from the rclpy
+    classes, and checked_order's refusal of a codec whose values differ."""
+    from geometry_msgs.msg import TwistStamped
+    from rgiwm_interfaces.msg import WheelControllerState, WheelGroundTruth
+    gt = cdr.wheel_ground_truth('rear_left', WheelGroundTruth.get_fields_and_field_types())
+    st = cdr.wheel_controller_state('rear_left', 'proposed',
+                                    WheelControllerState.get_fields_and_field_types())
+    tw = cdr.twist_stamped('base_link', TwistStamped.get_fields_and_field_types())
+    for codec, order in ((gt, cdr.GROUND_TRUTH_VALUES), (st, cdr.CONTROLLER_STATE_VALUES),
+                         (tw, cdr.TWIST_VALUES)):
+        assert cdr.checked_order(codec, order, 'x') is codec
+    fewer = cdr.wheel_ground_truth('rear_left', cdr.WHEEL_GROUND_TRUTH_FIELDS[:-1])
+    with pytest.raises(cdr.CdrLayoutError, match=r'carries .*driving_force_n, '
+                       r'backlash_width_rad; rgiwm_sim.node packs .*contact: update '
+                       r'rgiwm_sim.node with the .msg'):
+        cdr.checked_order(fewer, cdr.GROUND_TRUTH_VALUES, 'rgiwm_sim.node')

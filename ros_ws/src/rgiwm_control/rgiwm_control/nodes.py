@@ -70,14 +70,6 @@ from rgiwm_control.reference import Trajectory, load_scenario
 
 __all__ = ['ControllerNode', 'ReferenceNode', 'controller_main', 'reference_main']
 
-#: The values of WheelControllerState after ``method``, in the order _on_encoders packs them.
-STATE_VALUES = (
-    'step', 'reference_nm', 'joint_torque_reference_filtered_nm', 'joint_torque_estimate_nm',
-    'torsional_velocity_feedforward_radps', 'torsional_velocity_reference_radps',
-    'motor_velocity_reference_radps', 'motor_velocity_estimate_radps',
-    'load_velocity_estimate_radps', 'motor_torque_unlimited_nm', 'motor_torque_command_nm',
-    'limited', 'phase', 'reference_time_s', 'torsion_angle_measured_rad', 'mesh_detected_time_s',
-    'torsion_angle_at_mesh_rad')
 #: Where the stamp of a serialized message with a std_msgs/Header first lies (CDR, after the
 #: 4-byte encapsulation header): sec (int32) and nanosec (uint32).
 _STAMP_BYTES = slice(4, 12)
@@ -139,12 +131,9 @@ class ControllerNode(Node):
         if self._cmd_codec.joint_names != (self.core.motor_joint,):
             raise RuntimeError(f'command codec for {self._cmd_codec.joint_names}, the core '
                                f'answers for {self.core.motor_joint}')
-        self._state_codec = cdr.wheel_controller_state(
-            wheel, params.method, fields=WheelControllerState.get_fields_and_field_types())
-        if self._state_codec.value_names != STATE_VALUES:
-            raise RuntimeError(
-                f'WheelControllerState carries {", ".join(self._state_codec.value_names)}; '
-                f'this node packs {", ".join(STATE_VALUES)}: update rgiwm_control.nodes')
+        self._state_codec = cdr.checked_order(cdr.wheel_controller_state(
+            wheel, params.method, fields=WheelControllerState.get_fields_and_field_types()),
+            cdr.CONTROLLER_STATE_VALUES, 'rgiwm_control.nodes')
         self.get_logger().info(
             f'{wheel}: {params.method} controller, T = {params.control_period_s * 1e3:g} ms; '
             f'waiting for {TORQUE_REFERENCE.name(wheel)} ({self.reference_joint})')
@@ -248,7 +237,7 @@ class ControllerNode(Node):
                 else:
                     self.get_logger().info(f'{self.wheel}: {pm.event}')
                 pm.event = None
-        # The values in STATE_VALUES' order (checked against the .msg at start-up).
+        # In cdr.CONTROLLER_STATE_VALUES' order (checked against the .msg at start-up).
         state = self._state_codec.pack(
             0 if stamp is not None else stamp_ns, self._step, out.reference_nm,
             out.joint_torque_reference_filtered_nm, out.joint_torque_estimate_nm,

@@ -65,25 +65,6 @@ __all__ = ['SimSettings', 'SimNode', 'load_sim_config', 'main']
 
 MODES = ('lockstep', 'realtime')
 
-#: The values of WheelGroundTruth after its header, in the order _publish_step packs them.
-TRUTH_VALUES = ('motor_angle_rad', 'load_angle_rad', 'motor_velocity_radps',
-                'load_velocity_radps', 'torsion_angle_rad', 'torsional_velocity_radps',
-                'joint_torque_nm', 'motor_torque_nm', 'slip_ratio', 'friction_coefficient',
-                'driving_force_n', 'backlash_width_rad', 'contact')
-#: The values of TwistStamped after its header.
-TWIST_VALUES = ('twist.linear.x', 'twist.linear.y', 'twist.linear.z',
-                'twist.angular.x', 'twist.angular.y', 'twist.angular.z')
-
-
-def checked_codec(codec: cdr.FixedCodec, values: tuple[str, ...]) -> cdr.FixedCodec:
-    """``codec`` if it carries exactly ``values`` (the order the node packs them in); a
-    message definition that changed otherwise stops the node at start-up, not mid-run."""
-    if codec.value_names != values:
-        raise RuntimeError(f'{codec.msgtype}: the message carries {", ".join(codec.value_names)}'
-                           f'; this node packs {", ".join(values)}: update rgiwm_sim.node')
-    return codec
-
-
 @dataclass(frozen=True)
 class SimSettings:
     """Scheduling of the simulator node (namespace ``sim`` of its parameter file)."""
@@ -177,13 +158,15 @@ class SimNode(Node):
         # files through the rclpy classes' fields.
         self._encoder_codecs = [cdr.encoder_codec(w) for w in self.wheels]
         self._truth_codecs = [
-            checked_codec(cdr.wheel_ground_truth(
-                w, fields=WheelGroundTruth.get_fields_and_field_types()), TRUTH_VALUES)
+            cdr.checked_order(cdr.wheel_ground_truth(
+                w, fields=WheelGroundTruth.get_fields_and_field_types()),
+                cdr.GROUND_TRUTH_VALUES, 'rgiwm_sim.node')
             for w in self.wheels]
-        self._velocity_codec = checked_codec(cdr.twist_stamped(
-            'base_link', fields=TwistStamped.get_fields_and_field_types()), TWIST_VALUES)
-        self._clock_codec = checked_codec(cdr.clock(fields=Clock.get_fields_and_field_types()),
-                                          ())
+        self._velocity_codec = cdr.checked_order(cdr.twist_stamped(
+            'base_link', fields=TwistStamped.get_fields_and_field_types()), cdr.TWIST_VALUES,
+            'rgiwm_sim.node')
+        self._clock_codec = cdr.checked_order(
+            cdr.clock(fields=Clock.get_fields_and_field_types()), (), 'rgiwm_sim.node')
         self._contact = (WheelGroundTruth.CONTACT_GAP, WheelGroundTruth.CONTACT_POSITIVE,
                          WheelGroundTruth.CONTACT_NEGATIVE)
         self.get_logger().info(
