@@ -108,6 +108,14 @@ class FrameSource:
             msg = self._message(data, anc)
             if msg is not None:
                 return msg
+            # A dropped frame (another identifier, or an ignored one): the timeout holds all
+            # the same, as in python-can's recv, so that a stream of other frames cannot keep
+            # the caller here (the bridge's receive thread is its watchdog's clock).
+            now = time.monotonic()
+            if deadline is None:
+                deadline = now + timeout_s
+            elif now >= deadline:
+                return None
 
     def _message(self, data: bytes, anc: list) -> can.Message | None:
         if len(anc) != 1 or anc[0][0] != socket.SOL_SOCKET or anc[0][1] != _SO_TIMESTAMPNS:

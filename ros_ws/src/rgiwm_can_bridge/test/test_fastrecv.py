@@ -93,6 +93,30 @@ def test_timeout_gives_none():
         rx.shutdown()
 
 
+def test_other_frames_queued_do_not_hold_recv_past_its_timeout():
+    """200 frames of an identifier it does not accept are queued: recv(0) gives None after
+    at most two of them (python-can's recv does the same), not after draining them all: a
+    stream of foreign frames cannot keep the bridge's receive thread, its watchdog's clock,
+    from ticking."""
+    tx, rx = bus(), bus()
+    source = FrameSource(rx, ACCEPT)
+    try:
+        for _ in range(200):
+            tx.send(can.Message(arbitration_id=0x300, is_extended_id=False, data=b'\x00'))
+        time.sleep(0.2)                # all delivered to rx's socket (loopback)
+        assert source.recv(0.0) is None
+        assert 1 <= source.dropped <= 2, source.dropped
+        for _ in range(1000):          # the rest is dropped in later calls, as before
+            if source.dropped == 200:
+                break
+            assert source.recv(0.05) is None
+        assert source.dropped == 200
+    finally:
+        source.close()
+        tx.shutdown()
+        rx.shutdown()
+
+
 def test_a_datagram_that_is_no_frame_is_an_error_like_python_can():
     rx, ref = bus(), bus()
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
