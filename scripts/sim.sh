@@ -13,6 +13,9 @@
 set -euo pipefail
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+# Ctrl-C reaches the launcher even when started with SIGINT ignored (nohup, `&`)
+# shellcheck source=scripts/sigint.sh
+source "$root/scripts/sigint.sh" "$@"
 duration=
 scenario_file=$root/ros_ws/src/rgiwm_control/config/paper_start.yaml
 plant_file=$root/ros_ws/src/rgiwm_sim/config/plant.yaml

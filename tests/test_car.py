@@ -132,8 +132,12 @@ def test_ctrl_c_stops_in_order_with_zero_torque_last_on_the_bus(tmp_path):
     ear = _Ear(channel)
     fake = _fake_car(tmp_path, channel)
     bags = tmp_path / 'bags'
+    # Started with SIGINT ignored, as `nohup`, `cmd &` in a script or a CI runner start it:
+    # bash cannot trap a signal ignored at its start (scripts/sigint.sh), and this run once
+    # went on for its whole --duration after the Ctrl-C.
     p = _car_sh('--interface', 'udp_multicast', '--channel', channel, '--duration', '300',
-                '--bags-dir', str(bags))
+                '--bags-dir', str(bags),
+                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(p.stderr), daemon=True)
     reader.start()
