@@ -52,6 +52,12 @@ def main() -> None:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # SIGINT's handler shut the context down while spin built its wait set: rclpy then
+        # raises RCLError ("the given context is not valid") instead of
+        # ExternalShutdownException (seen once under load); a stop all the same
+        if rclpy.ok():
+            raise
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
