@@ -463,7 +463,13 @@ def scenario_bridge_kill(workdir: Path, params: LabParams = LabParams()) -> Resu
         last_ts, last = torque[-1]                            # the bridge's last word
         after = [(ts, s) for ts, s in frames.status[w] if ts > last_ts]
         trip = next(i for i, (_, s) in enumerate(after) if s.state is InverterState.FAULT)
-        assert all(s.state is InverterState.FAULT and s.fault is InverterFault.COMMAND_TIMEOUT
+        # The inverter's watchdog trips; it names the trip COMMAND_CORRUPT instead when the
+        # last thing it got was a frame its codec dropped (a datagram lost on the test bus
+        # under load: a counter jump), which its own count shows.
+        expected = {InverterFault.COMMAND_TIMEOUT}
+        if stats['inverters'][w].get('corrupt', 0):
+            expected.add(InverterFault.COMMAND_CORRUPT)
+        assert all(s.state is InverterState.FAULT and s.fault in expected
                    and s.actual_torque_nm == 0.0 for _, s in after[trip:]), after[trip:][:3]
         # until the trip the inverter keeps applying the last frame (nothing can stop it; a
         # status sent before the car read that frame may show the one before)
@@ -471,7 +477,7 @@ def scenario_bridge_kill(workdir: Path, params: LabParams = LabParams()) -> Resu
         assert all(round(s.actual_torque_nm, 2) in applied for _, s in after[:trip]), \
             (applied, after[:trip])
         wheels[w] = WheelResult(last_ts, after[trip][0], 0, own_trip=last.enable)
-        assert stats['inverters'][w]['fault'] == 'COMMAND_TIMEOUT'
+        assert stats['inverters'][w]['fault'] in {f.name for f in expected}
     return Result('bridge_kill', wheels, {'car_rx': stats['rx'], 'car_timing': stats['timing']})
 
 
