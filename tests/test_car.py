@@ -20,6 +20,7 @@ import can
 from rgiwm_nodetest import ROOT, require_confined
 
 from rgiwm_can_bridge.codec import FrameCodec, FrameKind, TorqueCommandFrame
+from rgiwm_can_bridge.params import BusParams, bus_kwargs
 
 HANG_S = 300.0
 WHEELS = ('rear_left', 'rear_right')
@@ -48,6 +49,18 @@ def test_refuses_a_channel_that_does_not_exist(tmp_path):
     assert p.returncode == 2, err
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and 'CAN interface nosuch0 does not exist' in lines[0], err
+    assert _left_behind(str(tmp_path)) == []
+
+
+def test_refuses_a_channel_that_is_not_can_fd_capable(tmp_path):
+    """lo exists and is up in the test's namespace, MTU 65536: no CAN FD interface (72)."""
+    require_confined()
+    p = _car_sh('--channel', 'lo', '--bags-dir', str(tmp_path))
+    _, err = p.communicate(timeout=HANG_S)
+    assert p.returncode == 2, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and 'CAN interface lo is not CAN FD capable (MTU 65536' in lines[0], \
+        err
     assert _left_behind(str(tmp_path)) == []
 
 
@@ -105,7 +118,7 @@ class _Ear:
     def __init__(self, channel: str) -> None:
         self.codec = FrameCodec()
         ids = [self.codec.arbitration_id(FrameKind.TORQUE_COMMAND, w) for w in WHEELS]
-        self.bus = can.Bus(interface='udp_multicast', channel=channel,
+        self.bus = can.Bus(**bus_kwargs(BusParams('udp_multicast', channel, 0)),   # CAN FD
                            can_filters=[{'can_id': i, 'can_mask': 0x7FF} for i in ids])
         self.frames: list[TorqueCommandFrame] = []
         self._stop = threading.Event()

@@ -119,5 +119,5 @@ def test_realtime_never_passes_silently(tmp_path):
     held = verdicts[0].startswith('the loop held its rate')
     assert held or verdicts[0].startswith('THE LOOP DID NOT HOLD ITS RATE: '), verdicts
     assert done.returncode == (0 if held else 9), (done.returncode, verdicts)
-    assert re.search(r'encoder samples: \d+ published, \d+ stale, \d+ unpaired, \d+ in the bag',
+    assert re.search(r'encoder samples: \d+ published, \d+ stale, \d+ in the bag',
                      report), report

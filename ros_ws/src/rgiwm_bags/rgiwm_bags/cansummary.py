@@ -11,7 +11,7 @@ car's steps, deadline misses and inverter faults, and a verdict line:
 - lockstep: any safety trip is a failure (a healthy lockstep run never trips one);
 - real time: the loop held its rate only with 0 watchdog trips, 0 LATE, 0 UNANSWERED, loop age
   p99 <= ``LOOP_AGE_P99_MAX_MS``, at most ``MISSES_MAX_SHARE`` of the fake car's deadlines
-  missed and every step's sample published (none stale or unpaired at the bridge); otherwise
+  missed and every step's sample published (none stale at the bridge); otherwise
   the line says plainly ``DID NOT HOLD ITS RATE`` and why;
 - always: every encoder sample the bridge published is in the bag (its ``encoder_samples``
   against the bag's ``run.yaml`` count of ``/<wheel>/encoders``), or the run failed.
@@ -126,16 +126,15 @@ def summarize(label: str, diags: dict[str, dict[str, dict[str, str]]],
             + f'; latches {_int(v, "command_latches")}, stopped {_int(v, "command_STOPPED")}; '
             + age)
         published = _int(v, 'encoder_samples')
-        stale, unpaired = _int(v, 'encoder_stale'), _int(v, 'encoder_unpaired')
-        lines.append(f'    encoder samples: {published} published, {stale} stale, '
-                     f'{unpaired} unpaired'
+        stale = _int(v, 'encoder_stale')
+        lines.append(f'    encoder samples: {published} published, {stale} stale'
                      + ('' if written is None else
                         f', {written.get(ENCODERS.name(wheel), 0)} in the bag'))
         if written is not None and written.get(ENCODERS.name(wheel), 0) < published:
             ok = False
             problems.append(f'{wheel}: {published - written.get(ENCODERS.name(wheel), 0)} '
                             'published encoder samples are not in the bag')
-        samples[wheel] = (published, stale, unpaired)
+        samples[wheel] = (published, stale)
         bad = sum(trips.values()) + sum(faults.values())
         if bad:
             ok = False
@@ -169,14 +168,14 @@ def summarize(label: str, diags: dict[str, dict[str, dict[str, str]]],
                 ok = False
                 problems.append(f'{misses} deadlines missed ({100.0 * misses / max(steps, 1):.1f}'
                                 f' % > {100 * MISSES_MAX_SHARE:g} %)')
-            for wheel, (published, stale, unpaired) in samples.items():
+            for wheel, (published, stale) in samples.items():
                 # the fake car sends step 0 .. steps (steps + 1 samples); the first few may
                 # precede the bridge's opening, hence the margin of the start-up
                 if published + SAMPLES_START_MARGIN < steps:
                     ok = False
                     problems.append(f'{wheel}: {steps - published} of {steps} samples never '
-                                    f'reached the controllers ({stale} stale, {unpaired} '
-                                    'unpaired at the bridge)')
+                                    f'reached the controllers ({stale} stale at the '
+                                    'bridge)')
         lines.append(f'  fake car: {steps} steps, {_int(loop, "tx_frames")} frames sent; '
                      f'{timing}; inverters: {"; ".join(inv)}')
     if mode == 'realtime' and (worst_p99 is None or worst_p99 > LOOP_AGE_P99_MAX_MS):

@@ -54,7 +54,7 @@ def test_no_bridge_diagnostics_is_not_a_pass():
 def test_realtime_samples_that_never_reached_the_controllers_are_a_failure():
     lines, ok = summarize('proposed', _diags(samples='8386', stale='1615'))
     assert not ok and 'rear_left: 1614 of 10000 samples never reached the controllers ' \
-        '(1615 stale, 0 unpaired at the bridge)' in lines[-1], lines[-1]
+        '(1615 stale at the bridge)' in lines[-1], lines[-1]
     lines, ok = summarize('proposed', _diags(samples='9998'))   # the start-up margin
     assert ok, lines[-1]
 
@@ -63,7 +63,7 @@ def test_published_samples_missing_from_the_bag_fail_any_run():
     full = {'/rear_left/encoders': 10001, '/rear_right/encoders': 10001}
     for mode in ('realtime', 'lockstep'):
         lines, ok = summarize('proposed', _diags(mode=mode), full)
-        assert ok and '    encoder samples: 10001 published, 0 stale, 0 unpaired, 10001 in ' \
+        assert ok and '    encoder samples: 10001 published, 0 stale, 10001 in ' \
             'the bag' in lines, lines
         lines, ok = summarize('proposed', _diags(mode=mode),
                               dict(full, **{'/rear_right/encoders': 9000}))

@@ -10,8 +10,8 @@ from rgiwm_can_bridge.codec import (WHEELS, EncoderFrame, FrameCodec, FrameRecei
                                     InverterStatusFrame, MultiTurnUnwrapper, TorqueCommandFrame)
 from rgiwm_can_bridge.errors import CodecError
 from rgiwm_can_bridge.params import BridgeParams, load_bridge_params
-from rgiwm_can_bridge.safety import CommandWatchdog, EncoderAssembler, SafetyParams
+from rgiwm_can_bridge.safety import CommandWatchdog, EncoderSampler, SafetyParams
 
 __all__ = ['WHEELS', 'EncoderFrame', 'FrameCodec', 'FrameReceiver', 'InverterStatusFrame',
            'MultiTurnUnwrapper', 'TorqueCommandFrame', 'CodecError', 'BridgeParams',
-           'load_bridge_params', 'CommandWatchdog', 'EncoderAssembler', 'SafetyParams']
+           'load_bridge_params', 'CommandWatchdog', 'EncoderSampler', 'SafetyParams']

@@ -8,13 +8,19 @@ what a DBC cannot say:
   identifier, low byte first) followed by the payload bytes 1..DLC-1, in the manner of AUTOSAR
   E2E profile 1; bits 8..11 are an alive counter that advances by one (mod 16) per frame of an
   identifier;
-- validation on receive: frame format, DLC, CRC, alive-counter sequence, signal values
+- the frame format of each identifier, from the DBC: the encoder frames are CAN FD frames
+  (``VFrameFormat`` ``StandardCAN_FD``, sent with the bit rate switch when ``CANFD_BRS`` is 1),
+  the torque commands and the status frames classic CAN frames;
+- validation on receive: frame format (an FD frame exactly on the FD identifiers, a classic
+  frame exactly on the classic ones), DLC, CRC, alive-counter sequence, signal values
   (``FrameCodec.decode`` + ``SequenceChecker``, combined and counted by ``FrameReceiver``);
 - encoder angles: counts <-> rad (2^20 counts per revolution) and the unwrapping of the 16-bit
   multi-turn counter (``MultiTurnUnwrapper``).
 
-Frames are named ``<KIND>_<WHEEL>_<Side>`` in the DBC, with ``WHEEL_CODES`` mapping the ROS
-wheel names to the two-letter codes (``rear_left`` -> ``RL``).
+Frames are named ``ENC_<WHEEL>``, ``INV_<WHEEL>_TorqueCommand`` and ``INV_<WHEEL>_Status`` in the
+DBC, with ``WHEEL_CODES`` mapping the ROS wheel names to the two-letter codes
+(``rear_left`` -> ``RL``). One ``ENC_<WHEEL>`` frame carries both encoders of the wheel (motor
+side and load side) of one sample.
 """
 
 from __future__ import annotations
@@ -38,7 +44,7 @@ from rgiwm_can_bridge.errors import (ChecksumError, CodecError, CounterJumpError
 
 __all__ = [
     'WHEEL_CODES', 'WHEELS', 'COUNTS_PER_REV', 'RAD_PER_COUNT', 'ALIVE_COUNTER_MODULUS',
-    'MULTI_TURN_MODULUS', 'TORQUE_LSB_NM', 'Side', 'FrameKind', 'InverterState', 'InverterFault',
+    'MULTI_TURN_MODULUS', 'TORQUE_LSB_NM', 'FrameKind', 'InverterState', 'InverterFault',
     'EncoderFrame', 'TorqueCommandFrame', 'InverterStatusFrame', 'Frame', 'default_dbc_path',
     'checksum', 'FrameCodec', 'SequenceChecker', 'AliveCounters', 'FrameReceiver',
     'angle_to_counts', 'split_counts', 'join_counts', 'counts_to_angle_rad',
@@ -60,13 +66,6 @@ ALIVE_COUNTER_MODULUS: int = 16
 MULTI_TURN_MODULUS: int = 1 << 16
 #: Resolution of TorqueCommand and ActualTorque, N m per bit.
 TORQUE_LSB_NM: float = 0.01
-
-
-class Side(str, enum.Enum):
-    """Which encoder of a wheel: the motor side (before the gear) or the load side (after)."""
-
-    MOTOR = 'motor'
-    LOAD = 'load'
 
 
 class FrameKind(str, enum.Enum):
@@ -96,17 +95,20 @@ class InverterFault(enum.IntEnum):
 
 @dataclasses.dataclass(frozen=True)
 class EncoderFrame:
-    """``ENC_<W>_Motor`` / ``ENC_<W>_Load``: one encoder reading of one sample.
+    """``ENC_<W>`` (CAN FD): both encoder readings of one wheel at one sample instant.
 
-    The angle is ``(multi_turn_count * 2^20 + single_turn_count) * RAD_PER_COUNT`` rad.
+    The motor side is before the gear, the load side after it. Each angle is
+    ``(multi_turn_count * 2^20 + single_turn_count) * RAD_PER_COUNT`` rad.
     """
 
     wheel: str
-    side: Side
     alive_counter: int
-    single_turn_count: int   #: 0 .. 2^20 - 1, counts within the revolution
-    multi_turn_count: int    #: -32768 .. 32767, revolutions (wraps)
-    encoder_error: bool = False
+    motor_single_turn_count: int   #: 0 .. 2^20 - 1, counts within the revolution
+    motor_multi_turn_count: int    #: -32768 .. 32767, revolutions (wraps)
+    load_single_turn_count: int    #: 0 .. 2^20 - 1, counts within the revolution
+    load_multi_turn_count: int     #: -32768 .. 32767, revolutions (wraps)
+    motor_encoder_error: bool = False   #: the motor-side encoder flags its reading invalid
+    load_encoder_error: bool = False    #: the load-side encoder flags its reading invalid
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,7 +134,7 @@ class InverterStatusFrame:
 
 Frame = EncoderFrame | TorqueCommandFrame | InverterStatusFrame
 
-_Key = tuple[FrameKind, str, Side | None]
+_Key = tuple[FrameKind, str]
 
 
 def default_dbc_path() -> Path:
@@ -186,11 +188,24 @@ def checksum_reference(arbitration_id: int, payload: bytes) -> int:
     return int(Crc8SaeJ1850.calc(data_id + bytes(payload)))
 
 
-def _message_name(kind: FrameKind, wheel: str, side: Side | None) -> str:
+def _bit_rate_switch(db: cantools.database.Database, msg: cantools.database.Message) -> bool:
+    """The DBC's ``CANFD_BRS`` of an FD frame (Vector's convention; cantools reads it as a plain
+    attribute, not into the Message): 1 = the data phase at the data bit rate. The frame's own
+    value, else the attribute definition's default; False for a classic frame or a DBC
+    without the attribute."""
+    if not msg.is_fd:
+        return False
+    attr = msg.dbc.attributes.get('CANFD_BRS') if msg.dbc is not None else None
+    if attr is not None:
+        return str(attr.value) == '1'
+    definition = db.dbc.attribute_definitions.get('CANFD_BRS') if db.dbc is not None else None
+    return definition is not None and str(definition.default_value) == '1'
+
+
+def _message_name(kind: FrameKind, wheel: str) -> str:
     code = WHEEL_CODES[wheel]
     if kind is FrameKind.ENCODER:
-        assert side is not None
-        return f'ENC_{code}_{side.value.capitalize()}'
+        return f'ENC_{code}'
     if kind is FrameKind.TORQUE_COMMAND:
         return f'INV_{code}_TorqueCommand'
     return f'INV_{code}_Status'
@@ -268,13 +283,15 @@ class FrameCodec:
         self._by_key: dict[_Key, cantools.database.Message] = {}
         self._by_id: dict[int, tuple[_Key, cantools.database.Message]] = {}
         self._fast: dict[int, _LittleEndianLayout] = {}
+        #: identifier -> (is_fd, bitrate_switch): the frame format every frame is sent in and
+        #: the only one accepted on receive
+        self._format: dict[int, tuple[bool, bool]] = {}
         for wheel in self.wheels:
             if wheel not in WHEEL_CODES:
                 raise CodecError(f'unknown wheel {wheel!r} (known: {", ".join(WHEEL_CODES)})')
-            for key in ((FrameKind.ENCODER, wheel, Side.MOTOR),
-                        (FrameKind.ENCODER, wheel, Side.LOAD),
-                        (FrameKind.TORQUE_COMMAND, wheel, None),
-                        (FrameKind.INVERTER_STATUS, wheel, None)):
+            for key in ((FrameKind.ENCODER, wheel),
+                        (FrameKind.TORQUE_COMMAND, wheel),
+                        (FrameKind.INVERTER_STATUS, wheel)):
                 name = _message_name(*key)
                 try:
                     msg = self._db.get_message_by_name(name)
@@ -282,20 +299,24 @@ class FrameCodec:
                     raise CodecError(f'{path}: frame {name} is missing') from err
                 if msg.is_extended_frame or msg.length < 2:
                     raise CodecError(f'{path}: frame {name} must be a standard frame of >= 2 B')
+                if msg.length > 8 and not msg.is_fd:
+                    raise CodecError(f'{path}: frame {name} has {msg.length} B: more than a '
+                                     f'classic frame carries (VFrameFormat StandardCAN_FD?)')
                 self._by_key[key] = msg
                 self._by_id[msg.frame_id] = (key, msg)
+                self._format[msg.frame_id] = (bool(msg.is_fd), _bit_rate_switch(self._db, msg))
                 try:
                     self._fast[msg.frame_id] = _LittleEndianLayout(msg)
                 except ValueError:
                     pass                       # cantools' own codec for this one
 
     # -- identifiers -----------------------------------------------------------------------
-    def arbitration_id(self, kind: FrameKind, wheel: str, side: Side | None = None) -> int:
+    def arbitration_id(self, kind: FrameKind, wheel: str) -> int:
         """The 11-bit identifier of a frame."""
-        return int(self._by_key[(kind, wheel, side)].frame_id)
+        return int(self._by_key[(kind, wheel)].frame_id)
 
     def ids(self, kind: FrameKind) -> tuple[int, ...]:
-        """The identifiers of every frame of ``kind``, all wheels (and sides)."""
+        """The identifiers of every frame of ``kind``, all wheels."""
         return tuple(m.frame_id for k, m in self._by_key.items() if k[0] is kind)
 
     def knows(self, arbitration_id: int) -> bool:
@@ -306,6 +327,14 @@ class FrameCodec:
         """The DBC's data length of a frame, bytes."""
         return int(self._by_id[arbitration_id][1].length)
 
+    def is_fd(self, arbitration_id: int) -> bool:
+        """True for a CAN FD frame (DBC ``VFrameFormat`` ``StandardCAN_FD``)."""
+        return self._format[arbitration_id][0]
+
+    def bitrate_switch(self, arbitration_id: int) -> bool:
+        """True for an FD frame sent with the bit rate switch (DBC ``CANFD_BRS`` 1)."""
+        return self._format[arbitration_id][1]
+
     def cycle_time_s(self, arbitration_id: int) -> float | None:
         """The DBC's ``GenMsgCycleTime`` of a frame, s (None if not given)."""
         ms = self._by_id[arbitration_id][1].cycle_time
@@ -313,7 +342,8 @@ class FrameCodec:
 
     # -- encode ----------------------------------------------------------------------------
     def encode(self, frame: Frame) -> can.Message:
-        """Encode ``frame`` into a classic CAN data frame with its CRC in byte 0.
+        """Encode ``frame`` into a CAN data frame with its CRC in byte 0: a CAN FD frame
+        (with the bit rate switch the DBC gives) for an FD identifier, else a classic frame.
 
         Raises EncodeError for an alive counter outside 0..15, a non-finite torque, a value
         outside its signal's range or an unknown wheel.
@@ -321,19 +351,22 @@ class FrameCodec:
         if not 0 <= frame.alive_counter < ALIVE_COUNTER_MODULUS:
             raise EncodeError(f'alive counter {frame.alive_counter} outside 0..15')
         if isinstance(frame, EncoderFrame):
-            key: _Key = (FrameKind.ENCODER, frame.wheel, Side(frame.side))
+            key: _Key = (FrameKind.ENCODER, frame.wheel)
             signals = {'CRC': 0, 'AliveCounter': frame.alive_counter,
-                       'EncoderError': int(frame.encoder_error),
-                       'SingleTurnCount': frame.single_turn_count,
-                       'MultiTurnCount': frame.multi_turn_count}
+                       'MotorEncoderError': int(frame.motor_encoder_error),
+                       'LoadEncoderError': int(frame.load_encoder_error),
+                       'MotorSingleTurnCount': frame.motor_single_turn_count,
+                       'MotorMultiTurnCount': frame.motor_multi_turn_count,
+                       'LoadSingleTurnCount': frame.load_single_turn_count,
+                       'LoadMultiTurnCount': frame.load_multi_turn_count}
         elif isinstance(frame, TorqueCommandFrame):
-            key = (FrameKind.TORQUE_COMMAND, frame.wheel, None)
+            key = (FrameKind.TORQUE_COMMAND, frame.wheel)
             if not math.isfinite(frame.torque_nm):
                 raise EncodeError(f'{frame.wheel}: non-finite torque {frame.torque_nm!r}')
             signals = {'CRC': 0, 'AliveCounter': frame.alive_counter,
                        'Enable': int(frame.enable), 'TorqueCommand': frame.torque_nm}
         elif isinstance(frame, InverterStatusFrame):
-            key = (FrameKind.INVERTER_STATUS, frame.wheel, None)
+            key = (FrameKind.INVERTER_STATUS, frame.wheel)
             if not math.isfinite(frame.actual_torque_nm):
                 raise EncodeError(f'{frame.wheel}: non-finite torque {frame.actual_torque_nm!r}')
             signals = {'CRC': 0, 'AliveCounter': frame.alive_counter,
@@ -352,24 +385,30 @@ class FrameCodec:
         except (cantools.database.EncodeError, ValueError, OverflowError) as err:
             raise EncodeError(f'{msg.name}: {err}', msg.frame_id) from err
         data[0] = checksum(msg.frame_id, data[1:])
+        is_fd, brs = self._format[msg.frame_id]
         return can.Message(arbitration_id=msg.frame_id, is_extended_id=False, data=data,
-                           is_fd=False)
+                           is_fd=is_fd, bitrate_switch=brs)
 
     # -- decode ----------------------------------------------------------------------------
     def decode(self, message: can.Message) -> Frame:
         """Decode a received frame after checking format, DLC and CRC (not the sequence).
 
-        Raises FrameFormatError, UnknownFrameError, DlcError, ChecksumError or
-        SignalValueError (all CodecError).
+        The format: a standard-ID data frame, CAN FD exactly when the DBC's frame is (a classic
+        frame on an FD identifier, or an FD frame on a classic one, is a FrameFormatError; the
+        bit rate switch is the sender's bit timing, not checked). Raises FrameFormatError,
+        UnknownFrameError, DlcError, ChecksumError or SignalValueError (all CodecError).
         """
         aid = message.arbitration_id
-        if message.is_error_frame or message.is_remote_frame or message.is_fd \
-                or message.is_extended_id:
-            raise FrameFormatError('not a classic standard-ID data frame', aid)
+        if message.is_error_frame or message.is_remote_frame or message.is_extended_id:
+            raise FrameFormatError('not a standard-ID data frame', aid)
         try:
             key, msg = self._by_id[aid]
         except KeyError as err:
             raise UnknownFrameError('identifier not in the DBC', aid) from err
+        if bool(message.is_fd) != self._format[aid][0]:
+            raise FrameFormatError(f'{msg.name}: a {"CAN FD" if message.is_fd else "classic"} '
+                                   f'frame (expected {"CAN FD" if msg.is_fd else "classic"})',
+                                   aid)
         data = bytes(message.data)
         if message.dlc != msg.length or len(data) != msg.length:
             raise DlcError(f'{msg.name}: DLC {message.dlc} (expected {msg.length})', aid)
@@ -382,14 +421,16 @@ class FrameCodec:
                 msg.decode(data, decode_choices=False, scaling=True)
         except (cantools.database.DecodeError, ValueError) as err:
             raise SignalValueError(f'{msg.name}: {err}', aid) from err
-        kind, wheel, side = key
+        kind, wheel = key
         counter = int(sig['AliveCounter'])
         if kind is FrameKind.ENCODER:
-            assert side is not None
-            return EncoderFrame(wheel=wheel, side=side, alive_counter=counter,
-                                single_turn_count=int(sig['SingleTurnCount']),
-                                multi_turn_count=int(sig['MultiTurnCount']),
-                                encoder_error=bool(sig['EncoderError']))
+            return EncoderFrame(wheel=wheel, alive_counter=counter,
+                                motor_single_turn_count=int(sig['MotorSingleTurnCount']),
+                                motor_multi_turn_count=int(sig['MotorMultiTurnCount']),
+                                load_single_turn_count=int(sig['LoadSingleTurnCount']),
+                                load_multi_turn_count=int(sig['LoadMultiTurnCount']),
+                                motor_encoder_error=bool(sig['MotorEncoderError']),
+                                load_encoder_error=bool(sig['LoadEncoderError']))
         if kind is FrameKind.TORQUE_COMMAND:
             return TorqueCommandFrame(wheel=wheel, alive_counter=counter,
                                       torque_nm=float(sig['TorqueCommand']),

@@ -8,8 +8,8 @@ Not a ROS node (no rclpy): a real-time loop at ``period_s`` (1 kHz) that, every 
    (FAULT TORQUE_LIMIT), Enable = 0 -> zero torque (and the reset of a latched fault);
 2. steps the plant one control period with the inverters' torques (zero-order hold: a command
    answering sample k is applied over [k, k+1], as in the simulator's lockstep);
-3. sends the four encoder frames of the new sample (then, every ``status_every_n`` periods, the
-   inverter status frames).
+3. sends the encoder frames of the new sample, one CAN FD frame per wheel with both its
+   encoders (then, every ``status_every_n`` periods, the inverter status frames).
 
 The schedule is absolute: each deadline is the previous deadline plus the period (never "now
 plus the period", which drifts); a period that ends after its deadline is a miss; a lag of more
@@ -49,7 +49,7 @@ import numpy as np
 
 from rgiwm_can_bridge.codec import (AliveCounters, EncoderFrame, FrameCodec, FrameKind,
                                     FrameReceiver, InverterFault, InverterState,
-                                    InverterStatusFrame, Side, TorqueCommandFrame,
+                                    InverterStatusFrame, TorqueCommandFrame,
                                     angle_to_counts, split_counts)
 from rgiwm_can_bridge.fastrecv import FrameSource
 from rgiwm_can_bridge.faults import FAULT_MODES, TxFaultInjector, install_signal
@@ -229,9 +229,8 @@ class FakeCar:
         #: every frame of the bus, with less Python per frame on udp_multicast
         #: (rgiwm_can_bridge.fastrecv): its own frames (looped back) are dropped there and
         #: counted exactly as the receiver counts them (``rx``, ``ignored``)
-        own = [self.codec.arbitration_id(FrameKind.ENCODER, w, s) for w in self.wheels
-               for s in Side] + [self.codec.arbitration_id(FrameKind.INVERTER_STATUS, w)
-                                 for w in self.wheels]
+        own = [self.codec.arbitration_id(FrameKind.ENCODER, w) for w in self.wheels] + \
+            [self.codec.arbitration_id(FrameKind.INVERTER_STATUS, w) for w in self.wheels]
         self.source = FrameSource(bus, ignore_ids=own, on_ignored=self._own_frame)
         self._tx = AliveCounters()
         self.step_count = 0
@@ -274,13 +273,14 @@ class FakeCar:
             self.counts['tx_errors'] += 1
 
     def send_encoders(self) -> None:
-        """The four encoder frames of the plant's present sample."""
+        """The encoder frames of the plant's present sample: one per wheel, both encoders."""
         theta_m, theta_l = self.plant.encoder_angles_rad()
         for i, wheel in enumerate(self.wheels):
-            for side, theta in ((Side.MOTOR, theta_m[i]), (Side.LOAD, theta_l[i])):
-                turns, single = split_counts(angle_to_counts(float(theta)))
-                aid = self.codec.arbitration_id(FrameKind.ENCODER, wheel, side)
-                self._send(EncoderFrame(wheel, side, self._tx.next(aid), single, turns))
+            m_turns, m_single = split_counts(angle_to_counts(float(theta_m[i])))
+            l_turns, l_single = split_counts(angle_to_counts(float(theta_l[i])))
+            aid = self.codec.arbitration_id(FrameKind.ENCODER, wheel)
+            self._send(EncoderFrame(wheel, self._tx.next(aid), m_single, m_turns, l_single,
+                                    l_turns))
 
     def send_status(self) -> None:
         for inv in self.inverters:
@@ -438,7 +438,7 @@ def _default_params_file() -> Path:
 
 def _fault_injection(car: FakeCar, mode: str):
     """Tests only: a TxFaultInjector in the car's transmit path, toggled by SIGUSR2."""
-    ids = [car.codec.arbitration_id(FrameKind.ENCODER, w, s) for w in car.wheels for s in Side]
+    ids = [car.codec.arbitration_id(FrameKind.ENCODER, w) for w in car.wheels]
     injector = TxFaultInjector(mode, ids)
     car.tx_hook = injector
     install_signal(injector)

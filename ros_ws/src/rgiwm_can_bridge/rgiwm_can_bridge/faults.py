@@ -4,8 +4,9 @@ One ``TxFaultInjector`` sits in the fake car's transmit path (``FakeCar.tx_hook`
 active, changes what the car puts on the bus, as a failing car would:
 
 - ``silence``: the bus goes away, nothing of the car's is sent (encoder and status frames);
-- ``corrupt``: every encoder frame goes out with its CRC byte inverted (a burst of corrupt
-  frames: a bad connector, EMI);
+- ``corrupt``: every encoder frame goes out with its CRC byte inverted, in its own frame format
+  (CAN FD, bit rate switch) so that the CRC rule, not the format rule, rejects it (a burst of
+  corrupt frames: a bad connector, EMI);
 - ``replay``: every encoder frame is the last good frame of its identifier again, same alive
   counter, same angles (a stuck transmitter, or a replay of one frame).
 
@@ -73,13 +74,14 @@ class TxFaultInjector:
             data[0] ^= 0xFF
             self.counts['corrupted'] += 1
             return can.Message(arbitration_id=aid, data=bytes(data), is_extended_id=False,
-                               dlc=message.dlc)
+                               dlc=message.dlc, is_fd=message.is_fd,
+                               bitrate_switch=message.bitrate_switch)
         old = self._last.get(aid)
         if old is None:
             return message
         self.counts['replayed'] += 1
         return can.Message(arbitration_id=aid, data=bytes(old.data), is_extended_id=False,
-                           dlc=old.dlc)
+                           dlc=old.dlc, is_fd=old.is_fd, bitrate_switch=old.bitrate_switch)
 
     def stats(self) -> dict:
         return {'mode': self.mode, 'active': self.active, 'on_ns': self.on_ns,

@@ -3,11 +3,12 @@
 Thin wrapper around the pure cores (``codec``, ``safety``, ``params``):
 
 - a receive thread (``bus.recv`` with a short timeout; the kernel socket is the deep queue)
-  validates every frame (codec), pairs motor and load frames into samples (``EncoderAssembler``)
-  and publishes ``<wheel>/encoders`` (sensor_msgs/JointState, position = [theta_m, theta_l] rad,
-  stamp = the sample's time on the car's sample clock, ``epoch + n T``, ``sampleclock``; in
-  lockstep the safety checks run on that virtual time, docs/can.md "Time"); it also applies the
-  command timeout and, while a wheel is faulted, sends zero-torque frames every
+  validates every frame (codec), makes each wheel's encoder frame (CAN FD: motor and load
+  encoder of one sample instant) one sample (``EncoderSampler``) and publishes
+  ``<wheel>/encoders`` (sensor_msgs/JointState, position = [theta_m, theta_l] rad, stamp =
+  the sample's time on the car's sample clock, ``epoch + n T``, ``sampleclock``; in lockstep
+  the safety checks run on that virtual time, docs/can.md "Time"); it also applies the command
+  timeout and, while a wheel is faulted, sends zero-torque frames every
   ``fault_frame_period_s``;
 - each published sample is recorded in the wheel's ``CommandWatchdog`` (stamp, monotonic time)
   before it leaves; each ``<wheel>/motor_torque_command`` (JointState, effort = [T_m] N m,
@@ -54,12 +55,12 @@ from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
 from rgiwm_can_bridge.codec import (EncoderFrame, FrameCodec, FrameKind, FrameReceiver,
-                                    AliveCounters, InverterStatusFrame, Side, TorqueCommandFrame)
+                                    AliveCounters, InverterStatusFrame, TorqueCommandFrame)
 from rgiwm_can_bridge.errors import CodecError
 from rgiwm_can_bridge.fastrecv import FrameSource
 from rgiwm_can_bridge.params import BridgeParams, ParameterError, bus_kwargs, load_bridge_params
 from rgiwm_can_bridge.safety import (BusActivity, CommandWatchdog, EmergencyStop,
-                                     EncoderAssembler, FaultReason, TorqueDecision,
+                                     EncoderSampler, FaultReason, TorqueDecision,
                                      command_fields)
 from rgiwm_can_bridge.sampleclock import SampleClock
 from rgiwm_common.cdr import FixedCodec, command_codec, encoder_codec
@@ -91,7 +92,7 @@ class _Wheel:
     name: str
     cmd_id: int
     watchdog: CommandWatchdog
-    assembler: EncoderAssembler
+    sampler: EncoderSampler
     #: the encoder message's fixed layout (names = the contract's encoder joints): each
     #: sample is packed into its serialized bytes and published as such
     encoder_codec: FixedCodec
@@ -114,7 +115,7 @@ class _Wheel:
     ages_ns: list = dataclasses.field(default_factory=list)
     #: the same over the whole run (for the final diagnostics and the lab report)
     run_ages_ns: array.array = dataclasses.field(default_factory=lambda: array.array('q'))
-    #: stamp -> monotonic receive time of the sample's first frame (the last few samples)
+    #: stamp -> monotonic receive time of the sample's frame (the last few samples)
     rx_mono: collections.OrderedDict = dataclasses.field(
         default_factory=collections.OrderedDict)
 
@@ -136,14 +137,13 @@ class CanBridge(Node):
         self.wheels: list[_Wheel] = [
             _Wheel(name=w, cmd_id=self.codec.arbitration_id(FrameKind.TORQUE_COMMAND, w),
                    watchdog=CommandWatchdog(p.safety, now_mono),
-                   assembler=EncoderAssembler(w, p.safety.encoder_timeout_s),
+                   sampler=EncoderSampler(w, p.safety.encoder_timeout_s),
                    encoder_codec=encoder_codec(w),
                    command_reader=JointStateReader(command_codec(w), 'effort'),
                    motor_joint=motor_joint(w))
             for w in p.wheels]
         self._by_name = {w.name: w for w in self.wheels}
-        rx_ids = [self.codec.arbitration_id(FrameKind.ENCODER, w, s)
-                  for w in p.wheels for s in Side] + \
+        rx_ids = [self.codec.arbitration_id(FrameKind.ENCODER, w) for w in p.wheels] + \
             [self.codec.arbitration_id(FrameKind.INVERTER_STATUS, w) for w in p.wheels]
         self.receiver = FrameReceiver(self.codec, rx_ids, p.max_counter_delta)
         self.bus = can.Bus(**bus_kwargs(p.bus),
@@ -338,10 +338,10 @@ class CanBridge(Node):
             # The sample's stamp on the car's sample clock (epoch + n T, n from the counter).
             stamp_ns = self.clock.sample(frame.wheel, frame.alive_counter, rx_ns)
             self._sample_received(wheel, stamp_ns)
-            if self._lockstep:             # staleness in virtual time: both halves are at n T
-                sample = wheel.assembler.add(frame, stamp_ns, stamp_ns)
+            if self._lockstep:             # staleness in virtual time: the sample is at n T
+                sample = wheel.sampler.add(frame, stamp_ns, stamp_ns)
             else:
-                sample = wheel.assembler.add(frame, rx_ns, now_wall)
+                sample = wheel.sampler.add(frame, rx_ns, now_wall)
             if sample is not None:
                 # the serialized JointState (rgiwm_common.cdr): what rclpy would write for the
                 # message object, without building one (docs/can.md, "Message path")
@@ -373,7 +373,6 @@ class CanBridge(Node):
         wheel.publisher.publish(data)
 
     def _periodic(self, now_mono: int, fault_period_ns: int) -> None:
-        now_wall = now_mono if self._lockstep else time.time_ns()
         for wheel in self.wheels:
             if wheel.held is not None and self._readers_ready(wheel):
                 (stamp_ns, data), wheel.held = wheel.held, None
@@ -382,7 +381,6 @@ class CanBridge(Node):
                 fault = wheel.watchdog.check(now_mono)
                 if fault is not None and now_mono - wheel.last_tx_ns >= fault_period_ns:
                     self._send_torque(wheel, TorqueDecision(0.0, False, fault), now_mono)
-            wheel.assembler.expire(now_wall)
             self._report_fault(wheel)
         idle = self._bus_activity.idle(time.monotonic_ns())
         if idle != self._idle:
@@ -484,7 +482,7 @@ class CanBridge(Node):
                 st.level, st.message = DiagnosticStatus.WARN, f'zero torque: {fault.value}'
             else:
                 st.level, st.message = DiagnosticStatus.ERROR, f'zero torque: {fault.value}'
-            values = {f'encoder_{k}': v for k, v in dict(wheel.assembler.counts).items()}
+            values = {f'encoder_{k}': v for k, v in dict(wheel.sampler.counts).items()}
             values.update({f'command_{k}': v for k, v in dict(wheel.watchdog.counts).items()})
             reader = wheel.command_reader    # how the raw commands were read (Message path)
             values.update({'command_read_fast': reader.fast, 'command_read_general':

@@ -20,6 +20,8 @@ from pathlib import Path
 from typing import Any, TypeVar
 from collections.abc import Mapping
 
+import can
+
 from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
 
 from rgiwm_can_bridge.codec import WHEEL_CODES, WHEELS
@@ -201,8 +203,15 @@ def load_fake_car_params(path: str | Path, node_name: str = 'fake_car') -> FakeC
 
 
 def bus_kwargs(bus: BusParams) -> dict[str, Any]:
-    """Keyword arguments for ``can.Bus`` (bitrate only when non-zero)."""
+    """Keyword arguments for ``can.Bus``: every bus of rgiwm is opened CAN FD capable (the
+    encoder frames are CAN FD, docs/can.md): ``fd=True`` (python-can's keyword of socketcan,
+    udp_multicast and the adapters' interfaces), ``protocol=CAN_FD`` for ``virtual``; the
+    bitrate only when non-zero."""
     kwargs: dict[str, Any] = {'interface': bus.interface, 'channel': bus.channel}
+    if bus.interface == 'virtual':
+        kwargs['protocol'] = can.CanProtocol.CAN_FD
+    else:
+        kwargs['fd'] = True
     if bus.bitrate:
         kwargs['bitrate'] = bus.bitrate
     return kwargs

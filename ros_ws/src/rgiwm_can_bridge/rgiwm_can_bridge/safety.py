@@ -17,10 +17,11 @@ Every fault ends in zero torque with Enable = 0:
   ``command_timeout_s`` after the previous one and while samples keep coming (a valid command
   needs a fresh sample, so recovery needs both). The watchdog starts faulted (no command yet):
   a controller must prove it is alive before the first non-zero torque reaches the motor.
-- ``EncoderAssembler``: an encoder message is made only of a motor-side and a load-side frame of
-  the same sample (same alive counter), both valid, and no older than ``encoder_timeout_s`` when
-  the pair is complete. Everything else is dropped and counted (corrupt frames never get here:
-  the codec's ``FrameReceiver`` drops them first).
+- ``EncoderSampler``: one valid encoder frame (CAN FD, both encoders of the wheel at one sample
+  instant) is one sample, published only when neither encoder flags its reading invalid and
+  the frame is no older than ``encoder_timeout_s`` when it reaches the bridge. Everything else
+  is dropped and counted (corrupt frames never get here: the codec's ``FrameReceiver`` drops
+  them first).
 - ``BusActivity``: the bus is idle when no encoder frame arrived for ``idle_bus_s``.
 - ``command_fields``: what the watchdog gets of one torque command message as read from its
   bytes: ``(torque_nm, stamp_ns, malformed)``; bytes that are no JointState at all are
@@ -40,11 +41,11 @@ import enum
 import math
 from collections.abc import Sequence
 
-from rgiwm_can_bridge.codec import (TORQUE_LSB_NM, EncoderFrame, MultiTurnUnwrapper, Side)
+from rgiwm_can_bridge.codec import TORQUE_LSB_NM, EncoderFrame, MultiTurnUnwrapper
 
 __all__ = ['SafetyParams', 'FaultReason', 'TorqueDecision', 'ZERO_TORQUE', 'CommandWatchdog',
            'command_fields',
-           'EncoderSample', 'EncoderAssembler', 'BusActivity', 'EmergencyStop',
+           'EncoderSample', 'EncoderSampler', 'BusActivity', 'EmergencyStop',
            'MAX_FRAME_TORQUE_NM',
            'TIMEOUT_MIN_S', 'TIMEOUT_MAX_S']
 
@@ -74,7 +75,8 @@ class SafetyParams:
     #: consecutive valid commands that clear a latched fault
     recovery_good_commands_n: int = dataclasses.field(default=10,
                                                       metadata={'min': 1, 'max': 1000})
-    #: an encoder sample older than this (s) when complete is dropped; no sample published
+    #: an encoder sample older than this (s) when it reaches the bridge is dropped; no sample
+    #: published
     #: for this long (s) -> fault, zero torque
     encoder_timeout_s: float = dataclasses.field(default=0.005, metadata=_TIMEOUT_BOUNDS)
     #: how many of the last published samples per wheel a command may answer (the stamps
@@ -287,72 +289,49 @@ class BusActivity:
 
 @dataclasses.dataclass(frozen=True)
 class EncoderSample:
-    """One complete encoder sample of a wheel: angles in rad (multi-turn), stamp in ns."""
+    """One encoder sample of a wheel: angles in rad (multi-turn), stamp in ns."""
 
     wheel: str
-    stamp_ns: int            #: sample time: receive time of the earlier frame of the pair
+    stamp_ns: int            #: sample time: receive time of its frame
     theta_m_rad: float       #: motor side, before the gear
     theta_l_rad: float       #: load side, after the gear
     alive_counter: int
 
 
-@dataclasses.dataclass
-class _Half:
-    side: Side
-    counter: int
-    stamp_ns: int
-    theta_rad: float
+class EncoderSampler:
+    """One wheel's encoder frames -> samples (see module doc): one frame is one sample.
 
-
-class EncoderAssembler:
-    """Pairs the motor- and load-side frames of one wheel into samples (see module doc).
-
-    ``counts`` keys: ``samples`` (complete and fresh), ``stale`` (pair completed too late, or a
-    half waited longer than the timeout), ``unpaired`` (a half replaced by the next sample before
-    its partner came), ``encoder_error`` (the encoder flagged its reading invalid).
+    Each encoder's 16-bit multi-turn counter is unwrapped (``MultiTurnUnwrapper``) over the
+    frames whose readings are valid. ``counts`` keys: ``samples`` (published), ``stale`` (the
+    frame reached the bridge more than ``encoder_timeout_s`` after it was received),
+    ``encoder_error`` (an encoder flagged its reading invalid: the sample is dropped, both
+    readings).
     """
 
     def __init__(self, wheel: str, encoder_timeout_s: float) -> None:
         self.wheel = wheel
         self._timeout_ns = _ns(encoder_timeout_s)
-        self._unwrap = {Side.MOTOR: MultiTurnUnwrapper(), Side.LOAD: MultiTurnUnwrapper()}
-        self._pending: _Half | None = None
+        self._unwrap_m = MultiTurnUnwrapper()
+        self._unwrap_l = MultiTurnUnwrapper()
         self.counts: collections.Counter[str] = collections.Counter()
 
     def add(self, frame: EncoderFrame, rx_stamp_ns: int, now_ns: int) -> EncoderSample | None:
-        """Feed one valid encoder frame of this wheel; return a sample when one is complete.
+        """Feed one valid encoder frame of this wheel; return its sample, or None when dropped.
 
         ``rx_stamp_ns`` (when the frame was received) and ``now_ns`` are on the same clock.
         """
-        side = Side(frame.side)
-        if frame.encoder_error:
+        if frame.motor_encoder_error or frame.load_encoder_error:
             self.counts['encoder_error'] += 1
-            if self._pending is not None and self._pending.counter == frame.alive_counter:
-                self._pending = None
             return None
-        theta = self._unwrap[side].angle_rad(frame.multi_turn_count, frame.single_turn_count)
-        pending = self._pending
-        if pending is not None and pending.counter == frame.alive_counter \
-                and pending.side is not side:
-            self._pending = None
-            stamp_ns = min(pending.stamp_ns, rx_stamp_ns)
-            if now_ns - stamp_ns > self._timeout_ns:
-                self.counts['stale'] += 1
-                return None
-            self.counts['samples'] += 1
-            motor, load = (pending.theta_rad, theta) if side is Side.LOAD \
-                else (theta, pending.theta_rad)
-            return EncoderSample(self.wheel, stamp_ns, motor, load, frame.alive_counter)
-        if pending is not None:
-            self.counts['unpaired'] += 1
-        self._pending = _Half(side, frame.alive_counter, rx_stamp_ns, theta)
-        return None
-
-    def expire(self, now_ns: int) -> None:
-        """Drop a half sample that has waited longer than the encoder timeout."""
-        if self._pending is not None and now_ns - self._pending.stamp_ns > self._timeout_ns:
-            self._pending = None
+        theta_m = self._unwrap_m.angle_rad(frame.motor_multi_turn_count,
+                                           frame.motor_single_turn_count)
+        theta_l = self._unwrap_l.angle_rad(frame.load_multi_turn_count,
+                                           frame.load_single_turn_count)
+        if now_ns - rx_stamp_ns > self._timeout_ns:
             self.counts['stale'] += 1
+            return None
+        self.counts['samples'] += 1
+        return EncoderSample(self.wheel, rx_stamp_ns, theta_m, theta_l, frame.alive_counter)
 
 
 class EmergencyStop:

@@ -3,9 +3,10 @@
 An encoder sample's stamp is **not** the moment the bridge happened to receive it: it is the
 time of the car's sample clock, ``stamp = epoch + n * T`` with ``n`` the number of sample
 periods ``T`` since the first sample the bridge saw. ``n`` follows the alive counter of the
-encoder frames (the motor and load frames of one sample carry the same 4-bit counter, +1 per
-sample, docs/can.md): each new sample advances ``n`` by the counter's step (mod 16), so a lost
-sample advances it by 2 and stamps stay on the grid. Consequences:
+encoder frames (one CAN FD frame per wheel and sample, both encoders in it; its 4-bit
+counter advances by 1 per sample, docs/can.md): each new sample advances ``n`` by the
+counter's step (mod 16), so a lost sample advances it by 2 and stamps stay on the grid.
+Consequences:
 
 - consecutive stamps differ by exactly ``T`` (the controller's stamp-spacing check is never
   fooled by receive jitter, on the car or on a loaded lab machine);
@@ -73,8 +74,8 @@ class TimeSourceParams:
 class SampleClock:
     """Sample counter and stamp of each wheel's encoder samples (see the module doc).
 
-    ``sample(wheel, counter, rx_ns)`` is called for every valid encoder frame (both halves of a
-    sample; ``rx_ns`` its receive time, ``CLOCK_REALTIME``); it returns the sample's stamp (ns).
+    ``sample(wheel, counter, rx_ns)`` is called for every valid encoder frame (one per sample;
+    ``rx_ns`` its receive time, ``CLOCK_REALTIME``); it returns the sample's stamp (ns).
     ``counts``: ``samples``, ``skipped`` (sample periods lost between received samples),
     ``resyncs`` (re-anchored, wall epoch only).
     """
@@ -108,7 +109,9 @@ class SampleClock:
             n = 0 if not self._last else max(m for _, m in self._last.values())
             self.counts['samples'] += 1
         elif counter == last[0]:
-            n = last[1]                      # the other half of the same sample
+            # the same sample again: never from the bridge's FrameReceiver (it drops a repeated
+            # counter), kept so that a repeat can never move the clock
+            n = last[1]
         else:
             step = (counter - last[0]) % _MODULUS
             n = last[1] + step

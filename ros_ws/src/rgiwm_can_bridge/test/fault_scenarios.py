@@ -40,8 +40,9 @@ from pathlib import Path
 import can
 
 from rgiwm_can_bridge.codec import (FrameCodec, FrameKind, InverterFault, InverterState,
-                                    InverterStatusFrame, Side, TorqueCommandFrame)
+                                    InverterStatusFrame, TorqueCommandFrame)
 from rgiwm_can_bridge.errors import CodecError
+from rgiwm_can_bridge.params import BusParams, bus_kwargs
 
 HERE = Path(__file__).resolve().parent
 GROUP = '239.74.163.2'
@@ -93,7 +94,7 @@ class Ear:
     """Every frame on the bus with its receive timestamp (s, CLOCK_REALTIME), raw."""
 
     def __init__(self) -> None:
-        self.bus = can.Bus(interface='udp_multicast', channel=GROUP)
+        self.bus = can.Bus(**bus_kwargs(BusParams('udp_multicast', GROUP, 0)))   # CAN FD
         # a deep socket buffer (~1 s of frames), so that the ear loses nothing while this
         # process waits for the CPU (python-can keeps its socket private: best effort)
         try:
@@ -126,8 +127,7 @@ class Frames:
                             for w in WHEELS}
         self._status_ids = {codec.arbitration_id(FrameKind.INVERTER_STATUS, w): w
                             for w in WHEELS}
-        self._enc_ids = {codec.arbitration_id(FrameKind.ENCODER, w, s): w for w in WHEELS
-                         for s in Side}
+        self._enc_ids = {codec.arbitration_id(FrameKind.ENCODER, w): w for w in WHEELS}
         self.torque = {w: [] for w in WHEELS}     # (ts, TorqueCommandFrame)
         self.status = {w: [] for w in WHEELS}     # (ts, InverterStatusFrame)
         self.encoder = {w: [] for w in WHEELS}    # (ts, good: bool, why)

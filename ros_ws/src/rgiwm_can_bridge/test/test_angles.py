@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rgiwm_can_bridge.codec import (COUNTS_PER_REV, RAD_PER_COUNT, EncoderFrame, FrameCodec,
-                                    MultiTurnUnwrapper, Side, angle_to_counts,
+                                    MultiTurnUnwrapper, angle_to_counts,
                                     counts_to_angle_rad, join_counts, split_counts)
 from rgiwm_can_bridge.errors import EncodeError
 
@@ -58,8 +58,9 @@ def test_unwrapping_across_turns_and_counter_wrap(start_turns, speed_rev_per_sam
         total = angle_to_counts(quantise(theta))
         turns, single = split_counts(total)
         frame = codec.decode(codec.encode(
-            EncoderFrame('rear_left', Side.MOTOR, k % 16, single, turns)))
-        got = unwrap.update(frame.multi_turn_count, frame.single_turn_count)
+            EncoderFrame('rear_left', k % 16, single, turns, single, turns)))
+        assert (frame.load_multi_turn_count, frame.load_single_turn_count) == (turns, single)
+        got = unwrap.update(frame.motor_multi_turn_count, frame.motor_single_turn_count)
         if first is None:
             first = got
             offset = total - got        # 0 unless the start is outside the signed 16-bit range

@@ -34,6 +34,7 @@ import pytest
 
 from rgiwm_can_bridge.codec import (RAD_PER_COUNT, FrameCodec, FrameKind, InverterFault,
                                     InverterState, InverterStatusFrame, TorqueCommandFrame)
+from rgiwm_can_bridge.params import BusParams, bus_kwargs
 from rgiwm_can_bridge.safety import FaultReason
 
 MALFORMED_MESSAGE = FaultReason.MALFORMED.value
@@ -105,7 +106,7 @@ class Ear:
     def __init__(self, codec, kinds=(FrameKind.TORQUE_COMMAND,)):
         self.codec = codec
         ids = [codec.arbitration_id(k, w) for k in kinds for w in WHEELS]
-        self.bus = can.Bus(interface='udp_multicast', channel=GROUP,
+        self.bus = can.Bus(**bus_kwargs(BusParams('udp_multicast', GROUP, 0)),   # CAN FD
                            can_filters=[{'can_id': i, 'can_mask': 0x7FF} for i in ids])
         self.frames = []
         self.errors = 0

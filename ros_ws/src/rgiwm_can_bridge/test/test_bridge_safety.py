@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from rgiwm_can_bridge.codec import RAD_PER_COUNT, EncoderFrame, Side
-from rgiwm_can_bridge.safety import (BusActivity, CommandWatchdog, EncoderAssembler,
+from rgiwm_can_bridge.codec import COUNTS_PER_REV, RAD_PER_COUNT, EncoderFrame
+from rgiwm_can_bridge.safety import (BusActivity, CommandWatchdog, EncoderSampler,
                                      FaultReason, SafetyParams)
 
 MS = 1_000_000
@@ -209,40 +209,47 @@ def test_bus_activity():
     assert not bus.idle(1500 * MS)
 
 
-def enc(side, counter, count, turns=0, error=False):
-    return EncoderFrame('rear_left', side, counter, count, turns, encoder_error=error)
+def enc(counter, motor, load, motor_turns=0, load_turns=0, motor_error=False,
+        load_error=False):
+    return EncoderFrame('rear_left', counter, motor, motor_turns, load, load_turns,
+                        motor_encoder_error=motor_error, load_encoder_error=load_error)
 
 
-def test_assembler_pairs_motor_and_load_in_either_order():
-    asm = EncoderAssembler('rear_left', 0.005)
-    assert asm.add(enc(Side.MOTOR, 1, 100), 1000, 1000) is None
-    s = asm.add(enc(Side.LOAD, 1, 200, turns=-1), 1200, 1300)
+def test_one_frame_is_one_sample_both_encoders_at_its_receive_time():
+    sampler = EncoderSampler('rear_left', 0.005)
+    s = sampler.add(enc(1, 100, 200, load_turns=-1), 1000, 1300)
     assert s is not None and s.stamp_ns == 1000 and s.alive_counter == 1
     assert s.theta_m_rad == 100 * RAD_PER_COUNT
-    assert s.theta_l_rad == (200 - (1 << 20)) * RAD_PER_COUNT
-    assert asm.add(enc(Side.LOAD, 2, 201), 2000, 2000) is None
-    s = asm.add(enc(Side.MOTOR, 2, 101), 2100, 2100)
-    assert (s.theta_m_rad, s.theta_l_rad) == (101 * RAD_PER_COUNT, 201 * RAD_PER_COUNT)
-    assert asm.counts['samples'] == 2
+    assert s.theta_l_rad == (200 - COUNTS_PER_REV) * RAD_PER_COUNT
+    # the next frame is the next sample at once: nothing waits for a partner
+    s = sampler.add(enc(2, 101, 201, load_turns=-1), 2000, 2000)
+    assert (s.theta_m_rad, s.theta_l_rad) == (101 * RAD_PER_COUNT,
+                                              (201 - COUNTS_PER_REV) * RAD_PER_COUNT)
+    assert sampler.counts['samples'] == 2 and set(sampler.counts) == {'samples'}
+
+
+def test_each_encoders_multi_turn_counter_is_unwrapped_on_its_own():
+    sampler = EncoderSampler('rear_left', 0.005)
+    sampler.add(enc(0, 5, 7, motor_turns=32767, load_turns=-32768), 0, 0)
+    s = sampler.add(enc(1, 5, 7, motor_turns=-32768, load_turns=32767), MS, MS)
+    # motor: +1 revolution through the wrap; load: -1 revolution through it the other way
+    assert s.theta_m_rad == (32768 * COUNTS_PER_REV + 5) * RAD_PER_COUNT
+    assert s.theta_l_rad == (-32769 * COUNTS_PER_REV + 7) * RAD_PER_COUNT
 
 
 def test_stale_sample_never_published():
-    asm = EncoderAssembler('rear_left', 0.005)
-    asm.add(enc(Side.MOTOR, 1, 100), 0, 0)
-    assert asm.add(enc(Side.LOAD, 1, 100), 1 * MS, 6 * MS) is None   # completed 6 ms later
-    assert asm.counts['stale'] == 1
-    asm.add(enc(Side.MOTOR, 2, 100), 10 * MS, 10 * MS)
-    asm.expire(16 * MS)                                               # half waited too long
-    assert asm.counts['stale'] == 2
-    assert asm.add(enc(Side.LOAD, 2, 100), 16 * MS, 16 * MS) is None  # its partner is gone
+    sampler = EncoderSampler('rear_left', 0.005)
+    assert sampler.add(enc(1, 100, 100), 0, 5 * MS) is not None     # exactly the timeout: ok
+    assert sampler.add(enc(2, 100, 100), 1 * MS, 6 * MS + 1) is None  # reached it 1 ns late
+    assert sampler.counts['stale'] == 1 and sampler.counts['samples'] == 1
+    assert sampler.add(enc(3, 100, 100), 7 * MS, 7 * MS) is not None
 
 
-def test_unpaired_and_flagged_halves_dropped():
-    asm = EncoderAssembler('rear_left', 0.005)
-    asm.add(enc(Side.MOTOR, 1, 100), 0, 0)
-    asm.add(enc(Side.MOTOR, 2, 100), MS, MS)                # the load frame of 1 never came
-    assert asm.counts['unpaired'] == 1
-    assert asm.add(enc(Side.LOAD, 2, 5, error=True), MS, MS) is None
-    assert asm.counts['encoder_error'] == 1
-    assert asm.add(enc(Side.LOAD, 3, 5), 2 * MS, 2 * MS) is None   # motor 2 was dropped too
-    assert asm.counts['samples'] == 0
+def test_a_flagged_reading_drops_the_sample_of_both_encoders():
+    sampler = EncoderSampler('rear_left', 0.005)
+    assert sampler.add(enc(1, 100, 5, motor_error=True), 0, 0) is None
+    assert sampler.add(enc(2, 100, 5, load_error=True), MS, MS) is None
+    assert sampler.add(enc(3, 100, 5, motor_error=True, load_error=True), 2 * MS, 2 * MS) is None
+    assert sampler.counts['encoder_error'] == 3 and sampler.counts['samples'] == 0
+    s = sampler.add(enc(4, 101, 6), 3 * MS, 3 * MS)
+    assert (s.theta_m_rad, s.theta_l_rad) == (101 * RAD_PER_COUNT, 6 * RAD_PER_COUNT)

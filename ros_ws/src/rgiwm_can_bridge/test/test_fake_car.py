@@ -13,7 +13,7 @@ import pytest
 
 from rgiwm_can_bridge.codec import (RAD_PER_COUNT, AliveCounters, EncoderFrame, FrameCodec,
                                     FrameKind, InverterFault, InverterState, InverterStatusFrame,
-                                    MultiTurnUnwrapper, Side, TorqueCommandFrame)
+                                    MultiTurnUnwrapper, TorqueCommandFrame)
 from rgiwm_can_bridge.fake_car import FakeCar, run_realtime, table3_plant
 from rgiwm_can_bridge.params import FakeCarParams
 
@@ -31,7 +31,7 @@ class Side_:
         self.bus = can.Bus(interface='virtual', channel=channel)
         self.codec = codec
         self.tx = AliveCounters()
-        self.unwrap = {(w, s): MultiTurnUnwrapper() for w in WHEELS for s in Side}
+        self.unwrap = {(w, s): MultiTurnUnwrapper() for w in WHEELS for s in ('motor', 'load')}
 
     def command(self, wheel, torque_nm, enable=True):
         aid = self.codec.arbitration_id(FrameKind.TORQUE_COMMAND, wheel)
@@ -48,8 +48,10 @@ class Side_:
         got = {}
         for f in frames:
             if isinstance(f, EncoderFrame):
-                got[(f.wheel, f.side)] = self.unwrap[(f.wheel, f.side)].angle_rad(
-                    f.multi_turn_count, f.single_turn_count)
+                got[(f.wheel, 'motor')] = self.unwrap[(f.wheel, 'motor')].angle_rad(
+                    f.motor_multi_turn_count, f.motor_single_turn_count)
+                got[(f.wheel, 'load')] = self.unwrap[(f.wheel, 'load')].angle_rad(
+                    f.load_multi_turn_count, f.load_single_turn_count)
         return got
 
 
@@ -85,17 +87,19 @@ def test_commanded_torque_drives_the_plant_and_encoders_report_it(rig):
     dt = car.params.period_s
     for wheel, t in zip(WHEELS, torque):
         theta_m = t / standin_plant.J_KGM2 * dt ** 2 * n * (n + 1) / 2
-        assert got[(wheel, Side.MOTOR)] == pytest.approx(theta_m, abs=RAD_PER_COUNT + 1e-9)
-        assert got[(wheel, Side.LOAD)] == pytest.approx(theta_m / standin_plant.GEAR,
+        assert got[(wheel, 'motor')] == pytest.approx(theta_m, abs=RAD_PER_COUNT + 1e-9)
+        assert got[(wheel, 'load')] == pytest.approx(theta_m / standin_plant.GEAR,
                                                         abs=RAD_PER_COUNT + 1e-9)
         st = status(frames, wheel)
         assert st.state is InverterState.RUNNING and st.actual_torque_nm == pytest.approx(t)
-    # four encoder frames per period, motor and load of a wheel with the same alive counter
+    # one CAN FD encoder frame per wheel and period (both encoders), counters +1 per period
     enc = [f for f in frames if isinstance(f, EncoderFrame)]
-    assert len(enc) == 4 * n
-    for a, b in zip(enc[0::2], enc[1::2]):
-        assert (a.wheel, a.side, b.side) == (b.wheel, Side.MOTOR, Side.LOAD)
-        assert a.alive_counter == b.alive_counter
+    assert len(enc) == 2 * n
+    for k, (a, b) in enumerate(zip(enc[0::2], enc[1::2])):
+        assert (a.wheel, b.wheel) == WHEELS
+        assert a.alive_counter == b.alive_counter == k % 16
+    # frames sent per step: 2 encoder + 2 status (status_every_n = 1 here)
+    assert car.stats()['tx_frames'] == 4 * n
     assert car.receiver.errors() == 0 and car.receiver.counts['accepted'] == 2 * n
 
 

@@ -179,3 +179,47 @@ def test_ignored_ids_are_dropped_and_reported():
         source.close()
         tx.shutdown()
         rx.shutdown()
+
+
+def test_fd_encoder_frames_reach_the_bridge_receive_set_only_on_an_fd_bus():
+    """The bridge's receive set (both CAN FD encoder frames, the classic status frames) through
+    a bus opened as rgiwm opens every bus (fd=True): every frame, as python-can gives it; on a
+    bus opened classic (fd=False) python-can drops the FD frames and so does FrameSource."""
+    from rgiwm_can_bridge.codec import (EncoderFrame, FrameCodec, FrameKind, InverterFault,
+                                        InverterState, InverterStatusFrame)
+    from rgiwm_can_bridge.params import BusParams, bus_kwargs
+    codec = FrameCodec()
+    wheels = ('rear_left', 'rear_right')
+    rx_ids = [codec.arbitration_id(k, w) for k in (FrameKind.ENCODER, FrameKind.INVERTER_STATUS)
+              for w in wheels]
+    sent = []
+    for k in range(10):
+        for w in wheels:
+            sent.append(codec.encode(EncoderFrame(w, k, 1000 + k, -1, 2000 + k, 3)))
+        sent.append(codec.encode(InverterStatusFrame(wheels[k % 2], k, InverterState.RUNNING,
+                                                     InverterFault.NONE, 1.0)))
+    kw = dict(bus_kwargs(BusParams('udp_multicast', GROUP, 0)), port=PORT)
+    tx, fd_bus, classic_bus, ref = bus(), can.Bus(**kw), bus(fd=False), can.Bus(**kw)
+    fd_source, classic_source = FrameSource(fd_bus, rx_ids), FrameSource(classic_bus, rx_ids)
+    try:
+        assert fd_source.fast and classic_source.fast
+        for msg in sent:
+            tx.send(msg)
+        got, got_classic, want = [], [], []
+        while (m := fd_source.recv(0.2)) is not None:
+            got.append(m)
+        while (m := classic_source.recv(0.2)) is not None:
+            got_classic.append(m)
+        while (m := ref.recv(timeout=0.2)) is not None:
+            want.append(m)
+        assert [fields(m) for m in got] == [fields(m) for m in want] == \
+            [fields(m) for m in sent]
+        assert all(m.is_fd and m.bitrate_switch for m in got if m.arbitration_id in
+                   codec.ids(FrameKind.ENCODER))
+        assert [codec.decode(m) for m in got] == [codec.decode(m) for m in sent]
+        assert [fields(m) for m in got_classic] == [fields(m) for m in sent if not m.is_fd]
+    finally:
+        fd_source.close()
+        classic_source.close()
+        for b in (tx, fd_bus, classic_bus, ref):
+            b.shutdown()

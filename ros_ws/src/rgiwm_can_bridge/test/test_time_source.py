@@ -38,9 +38,10 @@ def test_stamps_advance_by_exactly_one_period_whatever_the_receive_jitter():
     assert stamps[0] == t0 and clock.counts['resyncs'] == 0
 
 
-def test_both_halves_of_a_sample_share_its_stamp_and_lost_samples_keep_the_grid():
+def test_a_repeated_counter_never_moves_the_clock_and_lost_samples_keep_the_grid():
     clock = SampleClock(TimeSourceParams(mode='lockstep', stamp_epoch='zero'))
-    # counter 0 (motor, load), 1, then 2 and 3 lost, 4, then 15 -> 0 across the wrap
+    # counter 0 twice (a repeat: the FrameReceiver drops it before the clock, but the clock
+    # alone must not move on it either), 1 twice, then 2 and 3 lost, 4 twice
     got = _feed(clock, 'rear_left', [0, 0, 1, 1, 4, 4], [0] * 6)
     assert got == [0, 0, MS, MS, 4 * MS, 4 * MS]
     assert clock.counts['skipped'] == 2 and clock.counts['samples'] == 3
@@ -133,9 +134,9 @@ class _Bridge:
         self.tx = AliveCounters()
 
     def encoders(self, timeout=5.0):
-        """The next sample's four encoder frames (blocks)."""
+        """The next sample's encoder frames, one per wheel (blocks)."""
         out = []
-        while len(out) < 4:
+        while len(out) < len(WHEELS):
             msg = self.bus.recv(timeout=timeout)
             assert msg is not None, 'no encoder frames'
             f = self.codec.decode(msg)
@@ -223,8 +224,8 @@ def test_crc_table_equals_crccheck_and_the_check_value():
 
     from rgiwm_can_bridge.codec import checksum, checksum_reference
     rng = random.Random(11)
-    for aid in (0x000, 0x100, 0x113, 0x121, 0x7FF):
-        for n in range(8):
+    for aid in (0x000, 0x100, 0x110, 0x112, 0x121, 0x7FF):
+        for n in range(12):                 # up to the FD encoder frame's 11 bytes
             for _ in range(100):
                 payload = bytes(rng.randrange(256) for _ in range(n))
                 assert checksum(aid, payload) == checksum_reference(aid, payload)
@@ -236,6 +237,9 @@ def test_fast_layout_gives_cantools_bytes_and_values_for_every_frame():
     import random
     codec = FrameCodec()
     rng = random.Random(7)
+    # the CAN FD encoder frames (12 bytes, 88 bits of signals) as well as the classic ones
+    assert sorted((m.name, m.is_fd, m.length) for m in codec._by_key.values()
+                  if m.is_fd) == [('ENC_RL', True, 12), ('ENC_RR', True, 12)]
     for msg in codec._by_key.values():
         fast = codec._fast[msg.frame_id]
         for _ in range(500):

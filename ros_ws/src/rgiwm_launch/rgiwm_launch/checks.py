@@ -198,13 +198,23 @@ def check_torque_limits(controller_file: Path, controller_limit_nm: float, bridg
             f'must stop a command before the inverter faults on it)')
 
 
+#: The MTU of a CAN FD capable socketcan interface (``sizeof(struct canfd_frame)``); a classic
+#: CAN interface has CAN_MTU = 16 (linux/can.h).
+CANFD_MTU = 72
+#: The command that sets a car's interface up as the DBC says: arbitration 1 Mbit/s, data phase
+#: 2 Mbit/s, CAN FD on (docs/can.md, "The bus").
+CAN_LINK_UP = 'ip link set {channel} up type can bitrate 1000000 dbitrate 2000000 fd on'
+
+
 def check_can_bus(interface: str, channel: str, lab: bool,
                   sys_class_net: Path = Path('/sys/class/net')) -> None:
     """The CAN bus of a lab or car run exists and is up (before anything starts).
 
     ``interface`` must be one of python-can's interfaces. ``socketcan``: ``channel`` must be a
     network interface of this namespace (``/sys/class/net/<channel>``) that is up (IFF_UP in
-    its flags; set it up with ``ip link set <channel> up type can bitrate 1000000``).
+    its flags) and CAN FD capable (its MTU is ``CANFD_MTU`` = 72, the size of the kernel's
+    ``struct canfd_frame``; a classic CAN interface has 16): the encoder frames are CAN FD
+    frames (docs/can.md). Set it up with ``{CAN_LINK_UP}``.
     ``udp_multicast``: ``channel`` must be a multicast group address. ``virtual`` only for the
     lab (one process: the bridge would talk to nobody on the car).
     """
@@ -218,15 +228,23 @@ def check_can_bus(interface: str, channel: str, lab: bool,
         dev = sys_class_net / channel
         if not dev.exists():
             raise CheckError(f'--channel: CAN interface {channel} does not exist here (see '
-                             f'`ip link`; on the car: ip link set {channel} up type can '
-                             f'bitrate 1000000)')
+                             f'`ip link`; on the car: {CAN_LINK_UP.format(channel=channel)})')
         try:
             flags = int((dev / 'flags').read_text().strip(), 16)
         except (OSError, ValueError):
             flags = 0
         if not flags & 0x1:
-            raise CheckError(f'--channel: CAN interface {channel} is down (ip link set '
-                             f'{channel} up type can bitrate 1000000)')
+            raise CheckError(f'--channel: CAN interface {channel} is down '
+                             f'({CAN_LINK_UP.format(channel=channel)})')
+        try:
+            mtu: int | None = int((dev / 'mtu').read_text().strip())
+        except (OSError, ValueError):
+            mtu = None
+        if mtu != CANFD_MTU:
+            raise CheckError(f'--channel: CAN interface {channel} is not CAN FD capable (MTU '
+                             f'{mtu if mtu is not None else "unknown"}, CAN FD needs '
+                             f'{CANFD_MTU}: the encoder frames are CAN FD; '
+                             f'{CAN_LINK_UP.format(channel=channel)})')
     elif interface == 'udp_multicast':
         try:
             ok = ipaddress.ip_address(channel).is_multicast

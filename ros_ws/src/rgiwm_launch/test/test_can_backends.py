@@ -97,7 +97,17 @@ def test_can_bus_checks(tmp_path):
     (net / 'can0' / 'flags').write_text('0x80\n')               # down
     (net / 'can1').mkdir()
     (net / 'can1' / 'flags').write_text('0xc1\n')               # up
+    (net / 'can1' / 'mtu').write_text('72\n')                  # CAN FD capable
     check_can_bus('socketcan', 'can1', False, net)
+    (net / 'can2').mkdir()
+    (net / 'can2' / 'flags').write_text('0xc1\n')               # up, but classic CAN only
+    (net / 'can2' / 'mtu').write_text('16\n')
+    with pytest.raises(CheckError, match=r'CAN interface can2 is not CAN FD capable \(MTU 16, '
+                       r'CAN FD needs 72.*dbitrate 2000000 fd on'):
+        check_can_bus('socketcan', 'can2', False, net)
+    (net / 'can2' / 'mtu').unlink()                              # MTU unreadable: refused too
+    with pytest.raises(CheckError, match=r'can2 is not CAN FD capable \(MTU unknown'):
+        check_can_bus('socketcan', 'can2', False, net)
     with pytest.raises(CheckError, match='CAN interface can0 is down'):
         check_can_bus('socketcan', 'can0', False, net)
     with pytest.raises(CheckError, match='CAN interface can7 does not exist'):
