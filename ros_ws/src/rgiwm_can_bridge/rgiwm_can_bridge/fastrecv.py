@@ -9,8 +9,11 @@ queued), ``unpack_message``. On the lab's bus the bridge also receives its own t
 ``select``, the msgpack blob is unpacked, a frame whose identifier is not accepted is dropped
 before a ``can.Message`` is built, and an accepted one becomes exactly the ``can.Message``
 python-can would give (``check=True``, the kernel's SO_TIMESTAMPNS receive time as
-``timestamp``). Errors are python-can's: ``can.CanOperationError`` for a socket failure, a
-datagram that does not unpack or a message that fails its checks.
+``timestamp``). CAN FD frames (the encoder frames, docs/can.md) are returned exactly when the bus
+was opened FD (``bus.protocol`` CAN_FD: ``params.bus_kwargs`` opens every bus so) and dropped
+otherwise, as python-can's own receive does. Errors are python-can's:
+``can.CanOperationError`` for a socket failure, a datagram that does not unpack or a message
+that fails its checks.
 
 Any other interface (socketcan, virtual, ...), or a udp_multicast bus whose internals are not
 the ones this module knows (another python-can version), is read through ``bus.recv``

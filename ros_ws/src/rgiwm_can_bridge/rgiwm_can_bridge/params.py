@@ -44,7 +44,8 @@ class BusParams:
     ``socketcan`` on the car (``channel: can0``; the kernel interface's bitrate, set with
     ``ip link``, is the one in force there), ``udp_multicast`` between processes in a private
     network namespace (``channel``: a multicast group, e.g. 239.74.163.2), ``virtual`` in one
-    process. ``bitrate`` (bit/s) is passed to interfaces that configure it; 0 = do not pass.
+    process. ``bitrate`` (bit/s, the arbitration phase) is passed to interfaces that configure
+    it; 0 = do not pass. Every bus is opened CAN FD capable (``bus_kwargs``).
     """
 
     interface: str = 'socketcan'
