@@ -20,6 +20,8 @@ from pathlib import Path
 from typing import Any, TypeVar
 from collections.abc import Mapping
 
+import can
+
 from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
 
 from rgiwm_can_bridge.codec import WHEEL_CODES, WHEELS
@@ -42,7 +44,8 @@ class BusParams:
     ``socketcan`` on the car (``channel: can0``; the kernel interface's bitrate, set with
     ``ip link``, is the one in force there), ``udp_multicast`` between processes in a private
     network namespace (``channel``: a multicast group, e.g. 239.74.163.2), ``virtual`` in one
-    process. ``bitrate`` (bit/s) is passed to interfaces that configure it; 0 = do not pass.
+    process. ``bitrate`` (bit/s, the arbitration phase) is passed to interfaces that configure
+    it; 0 = do not pass. Every bus is opened CAN FD capable (``bus_kwargs``).
     """
 
     interface: str = 'socketcan'
@@ -201,8 +204,15 @@ def load_fake_car_params(path: str | Path, node_name: str = 'fake_car') -> FakeC
 
 
 def bus_kwargs(bus: BusParams) -> dict[str, Any]:
-    """Keyword arguments for ``can.Bus`` (bitrate only when non-zero)."""
+    """Keyword arguments for ``can.Bus``: every bus of rgiwm is opened CAN FD capable (the
+    encoder frames are CAN FD, docs/can.md): ``fd=True`` (python-can's keyword of socketcan,
+    udp_multicast and the adapters' interfaces), ``protocol=CAN_FD`` for ``virtual``; the
+    bitrate only when non-zero."""
     kwargs: dict[str, Any] = {'interface': bus.interface, 'channel': bus.channel}
+    if bus.interface == 'virtual':
+        kwargs['protocol'] = can.CanProtocol.CAN_FD
+    else:
+        kwargs['fd'] = True
     if bus.bitrate:
         kwargs['bitrate'] = bus.bitrate
     return kwargs
