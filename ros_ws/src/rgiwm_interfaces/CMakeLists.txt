@@ -8,6 +8,8 @@ find_package(std_msgs REQUIRED)
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/WheelControllerState.msg"
   "msg/WheelGroundTruth.msg"
+  "msg/WheelControllerStateArray.msg"
+  "msg/WheelGroundTruthArray.msg"
   "msg/GearCollision.msg"
   DEPENDENCIES std_msgs
 )

@@ -34,7 +34,14 @@ rgiwm_common/test/test_cdr.py):
 - ``rgiwm_interfaces/WheelControllerState``: every numeric field after ``method``;
   :func:`wheel_controller_state`;
 - ``geometry_msgs/TwistStamped``: ``twist.linear.x .. twist.angular.z``; :func:`twist_stamped`;
-- ``rosgraph_msgs/Clock``: none (the stamp is the clock); :func:`clock`.
+- ``rosgraph_msgs/Clock``: none (the stamp is the clock); :func:`clock`;
+- ``rgiwm_interfaces/WheelGroundTruthArray`` and ``WheelControllerStateArray`` (``samples``, a
+  sequence of the element above: the recorder-only topics, ``recorder_batch_steps`` samples per
+  message): :class:`ArrayCodec`, :func:`wheel_ground_truth_array`,
+  :func:`wheel_controller_state_array`. The layout of N samples differs from N+1's only by
+  more of the same element, but the element's alignment padding depends on where it starts (an
+  8-byte double after a 4-byte string tail), so one ``struct.Struct`` is compiled per sample
+  count, when first used, and cached.
 
 Stamps are integer nanoseconds (``sec * 1e9 + nanosec``, like
 :func:`rgiwm_common.contract.stamp_ns`); ``sec`` is an int32 on the wire, so the encoder takes
@@ -59,7 +66,8 @@ __all__ = [
     'wheel_controller_state', 'twist_stamped', 'clock', 'struct_codec',
     'WHEEL_GROUND_TRUTH_FIELDS', 'WHEEL_CONTROLLER_STATE_FIELDS', 'TWIST_STAMPED_FIELDS',
     'CLOCK_FIELDS', 'GROUND_TRUTH_VALUES', 'CONTROLLER_STATE_VALUES', 'TWIST_VALUES',
-    'checked_order',
+    'checked_order', 'ArrayCodec', 'wheel_ground_truth_array', 'wheel_controller_state_array',
+    'MAX_ARRAY_SAMPLES',
 ]
 
 #: The 4-byte encapsulation header of XCDR1 little endian (CDR_LE), options 0.
@@ -474,3 +482,179 @@ def twist_stamped(frame_id: str = 'base_link', fields: Fields = TWIST_STAMPED_FI
 def clock(fields: Fields = CLOCK_FIELDS) -> FixedCodec:
     """``rosgraph_msgs/Clock``: the stamp is the clock; no values."""
     return struct_codec('rosgraph_msgs/msg/Clock', fields)
+
+
+# -- arrays of a fixed-layout element (``Msg[] samples``) ------------------------------------
+
+#: Most samples an :class:`ArrayCodec` packs or reads (a longer array goes to the general
+#: deserializer): the publishers batch at most 100 (``recorder_batch_steps``).
+MAX_ARRAY_SAMPLES = 1000
+
+
+class ArrayCodec:
+    """``samples``, an unbounded sequence of one fixed-layout element (the ROS "...Array"
+    convention), as one CDR buffer: a uint32 count, then the elements back to back, each
+    aligned as XCDR1 aligns it from the start of the payload.
+
+    :meth:`pack` takes the samples as tuples ``(stamp_ns, *values)`` in the element's
+    ``value_names`` order (the same values as :meth:`FixedCodec.pack` after the stamp);
+    :meth:`unpack` gives them back as ``[(stamp_ns, values), ...]``, or None for anything that
+    is not exactly this layout (other encapsulation, frame id, string, a count above
+    ``max_samples``, a bool byte other than 0/1, a length outside ``[size, size + slack]``),
+    never a partial result. Built by :func:`wheel_ground_truth_array` and
+    :func:`wheel_controller_state_array`."""
+
+    def __init__(self, msgtype: str, element: FixedCodec, lay_element, *,
+                 max_samples: int = MAX_ARRAY_SAMPLES,
+                 trailing_slack: int = DEFAULT_TRAILING_SLACK) -> None:
+        self.msgtype = msgtype
+        #: The element's codec (one sample as a message of its own).
+        self.element = element
+        self.element_msgtype = element.msgtype
+        self.value_names = element.value_names
+        self.max_samples = max_samples
+        self.trailing_slack = trailing_slack
+        self._lay = lay_element            # lay_element(builder, prefix): one element's layout
+        self._per = 2 + len(self.value_names)   # stamp sec, nanosec, values
+        self._bool_pos = element._bool_pos
+        self._compiled: dict[int, tuple] = {}
+        self._layout(1)   # a layout the codec cannot compile fails here, not mid-run
+
+    def _layout(self, n: int) -> tuple:
+        c = self._compiled.get(n)
+        if c is not None:
+            return c
+        b = _new_builder()
+        b.const_u32(n)
+        for i in range(n):
+            self._lay(b, f'samples[{i}].')
+        segs = b.segments
+        enc = _merge(segs, pads_as_zeros=True)
+        enc_struct = struct.Struct(_fmt(enc))
+        template = [s[1] if s[0] == 'const' else None for s in enc]
+        var_pos = tuple(i for i, s in enumerate(enc) if s[0] == 'var')
+        dec = _merge(segs, pads_as_zeros=False)
+        dec_struct = struct.Struct(_fmt(dec))
+        args = [s for s in dec if s[0] != 'pad']
+        const_idx = tuple(i for i, s in enumerate(args) if s[0] == 'const')
+        consts = tuple(s[1] for s in args if s[0] == 'const')
+        var_idx = tuple(i for i, s in enumerate(args) if s[0] == 'var')
+        assert len(var_pos) == len(var_idx) == n * self._per, (len(var_pos), n)
+        c = (enc_struct, template, var_pos, dec_struct, const_idx, consts, var_idx,
+             tuple(_pads(segs)))
+        self._compiled[n] = c
+        return c
+
+    def size(self, n: int) -> int:
+        """The exact serialized length of ``n`` samples (header included)."""
+        return self._layout(self._check_n(n))[0].size
+
+    def padding(self, n: int) -> tuple[tuple[int, int], ...]:
+        """(offset, length) of every alignment pad of ``n`` samples (never compared)."""
+        return self._layout(self._check_n(n))[7]
+
+    def _check_n(self, n: int) -> int:
+        if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= self.max_samples:
+            raise ValueError(f'{self.msgtype}: {n!r} samples, the codec packs 0..'
+                             f'{self.max_samples}')
+        return n
+
+    def pack(self, samples: Sequence[Sequence]) -> bytes:
+        """The serialized array of ``samples``, each ``(stamp_ns, *values)``."""
+        n = self._check_n(len(samples))
+        enc, template, var_pos, *_ = self._layout(n)
+        per = self._per - 2
+        flat: list = []
+        for sample in samples:
+            if len(sample) != per + 1:
+                raise ValueError(f'{self.msgtype}: a sample of {len(sample)} items, the element '
+                                 f'has the stamp and {per} values '
+                                 f'({", ".join(self.value_names)})')
+            flat.extend(self.element._split(sample[0]))
+            flat.extend(sample[1:])
+        args = list(template)
+        for i, v in zip(var_pos, flat):
+            args[i] = v
+        try:
+            return enc.pack(*args)
+        except (struct.error, TypeError) as err:
+            for sample in samples:
+                try:
+                    self.element.pack(*sample)
+                except ValueError as bad:
+                    raise bad from None
+            raise ValueError(f'{self.msgtype}: {err}') from None
+
+    def unpack(self, data: bytes | bytearray | memoryview) -> list[tuple[int, tuple]] | None:
+        """``[(stamp_ns, values), ...]`` of a serialized array of exactly this layout, else
+        None (never a partial or misread result)."""
+        if len(data) < 8 or bytes(data[:4]) != ENCAPSULATION_CDR_LE:
+            return None
+        (n,) = struct.unpack_from('<I', data, 4)
+        if n > self.max_samples:
+            return None
+        _, _, _, dec, const_idx, consts, var_idx, _ = self._layout(n)
+        if not dec.size <= len(data) <= dec.size + self.trailing_slack:
+            return None
+        t = dec.unpack_from(data)
+        for i, c in zip(const_idx, consts):
+            if t[i] != c:
+                return None
+        per = self._per
+        flat = [t[i] for i in var_idx]
+        out = []
+        for j in range(0, len(flat), per):
+            values = tuple(flat[j + 2:j + per])
+            for i in self._bool_pos:
+                if values[i] > 1:
+                    return None
+            out.append((flat[j] * NS_PER_S + flat[j + 1], values))
+        return out
+
+
+def _array_of(msgtype: str, element_msgtype: str, array_fields: Fields | None) -> None:
+    """``array_fields`` (the array class's fields, when given) must be exactly ``samples``, an
+    unbounded sequence of the element."""
+    if array_fields is None:
+        return
+    got = _fields(array_fields)
+    want = [('samples', f'sequence<{element_msgtype.replace("/msg/", "/")}>')]
+    if [(n, t.replace('/msg/', '/')) for n, t in got] != want:
+        raise CdrLayoutError(f'{msgtype}: fields {got}, the array codec needs {want}')
+
+
+def _element_layout(fields: Fields, frame_id: str, strings: Mapping[str, str], msgtype: str):
+    fields = _fields(fields)
+    if not fields or fields[0][1].replace('/msg/', '/') != 'std_msgs/Header':
+        raise CdrLayoutError(f'{msgtype}: the first field must be a std_msgs/Header')
+
+    def lay(b: _Builder, prefix: str) -> None:
+        b.var(prefix + 'stamp.sec', 'i', 4)
+        b.var(prefix + 'stamp.nanosec', 'I', 4)
+        b.const_string(frame_id)
+        _lay_out(b, fields[1:], {prefix + k: v for k, v in strings.items()}, prefix, msgtype)
+    return lay
+
+
+def wheel_ground_truth_array(frame_id: str, fields: Fields = WHEEL_GROUND_TRUTH_FIELDS,
+                             array_fields: Fields | None = None) -> ArrayCodec:
+    """``rgiwm_interfaces/WheelGroundTruthArray`` (every sample's frame id: the wheel).
+    ``fields``: the element's (``WheelGroundTruth.get_fields_and_field_types()``);
+    ``array_fields``, when given, the array's, checked to be ``samples`` of the element."""
+    msgtype = 'rgiwm_interfaces/msg/WheelGroundTruthArray'
+    element = wheel_ground_truth(frame_id, fields)
+    _array_of(msgtype, element.msgtype, array_fields)
+    return ArrayCodec(msgtype, element,
+                      _element_layout(fields, frame_id, {}, element.msgtype))
+
+
+def wheel_controller_state_array(frame_id: str, method: str,
+                                 fields: Fields = WHEEL_CONTROLLER_STATE_FIELDS,
+                                 array_fields: Fields | None = None) -> ArrayCodec:
+    """``rgiwm_interfaces/WheelControllerStateArray`` (every sample's frame id: the wheel,
+    ``method`` fixed); ``fields`` and ``array_fields`` as :func:`wheel_ground_truth_array`."""
+    msgtype = 'rgiwm_interfaces/msg/WheelControllerStateArray'
+    element = wheel_controller_state(frame_id, method, fields)
+    _array_of(msgtype, element.msgtype, array_fields)
+    return ArrayCodec(msgtype, element,
+                      _element_layout(fields, frame_id, {'method': method}, element.msgtype))

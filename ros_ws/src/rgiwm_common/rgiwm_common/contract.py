@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 from typing import Any
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 
 __all__ = [
     'WHEELS', 'NS_PER_S', 'QosSpec', 'STREAM_QOS', 'LATCHED_QOS', 'EVENT_QOS',
@@ -27,7 +27,7 @@ __all__ = [
     'stamp_ns', 'split_stamp_ns', 'time_ns', 'header_stamp_ns', 'duration_s', 'duration_ns',
     'seconds_to_ns', 'ns_to_seconds', 'encoder_subscribers_expected', 'HARDWARE_SIDES',
     'topic_publishers', 'graph_topics', 'RECORDED_BY_DEFAULT', 'RECORDER_DEPTH',
-    'recorded_topics',
+    'recorded_topics', 'BATCHED_TOPICS', 'SAMPLE_TYPES', 'samples_of',
 ]
 
 #: The driven wheels, each a namespace (``/rear_left/...``).
@@ -98,10 +98,15 @@ ENCODERS = Topic('encoders', 'sensor_msgs/msg/JointState', STREAM_QOS, True,
                  ('sim', 'can_bridge'), '1 kHz')
 MOTOR_TORQUE_COMMAND = Topic('motor_torque_command', 'sensor_msgs/msg/JointState', STREAM_QOS,
                              True, ('controller',), '1 kHz, one per encoder message')
-GROUND_TRUTH = Topic('ground_truth', 'rgiwm_interfaces/msg/WheelGroundTruth', STREAM_QOS, True,
-                     ('sim', 'fake_car'), '1 kHz')
-CONTROLLER_STATE = Topic('controller_state', 'rgiwm_interfaces/msg/WheelControllerState',
-                         STREAM_QOS, True, ('controller',), '1 kHz, one per command')
+# The recorder-only per-step topics carry batches (issue 13): arrays of consecutive 1 kHz
+# samples, recorder_batch_steps per message (docs/topics.md; rgiwm_common.batch).
+GROUND_TRUTH = Topic('ground_truth', 'rgiwm_interfaces/msg/WheelGroundTruthArray', STREAM_QOS,
+                     True, ('sim', 'fake_car'),
+                     '1 kHz samples, recorder_batch_steps (default 10) per message')
+CONTROLLER_STATE = Topic('controller_state', 'rgiwm_interfaces/msg/WheelControllerStateArray',
+                         STREAM_QOS, True, ('controller',),
+                         '1 kHz samples (one per command), recorder_batch_steps (default 10) '
+                         'per message')
 TORQUE_REFERENCE = Topic('torque_reference', 'trajectory_msgs/msg/JointTrajectory', LATCHED_QOS,
                          True, ('reference',), 'once per scenario')
 VEHICLE_VELOCITY = Topic('/vehicle/velocity', 'geometry_msgs/msg/TwistStamped', STREAM_QOS,
@@ -124,6 +129,23 @@ EMERGENCY_STOP = Topic('/emergency_stop', 'std_msgs/msg/Bool', LATCHED_QOS, Fals
                        ('operator',), 'event (latched)')
 #: std_srvs/srv/Trigger of the CAN bridge that resets the emergency stop.
 EMERGENCY_STOP_RESET_SERVICE = '/can_bridge/reset_emergency_stop'
+
+#: The topics whose messages are batches of per-step samples (``samples``, the ROS "...Array"
+#: convention), read by the recorder only.
+BATCHED_TOPICS: tuple[Topic, ...] = (GROUND_TRUTH, CONTROLLER_STATE)
+#: The per-step sample type of each batched topic, by leaf.
+SAMPLE_TYPES: dict[str, str] = {
+    GROUND_TRUTH.leaf: 'rgiwm_interfaces/msg/WheelGroundTruth',
+    CONTROLLER_STATE.leaf: 'rgiwm_interfaces/msg/WheelControllerState'}
+
+
+def samples_of(msg: Any) -> Sequence[Any]:
+    """The per-step samples of a message of a batched topic: its ``samples`` (an array
+    message), or the message itself (a bag recorded before the batches: one sample per
+    message). Counts of these topics are sample counts, not message counts."""
+    samples = getattr(msg, 'samples', None)
+    return (msg,) if samples is None else samples
+
 
 #: Every topic of the contract, in the order of docs/topics.md.
 TOPICS: tuple[Topic, ...] = (ENCODERS, MOTOR_TORQUE_COMMAND, GROUND_TRUTH, VEHICLE_VELOCITY,

@@ -1,5 +1,6 @@
 # Internal state of one rear wheel's controller (rgiwm_control), published once per control
-# step on <wheel>/controller_state, right after the motor-torque command of that step.
+# step, right after the motor-torque command of that step; on <wheel>/controller_state as
+# samples of a WheelControllerStateArray (recorder_batch_steps samples per message).
 # Units are in every field name: _nm = newton metre (N m), _rad = radian,
 # _radps = radian per second, _s = second.
 

@@ -1,5 +1,6 @@
-# Simulator ground truth of one rear wheel, published once per control step on
-# <wheel>/ground_truth by rgiwm_sim only (the car has no such topic). Values are the true,
+# Simulator ground truth of one rear wheel, one sample per control step, published on
+# <wheel>/ground_truth as samples of a WheelGroundTruthArray (recorder_batch_steps samples per
+# message) by rgiwm_sim and the lab car only (the car has no such topic). Values are the true,
 # unquantised plant state at header.stamp. Units are in every field name: _nm = newton metre
 # (N m), _rad = radian, _radps = radian per second, _n = newton.
 

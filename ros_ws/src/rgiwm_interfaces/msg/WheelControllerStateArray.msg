@@ -1,0 +1,14 @@
+# A batch of consecutive controller states of one rear wheel's controller (issue 13: fewer
+# messages per step on a topic that only the recorder reads), published on
+# <wheel>/controller_state by rgiwm_control's controller every recorder_batch_steps answered
+# samples (parameter, 1..100, default 10; 1 = one sample per message). The ROS "...Array"
+# convention (visualization_msgs/MarkerArray): each sample keeps its own header and the meaning
+# WheelControllerState.msg gives it (one per answered encoder sample, its stamp the sample's).
+#
+# samples: in stamp order, consecutive (step = the previous sample's step + 1), none lost and
+# none repeated across the messages of a run: the messages of a run, concatenated, are the
+# 1 kHz series. Every message but the last of a run holds exactly recorder_batch_steps samples;
+# the last one (published at the end of the run, and before the controller exits on
+# SIGINT/SIGTERM) may hold fewer.
+
+WheelControllerState[] samples
