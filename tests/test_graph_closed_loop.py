@@ -18,6 +18,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from rgiwm_common.contract import samples_of
 from rgiwm_sim.plant import load_plant_params
 from rgiwm_nodetest import (PLANT_FILE, ROOT, Processes, descendants, end_pids, wait_exit)
 
@@ -52,19 +53,24 @@ def bag_data(bag: Path) -> dict:
         for conn, _, raw in reader.messages():
             m = reader.deserialize(raw, conn.msgtype)
             wheel, _, leaf = conn.topic.strip('/').partition('/')
-            if leaf == 'ground_truth':
+            if leaf == 'ground_truth':   # batches of samples (docs/topics.md)
                 t = data['truth'][wheel]
-                t['stamp_ns'].append(_stamp_ns(m.header))
-                for key in ('motor_torque_nm', 'contact', 'joint_torque_nm', 'torsion_angle_rad'):
-                    t[key].append(getattr(m, key))
+                data.setdefault('truth_messages', {}).setdefault(wheel, 0)
+                data['truth_messages'][wheel] += 1
+                for x in samples_of(m):
+                    t['stamp_ns'].append(_stamp_ns(x.header))
+                    for key in ('motor_torque_nm', 'contact', 'joint_torque_nm',
+                                'torsion_angle_rad'):
+                        t[key].append(getattr(x, key))
             elif leaf == 'motor_torque_command':
                 data['commands'][wheel]['stamp_ns'].append(_stamp_ns(m.header))
                 data['commands'][wheel]['effort'].append(list(m.effort))
             elif leaf == 'controller_state':
                 s = data['states'][wheel]
-                s['stamp_ns'].append(_stamp_ns(m.header))
-                for key in ('step', 'method', 'motor_torque_command_nm'):
-                    s[key].append(getattr(m, key))
+                for x in samples_of(m):
+                    s['stamp_ns'].append(_stamp_ns(x.header))
+                    for key in ('step', 'method', 'motor_torque_command_nm'):
+                        s[key].append(getattr(x, key))
             elif conn.topic == '/vehicle/velocity':
                 data['vehicle']['speed_mps'].append(m.twist.linear.x)
             elif conn.topic == '/gear_collisions':
@@ -127,6 +133,8 @@ def test_every_step_of_both_wheels_is_closed_by_its_controller(runs):
         # ground truth at (k+1) T carries the torque the controller commanded at step k
         truth = data['truth'][wheel]
         assert truth['stamp_ns'] == [k * T_NS for k in range(STEPS + 1)], wheel
+        # in batches of recorder_batch_steps (10, config/plant.yaml), the last one shorter
+        assert data['truth_messages'][wheel] == -(-(STEPS + 1) // 10), wheel
         assert truth['motor_torque_nm'][1:] == [e[0] for e in commands['effort'][:STEPS]]
         assert max(abs(e[0]) for e in commands['effort']) > 0.0
         # and one controller state per command, the same torque

@@ -12,7 +12,9 @@ from rgiwm_testproc import HELPERS, last_json_line
 
 from msgdict import message_class
 
-TYPES = ['rgiwm_interfaces/msg/WheelControllerState', 'rgiwm_interfaces/msg/WheelGroundTruth']
+TYPES = ['rgiwm_interfaces/msg/WheelControllerState', 'rgiwm_interfaces/msg/WheelGroundTruth',
+         'rgiwm_interfaces/msg/WheelControllerStateArray',
+         'rgiwm_interfaces/msg/WheelGroundTruthArray']
 
 
 def field_values(cls: type, rng: random.Random) -> dict:
@@ -37,6 +39,9 @@ def field_values(cls: type, rng: random.Random) -> dict:
             bits = int(''.join(ch for ch in kind if ch.isdigit()))
             top = 2 ** bits - 1 if kind.startswith('uint') else 2 ** (bits - 1) - 1
             values[name] = top - rng.randrange(min(top, 1000))
+        elif kind.startswith('sequence<') and '/' in kind:   # the ...Array messages' samples
+            element = message_class(kind[len('sequence<'):-1])
+            values[name] = [valid_stamp(field_values(element, rng)) for _ in range(3)]
         elif '/' in kind:
             values[name] = field_values(message_class(kind), rng)
         else:
@@ -44,10 +49,20 @@ def field_values(cls: type, rng: random.Random) -> dict:
     return values
 
 
+def valid_stamp(values: dict) -> dict:
+    """header.stamp.nanosec must stay below 1e9 to be a valid time."""
+    if 'header' in values:
+        values['header']['stamp']['nanosec'] = 999_999_999
+    return values
+
+
 def flatten(values: dict, prefix: str = '') -> dict:
     out = {}
     for name, value in values.items():
-        if isinstance(value, dict):
+        if isinstance(value, list) and value and isinstance(value[0], dict):
+            for i, v in enumerate(value):
+                out.update(flatten(v, f'{prefix}{name}[{i}].'))
+        elif isinstance(value, dict):
             out.update(flatten(value, f'{prefix}{name}.'))
         else:
             out[f'{prefix}{name}'] = value
@@ -57,10 +72,7 @@ def flatten(values: dict, prefix: str = '') -> dict:
 @pytest.mark.parametrize('type_name', TYPES)
 def test_custom_message_crosses_processes(type_name, processes):
     cls = message_class(type_name)
-    sent = field_values(cls, random.Random(type_name))
-    # header.stamp.nanosec must stay below 1e9 to be a valid time
-    if 'header' in sent:
-        sent['header']['stamp']['nanosec'] = 999_999_999
+    sent = valid_stamp(field_values(cls, random.Random(type_name)))
     topic = f'/roundtrip/{cls.__name__}'
     listener = processes.start(['python', str(HELPERS / 'msg_listener.py'), type_name, topic,
                                 '--timeout-s', '30'])

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 from rgiwm_bags.premesh_data import PHASE_FAULT, PHASE_HOLD, PHASE_PRE_MESH, PHASE_REFERENCE
+from rgiwm_common.contract import samples_of
 from rgiwm_control.reference import load_scenario
 from rgiwm_nodetest import ROOT, Processes, descendants, edited_params, end_pids
 from rgiwm_sim.plant import load_plant_params
@@ -54,16 +55,18 @@ def _read(bag: Path) -> dict:
         conns = [c for c in reader.connections
                  if c.topic.rsplit('/', 1)[-1] in ('controller_state', 'ground_truth')]
         for conn, _, raw in reader.messages(connections=conns):
-            m = reader.deserialize(raw, conn.msgtype)
             wheel, _, leaf = conn.topic.strip('/').partition('/')
-            if leaf == 'controller_state':
-                out[wheel]['state'].append((_stamp_ns(m.header), m.phase,
-                                            m.motor_torque_command_nm, m.mesh_detected_time_s,
-                                            m.torsion_angle_at_mesh_rad,
-                                            m.torsion_angle_measured_rad, m.reference_time_s))
-            else:
-                out[wheel]['truth'].append((_stamp_ns(m.header), m.contact,
-                                            m.torsion_angle_rad))
+            # both topics carry batches of samples (docs/topics.md)
+            for m in samples_of(reader.deserialize(raw, conn.msgtype)):
+                if leaf == 'controller_state':
+                    out[wheel]['state'].append((_stamp_ns(m.header), m.phase,
+                                                m.motor_torque_command_nm,
+                                                m.mesh_detected_time_s,
+                                                m.torsion_angle_at_mesh_rad,
+                                                m.torsion_angle_measured_rad, m.reference_time_s))
+                else:
+                    out[wheel]['truth'].append((_stamp_ns(m.header), m.contact,
+                                                m.torsion_angle_rad))
     for w in WHEELS:
         out[w]['state'].sort()
         out[w]['truth'].sort()

@@ -29,12 +29,23 @@ def _is_message(value: Any) -> bool:
 
 
 def to_dict(msg: Any) -> dict[str, Any]:
-    """All fields of ``msg`` as a dict, nested messages as nested dicts."""
+    """All fields of ``msg`` as a dict, nested messages as nested dicts, sequences of messages
+    (``samples`` of the ...Array messages) as lists of dicts."""
     out: dict[str, Any] = {}
-    for name in type(msg).get_fields_and_field_types():
+    for name, kind in type(msg).get_fields_and_field_types().items():
         value = getattr(msg, name)
-        out[name] = to_dict(value) if _is_message(value) else value
+        if _sequence_of(kind):
+            out[name] = [to_dict(v) for v in value]
+        else:
+            out[name] = to_dict(value) if _is_message(value) else value
     return out
+
+
+def _sequence_of(kind: str) -> str | None:
+    """The element type of a sequence of messages (``sequence<pkg/Type>``), else None."""
+    if kind.startswith('sequence<') and kind.endswith('>') and '/' in kind:
+        return kind[len('sequence<'):-1]
+    return None
 
 
 def from_dict(cls: type, values: dict[str, Any]) -> Any:
@@ -48,7 +59,10 @@ def from_dict(cls: type, values: dict[str, Any]) -> Any:
         if name not in fields:
             raise KeyError(f'{cls.__name__} has no field {name!r}')
         current = getattr(msg, name)
-        if _is_message(current):
+        element = _sequence_of(fields[name])
+        if element is not None:
+            value = [from_dict(message_class(element), v) for v in value]
+        elif _is_message(current):
             value = from_dict(type(current), value)
         setattr(msg, name, value)
     return msg

@@ -4,7 +4,7 @@ Usage: python rgiwm_controller_probe.py --out FILE [--wheel rear_left]
            [--joint NAME [--joint NAME ...]] [--points T:V [T:V ...]] [--steps 200]
            [--nan-at STEP] [--bogus-at STEP] [--foreign-at STEP] [--odd-stamp-at STEP]
            [--garbage-at STEP] [--arm-timeout-s 5] [--answer-timeout-s 5]
-           [--discovery-timeout-s 20]
+           [--discovery-timeout-s 20] [--pause-at STEP --pause-file FILE]
 
 1. Waits up to --discovery-timeout-s for the controller's subscription on
    /<wheel>/torque_reference, then publishes, latched (transient local, depth 1), the
@@ -26,7 +26,9 @@ Usage: python rgiwm_controller_probe.py --out FILE [--wheel rear_left]
    reversed, [<wheel>_wheel, <wheel>_motor], with the positions to match, and frame id
    ``foreign_probe``: the same sample all the same); sample --odd-stamp-at carries its stamp
    in a non-canonical form (sec - 1, nanosec + 1e9: the same instant); just before sample
-   --garbage-at, bytes that are no JointState at all (GARBAGE, no answer awaited). Then
+   --garbage-at, bytes that are no JointState at all (GARBAGE, no answer awaited). After the
+   answer of sample --pause-at, creates --pause-file and sends nothing more, spinning until
+   SIGINT (a run stopped in the middle: the test stops the controller meanwhile). Then
    listens 0.5 s more for late or duplicate messages.
 4. Writes JSON to FILE: ``reference_matched`` (bool) and ``reference_matched_after_s``,
    ``attempts`` (per joint name: armed or not, seconds waited), ``sent`` (stamps [ns],
@@ -49,7 +51,7 @@ import time
 import rclpy
 from rclpy.executors import ExternalShutdownException
 
-from rgiwm_interfaces.msg import WheelControllerState
+from rgiwm_interfaces.msg import WheelControllerStateArray
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -86,6 +88,8 @@ def main() -> int:
     parser.add_argument('--arm-timeout-s', type=float, default=5.0)
     parser.add_argument('--answer-timeout-s', type=float, default=5.0)
     parser.add_argument('--discovery-timeout-s', type=float, default=20.0)
+    parser.add_argument('--pause-at', type=int, default=-1)
+    parser.add_argument('--pause-file', default='')
     args = parser.parse_args()
     wheel = args.wheel
     joints = args.joint or [reference_joint(wheel, 'conventional')]
@@ -100,17 +104,18 @@ def main() -> int:
                                 'sec_nanosec': list(stamp_fields(msg)),
                                 'name': list(msg.name), 'effort': list(msg.effort)})
 
-    def on_state(msg: WheelControllerState) -> None:
-        rec['states'].append({'stamp_ns': header_stamp_ns(msg),
-                              'sec_nanosec': list(stamp_fields(msg)),
-                              'step': msg.step,
-                              'method': msg.method, 'frame_id': msg.header.frame_id,
-                              'reference_nm': msg.reference_nm,
-                              'motor_torque_command_nm': msg.motor_torque_command_nm})
+    def on_state(batch: WheelControllerStateArray) -> None:
+        for msg in batch.samples:   # batches of recorder_batch_steps samples
+            rec['states'].append({'stamp_ns': header_stamp_ns(msg),
+                                  'sec_nanosec': list(stamp_fields(msg)),
+                                  'step': msg.step,
+                                  'method': msg.method, 'frame_id': msg.header.frame_id,
+                                  'reference_nm': msg.reference_nm,
+                                  'motor_torque_command_nm': msg.motor_torque_command_nm})
 
     node.create_subscription(JointState, MOTOR_TORQUE_COMMAND.name(wheel), on_command,
                              topic_qos(MOTOR_TORQUE_COMMAND))
-    node.create_subscription(WheelControllerState, CONTROLLER_STATE.name(wheel), on_state,
+    node.create_subscription(WheelControllerStateArray, CONTROLLER_STATE.name(wheel), on_state,
                              topic_qos(CONTROLLER_STATE))
     ref_pub = node.create_publisher(JointTrajectory, TORQUE_REFERENCE.name(wheel),
                                     topic_qos(TORQUE_REFERENCE))
@@ -186,6 +191,10 @@ def main() -> int:
                     rec['missing_answer'] = stamp_ns
                     break
                 rec['sent']['answer_s'].append(time.monotonic() - t_sent)
+                if k == args.pause_at:
+                    with open(args.pause_file, 'w', encoding='utf-8') as f:
+                        f.write(f'{stamp_ns}\n')
+                    spin_until(lambda: False, 1e9)   # until SIGINT
             spin_until(lambda: False, 0.5)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -49,7 +49,7 @@ from rclpy.executors import ExternalShutdownException
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
-from rgiwm_interfaces.msg import GearCollision, WheelControllerState, WheelGroundTruth
+from rgiwm_interfaces.msg import GearCollision, WheelControllerStateArray, WheelGroundTruthArray
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
@@ -164,26 +164,30 @@ def main() -> int:
         truth, enc, cmds = rec['truth'][wheel], rec['encoders'][wheel], rec['commands'][wheel]
         states = rec['states'][wheel]
 
-        def on_truth(msg: WheelGroundTruth, truth=truth) -> None:
-            truth['stamp_ns'].append(time_ns(msg.header.stamp))
-            truth['contact'].append(msg.contact)
-            truth['motor_torque_nm'].append(msg.motor_torque_nm)
-            truth['joint_torque_nm'].append(msg.joint_torque_nm)
-            truth['torsion_angle_rad'].append(msg.torsion_angle_rad)
-            truth['backlash_width_rad'].append(msg.backlash_width_rad)
-            truth['motor_angle_rad'].append(msg.motor_angle_rad)
-            truth['load_angle_rad'].append(msg.load_angle_rad)
+        def on_truth(batch: WheelGroundTruthArray, truth=truth) -> None:
+            truth.setdefault('messages', 0)
+            truth['messages'] += 1
+            for msg in batch.samples:
+                truth['stamp_ns'].append(time_ns(msg.header.stamp))
+                truth['contact'].append(msg.contact)
+                truth['motor_torque_nm'].append(msg.motor_torque_nm)
+                truth['joint_torque_nm'].append(msg.joint_torque_nm)
+                truth['torsion_angle_rad'].append(msg.torsion_angle_rad)
+                truth['backlash_width_rad'].append(msg.backlash_width_rad)
+                truth['motor_angle_rad'].append(msg.motor_angle_rad)
+                truth['load_angle_rad'].append(msg.load_angle_rad)
 
         def on_command(msg: JointState, cmds=cmds) -> None:
             cmds['stamp_ns'].append(time_ns(msg.header.stamp))
             cmds['effort'].append(list(msg.effort))
 
-        def on_state(msg: WheelControllerState, states=states) -> None:
-            states['stamp_ns'].append(time_ns(msg.header.stamp))
-            states['step'].append(msg.step)
-            states['method'].append(msg.method)
-            states['motor_torque_command_nm'].append(msg.motor_torque_command_nm)
-            states['joint_torque_estimate_nm'].append(msg.joint_torque_estimate_nm)
+        def on_state(batch: WheelControllerStateArray, states=states) -> None:
+            for msg in batch.samples:
+                states['stamp_ns'].append(time_ns(msg.header.stamp))
+                states['step'].append(msg.step)
+                states['method'].append(msg.method)
+                states['motor_torque_command_nm'].append(msg.motor_torque_command_nm)
+                states['joint_torque_estimate_nm'].append(msg.joint_torque_estimate_nm)
 
         def on_encoders(msg: JointState, enc=enc) -> None:
             enc['arrival_s'].append(time.monotonic())
@@ -194,13 +198,13 @@ def main() -> int:
             enc['effort_len'] = max(enc['effort_len'], len(msg.effort))
 
         if 'truth' in record:
-            node.create_subscription(WheelGroundTruth, GROUND_TRUTH.name(wheel), on_truth,
+            node.create_subscription(WheelGroundTruthArray, GROUND_TRUTH.name(wheel), on_truth,
                                      topic_qos(GROUND_TRUTH))
         if 'commands' in record:
             node.create_subscription(JointState, MOTOR_TORQUE_COMMAND.name(wheel), on_command,
                                      topic_qos(MOTOR_TORQUE_COMMAND))
         if 'states' in record:
-            node.create_subscription(WheelControllerState, CONTROLLER_STATE.name(wheel),
+            node.create_subscription(WheelControllerStateArray, CONTROLLER_STATE.name(wheel),
                                      on_state, topic_qos(CONTROLLER_STATE))
         if 'encoders' in record:
             node.create_subscription(JointState, ENCODERS.name(wheel), on_encoders,

@@ -5,7 +5,10 @@ No ROS import.
 Messages are decoded with the definitions embedded in the bag (the workspace need not be
 built), sorted by their ``header.stamp`` (integer ns; simulation time in the simulator), which
 is the time axis of every metric, figure and rerun view; the MCAP log time (receive time)
-is not used.
+is not used. ``<wheel>/ground_truth`` and ``<wheel>/controller_state`` carry batches of samples
+(WheelGroundTruthArray, WheelControllerStateArray; docs/topics.md): every sample is read out of
+its array (a bag recorded before the batches, one sample per message, reads the same), and
+their counts in ``topic_counts`` are samples, not messages.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from rgiwm_bags.premesh_data import load_pre_mesh
 from rgiwm_common import WHEELS, ParameterError, read_yaml
 from rgiwm_common.contract import (CONTROLLER_STATE, GEAR_COLLISIONS, GROUND_TRUTH,
                                    SIM_DIAGNOSTICS, TORQUE_REFERENCE, VEHICLE_VELOCITY,
-                                   duration_ns, time_ns)
+                                   duration_ns, samples_of, time_ns)
 from rgiwm_common.metrics import Collision, VehicleSeries, WheelSeries
 from rgiwm_common.plant_params import WheelParams, load_plant_params
 
@@ -100,7 +103,8 @@ def _find_drivetrain(bag: Path, run_info: dict[str, Any], wheels: Iterable[str]
 
 def data_checks(wheels: dict[str, WheelSeries], counts: dict[str, int]) -> list[str]:
     """Warnings about missing samples: ground-truth stamp gaps, and 1 kHz topics of a wheel
-    whose message count differs from its ground truth (a lost or an unanswered sample)."""
+    whose sample count (``counts``: messages, samples for the batched topics) differs from its
+    ground truth (a lost or an unanswered sample)."""
     notes = []
     for wheel, s in wheels.items():
         n = s.gt_stamp_ns.size
@@ -116,7 +120,7 @@ def data_checks(wheels: dict[str, WheelSeries], counts: dict[str, int]) -> list[
             # A controller that stops sends one last zero-torque command after its last answer.
             allowed = (n, n + 1) if leaf == 'motor_torque_command' else (n,)
             if topic in counts and counts[topic] not in allowed:
-                notes.append(f'{topic}: {counts[topic]} messages, {wheel}/ground_truth has {n} '
+                notes.append(f'{topic}: {counts[topic]} samples, {wheel}/ground_truth has {n} '
                              '(samples lost or not answered)')
     return notes
 
@@ -158,8 +162,13 @@ def load_run(bag: str | Path, plant_file: str | Path | None = None) -> RunData:
     counts: dict[str, int] = {}
     try:
         with AnyReader([bag]) as reader:
+            batched = (GROUND_TRUTH.leaf, CONTROLLER_STATE.leaf)
             for c in reader.connections:
-                counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
+                # the batched topics are counted by their samples, below
+                if c.topic.rsplit('/', 1)[-1] in batched:
+                    counts.setdefault(c.topic, 0)
+                else:
+                    counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
             wanted = [c for c in reader.connections if c.topic.rsplit('/', 1)[-1] in (
                 GROUND_TRUTH.leaf, CONTROLLER_STATE.leaf, TORQUE_REFERENCE.leaf)
                 or c.topic in (VEHICLE_VELOCITY.name(), GEAR_COLLISIONS.name(),
@@ -169,15 +178,21 @@ def load_run(bag: str | Path, plant_file: str | Path | None = None) -> RunData:
                 leaf = conn.topic.rsplit('/', 1)[-1]
                 wheel = conn.topic.strip('/').split('/')[0]
                 if leaf == 'ground_truth':
-                    gt.setdefault(wheel, []).append((
-                        _stamp_ns(m.header), m.torsion_angle_rad, m.torsional_velocity_radps,
-                        m.joint_torque_nm, m.motor_torque_nm, m.load_velocity_radps,
-                        m.backlash_width_rad))
+                    rows = gt.setdefault(wheel, [])
+                    for x in samples_of(m):
+                        rows.append((
+                            _stamp_ns(x.header), x.torsion_angle_rad, x.torsional_velocity_radps,
+                            x.joint_torque_nm, x.motor_torque_nm, x.load_velocity_radps,
+                            x.backlash_width_rad))
+                        counts[conn.topic] += 1
                 elif leaf == 'controller_state':
-                    methods.add(m.method)
-                    cs.setdefault(wheel, []).append((
-                        _stamp_ns(m.header), m.reference_nm, m.joint_torque_estimate_nm,
-                        m.joint_torque_reference_filtered_nm))
+                    rows = cs.setdefault(wheel, [])
+                    for x in samples_of(m):
+                        methods.add(x.method)
+                        rows.append((
+                            _stamp_ns(x.header), x.reference_nm, x.joint_torque_estimate_nm,
+                            x.joint_torque_reference_filtered_nm))
+                        counts[conn.topic] += 1
                 elif leaf == 'torque_reference':
                     t0 = _stamp_ns(m.header)
                     times = np.array([(t0 + duration_ns(p.time_from_start)) / 1e9

@@ -23,6 +23,7 @@ from __future__ import annotations
 import datetime as _dt
 import os
 import shutil
+import struct
 import subprocess
 import time
 from dataclasses import dataclass
@@ -38,8 +39,8 @@ from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-from rgiwm_common.contract import (LATCHED_QOS, RECORDER_DEPTH, STREAM_QOS, WHEELS,
-                                   recorded_topics)
+from rgiwm_common.contract import (BATCHED_TOPICS, LATCHED_QOS, RECORDER_DEPTH, STREAM_QOS,
+                                   WHEELS, recorded_topics)
 
 __all__ = [
     'WHEELS', 'BagWriter', 'BagWriterError', 'TopicSpec', 'default_output_dir', 'default_topics',
@@ -180,11 +181,26 @@ def _iso(t: float | None) -> str | None:
     return _dt.datetime.fromtimestamp(t, _dt.UTC).astimezone().isoformat(timespec='milliseconds')
 
 
+#: Message types whose messages are batches of per-step samples (a sequence ``samples`` first).
+_BATCH_TYPES = frozenset(t.msgtype for t in BATCHED_TOPICS)
+
+
+def _sample_count(data: bytes | memoryview) -> int:
+    """The length of the first field, a sequence, of a serialized message (CDR: a uint32
+    after the 4-byte encapsulation header, whose second byte says the byte order)."""
+    if len(data) < 8:
+        return 0
+    return struct.unpack_from('<I' if data[1] & 1 else '>I', data, 4)[0]
+
+
 class BagWriter:
     """A rosbag2 MCAP bag being recorded, plus its run.yaml.
 
     ``write(i, log_time_ns, data)`` stores the serialized CDR bytes of topic ``topics[i]``.
-    Counters: ``received[i]`` (handed to write) and ``written[i]`` (accepted by the storage).
+    Counters: ``received[i]`` (handed to write) and ``written[i]`` (accepted by the storage);
+    for a topic of batches (``samples``, the contract's BATCHED_TOPICS' types) also
+    ``samples[i]``, the per-step samples the written messages hold (the sequence count after
+    the CDR encapsulation header), None for the others.
     Not thread-safe: call everything from one thread.
     """
 
@@ -217,6 +233,8 @@ class BagWriter:
             for t in self.topics]
         self.received = [0] * len(self.topics)
         self.written = [0] * len(self.topics)
+        self.samples: list[int | None] = [0 if t.msgtype in _BATCH_TYPES else None
+                                          for t in self.topics]
         self._last_flush = time.monotonic()
         self._closed = False
         params_dir = self.path / 'params'
@@ -244,6 +262,8 @@ class BagWriter:
         self.received[index] += 1
         self._writer.write(self._connections[index], log_time_ns, data)
         self.written[index] += 1
+        if self.samples[index] is not None:
+            self.samples[index] += _sample_count(data)
 
     def maybe_flush(self) -> bool:
         """Flush if the last flush is at least flush_period_s ago; True if it flushed."""
@@ -266,9 +286,10 @@ class BagWriter:
             storage.bio.flush()
 
     def counts(self) -> dict[str, dict[str, int]]:
-        """Per topic name: ``{'received': n, 'written': n}``."""
-        return {t.name: {'received': r, 'written': w}
-                for t, r, w in zip(self.topics, self.received, self.written)}
+        """Per topic name: ``{'received': n, 'written': n}``, and ``'samples': n`` for a
+        topic of batches."""
+        return {t.name: {'received': r, 'written': w, **({} if n is None else {'samples': n})}
+                for t, r, w, n in zip(self.topics, self.received, self.written, self.samples)}
 
     def _write_run_yaml(self) -> None:
         info = dict(self.run_info)

@@ -29,7 +29,7 @@ from rosbags.highlevel import AnyReader
 
 from rgiwm_bags.bagdata import _find_drivetrain
 from rgiwm_common import WHEELS, read_yaml
-from rgiwm_common.contract import ENCODERS, GROUND_TRUTH, header_stamp_ns
+from rgiwm_common.contract import ENCODERS, GROUND_TRUTH, header_stamp_ns, samples_of
 from rgiwm_common.metrics import detect_collisions
 from rgiwm_common.plant_params import WheelParams
 
@@ -86,13 +86,14 @@ def load_car_run(bag: str | Path) -> CarRun:
         for conn, _, raw in reader.messages(connections=conns):
             m = reader.deserialize(raw, conn.msgtype)
             wheel, leaf = conn.topic.strip('/').split('/', 1)
-            stamp = header_stamp_ns(m)
+            stamp = header_stamp_ns(m) if leaf != 'controller_state' else 0
             if leaf == 'encoders' and len(m.position) == 2:
                 enc.setdefault(wheel, []).append((stamp, m.position[0], m.position[1]))
             elif leaf == 'motor_torque_command' and len(m.effort) == 1:
                 cmd.setdefault(wheel, []).append((stamp, m.effort[0]))
-            elif leaf == 'controller_state':
-                est.setdefault(wheel, []).append((stamp, m.joint_torque_estimate_nm))
+            elif leaf == 'controller_state':   # batches of samples (docs/topics.md)
+                est.setdefault(wheel, []).extend(
+                    (header_stamp_ns(x), x.joint_torque_estimate_nm) for x in samples_of(m))
     for src, dst in ((enc, run.encoders), (cmd, run.commands), (est, run.estimate)):
         for w, rows in src.items():
             dst[w] = np.array(sorted(rows), dtype=np.float64)

@@ -27,7 +27,8 @@ from typing import Any
 import numpy as np
 from rosbags.highlevel import AnyReader
 
-from rgiwm_common.contract import CONTROLLER_STATE, WHEELS, header_stamp_ns, topic_by_name
+from rgiwm_common.contract import (CONTROLLER_STATE, WHEELS, header_stamp_ns, samples_of,
+                                   topic_by_name)
 
 __all__ = ['PreMeshSummary', 'load_pre_mesh', 'summarise', 'format_pre_mesh',
            'log_pre_mesh_rerun', 'pre_mesh_report_lines', 'PHASE_NAMES']
@@ -108,14 +109,15 @@ def _load(bag: str) -> dict[str, PreMeshSummary]:
         conns = [c for c in reader.connections
                  if c.topic in CONTROLLER_STATE.names(WHEELS)]
         for conn, _, raw in reader.messages(connections=conns):
-            m = reader.deserialize(raw, conn.msgtype)
-            if not hasattr(m, 'phase'):
-                return {}
             _, wheel = topic_by_name(conn.topic)
-            rows.setdefault(wheel, []).append((
-                header_stamp_ns(m), int(m.phase),
-                float(m.motor_torque_command_nm), float(m.mesh_detected_time_s),
-                float(m.torsion_angle_at_mesh_rad)))
+            out_rows = rows.setdefault(wheel, [])
+            for x in samples_of(reader.deserialize(raw, conn.msgtype)):   # batches of samples
+                if not hasattr(x, 'phase'):
+                    return {}
+                out_rows.append((
+                    header_stamp_ns(x), int(x.phase),
+                    float(x.motor_torque_command_nm), float(x.mesh_detected_time_s),
+                    float(x.torsion_angle_at_mesh_rad)))
     out = {}
     for wheel, r in rows.items():
         s = summarise(wheel, r)

@@ -326,7 +326,8 @@ def main(argv: Sequence[str] | None = None) -> int:
               f'{args.executor}{f" {pace.takes} takes" if batch else ""})', file=sys.stderr)
         for name, c in writer.counts().items():
             if c['received']:
-                print(f'recorder:   {name}: received {c["received"]}, written {c["written"]}',
+                print(f'recorder:   {name}: received {c["received"]}, written {c["written"]}'
+                      + (f' ({c["samples"]} samples)' if 'samples' in c else ''),
                       file=sys.stderr)
         print(f'recorder: closed {writer.path}', flush=True)
         return rc

@@ -3,7 +3,9 @@
 Usage: publisher_helper.py --spec TOPIC:KIND[:latched] ... --count N [--rate HZ] [--hold S]
 
 KIND is ``joint_state`` (sensor_msgs/JointState), ``ground_truth``
-(rgiwm_interfaces/WheelGroundTruth), ``controller_state`` (rgiwm_interfaces/WheelControllerState),
+(rgiwm_interfaces/WheelGroundTruthArray), ``controller_state``
+(rgiwm_interfaces/WheelControllerStateArray; both arrays of one sample per message: message k
+holds sample k),
 ``twist`` (geometry_msgs/TwistStamped), ``clock`` (rosgraph_msgs/Clock) or ``trajectory``
 (trajectory_msgs/JointTrajectory, published once). Message k of every topic carries k in its
 stamp (k ms) and in a field (position[0] = k, motor_angle_rad = k, ...), and frame_id holds
@@ -21,7 +23,8 @@ import time
 import rclpy
 from rclpy.duration import Duration
 from geometry_msgs.msg import TwistStamped
-from rgiwm_interfaces.msg import WheelControllerState, WheelGroundTruth
+from rgiwm_interfaces.msg import (WheelControllerState, WheelControllerStateArray,
+                                  WheelGroundTruth, WheelGroundTruthArray)
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -31,6 +34,13 @@ from rgiwm_common.contract_ros import qos_profile, to_time_msg
 
 
 def fill(kind, msg, k, wall_ns):
+    if kind in ('ground_truth', 'controller_state'):   # an array of one sample
+        fill_sample(kind, msg.samples[0], k, wall_ns)
+        return msg
+    return fill_sample(kind, msg, k, wall_ns)
+
+
+def fill_sample(kind, msg, k, wall_ns):
     if kind == 'clock':
         to_time_msg(k * 1_000_000, out=msg.clock)
         return msg
@@ -67,15 +77,19 @@ def main():
     args = ap.parse_args()
     rclpy.init()
     node = rclpy.create_node('publisher_helper')
-    types = {'joint_state': JointState, 'ground_truth': WheelGroundTruth, 'clock': Clock,
-             'trajectory': JointTrajectory, 'controller_state': WheelControllerState,
+    types = {'joint_state': JointState, 'ground_truth': WheelGroundTruthArray, 'clock': Clock,
+             'trajectory': JointTrajectory, 'controller_state': WheelControllerStateArray,
              'twist': TwistStamped}
+    samples = {'ground_truth': WheelGroundTruth, 'controller_state': WheelControllerState}
     pubs = []
     for spec in args.spec:
         parts = spec.split(':')
         topic, kind, latched = parts[0], parts[1], 'latched' in parts[2:]
         qos = qos_profile(LATCHED_QOS if latched else QosSpec(depth=args.depth))
-        pubs.append((kind, node.create_publisher(types[kind], topic, qos), types[kind]()))
+        msg = types[kind]()
+        if kind in samples:
+            msg.samples = [samples[kind]()]
+        pubs.append((kind, node.create_publisher(types[kind], topic, qos), msg))
     deadline = time.monotonic() + 10.0
     while time.monotonic() < deadline and not all(
             p.get_subscription_count() > 0 or k == 'trajectory' for k, p, _ in pubs):

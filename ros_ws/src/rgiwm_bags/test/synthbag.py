@@ -19,6 +19,9 @@ L = 0.0366
 H = L / 2
 N = 3001  # samples: 0 .. 3 s
 DT_NS = 1_000_000
+#: samples per ground-truth / controller-state message (recorder_batch_steps; the last of the
+#: run holds N % BATCH = 1)
+BATCH = 10
 
 #: per method and wheel: [(collision time s, flank, peak time s, peak N m)]; the rear_right
 #: wheel gets the same events 0.1 s later and peaks scaled by 0.8.
@@ -70,6 +73,17 @@ def write_run(path, method, plant_file=None, scenario='synthetic', diagnostics=(
     Hd = store.types['std_msgs/msg/Header']
     G = store.types['rgiwm_interfaces/msg/WheelGroundTruth']
     C = store.types['rgiwm_interfaces/msg/WheelControllerState']
+    GA = store.types['rgiwm_interfaces/msg/WheelGroundTruthArray']
+    CA = store.types['rgiwm_interfaces/msg/WheelControllerStateArray']
+    batches = {(topic, wheel): [] for wheel in WHEELS
+               for topic in (GROUND_TRUTH.name(wheel), CONTROLLER_STATE.name(wheel))}
+
+    def batched(topic, wheel, sample, k):
+        batch = batches[(topic, wheel)]
+        batch.append(sample)
+        if len(batch) == BATCH or k == N - 1:
+            put(topic, (GA if 'ground_truth' in topic else CA)(list(batch)), k)
+            batch.clear()
     GC = store.types['rgiwm_interfaces/msg/GearCollision']
     TW = store.types['geometry_msgs/msg/TwistStamped']
     Tw = store.types['geometry_msgs/msg/Twist']
@@ -99,14 +113,14 @@ def write_run(path, method, plant_file=None, scenario='synthetic', diagnostics=(
     for k in range(N):
         for wheel, (t, dth, ts, ref, est) in sig.items():
             contact = 1 if dth[k] > H else (2 if dth[k] < -H else 0)
-            put(GROUND_TRUTH.name(wheel), G(
+            batched(GROUND_TRUTH.name(wheel), wheel, G(
                 hdr(k), motor_angle_rad=0.0, load_angle_rad=0.0, motor_velocity_radps=0.0,
                 load_velocity_radps=10.0 * t[k], torsion_angle_rad=float(dth[k]),
                 torsional_velocity_radps=float(k), joint_torque_nm=float(ts[k]),
                 motor_torque_nm=float(ref[k]) if method == 'conventional' else float(ts[k]) + 1,
                 slip_ratio=0.0, friction_coefficient=0.0, driving_force_n=0.0,
                 backlash_width_rad=L, contact=contact), k)
-            put(CONTROLLER_STATE.name(wheel), C(
+            batched(CONTROLLER_STATE.name(wheel), wheel, C(
                 hdr(k), method=method, step=k, reference_nm=float(ref[k]),
                 joint_torque_reference_filtered_nm=float(ref[k]) if method == 'proposed'
                 else float('nan'),

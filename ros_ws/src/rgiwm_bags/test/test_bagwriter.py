@@ -23,7 +23,7 @@ def store():
     return make_typestore()
 
 
-def _gt(store, k):
+def _gt_sample(store, k):
     T = store.types['builtin_interfaces/msg/Time']
     H = store.types['std_msgs/msg/Header']
     G = store.types['rgiwm_interfaces/msg/WheelGroundTruth']
@@ -33,7 +33,18 @@ def _gt(store, k):
                   joint_torque_nm=0.5 * k, motor_torque_nm=1.0, slip_ratio=0.0,
                   friction_coefficient=0.0, driving_force_n=0.0, backlash_width_rad=0.0366,
                   contact=0)
-    return store.serialize_cdr(G(H(T(sec, nsec), 'x'), **fields), G.__msgtype__)
+    return G(H(T(sec, nsec), 'x'), **fields)
+
+
+def _gt(store, k):
+    G = store.types['rgiwm_interfaces/msg/WheelGroundTruth']
+    return store.serialize_cdr(_gt_sample(store, k), G.__msgtype__)
+
+
+def _gt_batch(store, ks):
+    """A WheelGroundTruthArray of the samples ``ks`` (what the simulator publishes)."""
+    A = store.types['rgiwm_interfaces/msg/WheelGroundTruthArray']
+    return store.serialize_cdr(A([_gt_sample(store, k) for k in ks]), A.__msgtype__)
 
 
 def test_default_topics_cover_the_contract():
@@ -68,7 +79,8 @@ def test_parse_topic_args():
 def test_type_hashes_match_the_installed_interfaces(store):
     """rosbags' RIHS01 hashes of our types equal those rosidl generated (ROS readers check them)."""
     files = find_msg_files('rgiwm_interfaces')
-    assert {f.stem for f in files} == {'GearCollision', 'WheelControllerState', 'WheelGroundTruth'}
+    assert {f.stem for f in files} == {'GearCollision', 'WheelControllerState', 'WheelGroundTruth',
+                                       'WheelControllerStateArray', 'WheelGroundTruthArray'}
     for spec in default_topics():
         pkg, _, name = spec.msgtype.split('/')
         for prefix in os.environ['AMENT_PREFIX_PATH'].split(os.pathsep):
@@ -99,36 +111,42 @@ def test_default_output_dir():
 
 
 def test_written_bag_opens_with_rosbags_and_mcap(tmp_path, store):
-    topics = [TopicSpec('/rear_left/ground_truth', 'rgiwm_interfaces/msg/WheelGroundTruth')]
+    """The ground truth as recorded: batches of 10 samples (WheelGroundTruthArray), the last
+    one shorter; rosbags and the mcap library read it, run.yaml counts the samples."""
+    topics = [TopicSpec('/rear_left/ground_truth', 'rgiwm_interfaces/msg/WheelGroundTruthArray')]
     param = tmp_path / 'plant.yaml'
     param.write_text('/**:\n  ros__parameters:\n    gear_ratio: 4.1739\n')
     w = BagWriter(tmp_path / 'bag', topics, store, {'scenario': 's', 'method': 'proposed'},
                   attach=[param])
     run = yaml.safe_load((w.path / 'run.yaml').read_text())
     assert run['closed_cleanly'] is False and run['stop_wall_time'] is None
-    for k in range(100):
-        w.write(0, 1_000 + k, _gt(store, k))
+    n = 95
+    for first in range(0, n, 10):
+        w.write(0, 1_000 + first, _gt_batch(store, range(first, min(first + 10, n))))
     w.close()
     run = yaml.safe_load((w.path / 'run.yaml').read_text())
     assert run['closed_cleanly'] is True and run['scenario'] == 's'
     assert run['topics']['/rear_left/ground_truth'] == {
-        'type': 'rgiwm_interfaces/msg/WheelGroundTruth', 'latched': False,
-        'received': 100, 'written': 100}
+        'type': 'rgiwm_interfaces/msg/WheelGroundTruthArray', 'latched': False,
+        'received': 10, 'written': 10, 'samples': n}
     assert (w.path / 'params' / 'plant.yaml').read_text() == param.read_text()
     with AnyReader([w.path]) as r:  # decodes from the embedded definitions alone
-        vals = [r.deserialize(raw, c.msgtype).motor_angle_rad for c, _, raw in r.messages()]
-    assert vals == [float(k) for k in range(100)]
+        vals = [x.motor_angle_rad for c, _, raw in r.messages()
+                for x in r.deserialize(raw, c.msgtype).samples]
+    assert vals == [float(k) for k in range(n)]
     with open(w.mcap_path, 'rb') as f:
         reader = make_reader(f)
         summary = reader.get_summary()
-        assert summary.statistics.message_count == 100
+        assert summary.statistics.message_count == 10
         (schema,) = summary.schemas.values()
-        assert schema.name == 'rgiwm_interfaces/msg/WheelGroundTruth'
+        assert schema.name == 'rgiwm_interfaces/msg/WheelGroundTruthArray'
         assert schema.encoding == 'ros2msg' and b'MSG: std_msgs/Header' in schema.data
+        assert b'MSG: rgiwm_interfaces/WheelGroundTruth\n' in schema.data
         (channel,) = summary.channels.values()
         assert channel.message_encoding == 'cdr'
         assert 'reliable' in channel.metadata['offered_qos_profiles']
-        assert sum(1 for _ in reader.iter_messages()) == 100
+        sizes = [len(m.data) for _, _, m in reader.iter_messages()]
+    assert len(sizes) == 10 and sizes[-1] < sizes[0]   # the last batch: 5 samples
 
 
 def test_flush_and_reindex_of_a_cut_file(tmp_path, store):

@@ -16,6 +16,7 @@ import yaml
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
+from rgiwm_common.contract import samples_of
 from rgiwm_bags.bagindex import bag_is_readable
 from rosproc import require_confined, start_publisher, start_recorder
 
@@ -26,14 +27,15 @@ def _confined():
 
 
 def _read(bag, topic):
-    """[(k, msg)] of a topic; k from the stamp (ms), as publisher_helper.py writes it."""
+    """[(k, msg)] of a topic; k from the stamp (ms), as publisher_helper.py writes it; the
+    samples of a batched topic (ground truth, controller state) one by one."""
     out = []
     with AnyReader([bag]) as r:
         conns = [c for c in r.connections if c.topic == topic]
         for c, _, raw in r.messages(connections=conns):
-            m = r.deserialize(raw, c.msgtype)
-            st = m.clock if c.msgtype == 'rosgraph_msgs/msg/Clock' else m.header.stamp
-            out.append(((st.sec * 1_000_000_000 + st.nanosec) // 1_000_000, m))
+            for m in samples_of(r.deserialize(raw, c.msgtype)):
+                st = m.clock if c.msgtype == 'rosgraph_msgs/msg/Clock' else m.header.stamp
+                out.append(((st.sec * 1_000_000_000 + st.nanosec) // 1_000_000, m))
     return out
 
 

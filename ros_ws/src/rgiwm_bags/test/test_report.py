@@ -199,7 +199,9 @@ def test_report_writes_the_rrd_too_and_rerun_reads_our_mcap(bags, tmp_path):
     rows, _, _ = _rrd_rows(conv)
     topics = {p for p in rows if 'ground_truth' in p or 'controller_state' in p}
     assert any('rear_left/ground_truth' in p for p in topics), sorted(rows)[:20]
-    assert max(rows[p] for p in topics) >= synthbag.N
+    # one row per message: the batches of the ground truth and the controller state (every
+    # sample is in its row; the report's own .rrd above has one row per sample)
+    assert max(rows[p] for p in topics) >= -(-synthbag.N // synthbag.BATCH)
     res = subprocess.run(['rerun', 'rrd', 'verify', str(conv)], capture_output=True, text=True,
                          timeout=120)
     assert res.returncode == 0, res.stdout + res.stderr
@@ -215,7 +217,7 @@ def test_data_checks_name_gaps_and_count_mismatches():
     notes = data_checks({'rear_left': s}, {'/rear_left/encoders': st.size,
                                            '/rear_left/motor_torque_command': st.size - 1})
     assert notes == ['rear_left/ground_truth: 3 samples missing in 2 gaps',
-                     f'/rear_left/motor_torque_command: {st.size - 1} messages, rear_left/'
+                     f'/rear_left/motor_torque_command: {st.size - 1} samples, rear_left/'
                      f'ground_truth has {st.size} (samples lost or not answered)']
     assert data_checks({'rear_left': s}, {'/rear_left/encoders': st.size})[1:] == []
 

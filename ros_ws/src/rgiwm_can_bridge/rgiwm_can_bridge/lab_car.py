@@ -5,7 +5,9 @@ frames: exactly ``fake_car.FakeCar``, nothing of it on ROS) and the rig's own in
 which knows the plant's true state. This process is both, so that a lab run is recorded and
 reported like a simulator run: besides the CAN frames it publishes, as node ``/fake_car``,
 
-- ``/<wheel>/ground_truth`` (rgiwm_interfaces/WheelGroundTruth), ``/vehicle/velocity`` and
+- ``/<wheel>/ground_truth`` (rgiwm_interfaces/WheelGroundTruthArray: ``recorder_batch_steps``
+  of the parameter file, 1..100, default 10, consecutive samples per message; the partial batch
+  at the end of the run or on SIGINT), ``/vehicle/velocity`` (one per sample) and
   ``/gear_collisions`` exactly as rgiwm_sim does, stamped with the sample's virtual time
   ``k * T`` (the same stamps as the bridge's encoder messages: docs/can.md, "Time");
 - ``/fake_car/diagnostics`` (diagnostic_msgs/DiagnosticArray): steps, frames, the inverters'
@@ -51,14 +53,15 @@ from rgiwm_can_bridge.fake_car import (FakeCar, LockstepError, SimPlantAdapter, 
 from rgiwm_can_bridge.node import profiled
 from rgiwm_can_bridge.params import FakeCarParams, bus_kwargs, load_fake_car_params
 from rgiwm_common import ParameterError
+from rgiwm_common.batch import SampleBatcher
 from rgiwm_common.cdr import (GROUND_TRUTH_VALUES, TWIST_VALUES, checked_order, twist_stamped,
-                              wheel_ground_truth)
+                              wheel_ground_truth_array)
 from rgiwm_common.contract import (ENCODERS, FAKE_CAR_DIAGNOSTICS, GEAR_COLLISIONS, GROUND_TRUTH,
                                    VEHICLE_VELOCITY, encoder_subscribers_expected)
 from rgiwm_common.contract_ros import qos_profile, to_time_msg
 from rgiwm_common.metrics import CollisionDetector
 from rgiwm_common.noderun import run_node
-from rgiwm_interfaces.msg import GearCollision, WheelGroundTruth
+from rgiwm_interfaces.msg import GearCollision, WheelGroundTruth, WheelGroundTruthArray
 from rgiwm_sim.plant import Plant, load_plant_params
 
 __all__ = ['main', 'FAKE_CAR_NODE']
@@ -67,10 +70,12 @@ FAKE_CAR_NODE = '/fake_car'
 EXIT_LOOP_BROKEN = 3
 _DIAG_PERIOD_NS = 1_000_000_000
 def truth_codecs(wheels: Sequence[str]) -> tuple[list, Any]:
-    """The fixed-layout codecs (rgiwm_common.cdr) of each wheel's ground truth (frame id: the
-    wheel) and of the vehicle velocity (frame id ``base_link``), built from the rclpy classes'
-    fields; raises RuntimeError when their values are not the ones this module packs."""
-    truth = [wheel_ground_truth(w, WheelGroundTruth.get_fields_and_field_types())
+    """The fixed-layout codecs (rgiwm_common.cdr) of each wheel's ground-truth batches (frame
+    id: the wheel) and of the vehicle velocity (frame id ``base_link``), built from the rclpy
+    classes' fields; raises CdrLayoutError when their values are not the ones this module
+    packs."""
+    truth = [wheel_ground_truth_array(w, WheelGroundTruth.get_fields_and_field_types(),
+                                      WheelGroundTruthArray.get_fields_and_field_types())
              for w in wheels]
     velocity = twist_stamped('base_link', TwistStamped.get_fields_and_field_types())
     for codec in truth:
@@ -93,14 +98,15 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
 class _Truth:
     """Publishes the plant's ground truth of each sample (the rig's instrumentation)."""
 
-    def __init__(self, node: Any, plant: Any, wheels: Sequence[str], period_ns: int) -> None:
+    def __init__(self, node: Any, plant: Any, wheels: Sequence[str], period_ns: int,
+                 batch_steps: int) -> None:
         self._GearCollision, self._WheelGroundTruth = GearCollision, WheelGroundTruth
         self.plant = plant
         self.wheels = list(wheels)
         self.period_ns = period_ns
         names = list(plant.params.wheel_names)
         self._index = [names.index(w) for w in self.wheels]
-        self.truth_pubs = [node.create_publisher(WheelGroundTruth, GROUND_TRUTH.name(w),
+        self.truth_pubs = [node.create_publisher(WheelGroundTruthArray, GROUND_TRUTH.name(w),
                                                  qos_profile(GROUND_TRUTH.qos))
                            for w in self.wheels]
         self.vehicle_pub = node.create_publisher(TwistStamped, VEHICLE_VELOCITY.name(),
@@ -113,7 +119,10 @@ class _Truth:
         self.collisions = [0] * len(self.wheels)
         # published as their serialized bytes (docs/can.md, "Message path"): the same
         # messages as the objects rclpy would serialize, without building them
-        self._truth_codecs, self._velocity_codec = truth_codecs(self.wheels)
+        truth, self._velocity_codec = truth_codecs(self.wheels)
+        # batch_steps samples per ground-truth message (issue 13; read by the recorder only)
+        self._batchers = [SampleBatcher(c, batch_steps, p.publish)
+                          for c, p in zip(truth, self.truth_pubs)]
         self._half_backlash = [0.5 * b for b in self._backlash]
         self._backlash_f = [float(b) for b in self._backlash]
 
@@ -126,6 +135,11 @@ class _Truth:
                 p.joint_torque_nm().copy(), p.motor_torque_nm().copy(), p.slip().copy(),
                 p.friction_coefficient().copy(), p.driving_force_n().copy(),
                 float(p.vehicle_speed_mps()))
+
+    def flush(self) -> None:
+        """The partial ground-truth batches (the end of the run, a stop): no sample lost."""
+        for batcher in self._batchers:
+            batcher.flush()
 
     def publish(self, k: int) -> None:
         """Ground truth of sample ``k`` (the plant's present state), stamped ``k * T``."""
@@ -142,10 +156,10 @@ class _Truth:
             contact = (WGT.CONTACT_POSITIVE if theta_s > half else
                        WGT.CONTACT_NEGATIVE if theta_s < -half else WGT.CONTACT_GAP)
             # GROUND_TRUTH_VALUES' order
-            self.truth_pubs[j].publish(self._truth_codecs[j].pack(
+            self._batchers[j].append(
                 stamp_ns, float(thm[i]), float(thl[i]), float(wm[i]), float(wl[i]), theta_s,
                 dtheta_s, float(ts[i]), float(tm[i]), float(slip[i]), float(mu[i]),
-                float(fd[i]), self._backlash_f[j], contact))
+                float(fd[i]), self._backlash_f[j], contact)
             hit = self.detectors[j].update(stamp_ns, theta_s, dtheta_s)
             if hit is not None:
                 self.collisions[j] += 1
@@ -303,7 +317,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             params, plant = _build(args)
             holder['params'], holder['plant'] = params, plant
             self.truth = _Truth(self, plant, params.wheels,
-                                int(round(params.period_s * 1e9)))
+                                int(round(params.period_s * 1e9)), params.recorder_batch_steps)
             self.diag = _Diagnostics(self, args.mode)
 
     def drive(node: LabCarNode, executor: Any, stop: Any) -> int:
@@ -333,6 +347,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 finally:
                     if truth_thread is not None:
                         truth_thread.close()
+                    node.truth.flush()   # after the thread: every sample, in order
         except LockstepError as err:
             print(f'fake_car: {err}', file=sys.stderr, flush=True)
             return EXIT_LOOP_BROKEN

@@ -21,6 +21,7 @@ from typing import Any, TypeVar
 from collections.abc import Mapping
 
 from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
+from rgiwm_common.batch import RECORDER_BATCH_STEPS_BOUNDS
 
 from rgiwm_can_bridge.codec import WHEEL_CODES, WHEELS
 from rgiwm_can_bridge.safety import (MAX_FRAME_TORQUE_NM, TIMEOUT_MAX_S, TIMEOUT_MIN_S,
@@ -120,6 +121,10 @@ class FakeCarParams:
     #: fails (a hung bridge or controller stops virtual time; this ends it)
     lockstep_timeout_s: float = dataclasses.field(default=30.0,
                                                   metadata={'min': 0.1, 'max': 600.0})
+    #: the lab car (lab_car.py) only: ground-truth samples per <wheel>/ground_truth message
+    #: (a WheelGroundTruthArray; issue 13), 1..100; the plain fake car has no ROS side
+    recorder_batch_steps: int = dataclasses.field(default=10,
+                                                  metadata=RECORDER_BATCH_STEPS_BOUNDS)
 
 
 def _build(cls: type[T], flat: Mapping[str, Any], where: str) -> T:

@@ -32,3 +32,7 @@ rgiwm_controller:
       reaction_torque_compensation: true          # bool, add the RFOB estimate to Tm (our reading of Fig. 5, docs/control.md)
       motor_torque_limit_nm: 100.0                # N m, |Tm| limit, both methods (not in the paper: our choice, above the 70 N m the scenario needs; must be <= the CAN bridge's safety.max_abs_torque_nm, checked at start-up)
       motor_torque_rate_limit_nm_per_s: 100000.0  # N m/s, |dTm/dt| limit, both methods (100 N m per 1 ms period; not in the paper)
+    # The node's own settings (rgiwm_control.design.ControllerNodeSettings; no design input).
+    # -p recorder_batch_steps:=N on the command line overrides.
+    node:
+      recorder_batch_steps: 10                    # controller states per <wheel>/controller_state message (1..100; issue 13); the last of a run (sent before the node exits) may hold fewer

@@ -19,8 +19,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
+from rgiwm_common.batch import RECORDER_BATCH_STEPS_BOUNDS
 
-__all__ = ['ControllerParams', 'Gains', 'design', 'sigmoid_x1', 'load_controller_params', 'METHODS']
+__all__ = ['ControllerParams', 'Gains', 'design', 'sigmoid_x1', 'load_controller_params', 'METHODS',
+           'ControllerNodeSettings', 'load_controller_node_settings']
 
 METHODS = ('proposed', 'conventional')
 
@@ -149,3 +151,26 @@ def load_controller_params(path: str | Path, node_name: str = 'rgiwm_controller'
     p = build_dataclass(ControllerParams, values, where=f'{path}: controller.')
     design(p)  # raise now, naming the field, if the design rules cannot be met
     return p
+
+
+@dataclass(frozen=True)
+class ControllerNodeSettings:
+    """The controller node's own settings (namespace ``node`` of its parameter file; no design
+    input: the control law never sees them)."""
+
+    #: Controller states per <wheel>/controller_state message (a WheelControllerStateArray;
+    #: issue 13): 1..100 answered samples; the partial batch goes out before the node exits.
+    recorder_batch_steps: int = field(default=10, metadata=RECORDER_BATCH_STEPS_BOUNDS)
+
+
+def load_controller_node_settings(path: str | Path | None, node_name: str = 'rgiwm_controller',
+                                  overrides: dict | None = None) -> ControllerNodeSettings:
+    """The ``node`` namespace of ``node_name`` (defaults when the file has none, or without a
+    file); ``overrides`` (the command line) win. Raises ParameterError naming the field."""
+    section = {}
+    if path:
+        section = read_ros_parameters(path, node_name).get('node') or {}
+        if not isinstance(section, dict):
+            raise ParameterError(f'{path}: node: must be a mapping of parameters')
+    values = {**flatten(section), **(overrides or {})}
+    return build_dataclass(ControllerNodeSettings, values, where=f'{path or "parameter"}: node.')

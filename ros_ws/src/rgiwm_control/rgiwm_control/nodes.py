@@ -32,7 +32,13 @@ typed take dropped them without a trace). The command and the controller state g
 bytes through the typed publishers (subscribers, bags and ``ros2 topic echo`` see the standard
 messages), stamped with the sample's own stamp; a sample whose stamp is not in the canonical
 form (``nanosec`` >= 1e9, another encoding) is answered with that stamp as it came, through
-message objects, as before.
+message objects, as before. The controller state, read by the recorder only, goes out in
+batches (rgiwm_interfaces/WheelControllerStateArray, :class:`rgiwm_common.batch.SampleBatcher`):
+``node.recorder_batch_steps`` of the parameter file (1..100, default 10; ``-p
+recorder_batch_steps:=N`` overrides) states per message; the partial batch is published on
+SIGINT/SIGTERM before the last zero-torque command and the drain, so the bag holds the state
+of every answered sample (a state with a non-canonical stamp goes out alone, after the batch
+before it).
 
 Reference generator::
 
@@ -50,11 +56,12 @@ import time
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 
-from rgiwm_interfaces.msg import WheelControllerState
+from rgiwm_interfaces.msg import WheelControllerState, WheelControllerStateArray
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from rgiwm_common import ParameterError, cdr
+from rgiwm_common.batch import SampleBatcher
 from rgiwm_common.cdr_ros import JointStateReader
 from rgiwm_common.contract import (CONTROLLER_STATE, ENCODERS, MOTOR_TORQUE_COMMAND,
                                    TORQUE_REFERENCE, WHEELS, duration_s, reference_joint, time_ns,
@@ -63,7 +70,8 @@ from rgiwm_common.contract_ros import qos_profile, to_duration_msg
 from rgiwm_common.logthrottle import LogThrottle
 from rgiwm_common.noderun import SubscriptionWaiter, run_node
 from rgiwm_control.core import ControllerCore
-from rgiwm_control.design import ControllerParams, load_controller_params
+from rgiwm_control.design import (ControllerParams, load_controller_node_settings,
+                                  load_controller_params)
 from rgiwm_control.law import make_controller
 from rgiwm_control.premesh import PHASE_FAULT, PRE_MESH_FAULT_EXIT_CODE
 from rgiwm_control.reference import Trajectory, load_scenario
@@ -88,6 +96,8 @@ class ControllerNode(Node):
         self.declare_parameter('expected_recorders', 0)
         # The scenario file, for its pre-meshing phase only (the reference comes on the topic).
         self.declare_parameter('scenario_file', '')
+        # Controller states per <wheel>/controller_state message; -1: the file's node namespace.
+        self.declare_parameter('recorder_batch_steps', -1)
         self._expected_recorders = int(self.get_parameter('expected_recorders').value)
         path = self.get_parameter('params_file').value
         method = self.get_parameter('method').value
@@ -100,6 +110,9 @@ class ControllerNode(Node):
         overrides = {'method': method} if method else {}
         params = (load_controller_params(path, overrides=overrides) if path
                   else ControllerParams(**overrides))
+        batch_steps = self.get_parameter('recorder_batch_steps').value
+        self.settings = load_controller_node_settings(
+            path, overrides={'recorder_batch_steps': batch_steps} if batch_steps != -1 else {})
         self.wheel = wheel
         self.params = params
         scenario_file = self.get_parameter('scenario_file').value
@@ -117,7 +130,8 @@ class ControllerNode(Node):
         self._step = 0
         self._cmd_pub = self.create_publisher(JointState, MOTOR_TORQUE_COMMAND.name(wheel),
                                               qos_profile(MOTOR_TORQUE_COMMAND.qos))
-        self._state_pub = self.create_publisher(WheelControllerState, CONTROLLER_STATE.name(wheel),
+        self._state_pub = self.create_publisher(WheelControllerStateArray,
+                                                CONTROLLER_STATE.name(wheel),
                                                 qos_profile(CONTROLLER_STATE.qos))
         self._ref_sub = self.create_subscription(JointTrajectory, TORQUE_REFERENCE.name(wheel),
                                                  self._on_reference,
@@ -131,9 +145,15 @@ class ControllerNode(Node):
         if self._cmd_codec.joint_names != (self.core.motor_joint,):
             raise RuntimeError(f'command codec for {self._cmd_codec.joint_names}, the core '
                                f'answers for {self.core.motor_joint}')
-        self._state_codec = cdr.checked_order(cdr.wheel_controller_state(
-            wheel, params.method, fields=WheelControllerState.get_fields_and_field_types()),
+        # The states go out in batches of recorder_batch_steps samples (issue 13: read by the
+        # recorder only; rgiwm_common.batch); the partial one before the node exits.
+        self._state_codec = cdr.checked_order(cdr.wheel_controller_state_array(
+            wheel, params.method, WheelControllerState.get_fields_and_field_types(),
+            WheelControllerStateArray.get_fields_and_field_types()),
             cdr.CONTROLLER_STATE_VALUES, 'rgiwm_control.nodes')
+        self._state_batcher = SampleBatcher(self._state_codec,
+                                            self.settings.recorder_batch_steps,
+                                            self._state_pub.publish)
         self.get_logger().info(
             f'{wheel}: {params.method} controller, T = {params.control_period_s * 1e3:g} ms; '
             f'waiting for {TORQUE_REFERENCE.name(wheel)} ({self.reference_joint})')
@@ -175,8 +195,10 @@ class ControllerNode(Node):
                                f'subscribed to {ENCODERS.name(self.wheel)}')
 
     def command_zero(self) -> None:
-        """On the way out: a last zero-torque command stamped 1 ns after the last accepted
-        sample (never after a rejected one: its stamp may be anything)."""
+        """On the way out: the partial batch of controller states (no state is lost), then a
+        last zero-torque command stamped 1 ns after the last accepted sample (never after a
+        rejected one: its stamp may be anything)."""
+        self._state_batcher.flush()
         if self.core.last_accepted_stamp_ns is not None:
             self._cmd_pub.publish(self._cmd_codec.pack(self.core.last_accepted_stamp_ns + 1,
                                                        0.0))
@@ -238,8 +260,7 @@ class ControllerNode(Node):
                     self.get_logger().info(f'{self.wheel}: {pm.event}')
                 pm.event = None
         # In cdr.CONTROLLER_STATE_VALUES' order (checked against the .msg at start-up).
-        state = self._state_codec.pack(
-            0 if stamp is not None else stamp_ns, self._step, out.reference_nm,
+        state = (self._step, out.reference_nm,
             out.joint_torque_reference_filtered_nm, out.joint_torque_estimate_nm,
             out.torsional_velocity_feedforward_radps, out.torsional_velocity_reference_radps,
             out.motor_velocity_reference_radps, out.motor_velocity_estimate_radps,
@@ -247,9 +268,14 @@ class ControllerNode(Node):
             out.motor_torque_command_nm, 1 if out.limited else 0, core.phase,
             core.reference_time_s(stamp_ns), core.torsion_angle_rad, detected_s, at_mesh_rad)
         if stamp is None:
-            self._state_pub.publish(state)
+            self._state_batcher.append(stamp_ns, *state)
         else:
-            self._state_pub.publish(_restamped(state, WheelControllerState, stamp))
+            # the rare path: the batch so far, then this state alone with its stamp as it came
+            self._state_batcher.flush()
+            msg = deserialize_message(self._state_codec.pack([(0, *state)]),
+                                      WheelControllerStateArray)
+            msg.samples[0].header.stamp = stamp
+            self._state_pub.publish(msg)
         self._step += 1
 
 

@@ -43,11 +43,14 @@ def procs():
 
 def run_controller(tmp_path: Path, procs: Processes, method: str, probe_args=(),
                    timeout_s: float = 40.0):
-    """controller_node (/rear_left, ``method``) against the probe; (controller end, data)."""
+    """controller_node (/rear_left, ``method``) against the probe; (controller end, data).
+    One controller state per message (``recorder_batch_steps`` 1): the probe reads the states
+    before the controller is stopped, so a partial batch would come after it (the batches and
+    the stop: tests/test_controller_stop_batches.py)."""
     out = tmp_path / 'probe.json'
     ctrl = procs.start([executable('rgiwm_control', 'controller_node'), '--ros-args',
                         '-r', f'__ns:=/{WHEEL}', '-p', f'params_file:={CONTROLLER_FILE}',
-                        '-p', f'method:={method}'])
+                        '-p', f'method:={method}', '-p', 'recorder_batch_steps:=1'])
     probe = procs.start(['python', HELPERS / 'rgiwm_controller_probe.py', '--out', out,
                          '--wheel', WHEEL, *probe_args])
     wait_exit(procs, probe, timeout_s, 'rgiwm_controller_probe')

@@ -348,8 +348,10 @@ def _sim(args) -> int:
 
 
 def lockstep_counts(run) -> dict[str, int]:
-    """Messages a complete lockstep run of ``run`` has on each per-step topic of the simulator
-    (steps 0 .. duration/T: one encoder and one ground-truth message per wheel and step)."""
+    """Samples a complete lockstep run of ``run`` has on each per-step topic of the simulator
+    (steps 0 .. duration/T: one encoder message and one ground-truth sample per wheel and step;
+    the ground truth's batches are counted by their samples, rgiwm_launch.policy.bag_problem).
+    """
     period_s = load_plant_params(run.plant_file).control_period_s
     n = int(round(run.duration_s / period_s)) + 1
     return {name: n for w in run.wheels for name in (ENCODERS.name(w), GROUND_TRUTH.name(w))}

@@ -193,8 +193,10 @@ def bag_problem(run_info: Mapping | None, required_topics: Iterable[str],
     The recorder writes run.yaml when it closes the bag: ``closed_cleanly``, and per topic
     ``received`` and ``written``. A bag is complete when it was closed cleanly, every received
     message was written, each of ``required_topics`` has at least one message, and each topic
-    of ``expected_counts`` exactly that many (a lockstep run's per-step topics: one message
-    per step; fewer means the recorder fell more than the publishers' history behind).
+    of ``expected_counts`` exactly that many samples (a lockstep run's per-step topics: one
+    sample per step; fewer means the recorder fell more than the publishers' history behind).
+    A topic of batches (ground truth: ``recorder_batch_steps`` samples per message) counts its
+    ``samples``, any other its ``written`` messages (one sample each).
     """
     if not run_info:
         return 'no run.yaml (the recorder did not close the bag)'
@@ -209,8 +211,10 @@ def bag_problem(run_info: Mapping | None, required_topics: Iterable[str],
         if not (topics.get(name) or {}).get('written'):
             return f'run.yaml: {name}: no message written'
     for name, n in sorted((expected_counts or {}).items()):
-        written = (topics.get(name) or {}).get('written', 0)
+        counts = topics.get(name) or {}
+        what = 'samples' if 'samples' in counts else 'messages'
+        written = counts.get('samples', counts.get('written', 0))
         if written != n:
             lost = f' ({n - written} lost samples)' if written < n else ''
-            return f'run.yaml: {name}: {written} messages written, the run had {n} steps{lost}'
+            return f'run.yaml: {name}: {written} {what} written, the run had {n} steps{lost}'
     return ''

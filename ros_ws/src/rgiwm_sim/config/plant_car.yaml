@@ -54,3 +54,4 @@ rgiwm_sim:
       expected_recorders: 0         # recorders that must listen before step 0 (scripts/sim.sh sets 1)
       clock_period_s: 0.01          # s of simulation time between /clock messages (100 Hz)
       progress_period_s: 1.0        # s of simulation time between progress lines on stderr; 0 = none
+      recorder_batch_steps: 10      # ground-truth samples per <wheel>/ground_truth message (1..100; issue 13); the last of a run may hold fewer

@@ -22,7 +22,11 @@ gets zero torque. The run ends after ``duration_s`` of simulation time (0: never
 Message path (issue 13, docs/performance.md): the per-step messages go out as bytes packed by
 the fixed-layout codecs of :mod:`rgiwm_common.cdr` (built once, from the rclpy classes'
 fields), through the typed publishers, so every subscriber, bag and ``ros2 topic echo`` sees
-the same standard messages. The commands are taken raw and read by
+the same standard messages. ``<wheel>/ground_truth``, read by the recorder only, carries
+``sim.recorder_batch_steps`` (1..100, default 10; ``-p recorder_batch_steps:=N`` overrides)
+consecutive samples per message (rgiwm_interfaces/WheelGroundTruthArray,
+:class:`rgiwm_common.batch.SampleBatcher`); the partial batch goes out when the run ends or is
+stopped, so the bag holds every sample. The commands are taken raw and read by
 :class:`rgiwm_common.cdr_ros.JointStateReader`: the codec for the expected layout, rclpy's
 ``deserialize_message`` for any other, so the gate gets the same ``(stamp, names, effort)`` as
 from a message object. Bytes that are no JointState at all are counted
@@ -44,12 +48,13 @@ from rclpy.node import Node
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
-from rgiwm_interfaces.msg import GearCollision, WheelGroundTruth
+from rgiwm_interfaces.msg import GearCollision, WheelGroundTruth, WheelGroundTruthArray
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
 from rgiwm_common import cdr
+from rgiwm_common.batch import RECORDER_BATCH_STEPS_BOUNDS, SampleBatcher
 from rgiwm_common.cdr_ros import JointStateReader
 from rgiwm_common.contract import (CLOCK, ENCODERS, GEAR_COLLISIONS, GROUND_TRUTH,
                                    MOTOR_TORQUE_COMMAND, SIM_DIAGNOSTICS, VEHICLE_VELOCITY,
@@ -82,6 +87,9 @@ class SimSettings:
     clock_period_s: float = field(default=0.01, metadata={'gt': 0.0})
     #: Print progress every this much simulation time [s]; 0: never.
     progress_period_s: float = field(default=1.0, metadata={'min': 0.0})
+    #: Ground-truth samples per <wheel>/ground_truth message (a WheelGroundTruthArray; issue
+    #: 13): 1..100 control steps; the partial batch goes out at the end of the run.
+    recorder_batch_steps: int = field(default=10, metadata=RECORDER_BATCH_STEPS_BOUNDS)
 
 
 def load_sim_config(path: str | Path | None) -> tuple[PlantParams, SimSettings]:
@@ -110,6 +118,7 @@ class SimNode(Node):
         # dynamic typing: `-p duration_s:=10` (an integer on the command line) is fine too.
         self.declare_parameter('duration_s', -1.0, ParameterDescriptor(dynamic_typing=True))
         self.declare_parameter('expected_recorders', -1)
+        self.declare_parameter('recorder_batch_steps', -1)
         plant_params, settings = load_sim_config(self.get_parameter('params_file').value)
         overrides = {}
         if self.get_parameter('mode').value:
@@ -121,6 +130,8 @@ class SimNode(Node):
             overrides['duration_s'] = float(duration)
         if self.get_parameter('expected_recorders').value >= 0:
             overrides['expected_recorders'] = self.get_parameter('expected_recorders').value
+        if self.get_parameter('recorder_batch_steps').value != -1:
+            overrides['recorder_batch_steps'] = self.get_parameter('recorder_batch_steps').value
         if overrides:
             values = {f: getattr(settings, f) for f in SimSettings.__dataclass_fields__}
             settings = build_dataclass(SimSettings, {**values, **overrides}, where='parameter ')
@@ -134,7 +145,7 @@ class SimNode(Node):
         def pub(msg_type, topic, wheel=None):
             return self.create_publisher(msg_type, topic.name(wheel), qos_profile(topic.qos))
         self._encoder_pubs = [pub(JointState, ENCODERS, w) for w in self.wheels]
-        self._truth_pubs = [pub(WheelGroundTruth, GROUND_TRUTH, w) for w in self.wheels]
+        self._truth_pubs = [pub(WheelGroundTruthArray, GROUND_TRUTH, w) for w in self.wheels]
         self._vehicle_pub = pub(TwistStamped, VEHICLE_VELOCITY)
         self._collision_pub = pub(GearCollision, GEAR_COLLISIONS)
         self._clock_pub = pub(Clock, CLOCK)
@@ -157,11 +168,15 @@ class SimNode(Node):
         # names and the frame ids are the constants of the layout. The layouts follow the .msg
         # files through the rclpy classes' fields.
         self._encoder_codecs = [cdr.encoder_codec(w) for w in self.wheels]
-        self._truth_codecs = [
-            cdr.checked_order(cdr.wheel_ground_truth(
-                w, fields=WheelGroundTruth.get_fields_and_field_types()),
-                cdr.GROUND_TRUTH_VALUES, 'rgiwm_sim.node')
-            for w in self.wheels]
+        # The ground truth goes out in batches of recorder_batch_steps samples (issue 13:
+        # read by the recorder only; rgiwm_common.batch).
+        self._truth_batchers = [
+            SampleBatcher(cdr.checked_order(cdr.wheel_ground_truth_array(
+                w, WheelGroundTruth.get_fields_and_field_types(),
+                WheelGroundTruthArray.get_fields_and_field_types()),
+                cdr.GROUND_TRUTH_VALUES, 'rgiwm_sim.node'), settings.recorder_batch_steps,
+                pub_.publish)
+            for w, pub_ in zip(self.wheels, self._truth_pubs)]
         self._velocity_codec = cdr.checked_order(cdr.twist_stamped(
             'base_link', fields=TwistStamped.get_fields_and_field_types()), cdr.TWIST_VALUES,
             'rgiwm_sim.node')
@@ -216,12 +231,12 @@ class SimNode(Node):
         slip, mu = p.slip().tolist(), p.friction_coefficient().tolist()
         fd = p.driving_force_n().tolist()
         gap, positive, negative = self._contact
-        for i, pub in enumerate(self._truth_pubs):
+        for i, batcher in enumerate(self._truth_batchers):
             half = 0.5 * self._backlash[i]
             contact = positive if dth[i] > half else negative if dth[i] < -half else gap
-            pub.publish(self._truth_codecs[i].pack(
+            batcher.append(
                 stamp_ns, thm[i], thl[i], wm[i], wl[i], dth[i], dw[i], ts[i], tm[i], slip[i],
-                mu[i], fd[i], self._backlash[i], contact))
+                mu[i], fd[i], self._backlash[i], contact)
             hit = self._detectors[i].update(stamp_ns, dth[i], dw[i])
             if hit is not None:
                 self.collisions[i] += 1
@@ -237,6 +252,11 @@ class SimNode(Node):
             stamp_ns, float(p.vehicle_speed_mps()), 0.0, 0.0, 0.0, 0.0, 0.0))
         if k % self.clock_every == 0:
             self._clock_pub.publish(self._clock_codec.pack(stamp_ns))
+
+    def flush_batches(self) -> None:
+        """The partial ground-truth batches (the end of a run, a stop): no sample is lost."""
+        for batcher in self._truth_batchers:
+            batcher.flush()
 
     def publish_diagnostics(self, k: int, wall_s: float) -> None:
         """Counters on /sim/diagnostics."""
@@ -439,10 +459,13 @@ class SimNode(Node):
 
 def _drive(node: SimNode, executor, stop) -> int:
     try:
-        if node.settings.mode == 'lockstep':
-            node.run_lockstep(executor, stop)
-        else:
-            node.run_realtime(executor, stop)
+        try:
+            if node.settings.mode == 'lockstep':
+                node.run_lockstep(executor, stop)
+            else:
+                node.run_realtime(executor, stop)
+        finally:
+            node.flush_batches()   # every sample published so far reaches the recorder
     except RuntimeError as err:
         print(f'error: {err}', file=sys.stderr)
         return 3
