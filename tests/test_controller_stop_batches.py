@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 from rgiwm_common.contract import samples_of
 from rgiwm_nodetest import (CONTROLLER_FILE, HELPERS, Processes, executable, read_json,
-                            require_confined, wait_exit, wait_for_file)
+                            require_confined, wait_for_file)
 
 WHEEL = 'rear_left'
 T_NS = 1_000_000

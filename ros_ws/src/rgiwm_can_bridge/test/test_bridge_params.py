@@ -72,6 +72,8 @@ def test_fake_car_plant_factory_checked(tmp_path):
     ('inverter_max_abs_torque_nm: 1000.0', 'inverter_max_abs_torque_nm'),
     ('max_lag_periods_n: 1000000000', 'max_lag_periods_n'),
     ('status_every_n: 1000000000', 'status_every_n'),
+    ('recorder_batch_steps: 0', 'recorder_batch_steps: must be >= 1'),
+    ('recorder_batch_steps: 101', 'recorder_batch_steps: must be <= 100'),
 ])
 def test_fake_car_bad_field_is_named(tmp_path, body, field):
     path = tmp_path / 'f.yaml'

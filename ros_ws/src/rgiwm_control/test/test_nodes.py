@@ -203,7 +203,9 @@ def test_reference_for_the_wrong_quantity_leaves_it_unarmed(tmp_path, procs):
      'controller.p_gain_nm_per_radps', 'unknown parameter'),
     (lambda d: d['controller'].update(nominal_motor_inertia_kgm2=-0.3),
      'controller.nominal_motor_inertia_kgm2', '> 0'),
-], ids=['unknown key', 'negative inertia'])
+    (lambda d: d['node'].update(recorder_batch_steps=101), 'node.recorder_batch_steps',
+     '<= 100'),
+], ids=['unknown key', 'negative inertia', 'batch of 101'])
 def test_bad_controller_file_stops_the_node_naming_the_field(tmp_path, procs, edit, field, why):
     params = edited_params(CONTROLLER_FILE, tmp_path / 'controller.yaml', 'rgiwm_controller',
                            edit)

@@ -293,7 +293,8 @@ def test_lockstep_timeout_names_the_wheel_and_the_step(tmp_path, procs):
      'plant.wheel.moter_inertia_kgm2', 'unknown parameter'),
     (lambda d: d['plant']['wheel'].update(motor_inertia_kgm2=-0.3),
      'plant.wheel.motor_inertia_kgm2', '> 0'),
-], ids=['unknown key', 'negative inertia'])
+    (lambda d: d['sim'].update(recorder_batch_steps=0), 'sim.recorder_batch_steps', '>= 1'),
+], ids=['unknown key', 'negative inertia', 'batch of 0'])
 def test_malformed_parameter_file_stops_the_node_naming_the_field(tmp_path, procs, edit, field,
                                                                    why):
     params = edited_params(PLANT_FILE, tmp_path / 'plant.yaml', 'rgiwm_sim', edit)
