@@ -172,5 +172,9 @@ def load_controller_node_settings(path: str | Path | None, node_name: str = 'rgi
         section = read_ros_parameters(path, node_name).get('node') or {}
         if not isinstance(section, dict):
             raise ParameterError(f'{path}: node: must be a mapping of parameters')
-    values = {**flatten(section), **(overrides or {})}
-    return build_dataclass(ControllerNodeSettings, values, where=f'{path or "parameter"}: node.')
+    settings = build_dataclass(ControllerNodeSettings, flatten(section), where=f'{path}: node.')
+    if overrides:   # the command line's values, named as such
+        values = {f: getattr(settings, f) for f in ControllerNodeSettings.__dataclass_fields__}
+        settings = build_dataclass(ControllerNodeSettings, {**values, **overrides},
+                                   where='parameter ')
+    return settings

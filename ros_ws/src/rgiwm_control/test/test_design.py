@@ -13,7 +13,9 @@ import yaml
 from scipy.optimize import brentq
 
 from rgiwm_common import ParameterError
-from rgiwm_control.design import (ControllerParams, design, load_controller_params, sigmoid_x1)
+from rgiwm_control.design import (ControllerNodeSettings, ControllerParams, design,
+                                  load_controller_node_settings, load_controller_params,
+                                  sigmoid_x1)
 from rgiwm_control.law import zeta, zeta_p
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'controller.yaml'
@@ -185,6 +187,23 @@ def test_config_file_lists_every_field_with_a_comment():
     for name in section:
         line = next(s for s in lines if s.strip().startswith(name + ':'))
         assert '#' in line and len(line.split('#', 1)[1].strip()) > 10, name
+
+
+def test_node_settings_of_the_file_are_the_defaults_and_bad_values_are_named(tmp_path):
+    assert load_controller_node_settings(CONFIG) == ControllerNodeSettings()
+    section = yaml.safe_load(CONFIG.read_text())['rgiwm_controller']['ros__parameters']['node']
+    assert set(section) == {f.name for f in dataclasses.fields(ControllerNodeSettings)}
+    assert load_controller_node_settings(None) == ControllerNodeSettings()   # no file
+    got = load_controller_node_settings(CONFIG, overrides={'recorder_batch_steps': 1})
+    assert got.recorder_batch_steps == 1
+    with pytest.raises(ParameterError, match=r'^parameter recorder_batch_steps: must be <= 100'):
+        load_controller_node_settings(CONFIG, overrides={'recorder_batch_steps': 101})
+    bad = tmp_path / 'c.yaml'
+    bad.write_text('rgiwm_controller:\n  ros__parameters:\n    node:\n'
+                   '      recorder_batch_steps: 0\n')
+    with pytest.raises(ParameterError,
+                       match=f'^{bad}: node.recorder_batch_steps: must be >= 1, got 0$'):
+        load_controller_node_settings(bad)
 
 
 def test_overrides_win_over_the_file():
