@@ -43,11 +43,14 @@ def procs():
 
 def run_controller(tmp_path: Path, procs: Processes, method: str, probe_args=(),
                    timeout_s: float = 40.0):
-    """controller_node (/rear_left, ``method``) against the probe; (controller end, data)."""
+    """controller_node (/rear_left, ``method``) against the probe; (controller end, data).
+    One controller state per message (``recorder_batch_steps`` 1): the probe reads the states
+    before the controller is stopped, so a partial batch would come after it (the batches and
+    the stop: tests/test_controller_stop_batches.py)."""
     out = tmp_path / 'probe.json'
     ctrl = procs.start([executable('rgiwm_control', 'controller_node'), '--ros-args',
                         '-r', f'__ns:=/{WHEEL}', '-p', f'params_file:={CONTROLLER_FILE}',
-                        '-p', f'method:={method}'])
+                        '-p', f'method:={method}', '-p', 'recorder_batch_steps:=1'])
     probe = procs.start(['python', HELPERS / 'rgiwm_controller_probe.py', '--out', out,
                          '--wheel', WHEEL, *probe_args])
     wait_exit(procs, probe, timeout_s, 'rgiwm_controller_probe')
@@ -200,7 +203,9 @@ def test_reference_for_the_wrong_quantity_leaves_it_unarmed(tmp_path, procs):
      'controller.p_gain_nm_per_radps', 'unknown parameter'),
     (lambda d: d['controller'].update(nominal_motor_inertia_kgm2=-0.3),
      'controller.nominal_motor_inertia_kgm2', '> 0'),
-], ids=['unknown key', 'negative inertia'])
+    (lambda d: d['node'].update(recorder_batch_steps=101), 'node.recorder_batch_steps',
+     '<= 100'),
+], ids=['unknown key', 'negative inertia', 'batch of 101'])
 def test_bad_controller_file_stops_the_node_naming_the_field(tmp_path, procs, edit, field, why):
     params = edited_params(CONTROLLER_FILE, tmp_path / 'controller.yaml', 'rgiwm_controller',
                            edit)
