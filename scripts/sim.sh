@@ -5,11 +5,13 @@
 #                  [--methods "conventional proposed"] [--bags-dir DIR]
 #
 # For each method, the graph launcher (rgiwm_launch sim: recorder, reference generator, one
-# controller per wheel, lockstep simulator, each with its log; docs/architecture.md) on a ROS
-# domain of its own; then the report reads both bags, prints the comparison next to the paper's
-# values, writes the Fig. 7 panels (PNG) and the rerun recording. --duration: 0 < S <= 600 s
-# (default: the scenario's). RGIWM_SIM_DOMAIN_ID=N forces the domain. Exit code: the launcher's
-# (docs/architecture.md), 2 for bad input. Sets itself up first; runs in a private network namespace.
+# controller per wheel, lockstep simulator, each with its log; docs/architecture.md), the
+# methods at the same time, each on a ROS domain of its own; then the report reads both bags,
+# prints the comparison next to the paper's values, writes the Fig. 7 panels (PNG) and the rerun
+# recording. --duration: 0 < S <= 600 s (default: the scenario's). RGIWM_SIM_DOMAIN_ID=N forces
+# the domain (the methods then run in turn, as with RGIWM_SIM_IN_TURN=1). Exit code: the
+# launcher's of the run that failed first (docs/architecture.md), 2 for bad input. Sets itself
+# up first; runs in a private network namespace.
 set -euo pipefail
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -23,7 +25,7 @@ controller_file=$root/ros_ws/src/rgiwm_control/config/controller.yaml
 methods="conventional proposed"
 bags_dir=$root/bags
 
-usage() { sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; }
 need() { [ $# -ge 2 ] || { echo "sim.sh: $1 needs a value (see --help)" >&2; exit 2; }; }
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -65,28 +67,56 @@ stamp=$(date +%Y%m%d-%H%M%S)
 session=$bags_dir/${stamp}_${scenario_name}_comparison
 mkdir -p "$session/logs"
 
-launcher=
-rejected=
-trap '[ -z "$launcher" ] || kill -INT "$launcher" 2>/dev/null || true' INT TERM
-bags=()
-for method in $methods; do
-    bag=$bags_dir/${stamp}_${scenario_name}_${method}
+# The methods' graphs run at the same time, each on a ROS domain of its own (lockstep: each
+# result is what it is alone, bit for bit; docs/performance.md "The main job"). A forced domain
+# (RGIWM_SIM_DOMAIN_ID) or RGIWM_SIM_IN_TURN=1 runs them one after the other.
+in_turn=${RGIWM_SIM_IN_TURN:-0}
+[ -z "${RGIWM_SIM_DOMAIN_ID:-}" ] || in_turn=1
+declare -A pid_of code_of
+stop_all() { for m in "${!pid_of[@]}"; do kill -INT "${pid_of[$m]}" 2>/dev/null || true; done; }
+trap stop_all INT TERM
+launch() {   # method: start its launcher in the background
+    local method=$1 bag=$bags_dir/${stamp}_${scenario_name}_$1
     echo "== $method: $scenario_name, ${duration} s ==" >&2
     rgiwm_launch sim --method "$method" "${files[@]}" --bag "$bag" --log-dir "$session/logs/$method" \
         ${RGIWM_SIM_DOMAIN_ID:+--domain-id "$RGIWM_SIM_DOMAIN_ID"} &
-    launcher=$!
-    code=0; wait "$launcher" || code=$?
-    while kill -0 "$launcher" 2>/dev/null; do code=0; wait "$launcher" || code=$?; done
-    launcher=
-    if [ "$code" -eq 7 ]; then
-        # The simulator rejected foreign or broken commands but completed the run: the bag is
-        # whole, so the report still runs (it marks the run RUN FAILED); sim.sh then fails.
-        rejected=${rejected:+$rejected, }$method
-    elif [ "$code" -ne 0 ]; then
-        echo "sim.sh: the $method run failed (exit code $code); logs in $session/logs/$method" >&2
-        exit "$code"
-    fi
-    bags+=("$bag")
+    pid_of[$method]=$!
+}
+failed=   # the method whose run failed first (not 7: rejected commands, the bag whole)
+ended() {   # method code: keep its exit code; a run that failed outright stops the others
+    unset "pid_of[$1]"
+    code_of[$1]=$2
+    if [ "$2" -ne 0 ] && [ "$2" -ne 7 ] && [ -z "$failed" ]; then failed=$1; stop_all; fi
+}
+if [ "$in_turn" = 1 ]; then
+    for method in $methods; do
+        launch "$method"
+        pid=${pid_of[$method]}
+        code=0; wait "$pid" || code=$?
+        while kill -0 "$pid" 2>/dev/null; do code=0; wait "$pid" || code=$?; done
+        ended "$method" "$code"
+        [ -z "$failed" ] || break
+    done
+else
+    for method in $methods; do launch "$method"; done
+    while [ "${#pid_of[@]}" -gt 0 ]; do
+        done_pid=; code=0
+        wait -n -p done_pid "${pid_of[@]}" || code=$?
+        [ -n "$done_pid" ] || continue   # a trapped Ctrl-C/SIGTERM interrupted the wait
+        for m in "${!pid_of[@]}"; do [ "${pid_of[$m]}" != "$done_pid" ] || ended "$m" "$code"; done
+    done
+fi
+if [ -n "$failed" ]; then
+    echo "sim.sh: the $failed run failed (exit code ${code_of[$failed]}); logs in $session/logs/$failed" >&2
+    exit "${code_of[$failed]}"
+fi
+bags=()
+rejected=
+for method in $methods; do
+    # 7: the simulator rejected foreign or broken commands but completed the run: the bag is
+    # whole, so the report still runs (it marks the run RUN FAILED); sim.sh then fails.
+    [ "${code_of[$method]}" -ne 7 ] || rejected=${rejected:+$rejected, }$method
+    bags+=("$bags_dir/${stamp}_${scenario_name}_$method")
 done
 
 echo "== report ==" >&2

@@ -182,7 +182,7 @@ def test_main_job_end_to_end(tmp_path):
     bags = tmp_path / 'bags'
     left: dict[int, bytes] = {}
     try:
-        job = procs.start(['env', 'RGIWM_IN_NETNS=1', 'RGIWM_SIM_DOMAIN_ID=44', 'bash',
+        job = procs.start(['env', 'RGIWM_IN_NETNS=1', 'bash',
                            ROOT / 'scripts' / 'sim.sh', '--duration', str(DURATION_S),
                            '--bags-dir', bags])
         try:
@@ -203,6 +203,16 @@ def test_main_job_end_to_end(tmp_path):
     assert end.returncode == 0 and not end.killed, (end.stderr[-3000:], _session_logs(bags))
     for method in ('conventional', 'proposed'):
         assert f'== {method}: paper_start, {DURATION_S:g} s ==' in end.stderr
+    # The two methods ran at the same time, each on a domain of its own: both launchers had
+    # their domain before either recorder closed its bag.
+    lines = end.stderr.splitlines()
+    domain_at = {m: next(i for i, x in enumerate(lines)
+                         if x.startswith(f'[{m}] [launch] ROS domain'))
+                 for m in ('conventional', 'proposed')}
+    closed_at = [i for i, x in enumerate(lines) if '] recorder: closed' in x]
+    assert len(closed_at) >= 2 and max(domain_at.values()) < min(closed_at), end.stderr[-3000:]
+    domains = {m: int(re.search(r'ROS domain (\d+)', lines[i])[1]) for m, i in domain_at.items()}
+    assert domains['conventional'] != domains['proposed'], domains
     paths = dict(line.split(':', 1) for line in end.stdout.splitlines()[-5:])
     table = Path(paths['table'].split('(')[0].strip())
     assert table.is_file() and table.is_relative_to(bags)

@@ -235,13 +235,17 @@ def test_launcher_misspelled_wheel_is_exit_2_before_any_node(tmp_path):
 
 
 def test_sim_sh_passes_the_simulators_failure_through(tmp_path, launched):
-    # A controller stopped (SIGSTOP) mid-run: the lockstep simulator gives up waiting for its
-    # command and exits 3; the launcher and sim.sh exit 3 and say so.
-    job = launched(['bash', ROOT / 'scripts' / 'sim.sh', '--methods', 'proposed',
-                    '--duration', '60', '--bags-dir', tmp_path / 'bags'],
-                   env={'RGIWM_IN_NETNS': '1'})
-    job.wait_line('all controllers armed')
-    pids = [pid for pid, cmd in descendants(job.proc.pid).items()
+    # Both methods run at the same time (each on its own domain). A controller of the proposed
+    # run stopped (SIGSTOP) mid-run: that lockstep simulator gives up waiting for its command
+    # and exits 3; sim.sh stops the conventional run in order (its launcher: interrupted, 130),
+    # names the proposed run and exits 3.
+    job = launched(['bash', ROOT / 'scripts' / 'sim.sh', '--duration', '60',
+                    '--bags-dir', tmp_path / 'bags'], env={'RGIWM_IN_NETNS': '1'})
+    job.wait_line('[proposed] [launch] all controllers armed')
+    launchers = [pid for pid, cmd in descendants(job.proc.pid).items()
+                 if b'rgiwm_launch' in cmd and b'proposed' in cmd.split(b'\0')]
+    assert len(launchers) == 1
+    pids = [pid for pid, cmd in descendants(launchers[0]).items()
             if b'controller_node' in cmd and b'__ns:=/rear_left' in cmd]
     assert len(pids) == 1
     os.kill(pids[0], signal.SIGSTOP)
@@ -253,5 +257,8 @@ def test_sim_sh_passes_the_simulators_failure_through(tmp_path, launched):
     failed = [line for line in job.lines if line.startswith('rgiwm_launch: sim failed')]
     assert len(failed) == 1 and failed[0].startswith('rgiwm_launch: sim failed (exit code 3); '
                                                      'log: ') and failed[0].endswith('sim.log')
+    assert '/proposed/' in failed[0]
+    # the conventional run was stopped in order after the failure, not left running
+    assert job.wait_line('rgiwm_launch: interrupted') > job.lines.index(failed[0])
     assert job.lines[-1].startswith('sim.sh: the proposed run failed (exit code 3)')
     assert 'comparison' not in job.out   # no report
