@@ -8,7 +8,8 @@
    time per control step and its parts (plant kernel, control-law kernel).
 2. The node graph in lockstep: simulator, two controllers, reference generator and recorder as
    processes, the same 10 s -> real-time factor (target >= 5x), messages dropped by the
-   recorder, and the ratio to figure 1.
+   recorder, and the ratio to figure 1. 2b: the main job (scripts/sim.sh, both methods and the
+   report; target under 30 s), the methods at once (the default) and in turn, alternated.
 3. Real-time mode at 1 kHz: scripts/bench_realtime.py (latency encoder -> command on the
    topics, deadline misses, jitter), if present.
 4. Batch sweeps: 1000 cars x both methods x 10 s (rgiwm_batch.sweep) -> wall time (target
@@ -115,14 +116,17 @@ def figure2(core_rtf: float, duration: float) -> None:
         if proc.returncode != 0:
             print('   the graph failed:\n' + proc.stderr[-2000:])
             return
-        logs = list(Path(tmp).glob('*_comparison/logs/proposed/sim.err'))
+        logs = list(Path(tmp).glob('*_comparison/logs/proposed/sim.log'))
         text = logs[0].read_text() if logs else ''
         m = re.search(r'simulated in ([0-9.]+) s wall \(real-time factor ([0-9.]+)x\)', text)
         bag = next(Path(tmp).glob('*_proposed'))
         info = read_yaml(bag / 'run.yaml', 'run.yaml')
         received = sum(t['received'] for t in info['topics'].values())
         written = sum(t['written'] for t in info['topics'].values())
-        if m:
+        if not m:
+            print('   the simulator log has no "simulated in ... real-time factor" line: '
+                  + (str(logs[0]) if logs else 'no sim.log'))
+        else:
             rtf = float(m.group(2))
             print(f'   simulator loop: {duration:g} s in {float(m.group(1)):.2f} s wall -> '
                   f'{rtf:.2f}x real time (target 5x, ratio {rtf / 5:.2f}); ratio to the '
@@ -131,6 +135,39 @@ def figure2(core_rtf: float, duration: float) -> None:
               f'{received - written} dropped; whole job incl. start-up and report '
               f'{wall:.1f} s')
         print(f'   executor: {os.environ.get("RGIWM_EXECUTOR", "single")} (RGIWM_EXECUTOR)')
+
+
+def _main_job_s(duration: float | None, in_turn: bool) -> tuple[float, int]:
+    """Wall time of scripts/sim.sh (both methods and the report), set-up done."""
+    env = dict(os.environ, RGIWM_SIM_IN_TURN='1' if in_turn else '0')
+    with tempfile.TemporaryDirectory() as tmp:
+        argv = ['bash', str(ROOT / 'scripts/sim.sh'), '--bags-dir', tmp]
+        if duration is not None:
+            argv += ['--duration', str(duration)]
+        t0 = time.perf_counter()
+        proc = subprocess.run(argv, capture_output=True, text=True, env=env)
+        return time.perf_counter() - t0, proc.returncode
+
+
+def figure2b(duration: float | None, repeats: int) -> None:
+    """The main job (issue 13: under 30 s), both methods at once against in turn, alternated."""
+    label = 'the scenario\'s 10 s' if duration is None else f'{duration:g} s'
+    print(f'\n== 2b. the main job: scripts/sim.sh, both methods and the report ({label}) ==')
+    walls: dict[str, list[float]] = {'at once': [], 'in turn': []}
+    for i in range(repeats):
+        for mode in ('at once', 'in turn') if i % 2 == 0 else ('in turn', 'at once'):
+            before = load()
+            wall, rc = _main_job_s(duration, in_turn=mode == 'in turn')
+            print(f'   {mode:8s} {wall:6.1f} s wall (exit {rc}), load average {before:.2f} -> '
+                  f'{load():.2f}')
+            if rc == 0:
+                walls[mode].append(wall)
+    if walls['at once'] and walls['in turn']:
+        a, b = statistics.median(walls['at once']), statistics.median(walls['in turn'])
+        verdict = ('met' if a < 30 else f'not met, {a / 30:.2f}x the target') \
+            if duration is None else 'n/a (a shortened run)'
+        print(f'   median: at once {a:.1f} s, in turn {b:.1f} s (in turn / at once '
+              f'{b / a:.2f}x); target < 30 s: {verdict}')
 
 
 def figure3(duration: float) -> None:
@@ -174,6 +211,7 @@ def main(argv=None) -> int:
     core = figure1(2 if args.quick else 5)
     if not args.skip_graph:
         figure2(core, 1.0 if args.quick else 10.0)
+        figure2b(0.5 if args.quick else None, 1 if args.quick else 2)
     if not args.skip_realtime:
         figure3(2.0 if args.quick else 60.0)
     if not args.skip_sweep:
