@@ -112,6 +112,11 @@ def summarize(label: str, diags: dict[str, dict[str, dict[str, str]]],
             continue
         wheel = name[len('can_bridge: '):]
         trips = {k: _int(v, f'command_{k}') for k in _TRIPS}
+        # A NO_ENCODER trip no sample followed is the end of the stream (the car stopped
+        # sending, as it does first in an ordered stop), not a gap in the loop; bags without
+        # the counter count every trip.
+        at_end = (0 if 'command_NO_ENCODER_resumed' not in v else
+                  max(0, trips['NO_ENCODER'] - _int(v, 'command_NO_ENCODER_resumed')))
         faults = {k: _int(v, f'command_{k}') for k in _ANSWER_FAULTS}
         p50, p99, mx = (_float(v, f'loop_age_run_{q}_ms') for q in ('p50', 'p99', 'max'))
         if p99 is not None:
@@ -121,7 +126,8 @@ def summarize(label: str, diags: dict[str, dict[str, dict[str, str]]],
         lines.append(
             f'  {wheel}: {_int(v, "torque_frames")} torque frames, {_int(v, "zero_frames")} '
             f'zero-torque; watchdog trips {sum(trips.values())} '
-            f'(TIMEOUT {trips["TIMEOUT"]}, NO_ENCODER {trips["NO_ENCODER"]}); '
+            f'(TIMEOUT {trips["TIMEOUT"]}, NO_ENCODER {trips["NO_ENCODER"]}'
+            + (f', {at_end} of them at the end of the sample stream' if at_end else '') + '); '
             + ', '.join(f'{k} {n}' for k, n in faults.items())
             + f'; latches {_int(v, "command_latches")}, stopped {_int(v, "command_STOPPED")}; '
             + age)
@@ -135,11 +141,13 @@ def summarize(label: str, diags: dict[str, dict[str, dict[str, str]]],
             problems.append(f'{wheel}: {published - written.get(ENCODERS.name(wheel), 0)} '
                             'published encoder samples are not in the bag')
         samples[wheel] = (published, stale)
-        bad = sum(trips.values()) + sum(faults.values())
-        if bad:
+        # lockstep: the safety clock is virtual, so even the stream's end trips nothing
+        in_stream = sum(trips.values()) - (at_end if mode == 'realtime' else 0)
+        if in_stream + sum(faults.values()):
             ok = False
-            problems.append(f'{wheel}: {sum(trips.values())} watchdog trips, '
-                            + ', '.join(f'{n} {k}' for k, n in faults.items() if n))
+            parts = [f'{in_stream} watchdog trips'] if in_stream else []
+            parts += [f'{n} {k}' for k, n in faults.items() if n]
+            problems.append(f'{wheel}: ' + ', '.join(parts))
     if loop:
         steps = _int(loop, 'steps')
         inv = []

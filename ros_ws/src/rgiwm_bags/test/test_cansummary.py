@@ -4,10 +4,11 @@ from rgiwm_bags.cansummary import summarize
 
 
 def _diags(mode='realtime', p99='2.0', late='0', trips='0', misses='0', steps='10000',
-           samples='10001', stale='0'):
+           samples='10001', stale='0', resumed: str | None = None):
     wheel = {'encoder_samples': samples, 'encoder_stale': stale, 'torque_frames': '9990',
              'zero_frames': '10', 'command_LATE': late,
              'command_NO_ENCODER': trips, 'command_TIMEOUT': '0', 'command_STOPPED': '1',
+             **({} if resumed is None else {'command_NO_ENCODER_resumed': resumed}),
              'loop_age_run_p50_ms': '1.0', 'loop_age_run_p99_ms': p99,
              'loop_age_run_max_ms': '9.0', 'loop_age_run_n': '10000'}
     bridge = {'can_bridge: bus': {'rx': '42000', 'accepted': '42000',
@@ -69,3 +70,20 @@ def test_published_samples_missing_from_the_bag_fail_any_run():
                               dict(full, **{'/rear_right/encoders': 9000}))
         assert not ok and 'rear_right: 1001 published encoder samples are not in the bag' \
             in lines[-1], lines[-1]
+
+
+def test_the_trip_at_the_end_of_the_sample_stream_is_not_the_loops():
+    # The fake car stops first in an ordered stop: one NO_ENCODER trip no sample followed.
+    lines, ok = summarize('proposed', _diags(trips='1', resumed='0'))
+    assert ok and lines[-1].startswith('  verdict: the loop held its rate'), lines[-1]
+    assert any('NO_ENCODER 1, 1 of them at the end of the sample stream' in ln for ln in lines)
+    # a gap within the stream (resumed) is the loop's, and so is every trip but the last
+    lines, ok = summarize('proposed', _diags(trips='2', resumed='1'))
+    assert not ok and 'rear_left: 1 watchdog trips' in lines[-1], lines[-1]
+    assert ', ;' not in lines[-1] and 'trips, ' not in lines[-1].split('rear_right')[0]
+    # a bag without the counter (an older bridge) counts every trip
+    lines, ok = summarize('proposed', _diags(trips='1'))
+    assert not ok and 'rear_left: 1 watchdog trips' in lines[-1]
+    # lockstep: the safety clock is virtual, any trip is a failure
+    lines, ok = summarize('proposed', _diags(mode='lockstep', trips='1', resumed='0'))
+    assert not ok and 'rear_left: 1 watchdog trips' in lines[-1]

@@ -129,7 +129,10 @@ class CommandWatchdog:
     Times are integer nanoseconds of one monotonic clock (``now_ns``, the bridge's own); sample
     stamps (``stamp_ns``) are only compared for equality, never with a clock. ``counts`` keys:
     ``commands``, ``passed``, ``samples``, ``latches``, ``recoveries``, and one per FaultReason
-    name (``TIMEOUT`` and ``NO_ENCODER`` count trips of a healthy wheel).
+    name (``TIMEOUT`` and ``NO_ENCODER`` count trips of a healthy wheel). ``NO_ENCODER_resumed``
+    counts the ``NO_ENCODER`` trips after which a sample was published again: the difference
+    (0 or 1) is a trip at the end of the sample stream, the car stopping sending, which a
+    report of the loop's timing tells apart from a gap within the stream.
     """
 
     def __init__(self, params: SafetyParams, now_ns: int) -> None:
@@ -145,6 +148,11 @@ class CommandWatchdog:
         self._good_n = 0
         self.fault: FaultReason | None = FaultReason.NO_COMMAND
         self.counts: collections.Counter[str] = collections.Counter()
+        # always in the diagnostics (0 too), so that a report can tell a bridge that counts
+        # it from an older bag that has no such counter
+        self.counts['NO_ENCODER_resumed'] = 0
+        #: a NO_ENCODER trip not yet followed by a published sample
+        self._no_encoder_open = False
         #: True while the emergency stop is engaged (``emergency_stop``/``release_emergency_stop``)
         self.estop_held = False
 
@@ -167,6 +175,9 @@ class CommandWatchdog:
         Call it before the sample leaves the bridge, so that no answer can overtake it."""
         self.counts['samples'] += 1
         self._last_sample_ns = now_ns
+        if self._no_encoder_open:
+            self._no_encoder_open = False
+            self.counts['NO_ENCODER_resumed'] += 1
         if stamp_ns not in self._samples:
             self._order.append(stamp_ns)
         self._samples[stamp_ns] = [now_ns, False]
@@ -225,6 +236,7 @@ class CommandWatchdog:
             if now_ns - last_ns > timeout_ns:
                 if self.fault is None:
                     self.counts[reason.name] += 1
+                    self._no_encoder_open |= reason is FaultReason.NO_ENCODER
                     self._latch(reason)
                 else:
                     self._good_n = 0     # a recovery streak must be a stream, not a trickle

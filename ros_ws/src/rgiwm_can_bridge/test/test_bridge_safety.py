@@ -124,6 +124,25 @@ def test_encoder_timeout_latches_and_recovery_needs_samples_and_commands():
     assert wd.healthy and wd.counts['recoveries'] == 2
 
 
+def test_a_no_encoder_trip_is_resumed_only_by_a_published_sample():
+    # NO_ENCODER_resumed tells a gap within the stream (a sample followed) from the stream's
+    # end (none did): the report counts only the first kind against the loop.
+    wd, loop = healthy()
+    assert wd.counts['NO_ENCODER_resumed'] == 0              # there from the start
+    loop.t += 6 * MS
+    assert wd.check(loop.t) is FaultReason.NO_ENCODER        # a gap: trip 1
+    loop.t += 20 * MS
+    wd.check(loop.t)                                         # still the same trip
+    assert (wd.counts['NO_ENCODER'], wd.counts['NO_ENCODER_resumed']) == (1, 0)
+    for _ in range(P.recovery_good_commands_n + 2):
+        loop.step(1.0)                                       # samples again, recovered
+    assert wd.healthy and wd.counts['NO_ENCODER_resumed'] == 1
+    loop.t += 6 * MS
+    assert wd.check(loop.t) is FaultReason.NO_ENCODER        # the stream ends: trip 2
+    wd.check(loop.t + 500 * MS)
+    assert (wd.counts['NO_ENCODER'], wd.counts['NO_ENCODER_resumed']) == (2, 1)
+
+
 def test_samples_without_commands_do_not_recover():
     wd, loop = healthy()
     wd.check(loop.t + 30 * MS)
