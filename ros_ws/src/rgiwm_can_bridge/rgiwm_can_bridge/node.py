@@ -309,6 +309,10 @@ class CanBridge(Node):
             try:
                 if msg is not None:
                     self._handle(msg, now_mono)
+                # On every turn, not in _periodic: in lockstep now_mono is virtual time, which
+                # stands still while the fake car waits for the answer to a held sample (a
+                # release gated on it never came: sample 0 held, the run dead-locked).
+                self._release_held()
                 if now_mono - last_periodic >= 500_000:
                     last_periodic = now_mono
                     self._periodic(now_mono, fault_period_ns)
@@ -372,11 +376,15 @@ class CanBridge(Node):
             wheel.watchdog.on_sample_published(stamp_ns, self._safety_now())
         wheel.publisher.publish(data)
 
-    def _periodic(self, now_mono: int, fault_period_ns: int) -> None:
+    def _release_held(self) -> None:
+        """Publish a wheel's held sample (lockstep) once its readers are matched."""
         for wheel in self.wheels:
             if wheel.held is not None and self._readers_ready(wheel):
                 (stamp_ns, data), wheel.held = wheel.held, None
                 self._publish_sample(wheel, stamp_ns, data)
+
+    def _periodic(self, now_mono: int, fault_period_ns: int) -> None:
+        for wheel in self.wheels:
             with self._state_lock:
                 fault = wheel.watchdog.check(now_mono)
                 if fault is not None and now_mono - wheel.last_tx_ns >= fault_period_ns:

@@ -32,8 +32,9 @@ from pathlib import Path
 import can
 import pytest
 
-from rgiwm_can_bridge.codec import (RAD_PER_COUNT, FrameCodec, FrameKind, InverterFault,
-                                    InverterState, InverterStatusFrame, TorqueCommandFrame)
+from rgiwm_can_bridge.codec import (RAD_PER_COUNT, EncoderFrame, FrameCodec, FrameKind,
+                                    InverterFault, InverterState, InverterStatusFrame,
+                                    TorqueCommandFrame)
 from rgiwm_can_bridge.params import BusParams, bus_kwargs
 from rgiwm_can_bridge.safety import FaultReason
 
@@ -571,3 +572,51 @@ def test_idle_bus_does_not_spam_the_log(tmp_path, procs):
         assert gaps[len(gaps) // 2] >= 0.9 * FAULT_FRAME_PERIOD_S, gaps[:5]
     assert 1 <= len(warnings) <= 2, warnings        # "idle bus", once
     assert any('idle bus' in w for w in warnings), warnings
+
+
+def test_lockstep_sample_held_for_its_readers_is_published_when_they_come(tmp_path, procs):
+    # Lockstep: the bridge holds a sample until its encoder publisher has matched
+    # time_source.lockstep_encoder_subscribers readers, and the fake car sends nothing more
+    # until that sample is answered. The release must not wait for the (virtual) safety
+    # clock, which stands still then: sample 0 held that way once dead-locked a lab run.
+    codec = FrameCodec()
+    bridge_yaml = tmp_path / 'can_bridge.yaml'
+    bridge_yaml.write_text(f"""can_bridge:
+  ros__parameters:
+    bus: {{interface: udp_multicast, channel: '{GROUP}', bitrate: 0}}
+    time_source: {{mode: lockstep, stamp_epoch: zero, sample_period_s: {PERIOD_S},
+                   lockstep_encoder_subscribers: 1}}
+""")
+    bus = can.Bus(**bus_kwargs(BusParams('udp_multicast', GROUP, 0)))
+    try:
+        procs(['-m', 'rgiwm_can_bridge.node', '--ros-args', '-p', f'params_file:={bridge_yaml}'])
+        diag = Lines(procs([str(HERE / 'diag_listener.py')]))
+        sample0 = [codec.encode(EncoderFrame(w, 0, 1000, 0, 2000, 0)) for w in WHEELS]
+
+        def held(item):
+            if item.get('event') != 'diagnostics':
+                return False
+            values = wheel_values(item)
+            return all(int(values.get(w, {}).get('values', {}).get('encoder_held', 0)) >= 1
+                       for w in WHEELS)
+        # Sample 0 (the same frames again until the bridge says it holds them: a repeated
+        # alive counter is dropped, it is no new sample) with no encoder reader yet.
+        end = time.monotonic() + 60
+        while True:
+            for msg in sample0:
+                bus.send(msg)
+            try:
+                diag.wait(held, 0.3, 'sample 0 held')
+                break
+            except AssertionError:
+                assert time.monotonic() < end, f'sample 0 never held: {diag.all[-2:]}'
+        # the reader comes; nothing more is sent: the held sample must reach it
+        ctl = Lines(procs([str(HERE / 'can_command_publisher.py'), '--torque-nm', '0']))
+        ctl.wait(lambda e: {x['wheel'] for x in ctl.all if x.get('event') == 'encoder'}
+                 >= set(WHEELS), 60, 'the held sample 0 of both wheels')
+        for wheel in WHEELS:
+            ev = next(e for e in ctl.all if e.get('event') == 'encoder' and e['wheel'] == wheel)
+            assert ev['stamp_ns'] == 0                       # sample 0, virtual time 0
+            assert ev['position'][0] == 1000 * RAD_PER_COUNT
+    finally:
+        bus.shutdown()
