@@ -33,9 +33,12 @@ class SampleBatcher:
     """Collects samples ``(stamp_ns, *values)`` and publishes them ``steps`` at a time.
 
     ``codec``: an object with ``pack(samples) -> bytes`` (an ArrayCodec); ``steps``: samples
-    per message, an int in [1, 100]; ``publish``: called with each packed message. Stamps must
-    increase strictly from sample to sample (a sample at or before the previous one's stamp
-    raises ValueError and is not taken: the messages hold the samples in stamp order).
+    per message, an int in [1, 100]; ``publish``: called with each packed message. Within a
+    message the stamps increase strictly. A sample at or before the previous one's stamp (the
+    car's sample clock re-anchoring backwards on its wall epoch, docs/can.md "Time"; a repeated
+    sample) is not an error and is not dropped: the batch so far is published first and the
+    sample starts the next one (counted in ``restarts``), so the messages, concatenated, still
+    hold every sample exactly once in the order it came.
     """
 
     def __init__(self, codec, steps: int, publish: Callable[[bytes], object]) -> None:
@@ -51,6 +54,8 @@ class SampleBatcher:
         #: messages and samples handed to ``publish`` so far
         self.messages = 0
         self.samples = 0
+        #: batches ended early by a stamp at or before the previous one
+        self.restarts = 0
 
     @property
     def pending(self) -> int:
@@ -60,9 +65,8 @@ class SampleBatcher:
     def append(self, stamp_ns: int, *values) -> bool:
         """Take one sample; publish the batch when it is full. True when it published."""
         if self._last_stamp_ns is not None and stamp_ns <= self._last_stamp_ns:
-            raise ValueError(f'{getattr(self.codec, "msgtype", "batch")}: sample stamp '
-                             f'{stamp_ns} ns not after the previous one ({self._last_stamp_ns} '
-                             'ns)')
+            self.restarts += 1
+            self.flush()                 # the order within a message holds; nothing is lost
         self._last_stamp_ns = stamp_ns
         self._samples.append((stamp_ns, *values))
         if len(self._samples) >= self.steps:

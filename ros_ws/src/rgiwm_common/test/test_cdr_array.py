@@ -259,20 +259,22 @@ def test_batcher_of_one_publishes_every_sample_as_an_array_of_one():
     assert len(msg.samples) == 1
 
 
-def test_batcher_takes_samples_in_stamp_order_only():
+def test_a_stamp_that_does_not_increase_starts_a_new_message_and_loses_nothing():
+    # The car's sample clock may re-anchor backwards (wall epoch); a controller must not die
+    # of it (it did: ValueError in the state batcher, a car run failed while stopping).
     codec = cdr.wheel_ground_truth_array('rear_left')
     sink = Sink(codec)
     b = SampleBatcher(codec, 10, sink)
     s = samples_for(codec, 3)
     b.append(*s[0])
     b.append(*s[1])
-    with pytest.raises(ValueError, match='not after the previous'):
-        b.append(*s[1])
-    with pytest.raises(ValueError, match='not after the previous'):
-        b.append(*s[0])
+    assert b.append(*s[1]) is False          # repeated: the batch [0, 1] goes out first
+    assert b.append(*s[0]) is False          # backwards: [1] goes out, [0] starts the next
     b.append(*s[2])
-    assert b.flush() == 3
-    assert [x[0] for x in sink.messages[0]] == [x[0] for x in s]
+    assert b.flush() == 2
+    assert [[x[0] for x in m] for m in sink.messages] == [
+        [s[0][0], s[1][0]], [s[1][0]], [s[0][0], s[2][0]]]
+    assert b.restarts == 2 and b.samples == 5 and b.messages == 3
 
 
 @pytest.mark.parametrize('steps', [0, 101, -1, 2.0, True, '10'])

@@ -5,10 +5,12 @@
 # convention (visualization_msgs/MarkerArray): each sample keeps its own header and the meaning
 # WheelControllerState.msg gives it (one per answered encoder sample, its stamp the sample's).
 #
-# samples: in stamp order, consecutive (step = the previous sample's step + 1), none lost and
-# none repeated across the messages of a run: the messages of a run, concatenated, are the
-# 1 kHz series. Every message but the last of a run holds exactly recorder_batch_steps samples;
-# the last one (published at the end of the run, and before the controller exits on
-# SIGINT/SIGTERM) may hold fewer.
+# samples: in stamp order within a message, consecutive (step = the previous sample's step + 1),
+# none lost and none repeated across the messages of a run: the messages of a run, concatenated,
+# are the 1 kHz series in the order the samples were answered. Every message but the last of a
+# run holds exactly recorder_batch_steps samples, except one ended early because the next
+# sample's stamp was not after the previous one (the car's sample clock re-anchoring backwards
+# on its wall epoch, docs/can.md "Time"); the last one (published at the end of the run, and
+# before the controller exits on SIGINT/SIGTERM) may hold fewer.
 
 WheelControllerState[] samples
