@@ -245,7 +245,9 @@ class FakeCar:
         counts['ignored'] += 1
 
     def _drain(self, now_ns: int) -> None:
-        while (msg := self.source.recv(0.0)) is not None:
+        """Every frame queued now (FrameSource.queued: not ``while recv(0.0)``, which stops at
+        two own frames in a row and let a backlog grow until the socket dropped frames)."""
+        for msg in self.source.queued():
             self.feed(msg, now_ns)
 
     def feed(self, msg: can.Message, now_ns: int) -> int | None:
@@ -476,8 +478,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     # No bus filters: python-can's software filtering makes recv(timeout=0) return None at the
-    # first filtered frame, which would leave commands queued behind our own encoder frames;
-    # the FrameReceiver ignores other frames cheaply instead.
+    # first filtered frame; FakeCar reads each period with FrameSource.queued (everything
+    # queued, its own looped-back frames dropped cheaply), never with while recv(0).
     with can.Bus(**bus_kwargs(params.bus)) as bus:
         car = FakeCar(params, bus, plant, codec)
         injector = _fault_injection(car, args.inject) if args.inject else None

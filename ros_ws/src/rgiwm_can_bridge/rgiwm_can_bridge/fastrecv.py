@@ -120,6 +120,36 @@ class FrameSource:
             elif now >= deadline:
                 return None
 
+    def queued(self, max_n: int = 256) -> list[can.Message]:
+        """Every accepted frame of what is queued now, in order, without waiting: datagrams
+        are read until the socket has none (at most ``max_n``, the rest stays for the next
+        call), dropped and ignored frames are skipped and counted as in :meth:`recv`.
+
+        The fake car's receive per period. ``recv(0.0)`` is not that: like python-can's
+        ``recv`` it gives up after a dropped frame once its (zero) timeout has passed, so a
+        caller reading ``while recv(0.0)`` stops at the second frame of its own in a row and
+        leaves the rest queued; with two own encoder frames per period in a row, a backlog
+        never shrank and the socket's buffer overflowed (UDP RcvbufErrors: ~10 % of the
+        frames lost at the fake car in a real-time lab run, seen as alive-counter jumps).
+        On any other interface: ``bus.recv(0.0)`` until it gives None (or ``max_n``)."""
+        out: list[can.Message] = []
+        if not self.fast:
+            while len(out) < max_n and (msg := self.bus.recv(timeout=0.0)) is not None:
+                out.append(msg)
+            return out
+        sock = self._sock
+        for _ in range(max_n):
+            try:
+                data, anc, _flags, _addr = sock.recvmsg(self._max, self._anc, socket.MSG_DONTWAIT)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as err:
+                raise can.CanOperationError(f'Failed to receive: {err}') from err
+            msg = self._message(data, anc)
+            if msg is not None:
+                out.append(msg)
+        return out
+
     def _message(self, data: bytes, anc: list) -> can.Message | None:
         if len(anc) != 1 or anc[0][0] != socket.SOL_SOCKET or anc[0][1] != _SO_TIMESTAMPNS:
             raise can.CanOperationError('received control message type that was not requested')

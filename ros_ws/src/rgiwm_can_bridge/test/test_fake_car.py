@@ -5,6 +5,7 @@ import importlib.util
 import math
 import sys
 import threading
+import time
 from pathlib import Path
 
 import can
@@ -274,3 +275,37 @@ def test_plant_file_errors_name_the_field(tmp_path):
         make_plant(FakeCarParams(plant_file=str(CAR_FILE), period_s=0.002))
     with pytest.raises(ValueError, match='nope.yaml'):
         make_plant(FakeCarParams(plant_file=str(tmp_path / 'nope.yaml')))
+
+
+def test_one_period_takes_every_command_queued_behind_its_own_frames():
+    """On udp_multicast the car receives its own frames (looped back): two encoder frames in a
+    row per period. Commands queued behind several periods of them are all taken in one period
+    (the old drain stopped at two own frames in a row: after a stall the backlog never shrank,
+    the commands applied were periods old, and the socket's buffer overflowed, seen as alive
+    counter jumps). Needs the private loopback-only namespace of scripts/test.sh."""
+    import socket
+    if [name for _, name in socket.if_nameindex()] != ['lo']:
+        pytest.skip('needs a private network namespace with only loopback (scripts/test.sh)')
+    from rgiwm_can_bridge.params import BusParams, bus_kwargs
+    bus_params = BusParams(interface='udp_multicast', channel='239.74.163.11', bitrate=0)
+    codec = FrameCodec()
+    params = FakeCarParams(bus=bus_params, status_every_n=1000)
+    with can.Bus(**bus_kwargs(bus_params)) as car_bus, \
+            can.Bus(**bus_kwargs(bus_params)) as bridge_bus:
+        car = FakeCar(params, car_bus, standin_plant.KinematicPlant(params.period_s, WHEELS),
+                      codec, now_ns=0)
+        tx = AliveCounters()
+        for k in range(5):               # five periods' worth: own frames, then the answers
+            car.send_encoders()
+            for wheel in WHEELS:
+                aid = codec.arbitration_id(FrameKind.TORQUE_COMMAND, wheel)
+                bridge_bus.send(codec.encode(
+                    TorqueCommandFrame(wheel, tx.next(aid), float(k + 1), True)))
+        time.sleep(0.2)                  # all delivered to the car's socket (loopback)
+        car.step(1 * MS)
+        counts = car.receiver.counts
+        assert counts['accepted'] == 10, dict(counts)
+        assert counts['ignored'] == 10 and counts.get('CounterJumpError', 0) == 0
+        assert [inv.torque_nm for inv in car.inverters] == [5.0, 5.0]   # the newest answer
+        car.source.close()
+

@@ -181,6 +181,49 @@ def test_ignored_ids_are_dropped_and_reported():
         rx.shutdown()
 
 
+def test_queued_gives_every_queued_frame_past_runs_of_ignored_ones():
+    """The fake car's receive per period: two own frames in a row, then the commands, five
+    times over. ``queued()`` returns all ten commands in one call, in order, and counts the
+    ten own frames; ``while recv(0.0)`` (the old drain) stopped at the second own frame and
+    left the commands queued. At most ``max_n`` datagrams per call: the rest stays queued."""
+    tx, rx = bus(), bus()
+    ignored = []
+    source = FrameSource(rx, ignore_ids=(0x300, 0x301), on_ignored=lambda: ignored.append(1))
+    try:
+        for k in range(5):
+            for aid in (0x300, 0x301, 0x101, 0x102):
+                tx.send(can.Message(arbitration_id=aid, is_extended_id=False, data=bytes([k])))
+        time.sleep(0.2)                # all delivered to rx's socket (loopback)
+        got = source.queued()
+        assert [(m.arbitration_id, m.data[0]) for m in got] == \
+            [(aid, k) for k in range(5) for aid in (0x101, 0x102)]
+        assert len(ignored) == 10 and source.dropped == 10
+        assert source.queued() == []
+        for k in range(3):
+            tx.send(can.Message(arbitration_id=0x101, is_extended_id=False, data=bytes([k])))
+        time.sleep(0.2)
+        assert [m.data[0] for m in source.queued(max_n=2)] == [0, 1]
+        assert [m.data[0] for m in source.queued(max_n=2)] == [2]
+    finally:
+        source.close()
+        tx.shutdown()
+        rx.shutdown()
+
+
+def test_queued_on_other_interfaces_reads_until_none():
+    a = can.Bus(interface='virtual', channel='fastrecv_queued')
+    b = can.Bus(interface='virtual', channel='fastrecv_queued')
+    try:
+        source = FrameSource(b)
+        for k in range(4):
+            a.send(can.Message(arbitration_id=0x101, is_extended_id=False, data=bytes([k])))
+        assert [m.data[0] for m in source.queued()] == [0, 1, 2, 3]
+        assert source.queued() == []
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
 def test_fd_encoder_frames_reach_the_bridge_receive_set_only_on_an_fd_bus():
     """The bridge's receive set (both CAN FD encoder frames, the classic status frames) through
     a bus opened as rgiwm opens every bus (fd=True): every frame, as python-can gives it; on a
