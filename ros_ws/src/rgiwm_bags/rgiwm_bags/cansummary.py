@@ -159,6 +159,12 @@ def summarize(label: str, diags: dict[str, dict[str, dict[str, str]]],
                 if trips:
                     ok = False
                     problems.append(f'inverter {name}: {trips} faults')
+                # a torque frame that failed the inverter's checks (CRC, alive counter: a
+                # frame lost on the way is a counter jump) is a frame the loop did not deliver
+                if _int(v, 'corrupt'):
+                    ok = False
+                    problems.append(f'{name[len("fake_car: "):]}: {_int(v, "corrupt")} corrupt '
+                                    'or lost torque frames')
         if mode == 'lockstep':
             timing = (f'lockstep, {loop.get("timing_wall_s", "?")} s wall, real-time factor '
                       f'{loop.get("timing_real_time_factor", "?")}, answer wait p50/p99/max '

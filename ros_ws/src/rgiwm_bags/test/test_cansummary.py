@@ -87,3 +87,16 @@ def test_the_trip_at_the_end_of_the_sample_stream_is_not_the_loops():
     # lockstep: the safety clock is virtual, any trip is a failure
     lines, ok = summarize('proposed', _diags(mode='lockstep', trips='1', resumed='0'))
     assert not ok and 'rear_left: 1 watchdog trips' in lines[-1]
+
+
+def test_torque_frames_corrupt_or_lost_at_the_inverter_fail_the_run():
+    """The car side's count: a torque frame lost between the bridge and the inverter shows
+    there as an alive-counter jump (the fake car's drain once lost 2-10 % of them while the
+    bridge's own counts looked clean). Any such frame fails the run, in either mode."""
+    for mode in ('realtime', 'lockstep'):
+        d = _diags(mode=mode)
+        d['/fake_car/diagnostics']['fake_car: rear_left inverter']['corrupt'] = '537'
+        lines, ok = summarize('proposed', d)
+        assert not ok, mode
+        assert 'rear_left inverter: 537 corrupt or lost torque frames' in lines[-1], lines[-1]
+        assert '(0 faults, 537 corrupt frames)' in '\n'.join(lines)
