@@ -75,8 +75,8 @@ class ProcessSpec:
     #: Nice value set with the real-time priorities (0 = unchanged).
     nice: int = 0
     #: Which of its threads take the rt_rank (rgiwm_launch.priority.rt_threads): 'python' (its
-    #: Python threads; measured the least bad), 'all' (and Fast DDS's shared-memory receive
-    #: threads) or 'dds' (only those).
+    #: Python threads), 'data' (and Fast DDS's user-data receive threads: the nodes that
+    #: receive the loop's samples, the bridge and the controllers) or 'dds' (only those).
     rt_threads: str = 'python'
 
 
@@ -277,7 +277,8 @@ def _can_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanCo
         'can_bridge',
         (executable('rgiwm_can_bridge', 'can_bridge_node'), '--ros-args',
          '-p', f'params_file:={can.bridge_params}'),
-        CAN_BRIDGE_NODE, stop_rank=3, echo=('error', 'Error', 'refus'), rt_rank=rank(3)))
+        CAN_BRIDGE_NODE, stop_rank=3, echo=('error', 'Error', 'refus'), rt_rank=rank(3),
+        rt_threads='data'))
     # Lab: the reference's time is the plant's virtual time (use_sim_time without a /clock:
     # t = 0, the stamp of sample 0). Car: wall time, like the bridge's stamps there.
     procs.append(ProcessSpec(
@@ -294,7 +295,7 @@ def _can_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanCo
              # the scenario's pre_mesh namespace, as in the simulator's graph
              '-p', f'scenario_file:={run.scenario_file}',
              '-p', 'expected_recorders:=1'),
-            controller_node(w), stop_rank=2, rt_rank=rank(2)))
+            controller_node(w), stop_rank=2, rt_rank=rank(2), rt_threads='data'))
     if lab:
         assert can.car_params is not None
         procs.append(ProcessSpec(

@@ -5,8 +5,9 @@ their data path at SCHED_FIFO when the launcher may: layered, the fake car (the 
 stand-in) highest, then the CAN bridge, then the controllers, then the recorder
 (``ProcessSpec.rt_rank`` 4, 3, 2, 1: a starved recorder loses samples, and batching it costs
 little); the reference generator and the launcher stay at normal priority.
-``ProcessSpec.rt_threads`` 'dds' (only Fast DDS's receive threads) and ``ProcessSpec.nice``
-exist for a process whose Python may lag behind (tried on the recorder: it lost samples).
+``ProcessSpec.rt_threads`` says which threads take the priority (below); 'dds' and
+``ProcessSpec.nice`` exist for a process whose Python may lag behind (tried on the recorder: it
+lost samples).
 
 When: once the run is on (every controller armed), not at start: discovery is over by then
 (Fast DDS's discovery bursts at a real-time priority stalled the loops for 100-300 ms in an
@@ -14,13 +15,18 @@ earlier attempt, docs/performance.md), and a process's start-up (imports, numba 
 never runs at a priority that could starve the machine.
 
 Which threads (:func:`rt_threads`): on Linux a scheduling policy belongs to a thread (the
-launcher sets it per thread id from ``/proc/<pid>/task``). By default ('python') every Python
-thread of the process (the main loop, the bridge's receive thread, which is the watchdog's
-clock, the fake car's ground-truth thread: they share the GIL, and a normal-priority thread
-holding the GIL would stall the FIFO ones); Fast DDS's threads stay normal. With 'all' Fast
-DDS's shared-memory receive threads (``dds.shm.*``) were at FIFO too: measured, the bridge and
-the fake car then used a whole core each and starved everything below them (the recorder took
-7 batches in 43 s), so that is not the default.
+launcher sets it per thread id from ``/proc/<pid>/task``). 'python': every Python thread of the
+process (the main loop, the bridge's receive thread, which is the watchdog's clock, the fake
+car's ground-truth thread: they share the GIL, and a normal-priority thread holding the GIL
+would stall the FIFO ones). 'data' (the bridge and the controllers): those and Fast DDS's
+receive threads of *user data* (``dds.shm.<port>``, ``dds.udp.<port>`` with an odd RTPS port
+>= 7400, :func:`is_user_data_receiver`): a sample reaches a node's Python thread through its
+participant's receive thread, so with that thread at normal priority every hop of the loop
+(bridge -> controller -> bridge) waited behind the FIFO threads of the other processes
+(measured: 0 LATE in one run, 290-350 in the next). Fast DDS's other threads (discovery, events,
+the shared-memory watchdog, the metatraffic receivers) stay normal: with every ``dds.shm.*``
+thread at FIFO the bridge and the fake car once used a whole core each. 'dds': only the
+user-data receivers (for a process whose Python may lag behind).
 
 Permission (:func:`permission_from`): root or CAP_SYS_NICE allow any priority 1..99,
 otherwise RLIMIT_RTPRIO (soft) is the highest allowed. When not allowed: one warning line and
@@ -36,13 +42,21 @@ from dataclasses import dataclass
 from collections.abc import Iterable, Sequence
 
 __all__ = ['PRIORITY_MODES', 'DEFAULT_PRIORITY', 'FIFO_BASE', 'Permission', 'Setting',
-           'permission_from', 'probe_permission', 'plan', 'rt_threads', 'apply', 'CAP_SYS_NICE']
+           'permission_from', 'probe_permission', 'plan', 'rt_threads', 'is_user_data_receiver',
+           'apply', 'CAP_SYS_NICE', 'THREAD_SETS']
 
 PRIORITY_MODES = ('none', 'fifo')
-#: The launcher's default (--priority), decided by measurement (docs/can.md, "Real-time
-#: priorities"): on this 2-core machine the 1 kHz graph needs about the whole machine, and a
-#: FIFO data path then starves the rest (loop age p50 ~100 ms, UNANSWERED commands) instead
-#: of helping; switch to 'fifo' where the data path has headroom.
+#: ProcessSpec.rt_threads values (:func:`rt_threads`).
+THREAD_SETS = ('python', 'data', 'dds')
+#: RTPS well-known ports (DDSI-RTPS 9.6.1.1): PB + DG * domain + offset; the user-traffic
+#: offsets d2 = 1 and d3 + PG * participant = 11 + 2 p are odd, the metatraffic ones even.
+RTPS_PORT_BASE = 7400
+#: The launcher's default (--priority), decided by measurement (docs/can.md, "Session 5"): on
+#: this 2-core machine the 1 kHz lab graph needs 85-97 % of the machine. At normal priority it
+#: degrades gracefully (late answers, trips; every sample answered and recorded); a FIFO data
+#: path holds the fake car's schedule and a sub-millisecond loop age p50 but, without headroom,
+#: collapses in some runs (answers 100-400 ms late, UNANSWERED samples, samples missing from
+#: the bag). Switch to 'fifo' where the data path has headroom (the car's own computer).
 DEFAULT_PRIORITY = 'none'
 #: SCHED_FIFO priority of rank 1 (the controllers); rank r runs at FIFO_BASE + r - 1. Low in
 #: 1..99 on purpose: the kernel's own threads (migration, watchdogs at 99) stay above.
@@ -67,7 +81,7 @@ class Setting:
     process: str
     fifo: int = 0
     nice: int = 0
-    #: 'python', 'all' or 'dds' (ProcessSpec.rt_threads; see :func:`rt_threads`).
+    #: one of THREAD_SETS (ProcessSpec.rt_threads; see :func:`rt_threads`).
     threads: str = 'python'
 
 
@@ -131,17 +145,31 @@ def plan(processes: Iterable, mode: str, permission: Permission) -> tuple[list[S
     return out, warning
 
 
+def is_user_data_receiver(comm: str) -> bool:
+    """Whether a thread named ``comm`` is one of Fast DDS's receive threads of user data:
+    ``dds.shm.<port>`` or ``dds.udp.<port>`` (Fast DDS names a receive thread after its
+    transport and port) with an odd RTPS port >= 7400 (the user-traffic ports; discovery's
+    are even)."""
+    kind, _, port = comm.rpartition('.')
+    if kind not in ('dds.shm', 'dds.udp') or not port.isdigit():
+        return False
+    n = int(port)
+    return n >= RTPS_PORT_BASE and n % 2 == 1
+
+
 def rt_threads(threads: Sequence[tuple[int, str]], main_tid: int,
                which: str = 'python') -> list[int]:
     """Of a process's threads ``(tid, comm)``, those that take its SCHED_FIFO: ``which``
     'python': every thread named like the main thread (Python threads keep the process's
-    name; Fast DDS names its own ``dds.*``); 'all': those and Fast DDS's shared-memory receive
-    threads (``dds.shm.*``); 'dds': only the ``dds.shm.*`` ones."""
+    name; Fast DDS names its own ``dds.*``); 'data': those and Fast DDS's user-data receive
+    threads (:func:`is_user_data_receiver`); 'dds': only the latter."""
+    if which not in THREAD_SETS:
+        raise ValueError(f'rt_threads: must be one of {", ".join(THREAD_SETS)}, got {which!r}')
     main_comm = next((c for t, c in threads if t == main_tid), None)
-    if which == 'python':
-        return [t for t, c in threads if c == main_comm]
+    python = which in ('python', 'data')
+    dds = which in ('data', 'dds')
     return [t for t, c in threads
-            if c.startswith('dds.shm') or (which == 'all' and c == main_comm)]
+            if (python and c == main_comm) or (dds and is_user_data_receiver(c))]
 
 
 def _threads(pid: int) -> list[tuple[int, str]]:
@@ -182,7 +210,8 @@ def apply(setting: Setting, pid: int) -> str:
     parts = []
     if setting.fifo:
         parts.append(f'SCHED_FIFO {setting.fifo} on {done_fifo} of {len(threads)} threads'
-                     + (' (DDS receive only)' if setting.threads == 'dds' else ''))
+                     + {'python': ' (Python)', 'data': ' (Python, DDS data receive)',
+                        'dds': ' (DDS data receive only)'}[setting.threads])
     if setting.nice:
         parts.append(f'nice {setting.nice} on {done_nice} threads')
     text = f'{setting.process} ' + ', '.join(parts)

@@ -57,7 +57,11 @@ def test_lab_realtime_is_layered_fake_car_bridge_controllers(tmp_path):
                    'controller_rear_left': (FIFO_BASE + 1, 0),
                    'controller_rear_right': (FIFO_BASE + 1, 0), 'recorder': (FIFO_BASE, 0)}
     assert 'reference' not in got
-    assert {s.threads for s in settings} == {'python'}
+    # the nodes that receive the loop's samples take their DDS data receivers along; the
+    # fake car only publishes on DDS, the recorder is off the loop
+    assert {s.process: s.threads for s in settings} == {
+        'recorder': 'python', 'can_bridge': 'data', 'controller_rear_left': 'data',
+        'controller_rear_right': 'data', 'fake_car': 'python'}
 
 
 def test_car_has_the_bridge_above_the_controllers(tmp_path):
@@ -106,12 +110,18 @@ def test_a_bad_mode_is_refused():
         plan([], 'rr', FULL)
 
 
-def test_thread_selection_python_threads_and_dds_shm_only():
-    threads = [(100, 'python3'), (101, 'dds.udp.7412'), (102, 'dds.shm.7413'),
-               (103, 'dds.ev.1'), (104, 'python3'), (105, 'dds.tmr.1')]
+def test_thread_selection_python_threads_and_dds_user_data_receivers():
+    # domain 60: metatraffic multicast 22400, metatraffic unicast 22410 + 2 p (even), user
+    # unicast 22411 + 2 p (odd); the shared-memory watchdog, events, a non-RTPS port: never
+    threads = [(100, 'python3'), (101, 'dds.udp.22412'), (102, 'dds.shm.22413'),
+               (103, 'dds.ev.1'), (104, 'python3'), (105, 'dds.shm.wdog'),
+               (106, 'dds.udp.22413'), (107, 'dds.shm.22400'), (108, 'dds.shm.7001'),
+               (109, 'dds.asyn.0.0'), (110, 'dds.udp.7411')]
     assert prio.rt_threads(threads, 100) == [100, 104]
-    assert prio.rt_threads(threads, 100, 'all') == [100, 102, 104]
-    assert prio.rt_threads(threads, 100, 'dds') == [102]
+    assert prio.rt_threads(threads, 100, 'data') == [100, 102, 104, 106, 110]
+    assert prio.rt_threads(threads, 100, 'dds') == [102, 106, 110]
+    with pytest.raises(ValueError, match='python, data, dds'):
+        prio.rt_threads(threads, 100, 'all')
 
 
 _CHILD = '''
@@ -120,6 +130,7 @@ def named(name):
     ctypes.CDLL(None).prctl(15, name.encode(), 0, 0, 0)   # PR_SET_NAME
     time.sleep(60)
 threading.Thread(target=named, args=('dds.udp.7400',), daemon=True).start()
+threading.Thread(target=named, args=('dds.shm.7411',), daemon=True).start()
 threading.Thread(target=time.sleep, args=(60,), daemon=True).start()
 time.sleep(0.2)
 print('up', flush=True)
@@ -139,19 +150,24 @@ def _policies(pid):
 def test_apply_sets_fifo_on_the_python_threads_not_on_the_others():
     if prio.probe_permission().max_fifo < 1:
         pytest.skip('no real-time priority permitted here (the decision is tested above)')
-    child = subprocess.Popen([sys.executable, '-c', _CHILD], stdout=subprocess.PIPE, text=True)
-    try:
-        assert child.stdout.readline().strip() == 'up'
-        line = prio.apply(Setting('x', fifo=3), child.pid)
-        assert line.startswith('x SCHED_FIFO 3 on 2 of 3 threads'), line
-        pol = _policies(child.pid)
-        assert sorted(p[1] for p in pol.values()) == sorted(
-            [os.SCHED_FIFO, os.SCHED_FIFO, os.SCHED_OTHER])
-        assert all(p[1] == os.SCHED_OTHER for p in pol.values() if p[0] == 'dds.udp.7400')
-        assert all(p[2] == 3 for p in pol.values() if p[1] == os.SCHED_FIFO)
-    finally:
-        child.kill()
-        child.wait()
+    for which, n, fifo_comms in (('python', 2, {'python'}),
+                                 ('data', 3, {'python', 'dds.shm.7411'})):
+        child = subprocess.Popen([sys.executable, '-c', _CHILD], stdout=subprocess.PIPE,
+                                 text=True)
+        try:
+            assert child.stdout.readline().strip() == 'up'
+            line = prio.apply(Setting('x', fifo=3, threads=which), child.pid)
+            assert line.startswith(f'x SCHED_FIFO 3 on {n} of 4 threads'), line
+            pol = _policies(child.pid)
+            main_comm = pol[child.pid][0]
+            got = sorted('python' if c == main_comm else c
+                         for c, policy, _ in pol.values() if policy == os.SCHED_FIFO)
+            assert set(got) == fifo_comms and len(got) == n, (which, pol)
+            assert all(p[1] == os.SCHED_OTHER for p in pol.values() if p[0] == 'dds.udp.7400')
+            assert all(p[2] == 3 for p in pol.values() if p[1] == os.SCHED_FIFO)
+        finally:
+            child.kill()
+            child.wait()
 
 
 def test_apply_nice_reaches_every_thread():
@@ -160,7 +176,7 @@ def test_apply_nice_reaches_every_thread():
         assert child.stdout.readline().strip() == 'up'
         prio.apply(Setting('r', nice=5), child.pid)
         tids = [int(t) for t in os.listdir(f'/proc/{child.pid}/task')]
-        assert len(tids) == 3
+        assert len(tids) == 4
         assert {os.getpriority(os.PRIO_PROCESS, t) for t in tids} == {5}
     finally:
         child.kill()
