@@ -16,8 +16,10 @@ mean), plus the machine: cores and the load average before and after (the figure
 on a loaded machine: run it on an idle one). ``--priority none|fifo`` goes to lab.sh (the
 launcher's real-time priorities, docs/architecture.md); ``RGIWM_RECORDER_EXECUTOR`` in the
 environment chooses the recorder's loop (docs/bags.md) for a before/after. Acceptance (printed as
-PASS/FAIL): 0 watchdog trips, 0 LATE, loop age p99 <= 5 ms. ``--profile`` also writes cProfile
-statistics of the bridge (main and receive thread) and the fake car (RGIWM_PROFILE_DIR) and
+PASS/FAIL): 0 watchdog trips within the sample stream (the report's count: the trip
+after the last sample is the stream's end), 0 LATE, loop age p99 <= 5 ms, and the report's
+verdict held (which also counts missed deadlines and samples lost). ``--profile`` also writes
+cProfile statistics of the bridge (main and receive thread) and the fake car (RGIWM_PROFILE_DIR) and
 prints their top entries. Exit code 0 when every run passed, 1 otherwise, 2 bad arguments.
 """
 
@@ -45,11 +47,16 @@ def _loadavg() -> str:
 def _figures(report: str) -> dict:
     """The acceptance figures from a lab report's CAN section."""
     out: dict = {'wheels': {}}
-    for m in re.finditer(r'^  (rear_\w+): .*watchdog trips (\d+) .*LATE (\d+), UNANSWERED (\d+)'
-                         r'.*loop age p50/p99/max ([0-9.]+)/([0-9.]+)/([0-9.]+) ms', report, re.M):
-        out['wheels'][m[1]] = {'trips': int(m[2]), 'late': int(m[3]), 'unanswered': int(m[4]),
-                               'p50_ms': float(m[5]), 'p99_ms': float(m[6]),
-                               'max_ms': float(m[7])}
+    for m in re.finditer(r'^  (rear_\w+): .*watchdog trips (\d+) (.*?)LATE (\d+), UNANSWERED '
+                         r'(\d+).*loop age p50/p99/max ([0-9.]+)/([0-9.]+)/([0-9.]+) ms', report,
+                         re.M):
+        # the report's own count: a last NO_ENCODER trip after the last sample is the end of
+        # the stream (the fake car stops first), not the loop's (docs/can.md)
+        end = re.search(r'(\d+) of them at the end of the sample stream', m[3])
+        out['wheels'][m[1]] = {'trips': int(m[2]) - (int(end[1]) if end else 0),
+                               'late': int(m[4]), 'unanswered': int(m[5]),
+                               'p50_ms': float(m[6]), 'p99_ms': float(m[7]),
+                               'max_ms': float(m[8])}
     m = re.search(r'fake car: (\d+) steps.*?(\d+) of \d+ deadlines missed \(([0-9.]+) %\)', report)
     if m:
         out['steps'], out['misses'], out['miss_pct'] = int(m[1]), int(m[2]), float(m[3])
@@ -119,14 +126,14 @@ def main(argv=None) -> int:
             fig = _figures(reports[0].read_text())
             ok = bool(fig['wheels']) and all(
                 w['trips'] == 0 and w['late'] == 0 and w['p99_ms'] <= P99_MAX_MS
-                for w in fig['wheels'].values())
+                for w in fig['wheels'].values()) and fig['verdict'].startswith('the loop held')
             ok_all &= ok
             print(f'run {i + 1}: {"PASS" if ok else "FAIL"} (lab.sh exit {done.returncode}); '
                   f'load average after {_loadavg()}')
             for wheel, w in fig['wheels'].items():
-                print(f'  {wheel}: watchdog trips {w["trips"]}, LATE {w["late"]}, UNANSWERED '
-                      f'{w["unanswered"]}, loop age p50/p99/max {w["p50_ms"]:.2f}/'
-                      f'{w["p99_ms"]:.2f}/{w["max_ms"]:.2f} ms')
+                print(f'  {wheel}: watchdog trips within the stream {w["trips"]}, '
+                      f'LATE {w["late"]}, UNANSWERED {w["unanswered"]}, loop age p50/p99/max '
+                      f'{w["p50_ms"]:.2f}/{w["p99_ms"]:.2f}/{w["max_ms"]:.2f} ms')
             if 'steps' in fig:
                 print(f'  fake car: {fig["misses"]} of {fig["steps"]} deadlines missed '
                       f'({fig["miss_pct"]:.1f} %)')
