@@ -269,9 +269,13 @@ class CanBridge(Node):
         if fault == wheel.reported_fault:
             return
         wheel.reported_fault = fault
+        # throttled per wheel, faults and recoveries apart: a flapping wheel cannot flood the
+        # log (each call ~0.2 ms of a thread on the loop) nor hide the other wheel's fault;
+        # the diagnostics count every latch and recovery
         if fault is None:
-            self.get_logger().info(f'{wheel.name}: commands valid again, torque enabled')
-        elif self._log_due('fault'):
+            if self._log_due(f'recovered:{wheel.name}'):
+                self.get_logger().info(f'{wheel.name}: commands valid again, torque enabled')
+        elif self._log_due(f'fault:{wheel.name}'):
             self.get_logger().warning(f'{wheel.name}: {fault.value}: zero torque')
 
     # -- commands (executor thread) ------------------------------------------------------------
