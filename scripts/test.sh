@@ -66,6 +66,12 @@ set +e
 # A namespace of its own always (RGIWM_IN_NETNS from the caller does not count).
 env -u RGIWM_IN_NETNS bash "$ROOT/scripts/netns.sh" python -m pytest --import-mode=importlib -rfE "${paths[@]}" "$@"
 rc=$?
+# Fast DDS segments of participants the tests SIGKILLed (fault tests) stay in /dev/shm until
+# removed: Fast DDS's own cleaner takes only those no live participant holds.
+bash "$ROOT/scripts/netns.sh" python -c 'from rgiwm_launch.cli import clean_fastdds_shm as c
+n = c()
+if n: print(f"[test] Fast DDS shared memory: {n} segment(s) of killed participants removed")' \
+    || true
 set -e
 case $rc in
     0) echo "[test] all tests passed" ;;

@@ -325,6 +325,10 @@ def _sim(args) -> int:
     finally:
         view.close()
         lease.release()
+        cleaned = clean_fastdds_shm()
+        if cleaned:
+            print(f'{prefix}[launch] Fast DDS shared memory: {cleaned} segment(s) of ended or '
+                  'killed participants removed (fastdds shm clean)', file=sys.stderr, flush=True)
     if failure is None:
         import yaml
         run_yaml = bag / 'run.yaml'
@@ -345,6 +349,33 @@ def _sim(args) -> int:
         _report(failure, log_dir, runner.later)
         return failure.code
     return EXIT_OK
+
+
+def parse_shm_clean(text: str) -> int:
+    """The zombie segments and ports ``fastdds shm clean`` says it removed."""
+    import re
+    return sum(int(n) for n in re.findall(r'^(\d+) zombie (?:segments|ports) cleaned', text,
+                                          re.M))
+
+
+def clean_fastdds_shm(timeout_s: float = 30.0) -> int:
+    """Fast DDS's own ``fastdds shm clean`` after a graph stopped: a participant that did not
+    close (SIGKILLed by a fault test or by the launcher after its stop timeout) leaves its
+    shared-memory segment and port in /dev/shm (193 segments, 104 MB, after a day of test
+    runs here). The tool removes only what no live participant holds (its lock), so a graph
+    still running elsewhere keeps its own. Returns how many were removed (0 when the tool is
+    missing or fails: nothing else depends on it)."""
+    import shutil
+    import subprocess
+    tool = shutil.which('fastdds')
+    if tool is None:
+        return 0
+    try:
+        done = subprocess.run([tool, 'shm', 'clean'], capture_output=True, text=True,
+                              timeout=timeout_s, check=False)
+    except (OSError, subprocess.TimeoutExpired):
+        return 0
+    return parse_shm_clean(done.stdout + done.stderr) if done.returncode == 0 else 0
 
 
 def lockstep_counts(run) -> dict[str, int]:

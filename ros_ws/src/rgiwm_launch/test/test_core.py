@@ -485,3 +485,51 @@ def test_a_lockstep_bag_that_lost_samples_is_incomplete():
                        '10001 steps (3 lost samples)')
     info['topics']['/rear_left/encoders'] = {'received': 10001, 'written': 10001}
     assert policy.bag_problem(info, ['/rear_left/encoders'], expected) == ''
+
+
+def test_parse_shm_clean_counts_segments_and_ports():
+    from rgiwm_launch.cli import parse_shm_clean
+    assert parse_shm_clean('1 zombie ports cleaned\n193 zombie segments cleaned\n') == 194
+    assert parse_shm_clean('0 zombie ports cleaned\n0 zombie segments cleaned\n') == 0
+    assert parse_shm_clean('usage: fastdds ...') == 0
+
+
+_PARTICIPANT = '''
+import sys, time
+import rclpy
+from std_msgs.msg import Bool
+rclpy.init()
+node = rclpy.create_node('shm_zombie_probe')
+pub = node.create_publisher(Bool, 'shm_zombie_probe', 10)
+pub.publish(Bool(data=True))
+print('up', flush=True)
+time.sleep(60)
+'''
+
+
+def test_a_killed_participants_shared_memory_is_removed_after_the_run():
+    """A SIGKILLed participant leaves its Fast DDS segment in /dev/shm; clean_fastdds_shm
+    (the launcher, after every graph) removes it and only it. Needs the private namespace."""
+    import os
+    import socket
+    if [name for _, name in socket.if_nameindex()] != ['lo']:
+        pytest.skip('starts a DDS participant: only in the private namespace of scripts/test.sh')
+    from rgiwm_launch.cli import clean_fastdds_shm
+    shm = Path('/dev/shm')
+    clean_fastdds_shm()
+    before = set(os.listdir(shm))
+    child = subprocess.Popen([sys.executable, '-c', _PARTICIPANT], stdout=subprocess.PIPE,
+                             text=True)
+    try:
+        assert child.stdout.readline().strip() == 'up'
+        alive = set(os.listdir(shm)) - before
+        assert any(n.startswith('fastrtps_') for n in alive), alive
+        assert clean_fastdds_shm() == 0            # in use: kept
+        assert alive <= set(os.listdir(shm))
+    finally:
+        child.kill()
+        child.wait()
+    assert clean_fastdds_shm() >= 1
+    left = set(os.listdir(shm)) & alive
+    assert not any(n.startswith('fastrtps_') and not n.startswith('fastrtps_port')
+                   for n in left), left
