@@ -214,9 +214,12 @@ def test_main_job_end_to_end(tmp_path):
     # The two methods ran at the same time, each on a domain of its own: both launchers had
     # their domain before either recorder closed its bag.
     lines = end.stderr.splitlines()
-    domain_at = {m: next(i for i, x in enumerate(lines)
-                         if x.startswith(f'[{m}] [launch] ROS domain'))
-                 for m in ('conventional', 'proposed')}
+    # 'in', not startswith: the two launchers share sim.sh's stderr, and a line of one could
+    # land behind an unfinished line of the other. Once in a full suite (session 5) the line
+    # was not found at the start of any line; cause not known: the message now shows stderr.
+    domain_at = {m: next((i for i, x in enumerate(lines) if f'[{m}] [launch] ROS domain' in x),
+                         None) for m in ('conventional', 'proposed')}
+    assert None not in domain_at.values(), (domain_at, end.stderr[-4000:])
     closed_at = [i for i, x in enumerate(lines) if '] recorder: closed' in x]
     assert len(closed_at) >= 2 and max(domain_at.values()) < min(closed_at), end.stderr[-3000:]
     domains = {m: int(re.search(r'ROS domain (\d+)', lines[i])[1]) for m, i in domain_at.items()}
