@@ -247,8 +247,14 @@ class FakeCar:
     def _drain(self, now_ns: int) -> None:
         """Every frame queued now (FrameSource.queued: not ``while recv(0.0)``, which stops at
         two own frames in a row and let a backlog grow until the socket dropped frames)."""
-        for msg in self.source.queued():
+        for msg in self.source.queued(on_error=self._unreadable):
             self.feed(msg, now_ns)
+
+    def _unreadable(self, _err: can.CanOperationError) -> None:
+        """A datagram on the bus that is no frame (a foreign sender): counted, dropped."""
+        counts = self.receiver.counts
+        counts['rx'] += 1
+        counts['unreadable'] += 1
 
     def feed(self, msg: can.Message, now_ns: int) -> int | None:
         """One received frame; returns the wheel index when it was a valid torque frame."""

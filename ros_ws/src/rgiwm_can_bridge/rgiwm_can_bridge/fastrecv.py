@@ -120,7 +120,9 @@ class FrameSource:
             elif now >= deadline:
                 return None
 
-    def queued(self, max_n: int = 256) -> list[can.Message]:
+    def queued(self, max_n: int = 256,
+               on_error: Callable[[can.CanOperationError], None] | None = None
+               ) -> list[can.Message]:
         """Every accepted frame of what is queued now, in order, without waiting: datagrams
         are read until the socket has none (at most ``max_n``, the rest stays for the next
         call), dropped and ignored frames are skipped and counted as in :meth:`recv`.
@@ -131,10 +133,23 @@ class FrameSource:
         leaves the rest queued; with two own encoder frames per period in a row, a backlog
         never shrank and the socket's buffer overflowed (UDP RcvbufErrors: ~10 % of the
         frames lost at the fake car in a real-time lab run, seen as alive-counter jumps).
-        On any other interface: ``bus.recv(0.0)`` until it gives None (or ``max_n``)."""
+        On any other interface: ``bus.recv(0.0)`` until it gives None (or ``max_n``).
+
+        A datagram that is no frame raises ``can.CanOperationError`` as in :meth:`recv`, and
+        the frames read before it in this call are lost with it; with ``on_error`` it is
+        handed to ``on_error`` instead and the reading goes on (the fake car counts it)."""
         out: list[can.Message] = []
         if not self.fast:
-            while len(out) < max_n and (msg := self.bus.recv(timeout=0.0)) is not None:
+            for _ in range(max_n):
+                try:
+                    msg = self.bus.recv(timeout=0.0)
+                except can.CanOperationError as err:
+                    if on_error is None:
+                        raise
+                    on_error(err)
+                    continue
+                if msg is None:
+                    break
                 out.append(msg)
             return out
         sock = self._sock
@@ -145,7 +160,13 @@ class FrameSource:
                 break
             except OSError as err:
                 raise can.CanOperationError(f'Failed to receive: {err}') from err
-            msg = self._message(data, anc)
+            try:
+                msg = self._message(data, anc)
+            except can.CanOperationError as err:
+                if on_error is None:
+                    raise
+                on_error(err)
+                continue
             if msg is not None:
                 out.append(msg)
         return out

@@ -210,6 +210,30 @@ def test_queued_gives_every_queued_frame_past_runs_of_ignored_ones():
         rx.shutdown()
 
 
+def test_queued_hands_a_datagram_that_is_no_frame_to_on_error_and_reads_on():
+    tx, rx = bus(), bus()
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    source = FrameSource(rx)
+    errors = []
+    try:
+        tx.send(can.Message(arbitration_id=0x101, is_extended_id=False, data=b'\x01'))
+        raw.sendto(b'\xc1 not msgpack', (GROUP, PORT))
+        tx.send(can.Message(arbitration_id=0x102, is_extended_id=False, data=b'\x02'))
+        time.sleep(0.2)
+        got = source.queued(on_error=errors.append)
+        assert [m.arbitration_id for m in got] == [0x101, 0x102]
+        assert len(errors) == 1 and isinstance(errors[0], can.CanOperationError)
+        raw.sendto(b'\xc1 not msgpack', (GROUP, PORT))
+        time.sleep(0.2)
+        with pytest.raises(can.CanOperationError):   # without on_error: python-can's way
+            source.queued()
+    finally:
+        source.close()
+        raw.close()
+        tx.shutdown()
+        rx.shutdown()
+
+
 def test_queued_on_other_interfaces_reads_until_none():
     a = can.Bus(interface='virtual', channel='fastrecv_queued')
     b = can.Bus(interface='virtual', channel='fastrecv_queued')
