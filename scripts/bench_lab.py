@@ -99,6 +99,7 @@ def main(argv=None) -> int:
         print(f'bench_lab: --runs: must be 1..20, got {args.runs}', file=sys.stderr)
         return 2
     ok_all = True
+    passed = 0
     print(f'bench_lab: {os.cpu_count()} cores, load average {_loadavg()} before; lab.sh '
           f'--realtime --duration {args.duration} --methods {args.method}'
           f'{" --priority " + args.priority if args.priority else ""}, {args.runs} run(s); '
@@ -128,6 +129,7 @@ def main(argv=None) -> int:
                 w['trips'] == 0 and w['late'] == 0 and w['p99_ms'] <= P99_MAX_MS
                 for w in fig['wheels'].values()) and fig['verdict'].startswith('the loop held')
             ok_all &= ok
+            passed += ok
             print(f'run {i + 1}: {"PASS" if ok else "FAIL"} (lab.sh exit {done.returncode}); '
                   f'load average after {_loadavg()}')
             for wheel, w in fig['wheels'].items():
@@ -158,7 +160,7 @@ def main(argv=None) -> int:
             vals = [c[name] for c in cpu_runs if name in c]
             each = ', '.join(f'{v:.2f}' for v in vals)
             print(f'  {name:<22} {sum(vals) / len(vals):6.2f}  ({each})')
-    print(f'bench_lab: load average {_loadavg()} at the end')
+    print(f'bench_lab: {passed} of {args.runs} run(s) passed; load average {_loadavg()} at the end')
     return 0 if ok_all else 1
 
 
