@@ -239,26 +239,46 @@ def test_sim_sh_passes_the_simulators_failure_through(tmp_path, launched):
     # run stopped (SIGSTOP) mid-run: that lockstep simulator gives up waiting for its command
     # and exits 3; sim.sh stops the conventional run in order (its launcher: interrupted, 130),
     # names the proposed run and exits 3.
+    # The conventional run must still be running when the proposed one fails, whatever the
+    # machine's speed: its simulator is held (SIGSTOP) from the moment both runs are armed
+    # until the proposed run's failure has been reported, so it cannot finish first. Its
+    # controllers and recorder wait for samples without a timeout; resumed, the simulator
+    # takes the launcher's pending SIGINT and stops in order.
     job = launched(['bash', ROOT / 'scripts' / 'sim.sh', '--duration', '60',
                     '--bags-dir', tmp_path / 'bags'], env={'RGIWM_IN_NETNS': '1'})
     job.wait_line('[proposed] [launch] all controllers armed')
-    launchers = [pid for pid, cmd in descendants(job.proc.pid).items()
-                 if b'rgiwm_launch' in cmd and b'proposed' in cmd.split(b'\0')]
-    assert len(launchers) == 1
-    pids = [pid for pid, cmd in descendants(launchers[0]).items()
-            if b'controller_node' in cmd and b'__ns:=/rear_left' in cmd]
-    assert len(pids) == 1
-    os.kill(pids[0], signal.SIGSTOP)
+    job.wait_line('[conventional] [launch] all controllers armed')
+
+    def launcher_of(method):
+        found = [pid for pid, cmd in descendants(job.proc.pid).items()
+                 if b'rgiwm_launch' in cmd and method in cmd.split(b'\0')]
+        assert len(found) == 1
+        return found[0]
+
+    def child(launcher, name, extra=None):
+        found = [pid for pid, cmd in descendants(launcher).items()
+                 if name in cmd and (extra is None or extra in cmd)]
+        assert len(found) == 1
+        return found[0]
+
+    held_sim = child(launcher_of(b'conventional'), b'sim_node')
+    stopped_controller = child(launcher_of(b'proposed'), b'controller_node', b'__ns:=/rear_left')
+    os.kill(held_sim, signal.SIGSTOP)
     try:
-        job.wait_line('error: lockstep: no motor-torque command from rear_left')
+        os.kill(stopped_controller, signal.SIGSTOP)
+        try:
+            job.wait_line('error: lockstep: no motor-torque command from rear_left')
+            failed_at = job.wait_line('rgiwm_launch: sim failed')
+        finally:
+            os.kill(stopped_controller, signal.SIGCONT)
     finally:
-        os.kill(pids[0], signal.SIGCONT)
+        os.kill(held_sim, signal.SIGCONT)
     assert job.wait() == 3, job.stderr
     failed = [line for line in job.lines if line.startswith('rgiwm_launch: sim failed')]
     assert len(failed) == 1 and failed[0].startswith('rgiwm_launch: sim failed (exit code 3); '
                                                      'log: ') and failed[0].endswith('sim.log')
-    assert '/proposed/' in failed[0]
+    assert '/proposed/' in failed[0] and job.lines.index(failed[0]) == failed_at
     # the conventional run was stopped in order after the failure, not left running
-    assert job.wait_line('rgiwm_launch: interrupted') > job.lines.index(failed[0])
+    assert job.wait_line('rgiwm_launch: interrupted') > failed_at
     assert job.lines[-1].startswith('sim.sh: the proposed run failed (exit code 3)')
     assert 'comparison' not in job.out   # no report
