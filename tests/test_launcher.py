@@ -268,9 +268,9 @@ def test_sim_sh_passes_the_simulators_failure_through(tmp_path, launched):
         os.kill(stopped_controller, signal.SIGSTOP)
         try:
             job.wait_line('error: lockstep: no motor-torque command from rear_left')
-            failed_at = job.wait_line('rgiwm_launch: sim failed')
         finally:
-            os.kill(stopped_controller, signal.SIGCONT)
+            os.kill(stopped_controller, signal.SIGCONT)   # its launcher stops it in order
+        failed_at = job.wait_line('rgiwm_launch: sim failed')
     finally:
         os.kill(held_sim, signal.SIGCONT)
     assert job.wait() == 3, job.stderr
