@@ -39,15 +39,17 @@ def _metrics(session: Path) -> dict[tuple[str, str], dict]:
 
 def _normalised(report: str, bags: Path) -> str:
     """The report without what differs between two runs by construction: the bag and session
-    names (time of day), the commit line, and the wall-clock figures of the CAN summary (loop
-    age, lockstep wall time and answer waits: informative, measured on the bridge's and the fake
-    car's monotonic clocks)."""
+    names (time of day), the commit line, the wall-clock figures of the CAN summary (loop age,
+    lockstep wall time and answer waits: informative, measured on the bridge's and the fake
+    car's monotonic clocks) and the nodes' compute time per sample (thread CPU time)."""
     text = report.replace(str(bags), 'BAGS')
     text = re.sub(r'\d{8}-\d{6}', 'STAMP', text)
     text = re.sub(r'commit \S+( \(dirty\))?', 'commit X', text)
     text = re.sub(r'loop age p50/p99/max [0-9./]+ ms', 'loop age', text)
     text = re.sub(r'lockstep, [0-9.]+ s wall, real-time factor [0-9.]+, answer wait '
                   r'p50/p99/max [0-9./]+ us', 'lockstep', text)
+    # the nodes' CPU time per sample (rgiwm_bags.computetime): measured, not simulated
+    text = re.sub(r'compute time per sample .*', 'compute time', text)
     return text
 
 

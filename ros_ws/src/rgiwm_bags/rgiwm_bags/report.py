@@ -27,6 +27,7 @@ import numpy as np
 from rgiwm_common.cli import ArgumentParser, existing_file, finite_float, output_file, run_cli
 
 from rgiwm_bags.bagdata import BagDataError, RunData, load_run
+from rgiwm_bags.computetime import compute_time_lines
 from rgiwm_bags.carreport import car_run_json, format_car_run, has_ground_truth, load_car_run
 from rgiwm_bags.panels import (DEFAULT_ZOOM_S, FIG7_PANELS, FIG8_PANELS, MAX_ZOOM_S,
                                is_experiment, y_range)
@@ -446,6 +447,8 @@ def _main(argv: Sequence[str] | None = None) -> int:
     for r, m in zip(runs, metrics):
         print(format_run(r, m), file=text_out)
         for line in pre_mesh_report_lines(r):   # issue 12 (rgiwm_bags.premesh_data)
+            print(line, file=text_out)
+        for line in compute_time_lines(r.path):   # rgiwm_bags.computetime
             print(line, file=text_out)
         print(file=text_out)
     cmp = None

@@ -51,12 +51,12 @@ def test_default_topics_cover_the_contract():
     names = {t.name: t for t in default_topics()}
     for w in ('rear_left', 'rear_right'):
         for leaf in ('encoders', 'motor_torque_command', 'ground_truth', 'controller_state',
-                     'torque_reference'):
+                     'controller_diagnostics', 'torque_reference'):
             assert f'/{w}/{leaf}' in names
         assert names[f'/{w}/torque_reference'].latched
         assert not names[f'/{w}/encoders'].latched
     assert {'/vehicle/velocity', '/gear_collisions', '/clock', '/sim/diagnostics'} <= set(names)
-    assert len(names) == 14
+    assert len(names) == 16
     contract = (Path(__file__).resolve().parents[4] / 'docs' / 'topics.md').read_text()
     for t in names.values():
         leaf = t.name.split('/')[-1]

@@ -20,7 +20,8 @@ from collections.abc import Iterable, Sequence
 __all__ = [
     'WHEELS', 'NS_PER_S', 'QosSpec', 'STREAM_QOS', 'LATCHED_QOS', 'EVENT_QOS',
     'DIAGNOSTICS_QOS', 'Topic', 'ENCODERS', 'MOTOR_TORQUE_COMMAND', 'GROUND_TRUTH',
-    'CONTROLLER_STATE', 'TORQUE_REFERENCE', 'VEHICLE_VELOCITY', 'GEAR_COLLISIONS', 'CLOCK',
+    'CONTROLLER_STATE', 'CONTROLLER_DIAGNOSTICS', 'TORQUE_REFERENCE', 'VEHICLE_VELOCITY',
+    'GEAR_COLLISIONS', 'CLOCK',
     'SIM_DIAGNOSTICS', 'CAN_BRIDGE_DIAGNOSTICS', 'FAKE_CAR_DIAGNOSTICS', 'EMERGENCY_STOP',
     'EMERGENCY_STOP_RESET_SERVICE', 'TOPICS', 'WHEEL_TOPICS', 'topic_by_name',
     'motor_joint', 'load_joint', 'encoder_joints', 'reference_joint', 'wheel_of_namespace',
@@ -107,6 +108,10 @@ CONTROLLER_STATE = Topic('controller_state', 'rgiwm_interfaces/msg/WheelControll
                          STREAM_QOS, True, ('controller',),
                          '1 kHz samples (one per command), recorder_batch_steps (default 10) '
                          'per message')
+#: A controller's own figures (its compute time per sample; rgiwm_common.computetime).
+CONTROLLER_DIAGNOSTICS = Topic('controller_diagnostics', 'diagnostic_msgs/msg/DiagnosticArray',
+                               DIAGNOSTICS_QOS, True, ('controller',),
+                               'every 1000 samples and at the stop')
 TORQUE_REFERENCE = Topic('torque_reference', 'trajectory_msgs/msg/JointTrajectory', LATCHED_QOS,
                          True, ('reference',), 'once per scenario')
 VEHICLE_VELOCITY = Topic('/vehicle/velocity', 'geometry_msgs/msg/TwistStamped', STREAM_QOS,
@@ -151,7 +156,7 @@ def samples_of(msg: Any) -> Sequence[Any]:
 TOPICS: tuple[Topic, ...] = (ENCODERS, MOTOR_TORQUE_COMMAND, GROUND_TRUTH, VEHICLE_VELOCITY,
                              GEAR_COLLISIONS, CLOCK, SIM_DIAGNOSTICS, CAN_BRIDGE_DIAGNOSTICS,
                              FAKE_CAR_DIAGNOSTICS, EMERGENCY_STOP, TORQUE_REFERENCE,
-                             CONTROLLER_STATE)
+                             CONTROLLER_STATE, CONTROLLER_DIAGNOSTICS)
 #: The per-wheel ones.
 WHEEL_TOPICS: tuple[Topic, ...] = tuple(t for t in TOPICS if t.per_wheel)
 
@@ -185,8 +190,8 @@ def graph_topics(hardware: str) -> tuple[Topic, ...]:
 #: the global ones): every topic of a simulator run. (``/can_bridge/diagnostics`` is recorded
 #: only when asked for with the recorder's ``--topics``.)
 RECORDED_BY_DEFAULT: tuple[Topic, ...] = (
-    ENCODERS, MOTOR_TORQUE_COMMAND, GROUND_TRUTH, CONTROLLER_STATE, TORQUE_REFERENCE,
-    VEHICLE_VELOCITY, GEAR_COLLISIONS, CLOCK, SIM_DIAGNOSTICS)
+    ENCODERS, MOTOR_TORQUE_COMMAND, GROUND_TRUTH, CONTROLLER_STATE, CONTROLLER_DIAGNOSTICS,
+    TORQUE_REFERENCE, VEHICLE_VELOCITY, GEAR_COLLISIONS, CLOCK, SIM_DIAGNOSTICS)
 #: History depth of the recorder's volatile subscriptions (10 s at 1 kHz: it may fall behind
 #: that long without losing a message); latched topics are recorded at their own depth 1.
 RECORDER_DEPTH = 10_000
