@@ -48,7 +48,7 @@ __all__ = [
     'EncoderFrame', 'TorqueCommandFrame', 'InverterStatusFrame', 'Frame', 'default_dbc_path',
     'checksum', 'FrameCodec', 'SequenceChecker', 'AliveCounters', 'FrameReceiver',
     'angle_to_counts', 'split_counts', 'join_counts', 'counts_to_angle_rad',
-    'MultiTurnUnwrapper',
+    'MultiTurnUnwrapper', 'warm_up',
 ]
 
 #: ROS wheel name -> the code used in the DBC frame names.
@@ -590,3 +590,21 @@ class MultiTurnUnwrapper:
     def angle_rad(self, multi_turn_count: int, single_turn_count: int) -> float:
         """``update`` in rad."""
         return counts_to_angle_rad(self.update(multi_turn_count, single_turn_count))
+
+
+def warm_up(codec: FrameCodec, wheels: Iterable[str]) -> int:
+    """Encode and decode every frame kind of ``wheels`` once (encoder, torque command,
+    inverter status), through a throw-away FrameReceiver and counters (the caller's counts
+    and sequences are untouched), so that no first-time cost (cantools' and the CRC's first
+    calls, the frame classes) lands on a node's first frames. Returns the frames decoded."""
+    receiver = FrameReceiver(codec)
+    frames = []
+    for w in wheels:
+        frames += [EncoderFrame(w, 0, 1, 0, 2, 0),
+                   TorqueCommandFrame(w, 0, 1.0, True), TorqueCommandFrame(w, 1, 0.0, False),
+                   InverterStatusFrame(w, 0, InverterState.RUNNING, InverterFault.NONE, 0.0)]
+    decoded = 0
+    for frame in frames:
+        if receiver.receive(codec.encode(frame)) is not None:
+            decoded += 1
+    return decoded

@@ -54,6 +54,7 @@ from rgiwm_can_bridge.codec import (AliveCounters, EncoderFrame, FrameCodec, Fra
 from rgiwm_can_bridge.fastrecv import FrameSource
 from rgiwm_can_bridge.faults import FAULT_MODES, TxFaultInjector, install_signal
 from rgiwm_can_bridge.params import FakeCarParams, bus_kwargs, load_fake_car_params
+from rgiwm_common.computetime import ComputeTimer
 from rgiwm_sim.plant import Plant, PlantParams, load_plant_params   # the plant core of rgiwm_sim
 
 __all__ = ['PlantLike', 'SimPlantAdapter', 'table3_plant', 'file_plant', 'make_plant',
@@ -235,6 +236,9 @@ class FakeCar:
         self._tx = AliveCounters()
         self.step_count = 0
         self.counts: collections.Counter[str] = collections.Counter()
+        #: CPU time of the loop's thread per period (``advance``; rgiwm_common.computetime)
+        self.compute = ComputeTimer()
+        self._period_ns = int(round(params.period_s * 1e9))
         #: fault injection (rgiwm_can_bridge.faults, tests only): message -> message or None
         self.tx_hook: Callable[[can.Message], can.Message | None] | None = None
 
@@ -303,13 +307,16 @@ class FakeCar:
 
     def advance(self, now_ns: int) -> np.ndarray:
         """The period's inverter torques (watchdogs at ``now_ns``), plant step, the encoder
-        frames of the new sample (and the status frames when due). Returns the torques."""
+        frames of the new sample (and the status frames when due). Returns the torques. Its
+        CPU time is measured (``compute``, stamped with the new sample's k T)."""
+        self.compute.start()
         torque = np.array([inv.tick(now_ns) for inv in self.inverters])
         self.plant.step(torque)
         self.step_count += 1
         self.send_encoders()
         if self.step_count % self.params.status_every_n == 0:
             self.send_status()
+        self.compute.stop(self.step_count * self._period_ns)
         return torque
 
     def stats(self) -> dict[str, Any]:

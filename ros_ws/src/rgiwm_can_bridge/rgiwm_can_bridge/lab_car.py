@@ -42,12 +42,13 @@ from typing import Any
 from collections.abc import Sequence
 
 import can
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
 from rclpy.node import Node
+from rclpy.serialization import serialize_message
 
 from rgiwm_can_bridge.codec import FrameCodec
+from rgiwm_can_bridge.codec import warm_up as warm_up_codec
 from rgiwm_can_bridge.fake_car import (FakeCar, LockstepError, SimPlantAdapter, run_lockstep,
                                        run_realtime)
 from rgiwm_can_bridge.node import profiled
@@ -62,7 +63,7 @@ from rgiwm_common.contract_ros import qos_profile, to_time_msg
 from rgiwm_common.metrics import CollisionDetector
 from rgiwm_common.noderun import run_node
 from rgiwm_interfaces.msg import GearCollision, WheelGroundTruth, WheelGroundTruthArray
-from rgiwm_sim.plant import Plant, load_plant_params
+from rgiwm_sim.plant import Plant, load_plant_params, warm_up
 
 __all__ = ['main', 'FAKE_CAR_NODE']
 
@@ -125,6 +126,26 @@ class _Truth:
                           for c, p in zip(truth, self.truth_pubs)]
         self._half_backlash = [0.5 * b for b in self._backlash]
         self._backlash_f = [float(b) for b in self._backlash]
+
+    def warm_up(self) -> None:
+        """The per-sample path once on throw-away state: the plant's accessors of a
+        snapshot, a full batch (and a single sample) packed by each ground-truth codec through
+        a throw-away batcher (the array codec builds its layout per batch size on first use),
+        the velocity codec, a collision event's message serialized; nothing is published."""
+        snap = self.snapshot(0)
+        gap = self._WheelGroundTruth.CONTACT_GAP
+        for batcher in self._batchers:
+            for n in {1, batcher.steps}:
+                scratch = SampleBatcher(batcher.codec, n, lambda data: None)
+                for k in range(n):
+                    scratch.append(k, *(0.0,) * 12, gap)
+        self._velocity_codec.pack(0, float(snap[-1]), 0.0, 0.0, 0.0, 0.0, 0.0)
+        detector = CollisionDetector(self._backlash[0])
+        for k, dth in enumerate((0.0, self._backlash[0])):
+            if detector.update(k * self.period_ns, dth, 1.0) is not None:
+                event = self._GearCollision()
+                event.header.stamp = to_time_msg(0)
+                serialize_message(event)
 
     def snapshot(self, k: int) -> tuple:
         """The plant's present state (sample ``k``), copied: cheap, on the loop's path."""
@@ -251,7 +272,8 @@ class _Diagnostics:
         misses = (stats.get('timing') or {}).get('misses') or 0
         st.level = DiagnosticStatus.WARN if misses else DiagnosticStatus.OK
         st.message = f'{self.mode}' + (f', {misses} deadlines missed' if misses else '')
-        st.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(values.items())]
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(values.items())] + \
+            [KeyValue(key=k, value=v) for k, v in car.compute.window_values()]
         arr.status.append(st)
         for wheel, inv in stats['inverters'].items():
             s = DiagnosticStatus(name=f'fake_car: {wheel} inverter', hardware_id=wheel)
@@ -300,10 +322,8 @@ def _build(args: argparse.Namespace) -> tuple[FakeCarParams, Any]:
         raise ParameterError(f'{args.params_file}: wheels: {", ".join(missing)} not in '
                              f'{args.plant}: plant.wheel_names')
     params = dataclasses.replace(params, duration_s=args.duration_s)
-    plant = Plant(plant_params)
-    plant.step(np.zeros(len(plant_params.wheels)))    # compile before the loop, then reset
-    plant.reset()
-    return params, plant
+    warm_up(plant_params)     # the plant's kernels, on a throw-away plant, before the loop
+    return params, Plant(plant_params)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -319,6 +339,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             self.truth = _Truth(self, plant, params.wheels,
                                 int(round(params.period_s * 1e9)), params.recorder_batch_steps)
             self.diag = _Diagnostics(self, args.mode)
+            # before the controllers can arm (docs/architecture.md, "Warm-up before arming")
+            holder['codec'] = codec = FrameCodec(params.dbc_file or None, params.wheels)
+            warm_up_codec(codec, params.wheels)
+            self.truth.warm_up()
 
     def drive(node: LabCarNode, executor: Any, stop: Any) -> int:
         params, plant = holder['params'], holder['plant']
@@ -327,7 +351,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                             args.expected_recorders, args.startup_timeout_s)
             if stop:
                 return 0
-            codec = FrameCodec(params.dbc_file or None, params.wheels)
+            codec = holder['codec']
             with can.Bus(**bus_kwargs(params.bus)) as bus:
                 car = _LabCar(params, bus, SimPlantAdapter(plant, plant.params.wheel_names,
                                                            params.wheels), codec,

@@ -50,12 +50,14 @@ import rclpy
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
 from rgiwm_can_bridge.codec import (EncoderFrame, FrameCodec, FrameKind, FrameReceiver,
                                     AliveCounters, InverterStatusFrame, TorqueCommandFrame)
+from rgiwm_can_bridge.codec import warm_up as warm_up_codec
 from rgiwm_can_bridge.errors import CodecError
 from rgiwm_can_bridge.fastrecv import FrameSource
 from rgiwm_can_bridge.params import BridgeParams, ParameterError, bus_kwargs, load_bridge_params
@@ -65,6 +67,7 @@ from rgiwm_can_bridge.safety import (BusActivity, CommandWatchdog, EmergencyStop
 from rgiwm_can_bridge.sampleclock import SampleClock
 from rgiwm_common.cdr import FixedCodec, command_codec, encoder_codec
 from rgiwm_common.cdr_ros import JointStateReader
+from rgiwm_common.computetime import ComputeTimer
 from rgiwm_common.contract import (CAN_BRIDGE_DIAGNOSTICS, EMERGENCY_STOP,
                                    EMERGENCY_STOP_RESET_SERVICE, ENCODERS, MOTOR_TORQUE_COMMAND,
                                    motor_joint)
@@ -110,6 +113,8 @@ class _Wheel:
     reported_fault: FaultReason | None = FaultReason.NO_COMMAND
     status: InverterStatusFrame | None = None
     counts: collections.Counter = dataclasses.field(default_factory=collections.Counter)
+    #: CPU time of the main thread per torque command of this wheel (rgiwm_common.computetime)
+    compute: ComputeTimer = dataclasses.field(default_factory=ComputeTimer)
     #: age of each answer on arrival (ns, bridge's monotonic clock) since the last
     #: diagnostics: the loop's round trip from the encoder frame's reception to its answer
     ages_ns: list = dataclasses.field(default_factory=list)
@@ -163,6 +168,9 @@ class CanBridge(Node):
         #: every call (throttled or not) costs ~6 ms of frame inspection here (cProfile)
         self._log_next: dict[str, int] = {}
         self._log_throttle_ns = int(p.log_throttle_s * 1e9)
+        #: CPU time of the receive thread per received frame (rgiwm_common.computetime)
+        self._rx_compute = ComputeTimer()
+        self._warm_up()
         for wheel in self.wheels:
             wheel.publisher = self.create_publisher(JointState, ENCODERS.name(wheel.name),
                                                     topic_qos(ENCODERS))
@@ -188,6 +196,40 @@ class CanBridge(Node):
             f'command timeout {p.safety.command_timeout_s * 1e3:g} ms, '
             f'|T_m| <= {p.safety.max_abs_torque_nm:g} N m; zero torque until '
             f'{p.safety.recovery_good_commands_n} valid commands arrive')
+
+    def _warm_up(self) -> None:
+        """Before any encoder sample is published or a command listened to (so before a
+        controller can arm on this bridge; docs/architecture.md, "Warm-up before arming"):
+        every step of both per-sample paths once, on throw-away state: the frame codec
+        (encode and decode of every frame kind), the sample clock, the encoder sampler and the
+        serialized sample, a command read on both paths, the watchdog's decision, the compute
+        timer and a diagnostics message built and serialized."""
+        p = self.params
+        warm_up_codec(self.codec, p.wheels)
+        clock = SampleClock(p.time_source)
+        now = time.monotonic_ns()
+        for wheel in self.wheels:
+            frame = EncoderFrame(wheel.name, 0, 1, 0, 2, 0)
+            stamp_ns = clock.sample(wheel.name, 0, time.time_ns())
+            sample = EncoderSampler(wheel.name, p.safety.encoder_timeout_s).add(
+                frame, stamp_ns, stamp_ns)
+            if sample is not None:
+                wheel.encoder_codec.pack(stamp_ns, sample.theta_m_rad, sample.theta_l_rad)
+            reader = JointStateReader(wheel.command_reader.codec, 'effort')
+            data = wheel.command_reader.codec.pack(0, 0.0)
+            reader.read(data)
+            reader.read(data + b'\0' * 64)     # not the fixed layout: rclpy's deserializer
+            watchdog = CommandWatchdog(p.safety, now)
+            watchdog.on_sample_published(0, now)
+            torque, stamp, malformed = command_fields(reader.read(data), wheel.motor_joint)
+            watchdog.on_command(torque, stamp, now, malformed)
+            watchdog.check(now)
+        timer = ComputeTimer()
+        timer.start()
+        timer.stop(0)
+        st = DiagnosticStatus(name='can_bridge: bus', values=[
+            KeyValue(key=k, value=v) for k, v in timer.window_values()])
+        serialize_message(DiagnosticArray(status=[st]))
 
     # -- commands only after the encoders (car) -------------------------------------------
     def _listen_to_commands(self) -> None:
@@ -280,7 +322,9 @@ class CanBridge(Node):
 
     # -- commands (executor thread) ------------------------------------------------------------
     def _on_command(self, wheel: _Wheel, data: bytes) -> None:
-        """One serialized ``<wheel>/motor_torque_command`` (taken raw)."""
+        """One serialized ``<wheel>/motor_torque_command`` (taken raw), its CPU time
+        measured."""
+        wheel.compute.start()
         now_mono = self._safety_now()
         torque, stamp_ns, malformed = command_fields(wheel.command_reader.read(data),
                                                      wheel.motor_joint)
@@ -292,6 +336,7 @@ class CanBridge(Node):
             decision = wheel.watchdog.on_command(torque, stamp_ns, now_mono, malformed)
             self._send_torque(wheel, decision, now_mono)
         self._report_fault(wheel)
+        wheel.compute.stop(stamp_ns or 0)
 
     # -- receive (own thread) --------------------------------------------------------------
     def _rx_loop(self) -> None:
@@ -312,7 +357,9 @@ class CanBridge(Node):
             # This thread is also the watchdog's clock: nothing may end it but close().
             try:
                 if msg is not None:
-                    self._handle(msg, now_mono)
+                    compute = self._rx_compute
+                    compute.start()
+                    compute.stop(self._handle(msg, now_mono))
                 # On every turn, not in _periodic: in lockstep now_mono is virtual time, which
                 # stands still while the fake car waits for the answer to a held sample (a
                 # release gated on it never came: sample 0 held, the run dead-locked).
@@ -327,14 +374,15 @@ class CanBridge(Node):
                 if self._log_due('rx_thread'):
                     self.get_logger().error(f'receive thread: {type(err).__name__}: {err}')
 
-    def _handle(self, msg: can.Message, now_mono: int) -> None:
+    def _handle(self, msg: can.Message, now_mono: int) -> int:
+        """One received frame; returns the encoder sample's stamp [ns] (else 0)."""
         frame = self.receiver.receive(msg)
         if frame is None:
             if self.receiver.errors() > self._last_errors:
                 self._last_errors = self.receiver.errors()
                 if self._log_due('dropped'):
                     self.get_logger().warning(f'dropped frame: {self.receiver.last_error}')
-            return
+            return 0
         if isinstance(frame, EncoderFrame):
             self._bus_activity.on_encoder_frame(time.monotonic_ns())
             now_wall = time.time_ns()
@@ -361,8 +409,10 @@ class CanBridge(Node):
                         wheel.counts['encoder_held_replaced'] += 1
                     wheel.held = (stamp_ns, out)
                     wheel.counts['encoder_held'] += 1
-        elif isinstance(frame, InverterStatusFrame):
+            return stamp_ns
+        if isinstance(frame, InverterStatusFrame):
             self._by_name[frame.wheel].status = frame
+        return 0
 
     def _readers_ready(self, wheel: _Wheel) -> bool:
         """Whether a sample of ``wheel`` may be published now: always, unless lockstep holds
@@ -478,7 +528,8 @@ class CanBridge(Node):
         clock['time_source'] = f'{p.time_source.mode}, epoch {p.time_source.stamp_epoch}'
         bus.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(rx.items())] + \
             [KeyValue(key=k, value=str(v)) for k, v in sorted(dict(self._counts).items())] + \
-            [KeyValue(key=k, value=str(v)) for k, v in sorted(clock.items())]
+            [KeyValue(key=k, value=str(v)) for k, v in sorted(clock.items())] + \
+            [KeyValue(key=k, value=v) for k, v in self._rx_compute.window_values()]
         arr.status.append(bus)
         for wheel in self.wheels:
             st = DiagnosticStatus(name=f'can_bridge: {wheel.name}',
@@ -514,7 +565,8 @@ class CanBridge(Node):
                 values['inverter_state'] = wheel.status.state.name
                 values['inverter_fault'] = wheel.status.fault.name
                 values['inverter_actual_torque_nm'] = f'{wheel.status.actual_torque_nm:.2f}'
-            st.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(values.items())]
+            st.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(values.items())] + \
+                [KeyValue(key=k, value=v) for k, v in wheel.compute.window_values()]
             arr.status.append(st)
         arr.status.append(self._estop_status())
         self._diag_pub.publish(arr)

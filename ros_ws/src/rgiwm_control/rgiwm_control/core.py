@@ -41,11 +41,11 @@ from rgiwm_common.contract import encoder_joints
 from rgiwm_control.design import ControllerParams
 from rgiwm_control.law import (C_GN, C_JW, X_RFU, X_RFY, X_STARTED, X_THL, X_THM, X_WFU, X_WL,
                                X_INT, X_WM, ControlOutput, make_controller)
-from rgiwm_control.premesh import (PHASE_REFERENCE, PreMesh, PreMeshConfig, onset_blend,
-                                   onset_time_s)
+from rgiwm_control.premesh import (PHASE_REFERENCE, REFERENCE_ONSET_S, PreMesh, PreMeshConfig,
+                                   onset_blend, onset_time_s)
 from rgiwm_control.reference import Trajectory
 
-__all__ = ['SampleRules', 'ControllerCore', 'FAULTS']
+__all__ = ['SampleRules', 'ControllerCore', 'FAULTS', 'warm_up']
 
 #: Why a sample was rejected (the keys of ``ControllerCore.faults_by_reason``).
 FAULTS = {
@@ -346,3 +346,56 @@ class ControllerCore:
         self.fault_detail = detail
         self.last_answer_nm = 0.0
         return 0.0, None, reason
+
+
+def warm_up(params: ControllerParams, wheel: str, rules: SampleRules | None = None,
+            pre_mesh: PreMeshConfig | None = None) -> int:
+    """Exercise every kernel that ``ControllerCore.on_sample`` calls on the 1 kHz path, on
+    throw-away cores (never the run's own: its results stay bit for bit as without), so that
+    nothing compiles or is loaded for the first time once the controller is armed: the law
+    (numba ``law_step``), the reference interpolation (numba ``interpolate``, first called at
+    the ramp start after the pre-meshing), the smooth onset and the conventional blend, the
+    pre-meshing's phases (pre-mesh, hold, reference; a timeout to fault), a bridged gap, a
+    rejected sample and a resumed stream. The numba kernels are ``cache=True``: a fresh cache
+    compiles them here (seconds of CPU), a warm one loads them. Returns the samples fed.
+
+    The samples are synthetic: angles at the coast flank of ``params``' nominal backlash (so
+    the pre-meshing detects at once), a two-point reference trajectory of the same array
+    types as the latched one (the kernels' signatures are their types, not their values)."""
+    rules = rules or SampleRules(period_ns=int(round(params.control_period_s * 1e9)))
+    period = rules.period_ns
+    trajectory = Trajectory([0.0, 1.0], [0.0, 1.0])
+    # at the coast flank: dtheta = -L_n/2 - 1 mrad (below any tolerance's threshold)
+    thm = params.torsion_angle_offset_rad - 0.5 * params.nominal_backlash_width_rad - 1e-3
+    fed = 0
+
+    def feed(core: ControllerCore, k: int, thm_rad: float, thl_rad: float = 0.0) -> None:
+        nonlocal fed
+        core.on_sample(k * period, names, (thm_rad, thl_rad))
+        fed += 1
+
+    names = list(encoder_joints(wheel))
+    configs: list[PreMeshConfig | None] = [None]
+    if pre_mesh is not None and pre_mesh.enabled:
+        # the same phases in a few samples: a hold of one period
+        configs.append(dataclasses.replace(pre_mesh, hold_s=period * 1e-9))
+    onset_samples = int(REFERENCE_ONSET_S * 1e9 / period) + 2
+    for cfg in configs:
+        core = ControllerCore(params, wheel, rules, cfg)
+        core.set_reference(trajectory, 0)
+        k = 0
+        for k in range(cfg.debounce_samples + 3 + onset_samples if cfg else 3):
+            feed(core, k, thm + 1e-9 * k, 1e-9 * k)
+        k += 2                                    # one sample missed: bridged
+        feed(core, k, thm + 1e-9 * k, 1e-9 * k)
+        feed(core, k, thm)                        # the same stamp again: rejected
+        for j in range(1, rules.resume_samples + 1):   # a stream far away: taken up again
+            feed(core, k + 10 * (rules.max_missed_samples + 2) + j, thm + 1.0, 1.0)
+    if configs[-1] is not None:
+        # the pre-meshing timeout: no contact within two periods, then zero torque
+        cfg = dataclasses.replace(configs[-1], timeout_s=2 * period * 1e-9)
+        core = ControllerCore(params, wheel, rules, cfg)
+        core.set_reference(trajectory, 0)
+        for k in range(4):
+            feed(core, k, 0.0)
+    return fed

@@ -54,8 +54,9 @@ import sys
 import time
 
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rgiwm_interfaces.msg import WheelControllerState, WheelControllerStateArray
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -63,20 +64,23 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from rgiwm_common import ParameterError, cdr
 from rgiwm_common.batch import SampleBatcher
 from rgiwm_common.cdr_ros import JointStateReader
-from rgiwm_common.contract import (CONTROLLER_STATE, ENCODERS, MOTOR_TORQUE_COMMAND,
-                                   TORQUE_REFERENCE, WHEELS, duration_s, reference_joint, time_ns,
-                                   wheel_of_namespace)
-from rgiwm_common.contract_ros import qos_profile, to_duration_msg
+from rgiwm_common.computetime import ComputeTimer
+from rgiwm_common.contract import (CONTROLLER_DIAGNOSTICS, CONTROLLER_STATE, ENCODERS,
+                                   MOTOR_TORQUE_COMMAND, TORQUE_REFERENCE, WHEELS, duration_s,
+                                   reference_joint, time_ns, wheel_of_namespace)
+from rgiwm_common.contract_ros import qos_profile, to_duration_msg, to_time_msg
 from rgiwm_common.logthrottle import LogThrottle
 from rgiwm_common.noderun import SubscriptionWaiter, run_node
-from rgiwm_control.core import ControllerCore
+from rgiwm_control.core import ControllerCore, warm_up
 from rgiwm_control.design import (ControllerParams, load_controller_node_settings,
                                   load_controller_params)
-from rgiwm_control.law import make_controller
 from rgiwm_control.premesh import PHASE_FAULT, PRE_MESH_FAULT_EXIT_CODE
 from rgiwm_control.reference import Trajectory, load_scenario
 
 __all__ = ['ControllerNode', 'ReferenceNode', 'controller_main', 'reference_main']
+
+#: Samples per <wheel>/controller_diagnostics message (1 s at T = 1 ms).
+DIAGNOSTICS_SAMPLES = 1000
 
 #: Where the stamp of a serialized message with a std_msgs/Header first lies (CDR, after the
 #: 4-byte encapsulation header): sec (int32) and nanosec (uint32).
@@ -124,8 +128,6 @@ class ControllerNode(Node):
                 f'{wheel}: pre-meshing: {pm.command_nm:g} N m (|Tm| <= {pm.limit_nm:g} N m) until '
                 f'dtheta <= {pm.threshold_rad:.6f} rad for {pm.cfg.debounce_samples} samples, '
                 f'hold {pm.cfg.hold_s:g} s, timeout {pm.cfg.timeout_s:g} s')
-        # Load the compiled law kernel now (~0.3 s the first time), not on the first sample.
-        make_controller(params).step(0.0, 0.0, 0.0)
         self.reference_joint = reference_joint(wheel, params.method)
         self._step = 0
         self._cmd_pub = self.create_publisher(JointState, MOTOR_TORQUE_COMMAND.name(wheel),
@@ -133,6 +135,10 @@ class ControllerNode(Node):
         self._state_pub = self.create_publisher(WheelControllerStateArray,
                                                 CONTROLLER_STATE.name(wheel),
                                                 qos_profile(CONTROLLER_STATE.qos))
+        self._diag_pub = self.create_publisher(DiagnosticArray, CONTROLLER_DIAGNOSTICS.name(wheel),
+                                               qos_profile(CONTROLLER_DIAGNOSTICS.qos))
+        # CPU time of this thread per encoder sample (rgiwm_common.computetime).
+        self.compute = ComputeTimer()
         self._ref_sub = self.create_subscription(JointTrajectory, TORQUE_REFERENCE.name(wheel),
                                                  self._on_reference,
                                                  qos_profile(TORQUE_REFERENCE.qos))
@@ -154,9 +160,40 @@ class ControllerNode(Node):
         self._state_batcher = SampleBatcher(self._state_codec,
                                             self.settings.recorder_batch_steps,
                                             self._state_pub.publish)
+        self._warm_up(pre_mesh)
         self.get_logger().info(
             f'{wheel}: {params.method} controller, T = {params.control_period_s * 1e3:g} ms; '
             f'waiting for {TORQUE_REFERENCE.name(wheel)} ({self.reference_joint})')
+
+    def _warm_up(self, pre_mesh) -> None:
+        """Before the controller can arm: every kernel of the 1 kHz path once, on throw-away
+        state, so that no sample after arming compiles, loads or allocates anything for the
+        first time (docs/architecture.md, "Warm-up before arming"). The core's kernels
+        (rgiwm_control.core.warm_up: law, reference interpolation, pre-meshing), then the
+        message path with the node's own codecs (pure; the array codec builds its layout per
+        batch size on first use): an encoder sample read, a command packed, a full batch of
+        states packed (nothing is published: a throw-away batcher), the rare path's
+        deserialization, the diagnostics message built and serialized, and the compute timer."""
+        warm_up(self.params, self.wheel, self.core.rules, pre_mesh)
+        codec = self._reader.codec
+        reader = JointStateReader(codec, 'position')
+        data = codec.pack(0, 0.0, 0.0)
+        stamp_ns, _, _ = reader.read(data)
+        cmd = self._cmd_codec.pack(stamp_ns, 0.0)
+        assert cmd[_STAMP_BYTES] == data[_STAMP_BYTES]
+        deserialize_message(data, JointState)
+        # as _answer builds it: step, ten values, limited, phase, four values
+        state = (0, *(0.0,) * 10, 0, 0, *(0.0,) * 4)
+        assert len(state) == len(cdr.CONTROLLER_STATE_VALUES)
+        for n in {1, self.settings.recorder_batch_steps}:
+            batcher = SampleBatcher(self._state_codec, n, lambda data: None)
+            for k in range(n):
+                batcher.append(k, *state)
+        deserialize_message(self._state_codec.pack([(0, *state)]), WheelControllerStateArray)
+        timer = ComputeTimer()
+        timer.start()
+        timer.stop(0)
+        serialize_message(self._diagnostics(timer))
 
     # -- reference ---------------------------------------------------------------------------
     def _on_reference(self, msg: JointTrajectory) -> None:
@@ -202,6 +239,23 @@ class ControllerNode(Node):
         if self.core.last_accepted_stamp_ns is not None:
             self._cmd_pub.publish(self._cmd_codec.pack(self.core.last_accepted_stamp_ns + 1,
                                                        0.0))
+        if self._enc_sub is not None:
+            self.publish_diagnostics()
+
+    def publish_diagnostics(self) -> None:
+        """The compute time per sample of the window since the last message, on
+        <wheel>/controller_diagnostics (status ``rgiwm_controller/<wheel>``)."""
+        self._diag_pub.publish(self._diagnostics(self.compute))
+
+    def _diagnostics(self, timer: ComputeTimer) -> DiagnosticArray:
+        st = DiagnosticStatus(name=f'rgiwm_controller/{self.wheel}', hardware_id=self.wheel,
+                              message=self.params.method)
+        st.values = [KeyValue(key=k, value=v) for k, v in (
+            ('samples', str(timer.samples)), *timer.window_values())]
+        arr = DiagnosticArray(status=[st])
+        stamp = self.core.last_accepted_stamp_ns
+        arr.header.stamp = to_time_msg(stamp if stamp is not None else 0)
+        return arr
 
     def read_counts(self) -> str:
         """How the encoder samples were read (the controller's last log line)."""
@@ -211,7 +265,18 @@ class ControllerNode(Node):
 
     # -- control step ------------------------------------------------------------------------
     def _on_encoders(self, data: bytes) -> None:
-        """One serialized encoder sample (a raw take)."""
+        """One serialized encoder sample (a raw take), its CPU time measured; the diagnostics
+        every DIAGNOSTICS_SAMPLES samples, after it."""
+        compute = self.compute
+        compute.start()
+        stamp_ns = self._answer(data)
+        compute.stop(stamp_ns)
+        if compute.samples % DIAGNOSTICS_SAMPLES == 0:
+            self.publish_diagnostics()
+
+    def _answer(self, data: bytes) -> int:
+        """The work of one sample: read, core, command, state; returns the sample's stamp
+        [ns] (0 for bytes without one)."""
         sample = self._reader.read(data)
         if sample is None:
             n = self._reader.unreadable
@@ -219,7 +284,7 @@ class ControllerNode(Node):
                 self.get_logger().error(
                     f'{self.wheel}: unreadable encoder sample ({len(data)} bytes that are no '
                     f'sensor_msgs/JointState): no stamp to answer, ignored ({n} so far)')
-            return
+            return 0
         stamp_ns, names, positions = sample
         torque_nm, out, fault = self.core.on_sample(stamp_ns, names, positions)
         # The answer carries the sample's own stamp, accepted or not (the lockstep pairing).
@@ -245,7 +310,7 @@ class ControllerNode(Node):
                 self.get_logger().error(f'zero torque commanded: {fault}: '
                                         f'{self.core.fault_detail}'
                                         + (f' ({more} more since the last line)' if more else ''))
-            return
+            return stamp_ns
         core = self.core
         pm = core.premesh
         if pm is None:
@@ -277,6 +342,7 @@ class ControllerNode(Node):
             msg.samples[0].header.stamp = stamp
             self._state_pub.publish(msg)
         self._step += 1
+        return stamp_ns
 
 
 def _restamped(data: bytes, msg_type, stamp):

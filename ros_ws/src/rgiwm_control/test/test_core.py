@@ -307,3 +307,28 @@ def test_resume_on_a_moving_wheel_has_no_torque_spike():
     reference_nm = ramp('proposed')(k0 * 1e-3)
     assert max(abs(v) for v in applied[k0:]) < reference_nm + 10.0, applied[k0:k0 + 10]
     assert abs(applied[-1] - cores[1].last_answer_nm) < 2.0   # back with the other wheel
+
+
+def test_warm_up_compiles_the_samples_kernels_and_leaves_a_run_bit_identical():
+    """rgiwm_control.core.warm_up: the law and the reference interpolation are compiled (or
+    loaded) by it, through every pre-meshing phase, and a core fed after it answers exactly
+    as one fed without it (it works on throw-away cores only)."""
+    from rgiwm_control.core import warm_up
+    from rgiwm_control.law import law_step
+    from rgiwm_control.premesh import PreMeshConfig
+    from rgiwm_control.reference import interpolate
+
+    params = ControllerParams(method='conventional')
+    pm = PreMeshConfig(enabled=True, hold_s=0.002)
+
+    def run():
+        core = ControllerCore(params, 'rear_left', pre_mesh=pm)
+        core.set_reference(Trajectory([0.0, 0.01], [0.0, 5.0]), 0)
+        thm = -0.5 * params.nominal_backlash_width_rad - 2e-3
+        return [core.on_sample(k * 1_000_000, ['rear_left_motor', 'rear_left_wheel'],
+                               (thm + 1e-6 * k, 0.0))[0] for k in range(40)]
+
+    before = run()
+    assert warm_up(params, 'rear_left', pre_mesh=pm) > 100
+    assert interpolate.signatures and law_step.signatures
+    assert run() == before

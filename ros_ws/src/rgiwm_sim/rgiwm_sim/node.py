@@ -45,6 +45,7 @@ from pathlib import Path
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message, serialize_message
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
@@ -56,14 +57,15 @@ from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_para
 from rgiwm_common import cdr
 from rgiwm_common.batch import RECORDER_BATCH_STEPS_BOUNDS, SampleBatcher
 from rgiwm_common.cdr_ros import JointStateReader
+from rgiwm_common.computetime import ComputeTimer
 from rgiwm_common.contract import (CLOCK, ENCODERS, GEAR_COLLISIONS, GROUND_TRUTH,
                                    MOTOR_TORQUE_COMMAND, SIM_DIAGNOSTICS, VEHICLE_VELOCITY,
-                                   seconds_to_ns)
+                                   motor_joint, seconds_to_ns)
 from rgiwm_common.contract_ros import qos_profile, to_time_msg
 from rgiwm_common.metrics import CollisionDetector
 from rgiwm_common.noderun import SubscriptionWaiter, drain_publishers, run_node
 from rgiwm_sim.lockstep import REASONS, REJECTED_EXIT_CODE, CommandGate
-from rgiwm_sim.plant import Plant, PlantParams, load_plant_params
+from rgiwm_sim.plant import Plant, PlantParams, load_plant_params, warm_up
 from rgiwm_sim.schedule import TickSchedule, busy_wait_s_for_policy
 
 __all__ = ['SimSettings', 'SimNode', 'load_sim_config', 'main']
@@ -164,6 +166,9 @@ class SimNode(Node):
         self.gate = CommandGate(self.wheels, self.period_ns,
                                 lockstep=settings.mode == 'lockstep')
         self.collisions = [0] * n
+        # CPU time of this thread per step (rgiwm_common.computetime): the plant's step and
+        # the publication of the step's samples (the commands' reading is not in it).
+        self.compute = ComputeTimer()
         # The per-step messages as fixed-layout codecs (built once; issue 13): the encoders'
         # names and the frame ids are the constants of the layout. The layouts follow the .msg
         # files through the rclpy classes' fields.
@@ -184,10 +189,49 @@ class SimNode(Node):
             cdr.clock(fields=Clock.get_fields_and_field_types()), (), 'rgiwm_sim.node')
         self._contact = (WheelGroundTruth.CONTACT_GAP, WheelGroundTruth.CONTACT_POSITIVE,
                          WheelGroundTruth.CONTACT_NEGATIVE)
+        self._warm_up()
         self.get_logger().info(
             f'{settings.mode} simulation of {", ".join(self.wheels)}, T = '
             f'{plant_params.control_period_s * 1e3:g} ms, {plant_params.substeps} substeps, '
             f'duration {settings.duration_s:g} s')
+
+    def _warm_up(self) -> None:
+        """Before the controllers can see this node: every kernel of the per-step path once,
+        on throw-away state (docs/architecture.md, "Warm-up before arming"): the plant's step
+        and encoder readings (rgiwm_sim.plant.warm_up: numba, compiled here when the cache is
+        cold), the codecs of every per-step message (the ground-truth array codec builds its
+        layout per batch size on first use: a full batch through a throw-away batcher; nothing
+        is published), a command read on both paths, the gate, a collision event's message
+        and the diagnostics built and serialized, and the compute timer."""
+        warm_up(self.plant.params)
+        for i, codec in enumerate(self._encoder_codecs):
+            codec.pack(0, 0.0, 0.0)
+            data = self._readers[i].codec.pack(0, 0.0)
+            JointStateReader(self._readers[i].codec, 'effort').read(data)
+            deserialize_message(data, JointState)
+            batcher = self._truth_batchers[i]
+            gap = self._contact[0]
+            for n in {1, batcher.steps}:
+                scratch = SampleBatcher(batcher.codec, n, lambda data: None)
+                for k in range(n):
+                    scratch.append(k, *(0.0,) * 12, gap)
+        gate = CommandGate(self.wheels, self.period_ns, lockstep=True)
+        gate.open_step(0)
+        for i, w in enumerate(self.wheels):
+            gate.on_command(i, 0, [motor_joint(w)], [0.0])
+        gate.open_step(1)
+        self._velocity_codec.pack(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self._clock_codec.pack(0)
+        detector = CollisionDetector(self._backlash[0])
+        for k, dth in enumerate((0.0, self._backlash[0], 0.0, -self._backlash[0])):
+            hit = detector.update(k * self.period_ns, dth, 1.0)
+            if hit is not None:
+                serialize_message(self._collision_event(0, k * self.period_ns, hit))
+        timer = ComputeTimer()
+        timer.start()
+        timer.stop(0)
+        serialize_message(self._diagnostics(0, 0.0, timer, CommandGate(
+            self.wheels, self.period_ns, lockstep=True)))
 
     # -- inputs ------------------------------------------------------------------------------
     def _on_command(self, i: int, data: bytes) -> None:
@@ -240,18 +284,21 @@ class SimNode(Node):
             hit = self._detectors[i].update(stamp_ns, dth[i], dw[i])
             if hit is not None:
                 self.collisions[i] += 1
-                event = GearCollision()
-                event.header.stamp = to_time_msg(stamp_ns)
-                event.header.frame_id = self.wheels[i]
-                event.wheel = self.wheels[i]
-                event.index = hit.index
-                event.flank = hit.flank
-                event.torsional_velocity_radps = hit.torsional_velocity_radps
-                self._collision_pub.publish(event)
+                self._collision_pub.publish(self._collision_event(i, stamp_ns, hit))
         self._vehicle_pub.publish(self._velocity_codec.pack(
             stamp_ns, float(p.vehicle_speed_mps()), 0.0, 0.0, 0.0, 0.0, 0.0))
         if k % self.clock_every == 0:
             self._clock_pub.publish(self._clock_codec.pack(stamp_ns))
+
+    def _collision_event(self, i: int, stamp_ns: int, hit) -> GearCollision:
+        event = GearCollision()
+        event.header.stamp = to_time_msg(stamp_ns)
+        event.header.frame_id = self.wheels[i]
+        event.wheel = self.wheels[i]
+        event.index = hit.index
+        event.flank = hit.flank
+        event.torsional_velocity_radps = hit.torsional_velocity_radps
+        return event
 
     def flush_batches(self) -> None:
         """The partial ground-truth batches (the end of a run, a stop): no sample is lost."""
@@ -260,13 +307,16 @@ class SimNode(Node):
 
     def publish_diagnostics(self, k: int, wall_s: float) -> None:
         """Counters on /sim/diagnostics."""
+        self._diag_pub.publish(self._diagnostics(k, wall_s, self.compute, self.gate))
+
+    def _diagnostics(self, k: int, wall_s: float, compute: ComputeTimer, gate: CommandGate
+                     ) -> DiagnosticArray:
         arr = DiagnosticArray()
         arr.header.stamp = to_time_msg(k * self.period_ns)
         for i, w in enumerate(self.wheels):
             st = DiagnosticStatus()
             st.name = f'rgiwm_sim/{w}'
             st.hardware_id = w
-            gate = self.gate
             reader = self._readers[i]
             rejected = gate.rejected_total(i)
             faults = rejected + gate.late[i] + gate.unreadable[i]
@@ -281,7 +331,10 @@ class SimNode(Node):
                 ('commands_read_fast', reader.fast), ('commands_read_general', reader.general),
                 ('gear_collisions', self.collisions[i]), ('wall_time_s', f'{wall_s:.3f}'))]
             arr.status.append(st)
-        self._diag_pub.publish(arr)
+        arr.status.append(DiagnosticStatus(
+            name='rgiwm_sim/compute', hardware_id='rgiwm_sim', message='per step',
+            values=[KeyValue(key=key, value=value) for key, value in compute.window_values()]))
+        return arr
 
     # -- loops -------------------------------------------------------------------------------
     def _n_steps(self) -> int:
@@ -332,8 +385,11 @@ class SimNode(Node):
         t0 = time.monotonic()
         k = 0
         gate = self.gate
+        compute = self.compute
+        compute.start()
         gate.open_step(0)
         self._publish_step(0)
+        compute.stop(0)
         while k < n_steps and not stop:
             stamp_ns = k * self.period_ns
             # Step 0 may wait for a controller's first answer longer (its process is warming up).
@@ -352,10 +408,12 @@ class SimNode(Node):
                 waiter.wait_and_take(0.01)
             if stop:
                 break
+            compute.start()
             self.plant.step(np.array(gate.torque_nm))
             k += 1
             gate.open_step(k)   # before the samples go out: their answers may come at once
             self._publish_step(k)
+            compute.stop(k * self.period_ns)
             self._progress(k, t0)
             if k % 100 == 0:
                 executor.spin_once(timeout_sec=0.0)
@@ -380,9 +438,9 @@ class SimNode(Node):
         subscriptions directly (a take costs ~10 us, an executor round ~150 us of Python),
         applies the newest one stamped with the previous step or holds the last one and counts
         a late command, steps the plant and publishes the encoders first. The executor still
-        runs every 100 ticks for everything else (services). Before t0 the plant kernel is
-        loaded on a scratch plant, the garbage collector's old objects are frozen and step 0 is
-        published (the first publish takes tens of ms), so none of these stalls the first
+        runs every 100 ticks for everything else (services). Before t0 (the kernels were
+        loaded at start-up, ``_warm_up``) the garbage collector's old objects are frozen and
+        step 0 is published (the first publish takes tens of ms), so none of these stalls the first
         ticks (the no-drift deadlines would replay a stall back to back). Timing: the tick
         lateness (wake-up after the deadline) and the period jitter |dt - T| between ticks
         [us], p50/p99/max over each second on /sim/diagnostics (status ``rgiwm_sim/loop``) and
@@ -403,12 +461,12 @@ class SimNode(Node):
             arr.header.stamp = to_time_msg(k * self.period_ns)
             self._diag_pub.publish(arr)
 
-        Plant(self.plant.params).step(np.zeros(len(self.wheels)))   # numba kernel loaded
         gc.collect()
         gc.freeze()
         clock = time.monotonic
         executor.spin_once(timeout_sec=0.0)
         gate = self.gate
+        compute = self.compute
         gate.open_step(0)
         self._publish_step(0)   # the first publish is slow (tens of ms): before t0
         sched = TickSchedule(self.period_ns * 1e-9, n_steps, clock(),
@@ -423,10 +481,12 @@ class SimNode(Node):
                 sched.record(k, sched.wait(clock, time.sleep))
                 take_commands()
                 gate.count_late()   # a wheel without its answer of step k: last command held
+                compute.start()
                 self.plant.step(np.array(gate.torque_nm))
                 k += 1
                 gate.open_step(k)
                 self._publish_step(k)
+                compute.stop(k * self.period_ns)
                 self._progress(k, t0)
                 if sched.window_due(k):
                     publish_loop_stats(k)

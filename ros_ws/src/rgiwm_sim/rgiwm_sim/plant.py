@@ -61,7 +61,7 @@ from rgiwm_common.plant_params import (MAX_DEAD_TIME_PERIODS, ROAD_SURFACES, WHE
 
 __all__ = [
     'WheelParams', 'PlantParams', 'Plant', 'load_plant_params', 'plant_params_from_mapping',
-    'magic_formula', 'slip_ratio',
+    'magic_formula', 'slip_ratio', 'warm_up',
     'deadzone', 'encoder_quantise', 'encoder_quantum_rad', 'quantise', 'advance', 'PlantArrays',
     'encoder_noise_normal', 'encoder_reading', 'encoder_readings', 'ARCSEC_RAD',
     'PARAM_LAYOUT', 'STATE_LAYOUT', 'BODY_LAYOUT', 'WHEEL_NAMES', 'ROAD_SURFACES',
@@ -697,3 +697,23 @@ class Plant:
         advance(self._p, self._eps, self._wheel, self._body, torque, torque.shape[0],
                  self.params.substeps, self.params.step_s)
         self._step_count += torque.shape[0]
+
+
+def warm_up(params: PlantParams, steps: int = 3) -> Plant:
+    """Load (from numba's cache) or compile the kernels of ``Plant.step`` and
+    ``Plant.encoder_angles_rad`` and touch every accessor a node calls per step, on a
+    throw-away Plant (the run's own is untouched: its results stay bit for bit as without,
+    the encoder noise being a function of seed and sample, not a shared generator). A cold
+    cache compiles here, seconds of CPU, instead of at the first step. Returns that Plant."""
+    plant = Plant(params)
+    torque = np.full(len(params.wheels), 1.0)
+    for _ in range(steps):
+        plant.step(np.array(torque))
+        plant.encoder_angles_rad()
+    for get in (plant.motor_angle_rad, plant.load_angle_rad, plant.motor_velocity_radps,
+                plant.load_velocity_radps, plant.torsion_angle_rad,
+                plant.torsional_velocity_radps, plant.joint_torque_nm, plant.motor_torque_nm,
+                plant.slip, plant.friction_coefficient, plant.driving_force_n):
+        get().tolist()
+    float(plant.vehicle_speed_mps())
+    return plant
