@@ -69,5 +69,6 @@ def test_first_run_with_an_empty_numba_cache_has_no_slow_sample_after_arming(tmp
                 + '; '.join(compute_time_lines(tmp_path / method)))
         # the report's line names every node
         line, = compute_time_lines(tmp_path / method)
+        print(f'{method}: {line.strip()}')
         assert all(status in line for status in times), line
 
