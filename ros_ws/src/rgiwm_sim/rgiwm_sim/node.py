@@ -333,7 +333,8 @@ class SimNode(Node):
             arr.status.append(st)
         arr.status.append(DiagnosticStatus(
             name='rgiwm_sim/compute', hardware_id='rgiwm_sim', message='per step',
-            values=[KeyValue(key=key, value=value) for key, value in compute.window_values()]))
+            values=[KeyValue(key=key, value=value)
+                    for key, value in (('steps', str(k)), *compute.window_values())]))
         return arr
 
     # -- loops -------------------------------------------------------------------------------
