@@ -11,7 +11,7 @@ import pytest
 import synthbag
 from rgiwm_bags import rerun_export as rx
 from rgiwm_bags.bagdata import load_run
-from rgiwm_bags.panels import CORNERS, corner_box, samples_in_box
+from rgiwm_bags.panels import CORNERS, corner_box, samples_in_box, y_range
 from rgiwm_bags.report import make_figure
 from rgiwm_common.metrics import NS_PER_S, compute_run_metrics
 
@@ -230,3 +230,12 @@ def test_corner_check_sees_data():
     assert samples_in_box(rising, corner_box('RightBottom', (0, 10), (0, 10))) == 0
     assert samples_in_box(rising, corner_box('LeftTop', (0, 10), (0, 10))) == 0
     assert CORNERS[0] == 'RightBottom'
+
+
+def test_y_range_skips_empty_series():
+    # a run without a counted collision has an empty collision series next to the curves
+    empty = (np.zeros(0), np.zeros(0))
+    curve = (np.array([0.0, 1.0, 2.0]), np.array([1.0, -1.0, 3.0]))
+    assert y_range([empty], (0.0, 2.0)) is None
+    lo, hi = y_range([empty, curve, empty], (0.0, 2.0), margin=0.0)
+    assert (lo, hi) == (-1.0, 3.0)
