@@ -9,6 +9,7 @@ from hanging the suite).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -16,8 +17,9 @@ import threading
 from pathlib import Path
 
 import pytest
+import yaml
 from rgiwm_nodetest import (CONTROLLER_FILE, HELPERS, PLANT_FILE, ROOT, SCENARIO_FILE,
-                            descendants, edited_params)
+                            descendants, edited_params, end_pids)
 from rgiwm_testproc import env_command
 
 HANG_S = 300.0   # only against a hung test
@@ -26,10 +28,11 @@ HANG_S = 300.0   # only against a hung test
 class Launched:
     """A process whose stderr is read line by line while it runs."""
 
-    def __init__(self, argv, env=None) -> None:
+    def __init__(self, argv, env=None, new_session: bool = False) -> None:
         self.proc = subprocess.Popen(env_command([str(a) for a in argv]), cwd=ROOT,
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                     env={**os.environ, **(env or {})})
+                                     env={**os.environ, **(env or {})},
+                                     start_new_session=new_session)
         self.lines: list[str] = []
         self.out = ''
         self._cond = threading.Condition()
@@ -263,6 +266,11 @@ def test_sim_sh_passes_the_simulators_failure_through(tmp_path, launched):
 
     held_sim = child(launcher_of(b'conventional'), b'sim_node')
     stopped_controller = child(launcher_of(b'proposed'), b'controller_node', b'__ns:=/rear_left')
+    def resume(pid):
+        # its launcher may have killed it already (stopped, it cannot take the SIGINT)
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGCONT)
+
     os.kill(held_sim, signal.SIGSTOP)
     try:
         os.kill(stopped_controller, signal.SIGSTOP)
@@ -270,9 +278,9 @@ def test_sim_sh_passes_the_simulators_failure_through(tmp_path, launched):
             job.wait_line('error: lockstep: no motor-torque command from rear_left')
             failed_at = job.wait_line('rgiwm_launch: sim failed')
         finally:
-            os.kill(stopped_controller, signal.SIGCONT)
+            resume(stopped_controller)
     finally:
-        os.kill(held_sim, signal.SIGCONT)
+        resume(held_sim)
     assert job.wait() == 3, job.stderr
     failed = [line for line in job.lines if line.startswith('rgiwm_launch: sim failed')]
     assert len(failed) == 1 and failed[0].startswith('rgiwm_launch: sim failed (exit code 3); '
@@ -281,4 +289,52 @@ def test_sim_sh_passes_the_simulators_failure_through(tmp_path, launched):
     # the conventional run was stopped in order after the failure, not left running
     assert job.wait_line('rgiwm_launch: interrupted') > failed_at
     assert job.lines[-1].startswith('sim.sh: the proposed run failed (exit code 3)')
+    assert 'comparison' not in job.out   # no report
+
+
+def _alive(pid: int, cmd: bytes) -> bool:
+    """Whether ``pid`` still runs ``cmd`` (not a zombie, not a reused pid)."""
+    try:
+        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+        return state != 'Z' and Path(f'/proc/{pid}/cmdline').read_bytes() == cmd
+    except (OSError, IndexError):
+        return False
+
+
+def test_ctrl_c_of_sim_sh_stops_every_run_in_order_and_exits_130(tmp_path):
+    # SIGINT to sim.sh's whole process group (a Ctrl-C on its terminal) while both methods'
+    # graphs run: exit 130 only once every launcher and node it started has ended, each bag
+    # closed by its recorder.
+    bags = tmp_path / 'bags'
+    # a process group of its own, as a script started from a terminal
+    job = Launched(['bash', ROOT / 'scripts' / 'sim.sh', '--duration', '60', '--bags-dir', bags],
+                   env={'RGIWM_IN_NETNS': '1'}, new_session=True)
+    proc = job.proc
+    left: dict[int, bytes] = {}
+    try:
+        job.wait_line('[proposed] [launch] all controllers armed')
+        job.wait_line('[conventional] [launch] all controllers armed')
+        left = descendants(proc.pid)
+        nodes = [cmd for cmd in left.values()
+                 if b'sim_node' in cmd or b'rgiwm_bags/recorder' in cmd]
+        assert len(nodes) == 4, left     # a simulator and a recorder per method
+        os.killpg(proc.pid, signal.SIGINT)
+        code = job.wait()
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        still = {pid: cmd for pid, cmd in left.items() if _alive(pid, cmd)}
+        end_pids(still)
+    assert code == 130, job.stderr
+    assert not still, (still, job.stderr)
+    assert 'unbound variable' not in job.stderr
+    assert job.lines[-1].startswith('sim.sh: interrupted: every run was stopped in order'), \
+        job.stderr
+    for method in ('conventional', 'proposed'):
+        bag = next(bags.glob(f'*_{method}'))
+        assert yaml.safe_load((bag / 'run.yaml').read_text())['closed_cleanly'] is True, bag
+        # its launcher stopped the graph in order before sim.sh ended
+        assert any(line.startswith(f'[{method}] [launch] SIGINT: stopping the graph in order')
+                   for line in job.lines), job.stderr
     assert 'comparison' not in job.out   # no report

@@ -8,6 +8,12 @@
         one run of the lockstep simulator graph (rgiwm_launch.graph.sim_graph); exit codes in
         rgiwm_launch.policy
 
+    rgiwm_launch compare --bags-dir DIR [files] [--duration S] [--methods LIST]
+                         [--domain-id N] [--in-turn] [--prog NAME]
+        the main job (scripts/sim.sh): one ``sim`` launcher per method, at the same time on
+        domains of their own (in turn with --in-turn or --domain-id), then the report
+        (rgiwm_launch.compare); Ctrl-C stops every run in order, exit 130
+
     rgiwm_launch lab --method M --bag DIR --log-dir DIR [files] [--duration S]
                      [--mode lockstep|realtime] [--interface I] [--channel C] [--dry-run]
         one run through the CAN path: CAN bridge + fake car (rgiwm_launch.graph.lab_graph);
@@ -104,6 +110,17 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument('--dry-run', action='store_true',
                      help='print the process table and the expected publishers, start nothing')
 
+    cmp = sub.add_parser('compare', help='the main job: every method\'s sim run, then the report')
+    files(cmp)
+    cmp.add_argument('--methods', default='conventional proposed')
+    cmp.add_argument('--bags-dir', type=Path, required=True,
+                     help='where the bags and the session directory go')
+    cmp.add_argument('--domain-id', default=None,
+                     help='one ROS domain ID for every run (the runs then go in turn)')
+    cmp.add_argument('--in-turn', action='store_true',
+                     help='the methods one after the other (default: at the same time)')
+    cmp.add_argument('--prog', default=f'{PROG} compare', help='name in its own lines')
+
     for name, interface, channel, what in (
             ('lab', 'udp_multicast', '239.74.163.2', 'CAN bridge + fake car on a lab bus'),
             ('car', 'socketcan', 'can0', 'the CAN bridge on the car\'s bus')):
@@ -176,6 +193,43 @@ def _check(args) -> int:
         check_can_bus(interface, channel, backend == 'lab')
     print(f'{files.scenario.name} {duration:g}')
     return EXIT_OK
+
+
+def _compare(args) -> int:
+    import time
+    from rgiwm_launch.compare import run_comparison, session_paths
+    methods = parse_methods(args.methods)
+    files, check_run_files = _files(args)
+    for method in methods:
+        check_run_files(files, method)
+    duration = _duration(args, files)
+    if args.domain_id is not None:
+        parse_domain_id(args.domain_id)
+    stop = threading.Event()
+
+    def on_signal(signum, _frame) -> None:
+        if not stop.is_set():
+            print(f'{args.prog}: {signal.Signals(signum).name}: stopping every run in order',
+                  file=sys.stderr, flush=True)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    session, bags = session_paths(args.bags_dir.resolve(), time.strftime('%Y%m%d-%H%M%S'),
+                                  files.scenario.name, methods)
+    common = ['--scenario', str(files.scenario_file), '--plant', str(files.plant_file),
+              '--controller', str(files.controller_file), '--duration', f'{duration:g}']
+    if args.domain_id is not None:
+        common += ['--domain-id', args.domain_id]
+
+    def launcher(method: str, bag: Path, log_dir: Path) -> list[str]:
+        return [sys.executable, '-m', 'rgiwm_launch', 'sim', '--method', method, *common,
+                '--bag', str(bag), '--log-dir', str(log_dir)]
+
+    return run_comparison(methods, launcher, session, bags,
+                          args.in_turn or args.domain_id is not None,
+                          lambda m: f'== {m}: {files.scenario.name}, {duration:g} s ==',
+                          args.prog, stop)
 
 
 def _report(failure: Failure, log_dir: Path, later: Sequence[Failure]) -> None:
@@ -395,6 +449,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == 'check':
             return _check(args)
+        if args.command == 'compare':
+            return _compare(args)
         return _sim(args)
     except (ArgumentError, CheckError) as err:
         print(f'{PROG}: {err}', file=sys.stderr)

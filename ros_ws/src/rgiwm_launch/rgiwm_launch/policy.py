@@ -19,6 +19,11 @@ N    the driver exited with code N (1..125): the simulator's own verdict, passed
 
 The first failure decides the code; later ones (processes that fail while being stopped
 because of it) are reported but do not change it.
+
+``rgiwm_launch compare`` (scripts/sim.sh: one launcher per method) passes on the code of the
+run that failed first (:func:`comparison_outcome`): a run whose code :func:`ends_the_comparison`
+stops the others; 7 (EXIT_REJECTED) does not (the bag is whole: the report still runs, then the
+comparison exits 7); 130 when it was interrupted before any run failed.
 """
 
 from __future__ import annotations
@@ -33,13 +38,17 @@ __all__ = ['EXIT_OK', 'EXIT_BAD_INPUT', 'EXIT_PROCESS_FAILED', 'EXIT_FOREIGN_PUB
            'EXIT_STARTUP', 'EXIT_INTERRUPTED', 'Failure', 'describe_status',
            'foreign_publishers', 'ForeignPublisher', 'driver_failure', 'process_failure',
            'stop_failure', 'foreign_failure', 'startup_failure', 'SEPARATE_RUNS_HINT',
-           'bag_problem', 'UNKNOWN_NODE', 'unidentified_topics', 'unidentified_failure']
+           'bag_problem', 'UNKNOWN_NODE', 'unidentified_topics', 'unidentified_failure',
+           'EXIT_REJECTED', 'ends_the_comparison', 'ComparisonOutcome', 'comparison_outcome']
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
 EXIT_PROCESS_FAILED = 4
 EXIT_FOREIGN_PUBLISHER = 5
 EXIT_STARTUP = 6
+#: The simulator completed the run but rejected foreign or broken commands
+#: (rgiwm_sim.lockstep.REJECTED_EXIT_CODE; a test keeps them equal): the bag is whole.
+EXIT_REJECTED = 7
 EXIT_INTERRUPTED = 130
 
 SEPARATE_RUNS_HINT = (
@@ -218,3 +227,46 @@ def bag_problem(run_info: Mapping | None, required_topics: Iterable[str],
             lost = f' ({n - written} lost samples)' if written < n else ''
             return f'run.yaml: {name}: {written} {what} written, the run had {n} steps{lost}'
     return ''
+
+
+def ends_the_comparison(code: int) -> bool:
+    """Whether a run's exit code stops the other runs of a comparison: anything but a normal
+    end and EXIT_REJECTED (whose bag is whole, so the report still runs)."""
+    return code not in (EXIT_OK, EXIT_REJECTED)
+
+
+@dataclass(frozen=True)
+class ComparisonOutcome:
+    """What a comparison of runs (one launcher per method) ends with."""
+
+    #: The exit code, before the report: the failed run's, EXIT_INTERRUPTED, or EXIT_OK
+    #: (the report runs; then EXIT_REJECTED when ``rejected`` is not empty).
+    code: int
+    #: The method whose run failed first ('' if none).
+    failed: str = ''
+    #: Methods whose simulator rejected commands (EXIT_REJECTED), in the order they ended.
+    rejected: tuple[str, ...] = ()
+
+    @property
+    def report(self) -> bool:
+        """Whether the report runs (every bag whole)."""
+        return self.code == EXIT_OK
+
+
+def comparison_outcome(ended: Iterable[tuple[str, int, bool]], interrupted: bool
+                       ) -> ComparisonOutcome:
+    """The outcome of a comparison from its runs, in the order they ended: (method, exit code,
+    whether the run had been asked to stop). The first run that failed on its own decides (a
+    run asked to stop because of it, or of an interrupt, ends with 130 and decides nothing);
+    without one, an interrupt is EXIT_INTERRUPTED."""
+    ended = list(ended)
+    for method, code, asked in ended:
+        if not asked and ends_the_comparison(code):
+            return ComparisonOutcome(code, method)
+    if interrupted:
+        return ComparisonOutcome(EXIT_INTERRUPTED)
+    for method, code, _ in ended:
+        if ends_the_comparison(code):   # asked to stop, but not by a failure: still no bag
+            return ComparisonOutcome(code, method)
+    return ComparisonOutcome(EXIT_OK, rejected=tuple(m for m, c, _ in ended
+                                                     if c == EXIT_REJECTED))
