@@ -32,8 +32,8 @@ from rosbags.highlevel import AnyReader
 
 from rgiwm_common.contract import CAN_BRIDGE_DIAGNOSTICS, ENCODERS, FAKE_CAR_DIAGNOSTICS
 
-__all__ = ['read_can_diagnostics', 'summarize', 'main', 'LOOP_AGE_P99_MAX_MS',
-           'MISSES_MAX_SHARE', 'EXIT_NOT_HELD']
+__all__ = ['read_can_diagnostics', 'summarize', 'check_can_path', 'written_counts', 'main',
+           'LOOP_AGE_P99_MAX_MS', 'MISSES_MAX_SHARE', 'EXIT_NOT_HELD']
 
 LOOP_AGE_P99_MAX_MS = 5.0
 MISSES_MAX_SHARE = 0.01
@@ -55,6 +55,8 @@ def read_can_diagnostics(bag: str | Path) -> dict[str, dict[str, dict[str, str]]
     topics = (CAN_BRIDGE_DIAGNOSTICS.name(), FAKE_CAR_DIAGNOSTICS.name())
     with AnyReader([Path(bag)]) as reader:
         conns = [c for c in reader.connections if c.topic in topics]
+        if not conns:     # (no connections would read every message of the bag)
+            return out
         for conn, _, raw in reader.messages(connections=conns):
             m = reader.deserialize(raw, conn.msgtype)
             out[conn.topic] = {st.name: {kv.key: kv.value for kv in st.values}
@@ -84,10 +86,20 @@ def summarize(label: str, diags: dict[str, dict[str, dict[str, str]]],
               written: dict[str, int] | None = None) -> tuple[list[str], bool]:
     """The lines of one run and whether it passed its verdict. ``written``: messages written
     per topic (the bag's run.yaml); without it the bag's completeness is not checked."""
+    lines, ok, _, _ = check_can_path(label, diags, written)
+    return lines, ok
+
+
+def check_can_path(label: str, diags: dict[str, dict[str, dict[str, str]]],
+                   written: dict[str, int] | None = None
+                   ) -> tuple[list[str], bool, list[str], str]:
+    """:func:`summarize`, with the problems found (one short text each) and the mode
+    ('lockstep' or 'realtime'; '' without bridge diagnostics)."""
     bridge = diags.get(CAN_BRIDGE_DIAGNOSTICS.name())
     car = diags.get(FAKE_CAR_DIAGNOSTICS.name(), {})
     if not bridge:
-        return [f'CAN path, {label}: no /can_bridge/diagnostics in the bag'], False
+        return ([f'CAN path, {label}: no /can_bridge/diagnostics in the bag'], False,
+                ['no /can_bridge/diagnostics in the bag'], '')
     loop = car.get('fake_car: loop', {})
     mode = loop.get('mode') or ('lockstep' if 'lockstep' in
                                 bridge.get('can_bridge: bus', {}).get('time_source', '')
@@ -207,7 +219,15 @@ def summarize(label: str, diags: dict[str, dict[str, dict[str, str]]],
                      + '; '.join(problems))
     else:
         lines.append('  verdict: THE LOOP DID NOT HOLD ITS RATE: ' + '; '.join(problems))
-    return lines, ok
+    return lines, ok, problems, mode
+
+
+def written_counts(run_info: Any) -> dict[str, int] | None:
+    """Messages written per topic, from a bag's run.yaml (None without its topics)."""
+    topics = (run_info or {}).get('topics')
+    if not topics:
+        return None
+    return {name: int((counts or {}).get('written', 0)) for name, counts in topics.items()}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -233,10 +253,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if (path / 'run.yaml').is_file():
             info = yaml.safe_load((path / 'run.yaml').read_text(encoding='utf-8')) or {}
         label = f'{info.get("method", "?")} ({path.name})'
-        written = {name: int((counts or {}).get('written', 0))
-                   for name, counts in (info.get('topics') or {}).items()} \
-            if info.get('topics') else None
-        lines, ok = summarize(label, diags, written)
+        lines, ok = summarize(label, diags, written_counts(info))
         all_ok &= ok
         print('\n'.join(lines))
     return 0 if all_ok else EXIT_NOT_HELD

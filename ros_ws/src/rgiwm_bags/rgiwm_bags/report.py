@@ -31,6 +31,7 @@ from rgiwm_bags.carreport import car_run_json, format_car_run, has_ground_truth,
 from rgiwm_bags.panels import (DEFAULT_ZOOM_S, FIG7_PANELS, FIG8_PANELS, MAX_ZOOM_S,
                                is_experiment, y_range)
 from rgiwm_bags.premesh_data import pre_mesh_report_lines
+from rgiwm_bags.verdict import Verdict, verdict_of
 from rgiwm_common.metrics import (NS_PER_S, PAPER_FIG7, VIBRATION_CUTOFF_HZ, Comparison,
                                 RunMetrics, compare, compute_run_metrics,
                                 joint_torque_reference_nm)
@@ -198,13 +199,17 @@ def _jsonable(x: Any) -> Any:
 
 
 def metrics_to_json(runs: Sequence[RunData], metrics: Sequence[RunMetrics],
-                    cmp: Comparison | None = None, proposed: RunMetrics | None = None
-                    ) -> dict[str, Any]:
+                    cmp: Comparison | None = None, proposed: RunMetrics | None = None,
+                    verdict: Verdict | None = None) -> dict[str, Any]:
     """Everything the tables show, as plain JSON types (NaN -> null).
 
     ``proposed`` (the proposed run's metrics) is needed with ``cmp`` for the acceptance checks.
+    A failed ``verdict`` comes first, as ``verdict`` (runs that held have none).
     """
-    doc: dict[str, Any] = {'runs': [
+    doc: dict[str, Any] = {}
+    if verdict is not None and not verdict.held:
+        doc['verdict'] = verdict.to_json()
+    doc |= {'runs': [
         {'bag': str(r.path), 'method': r.method, 'scenario': r.scenario,
          'git': r.run_info.get('git'), 'drivetrain_source': r.drivetrain_source,
          'drivetrain': _jsonable(r.drivetrain), 'notes': r.notes, 'metrics': _jsonable(m)}
@@ -286,8 +291,16 @@ def _draw_panel(ax, layout: str, key: str, wheel: str, runs: Sequence[RunData],
     return drawn
 
 
+#: The band on top of the figures of failed runs (RGB 0..1) and the colour of its text.
+BANNER_RGB = (0.8, 0.0, 0.0)
+BANNER_TEXT_RGB = (1.0, 1.0, 1.0)
+#: in of figure height per line of the band
+_BANNER_LINE_IN = 0.24
+
+
 def make_figure(runs: Sequence[RunData], metrics: Sequence[RunMetrics], layout: str = 'fig7',
-                zoom_s: float = DEFAULT_ZOOM_S):  # -> matplotlib.figure.Figure
+                zoom_s: float = DEFAULT_ZOOM_S,
+                verdict: Verdict | None = None):  # -> matplotlib.figure.Figure
     """The paper's panels, all runs overlaid, as a matplotlib Figure (Agg).
 
     ``layout`` 'fig7': (a) vehicle speed [m/s], (b) motor torque [N m], (c) joint torque true /
@@ -296,6 +309,9 @@ def make_figure(runs: Sequence[RunData], metrics: Sequence[RunMetrics], layout: 
     Ts* and estimate, (c) the torsion angle. Per wheel a column over the whole run (the zoom
     range shaded) and, for ``zoom_s`` > 0, a column over [0, zoom_s] s with its own y range;
     the legends, one per row, sit in a column of their own to the right of the data.
+    A failed ``verdict`` is a red band across the top with its headline and reasons
+    (``fig.rgiwm_axes[('banner', False, '')]``), and the title names a failed run instead of
+    the paper's figure.
     """
     import matplotlib  # noqa: PLC0415 - matplotlib only when a figure is asked for
     matplotlib.use('Agg')
@@ -308,16 +324,33 @@ def make_figure(runs: Sequence[RunData], metrics: Sequence[RunMetrics], layout: 
     parts = [(w, z) for w in wheels for z in ((False, True) if zoom_s > 0 else (False,))]
     ratios = [2.0 if z else 3.0 for _, z in parts] + [1.9]  # the last: the legends, ~2.9 in
     width = 1.5 + sum(ratios) * 1.55
-    fig = Figure(figsize=(width, 2.75 * len(panels) + 1.1))
+    failed = verdict is not None and not verdict.held
+    banner = verdict.lines() if failed else []
+    banner_in = _BANNER_LINE_IN * len(banner) + 0.15
+    height = 2.75 * len(panels) + 1.1 + (banner_in if failed else 0.0)
+    fig = Figure(figsize=(width, height))
     FigureCanvasAgg(fig)
-    gs = fig.add_gridspec(len(panels), len(parts) + 1, width_ratios=ratios)
+    top = 1 if failed else 0
+    heights = ([banner_in / 2.75] if failed else []) + [1.0] * len(panels)
+    gs = fig.add_gridspec(len(panels) + top, len(parts) + 1, width_ratios=ratios,
+                          height_ratios=heights)
     first_full = {}
     axes: dict[tuple[str, bool, str], Any] = {}
+    if failed:
+        bax = fig.add_subplot(gs[0, :])
+        bax.set_facecolor(BANNER_RGB)
+        bax.set_xticks([])
+        bax.set_yticks([])
+        for spine in bax.spines.values():
+            spine.set_color(BANNER_RGB)
+        bax.text(0.005, 0.5, '\n'.join(banner), transform=bax.transAxes, ha='left',
+                 va='center', color=BANNER_TEXT_RGB, fontsize=10, fontweight='bold')
+        axes[('banner', False, '')] = bax
     for row, (key, (title, unit)) in enumerate(panels.items()):
         handles: dict[str, Any] = {}
         for col, (wheel, zoom) in enumerate(parts):
             share = first_full.get(zoom)
-            ax = fig.add_subplot(gs[row, col], sharex=share)
+            ax = fig.add_subplot(gs[row + top, col], sharex=share)
             first_full.setdefault(zoom, ax)
             axes[(wheel, zoom, key)] = ax
             drawn = _draw_panel(ax, layout, key, wheel, runs, metrics, colors,
@@ -345,14 +378,16 @@ def make_figure(runs: Sequence[RunData], metrics: Sequence[RunMetrics], layout: 
                 ax.tick_params(labelbottom=False)
             for h, lab in zip(*ax.get_legend_handles_labels()):
                 handles.setdefault(lab, h)
-        lax = fig.add_subplot(gs[row, len(parts)])
+        lax = fig.add_subplot(gs[row + top, len(parts)])
         lax.axis('off')
         lax.legend(list(handles.values()), list(handles.keys()), loc='center left', fontsize=8,
                    frameon=True, borderaxespad=0.0)
         axes[('legend', False, key)] = lax
     which = 'Fig. 8 (experiment)' if layout == 'fig8' else 'Fig. 7 (simulation)'
     zoom_text = f'; grey band: the zoom range 0-{zoom_s:g} s' if zoom_s > 0 else ''
-    fig.suptitle(f"rgiwm: the paper's {which} panels; conventional (blue) vs proposed (red); "
+    what = (f'a FAILED run (red band): not valid, {which} panels' if failed
+            else f"the paper's {which} panels")
+    fig.suptitle(f'rgiwm: {what}; conventional (blue) vs proposed (red); '
                  f'dotted black: backlash borders ±L/2{zoom_text}', fontsize=11)
     fig.set_layout_engine('constrained')
     fig.rgiwm_axes = axes  # (wheel, zoom, panel) -> Axes, for the tests
@@ -360,9 +395,10 @@ def make_figure(runs: Sequence[RunData], metrics: Sequence[RunMetrics], layout: 
 
 
 def write_figure(runs: Sequence[RunData], metrics: Sequence[RunMetrics], path: str | Path,
-                 layout: str = 'fig7', zoom_s: float = DEFAULT_ZOOM_S) -> None:
+                 layout: str = 'fig7', zoom_s: float = DEFAULT_ZOOM_S,
+                 verdict: Verdict | None = None) -> None:
     """:func:`make_figure` saved as a PNG."""
-    fig = make_figure(runs, metrics, layout, zoom_s)
+    fig = make_figure(runs, metrics, layout, zoom_s, verdict)
     fig.savefig(path, dpi=100)
 
 
@@ -443,6 +479,11 @@ def _main(argv: Sequence[str] | None = None) -> int:
     pair = (len(paths) - 2, len(paths) - 1) if args.compare else _pair(runs)
     json_out = None if args.json is None else str(args.json)
     text_out = sys.stderr if json_out == '-' else sys.stdout
+    verdict = verdict_of(runs)     # once; shown first, in the JSON, on every figure, in the rrd
+    for line in verdict.lines():
+        print(line, file=text_out)
+    if not verdict.held:
+        print(file=text_out)
     for r, m in zip(runs, metrics):
         print(format_run(r, m), file=text_out)
         for line in pre_mesh_report_lines(r):   # issue 12 (rgiwm_bags.premesh_data)
@@ -456,19 +497,19 @@ def _main(argv: Sequence[str] | None = None) -> int:
     if fig8 is None and args.png and is_experiment(r.scenario for r in runs):
         fig8 = Path(args.png).with_name(f'{Path(args.png).stem}_fig8{Path(args.png).suffix}')
     if args.png:
-        write_figure(runs, metrics, args.png, 'fig7', args.zoom_s)
+        write_figure(runs, metrics, args.png, 'fig7', args.zoom_s, verdict)
         print(f'report: figure {args.png}', file=text_out)
     if fig8:
-        write_figure(runs, metrics, fig8, 'fig8', args.zoom_s)
+        write_figure(runs, metrics, fig8, 'fig8', args.zoom_s, verdict)
         print(f'report: figure {fig8}', file=text_out)
     if args.rrd:
         # rerun (and its blueprint module) only when a recording is asked for
         from rgiwm_bags.rerun_export import export  # noqa: PLC0415
-        export(runs, metrics, args.rrd, zoom_s=args.zoom_s)
+        export(runs, metrics, args.rrd, zoom_s=args.zoom_s, verdict=verdict)
         print(f'report: rerun recording {args.rrd}', file=text_out)
     if json_out:
         doc = json.dumps(metrics_to_json(runs, metrics, cmp,
-                                         metrics[pair[1]] if pair else None), indent=1)
+                                         metrics[pair[1]] if pair else None, verdict), indent=1)
         if json_out == '-':
             print(doc)
         else:

@@ -22,7 +22,8 @@ has a fixed y range from its data, and its legend sits in a corner that holds no
 (checked on the data, for the legend's size from its entries); a view without such a corner
 hides its legend. A text view above the plots gives the colour key (conventional blue,
 proposed red, lighter: reference, darker: estimate and collisions, black: +-L/2), so that no
-legend is needed to tell the methods apart. Usage::
+legend is needed to tell the methods apart. Runs that failed (rgiwm_bags.verdict) have their
+verdict as a text document (``/verdict``) in a view on top of everything. Usage::
 
     rerun_export BAG [BAG ...] -o FILE.rrd [--plant FILE] [--zoom-s 1.5] [--layout auto|fig7|fig8]
 """
@@ -42,12 +43,14 @@ from rgiwm_bags.bagdata import BagDataError, RunData, load_run
 from rgiwm_bags.panels import (DEFAULT_ZOOM_S, FIG7_PANELS, FIG8_PANELS, MAX_ZOOM_S, free_corner,
                                is_experiment, legend_box, y_range)
 from rgiwm_bags.premesh_data import log_pre_mesh_rerun
+from rgiwm_bags.verdict import Verdict, verdict_of
 from rgiwm_common.cli import ArgumentParser, existing_file, finite_float, output_file, run_cli
 from rgiwm_common.metrics import (NS_PER_S, RunMetrics, compute_run_metrics,
                                   joint_torque_reference_nm)
 
-__all__ = ['KEY_ENTITY', 'LAYOUTS', 'PANELS', 'ViewSpec', 'blueprint', 'choose_layout',
-           'entity_roots', 'export', 'key_text', 'main', 'view_specs']
+__all__ = ['KEY_ENTITY', 'LAYOUTS', 'PANELS', 'VERDICT_ENTITY', 'ViewSpec', 'blueprint',
+           'choose_layout', 'entity_roots', 'export', 'key_text', 'main', 'verdict_markdown',
+           'view_specs']
 
 TIMELINE = 'sim_time'
 LAYOUTS = ('auto', 'fig7', 'fig8')
@@ -167,6 +170,13 @@ def view_specs(roots: Sequence[str], wheels: Sequence[str], layout: str = 'fig7'
 
 
 KEY_ENTITY = '/key'
+#: The verdict of failed runs (rgiwm_bags.verdict), a markdown text document.
+VERDICT_ENTITY = '/verdict'
+
+
+def verdict_markdown(verdict: Verdict) -> str:
+    """The verdict of failed runs as the markdown of its text document."""
+    return f'**{verdict.headline}**\n\n' + '\n'.join(f'- {r}' for r in verdict.reasons)
 
 
 def key_text(roots: Sequence[str]) -> str:
@@ -182,10 +192,11 @@ def blueprint(roots: Sequence[str], wheels: Sequence[str], layout: str = 'fig7',
               zoom_s: float = DEFAULT_ZOOM_S,
               data: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
               estimate_roots: Sequence[str] | None = None,
-              names: Mapping[str, Sequence[str]] | None = None) -> rrb.Blueprint:
-    """The rerun blueprint of :func:`view_specs`: the colour key on top; per wheel a column of
-    whole-run views and, with a zoom, a narrower column of zoom views with a fixed visible
-    time range."""
+              names: Mapping[str, Sequence[str]] | None = None,
+              failed: bool = False) -> rrb.Blueprint:
+    """The rerun blueprint of :func:`view_specs`: the colour key on top (``failed``: below the
+    verdict, :data:`VERDICT_ENTITY`); per wheel a column of whole-run views and, with a zoom, a
+    narrower column of zoom views with a fixed visible time range."""
     specs = view_specs(roots, wheels, layout, zoom_s, data, estimate_roots, names)
 
     def view(s: ViewSpec):
@@ -210,8 +221,12 @@ def blueprint(roots: Sequence[str], wheels: Sequence[str], layout: str = 'fig7',
                 columns.append(rrb.Vertical(*views, name=f'{w}, zoom' if zoom else w))
                 shares.append(2 if zoom else 3)
     key = rrb.TextDocumentView(origin=KEY_ENTITY, name='key')
-    return rrb.Blueprint(rrb.Vertical(key, rrb.Horizontal(*columns, column_shares=shares),
-                                      row_shares=[1, 16]), collapse_panels=True)
+    plots = rrb.Horizontal(*columns, column_shares=shares)
+    if failed:   # the verdict on top of everything
+        verdict = rrb.TextDocumentView(origin=VERDICT_ENTITY, name='RUN FAILED')
+        return rrb.Blueprint(rrb.Vertical(verdict, key, plots, row_shares=[2, 1, 16]),
+                             collapse_panels=True)
+    return rrb.Blueprint(rrb.Vertical(key, plots, row_shares=[1, 16]), collapse_panels=True)
 
 
 def _series(rec, path: str, stamps_ns: np.ndarray, values: np.ndarray) -> None:
@@ -273,10 +288,12 @@ def _entities(runs: Sequence[RunData], metrics: Sequence[RunMetrics], roots: Seq
 
 def export(runs: Sequence[RunData], metrics: Sequence[RunMetrics], path: str | Path,
            application_id: str = 'rgiwm', layout: str = 'auto',
-           zoom_s: float = DEFAULT_ZOOM_S) -> Path:
+           zoom_s: float = DEFAULT_ZOOM_S, verdict: Verdict | None = None) -> Path:
     """Write the runs (with their metrics, for the collisions) to ``path`` (.rrd), with the
     blueprint of ``layout`` ('auto': :func:`choose_layout`) and a zoom on [0, zoom_s] s
-    (0: none)."""
+    (0: none). A failed ``verdict`` (default: rgiwm_bags.verdict.verdict_of the runs) is a
+    text document at :data:`VERDICT_ENTITY`, on top of the blueprint."""
+    verdict = verdict_of(runs) if verdict is None else verdict
     path = Path(path)
     roots = entity_roots(runs)
     wheels = sorted({w for r in runs for w in r.wheels})
@@ -288,7 +305,11 @@ def export(runs: Sequence[RunData], metrics: Sequence[RunMetrics], path: str | P
                  if any(np.any(np.isfinite(s.cs_estimate_nm)) for s in run.wheels.values())]
     rec = rr.RecordingStream(application_id, recording_id=f'rgiwm-{"-".join(roots)}')
     rec.save(str(path), default_blueprint=blueprint(roots, wheels, choose_layout(layout, runs),
-                                                    zoom_s, data, est_roots, names))
+                                                    zoom_s, data, est_roots, names,
+                                                    failed=not verdict.held))
+    if not verdict.held:
+        rec.log(VERDICT_ENTITY, rr.TextDocument(verdict_markdown(verdict),
+                                                media_type=rr.MediaType.MARKDOWN), static=True)
     rec.log(KEY_ENTITY, rr.TextDocument(key_text(roots), media_type=rr.MediaType.MARKDOWN),
             static=True)
     for p, kind, colors, widths, names, st, val in entities:

@@ -100,3 +100,15 @@ def test_torque_frames_corrupt_or_lost_at_the_inverter_fail_the_run():
         assert not ok, mode
         assert 'rear_left inverter: 537 corrupt or lost torque frames' in lines[-1], lines[-1]
         assert '(0 faults, 537 corrupt frames)' in '\n'.join(lines)
+
+
+def test_a_can_run_that_failed_gives_the_verdict_a_reason_per_problem():
+    from rgiwm_bags.verdict import can_reasons
+    assert can_reasons('proposed', _diags(), None) == []
+    assert can_reasons('proposed', {}, None) == []        # no CAN path (the simulator's bag)
+    assert can_reasons('proposed', _diags(p99='12.0', misses='200'), None) == [
+        'proposed: the loop did not hold its rate: 200 deadlines missed (2.0 % > 1 %)',
+        'proposed: the loop did not hold its rate: loop age p99 12.00 ms > 5 ms']
+    assert can_reasons('conventional', _diags(mode='lockstep', late='1'), None) == [
+        'conventional: the CAN path failed its checks: rear_left: 1 LATE',
+        'conventional: the CAN path failed its checks: rear_right: 1 LATE']

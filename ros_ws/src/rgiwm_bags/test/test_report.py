@@ -238,10 +238,106 @@ def test_a_run_whose_simulator_rejected_commands_is_marked_failed(tmp_path):
                              diagnostics=[{'rear_left': {'steps': 3000, 'late_commands': 0}}])
     res = run('report', bad, clean, old, '--end-time', 3)
     assert res.returncode == 0, res.stderr
-    failed = [line for line in res.stdout.splitlines() if 'RUN FAILED' in line]
+    # (the run's own line; the verdict's, first in the report, is tested below)
+    failed = [line for line in res.stdout.splitlines() if line.startswith('   RUN FAILED')]
     assert failed == ['   RUN FAILED: the simulator rejected 4 motor-torque commands (rear_left: '
                       '1 stamp_ahead; rear_right: 1 stamp_ahead, 2 nonfinite); its physics may '
                       'be wrong (docs/topics.md)'], res.stdout
     # the line belongs to the bad run's block
     blocks = res.stdout.split('== ')
     assert 'RUN FAILED' in next(b for b in blocks if b and str(bad) in b.splitlines()[0])
+
+
+# --- the verdict: a failed run says so first, on every output --------------------------------
+
+_ZERO = {f'rejected_{r}': 0 for r in ('stamp_behind', 'stamp_ahead', 'duplicate', 'bad_joint',
+                                      'nonfinite')}
+_REJECTED = {'rear_left': {'steps': 3000, 'rejected_commands': 2, **_ZERO,
+                           'rejected_stamp_ahead': 2}}
+_VERDICT = ["RUN FAILED: these results are not valid (not the paper's comparison); 1 reason:",
+            '  - conventional: the simulator rejected 2 motor-torque commands']
+
+
+def _banner_rows(png):
+    """Rows of the PNG that are mostly the banner's red, from the top down."""
+    import matplotlib.image
+    import numpy as np
+    from rgiwm_bags.report import BANNER_RGB
+    img = matplotlib.image.imread(png)[..., :3]
+    red = np.all(np.abs(img - np.array(BANNER_RGB)) < 0.02, axis=2)
+    return np.flatnonzero(red.mean(axis=1) > 0.5), img.shape[0]
+
+
+@pytest.fixture(scope='module')
+def failed_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp('failed')
+    bad = synthbag.write_run(d / 'bad', 'conventional', diagnostics=[_REJECTED])
+    clean = synthbag.write_run(d / 'clean', 'proposed')
+    res = run('report', bad, clean, '--end-time', 3, '--png', d / 'fig7.png', '--rrd',
+              d / 'r.rrd', '--json', d / 'm.json')
+    assert res.returncode == 0, res.stderr
+    return d, res.stdout
+
+
+def test_a_failed_runs_report_and_json_start_with_the_verdict(failed_run):
+    d, out = failed_run
+    assert out.splitlines()[:3] == [*_VERDICT, '']
+    doc = json.loads((d / 'm.json').read_text())
+    assert list(doc)[0] == 'verdict'
+    assert doc['verdict'] == {'held': False, 'reasons': [_VERDICT[1][4:]]}
+
+
+def test_a_failed_runs_figure_has_the_red_band_on_top(failed_run, bags, tmp_path):
+    d, _ = failed_run
+    rows, height = _banner_rows(d / 'fig7.png')
+    assert rows.size > 10 and rows.max() < 0.1 * height, (rows, height)
+    # a run that held: no band
+    res = run('report', *bags, '--end-time', 3, '--png', tmp_path / 'held.png')
+    assert res.returncode == 0, res.stderr
+    assert _banner_rows(tmp_path / 'held.png')[0].size == 0
+
+
+def test_the_figure_of_a_failed_run_names_it_in_the_band_and_the_title(tmp_path):
+    from rgiwm_bags.bagdata import load_run
+    from rgiwm_bags.report import make_figure
+    from rgiwm_bags.verdict import verdict_of
+    from rgiwm_common.metrics import compute_run_metrics
+    runs = [load_run(synthbag.write_run(tmp_path / 'bad', 'conventional',
+                                        diagnostics=[_REJECTED])),
+            load_run(synthbag.write_run(tmp_path / 'clean', 'proposed'))]
+    metrics = [compute_run_metrics(list(r.wheels.values()), r.vehicle, r.drivetrain, 3.0)
+               for r in runs]
+    for layout in ('fig7', 'fig8'):
+        fig = make_figure(runs, metrics, layout, verdict=verdict_of(runs))
+        texts = [t.get_text() for t in fig.rgiwm_axes[('banner', False, '')].texts]
+        assert texts == ['\n'.join(_VERDICT)]
+        assert "the paper's" not in fig._suptitle.get_text()
+        assert 'FAILED' in fig._suptitle.get_text()
+        held = make_figure(runs[1:], metrics[1:], layout, verdict=verdict_of(runs[1:]))
+        assert ('banner', False, '') not in held.rgiwm_axes
+        assert "the paper's Fig." in held._suptitle.get_text()
+
+
+def test_a_failed_runs_rerun_recording_has_the_verdict_on_top(failed_run):
+    from rerun.chunk import RrdReader
+    d, _ = failed_run
+    reader = RrdReader(d / 'r.rrd')
+    texts = [chunk.to_record_batch().column('TextDocument:text').to_pylist()
+             for chunk in reader.stream().to_chunks() if chunk.entity_path == '/verdict']
+    assert len(texts) == 1 and _VERDICT[1][4:] in texts[0][0][0], texts
+    assert 'RUN FAILED' in texts[0][0][0]
+
+
+def test_the_verdict_is_every_reason_of_every_run_one_line_each(tmp_path):
+    from rgiwm_bags.bagdata import load_run
+    from rgiwm_bags.verdict import REASONS, verdict_of
+    bad = load_run(synthbag.write_run(tmp_path / 'bad', 'conventional', diagnostics=[_REJECTED]))
+    clean = load_run(synthbag.write_run(tmp_path / 'clean', 'proposed'))
+    assert verdict_of([clean]).held and verdict_of([clean]).lines() == []
+    assert verdict_of([bad, clean]).lines() == _VERDICT
+    # a reason is one function of a run
+    def stopped(run):
+        return [f'{run.label}: emergency stop engaged'] if run.method == 'proposed' else []
+    v = verdict_of([bad, clean], (*REASONS, stopped))
+    assert v.reasons == (_VERDICT[1][4:], 'proposed: emergency stop engaged')
+    assert v.lines()[0].endswith('2 reasons:') and not v.held
