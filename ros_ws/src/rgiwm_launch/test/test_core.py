@@ -151,6 +151,46 @@ def test_exit_policy():
     assert policy.startup_failure('the recorder did not subscribe', 60, 'x').code == 6
 
 
+def test_comparison_outcome_first_failure_decides():
+    from rgiwm_sim.lockstep import REJECTED_EXIT_CODE
+    assert policy.EXIT_REJECTED == REJECTED_EXIT_CODE
+    out = policy.comparison_outcome
+    assert out([('conventional', 0, False), ('proposed', 0, False)], False) == \
+        policy.ComparisonOutcome(0)
+    # rejected commands: the bag is whole, the report runs
+    o = out([('proposed', 7, False), ('conventional', 0, False)], False)
+    assert o.report and o.rejected == ('proposed',) and not o.failed
+    # the first run that failed on its own; the one it stopped (130) decides nothing
+    o = out([('proposed', 3, False), ('conventional', 130, True)], False)
+    assert (o.code, o.failed, o.report) == (3, 'proposed', False)
+    # Ctrl-C: every run asked to stop
+    o = out([('conventional', 130, True), ('proposed', 130, True)], True)
+    assert (o.code, o.failed, o.report) == (130, '', False)
+    # a run that failed before the Ctrl-C still decides
+    o = out([('proposed', 5, False), ('conventional', 130, True)], True)
+    assert (o.code, o.failed) == (5, 'proposed')
+
+
+def test_the_comparison_stops_the_other_launchers_when_one_fails(tmp_path):
+    from rgiwm_launch.compare import Supervisor
+    mark = tmp_path / 'stopped'
+    waits = ('import signal, sys, time\n'
+             f'signal.signal(signal.SIGINT, lambda *_: (open({str(mark)!r}, "w").close(), '
+             'sys.exit(130)))\n'
+             f'open({str(mark)!r} + ".up", "w").close()\n'
+             'time.sleep(120)\nsys.exit(0)\n')
+    fails = ('import os, sys, time\n'     # once the other one's handler is in place
+             f'while not os.path.exists({str(mark)!r} + ".up"):\n    time.sleep(0.01)\n'
+             'sys.exit(3)\n')
+    sup = Supervisor(poll_s=0.01)
+    sup.start('conventional', [sys.executable, '-c', waits])
+    sup.start('proposed', [sys.executable, '-c', fails])
+    sup.wait()
+    assert sup.ended == [('proposed', 3, False), ('conventional', 130, True)]
+    assert mark.is_file()
+    assert policy.comparison_outcome(sup.ended, False).failed == 'proposed'
+
+
 def test_bag_problem():
     wrote = {'received': 5, 'written': 5}
     good = {'closed_cleanly': True, 'topics': {'/rear_left/encoders': wrote}}
