@@ -334,7 +334,9 @@ def test_ctrl_c_of_sim_sh_stops_every_run_in_order_and_exits_130(tmp_path):
     for method in ('conventional', 'proposed'):
         bag = next(bags.glob(f'*_{method}'))
         assert yaml.safe_load((bag / 'run.yaml').read_text())['closed_cleanly'] is True, bag
-        # its launcher stopped the graph in order before sim.sh ended
-        assert any(line.startswith(f'[{method}] [launch] SIGINT: stopping the graph in order')
-                   for line in job.lines), job.stderr
+        # its launcher stopped the graph in order, asked by sim.sh ('in': the two launchers
+        # share sim.sh's stderr, a line of one can land behind an unfinished line of the other)
+        asked = job.wait_line('sim.sh: SIGINT: stopping every run in order')
+        assert job.wait_line(f'[{method}] [launch] SIGINT: stopping the graph in order') > asked
+    assert job.stderr.count('rgiwm_launch: interrupted: the graph was stopped in order') == 2
     assert 'comparison' not in job.out   # no report
