@@ -59,6 +59,12 @@ if [ "$named" = 0 ]; then
     done
 fi
 
+# The emergency stop's state and the run records of this session's own (scripts/env.sh
+# defaults are per user): a stop a test persists never holds the user's bridges, and an `estop`
+# of a test never reaches the user's runs (docs/can.md, "Emergency stop").
+session_dir=$(mktemp -d "${TMPDIR:-/tmp}/rgiwm-test.XXXXXX")
+export RGIWM_STATE_DIR=$session_dir/state RGIWM_RUN_DIR=$session_dir/runs
+
 echo "[test] pytest in a private network namespace: ${paths[*]:-} $*"
 set +e
 # importlib: test files of the same name in several packages (test_node.py, ...) do not
@@ -72,6 +78,7 @@ bash "$ROOT/scripts/netns.sh" python -c 'from rgiwm_launch.cli import clean_fast
 n = c()
 if n: print(f"[test] Fast DDS shared memory: {n} segment(s) of killed participants removed")' \
     || true
+rm -rf "$session_dir"
 set -e
 case $rc in
     0) echo "[test] all tests passed" ;;

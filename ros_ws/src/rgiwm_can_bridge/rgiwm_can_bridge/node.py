@@ -18,8 +18,11 @@ Thin wrapper around the pure cores (``codec``, ``safety``, ``params``):
   with every counter; warnings are logged on state changes and throttled (an idle bus logs once);
 - ``/emergency_stop`` (std_msgs/Bool, latched) and the service
   ``/can_bridge/reset_emergency_stop`` (std_srvs/Trigger) feed the ``EmergencyStop`` core:
-  data=true sends zero torque with Enable = 0 to every wheel from the callback itself, then
+  the bridge starts held (the persisted stop of the state file, rgiwm_can_bridge.estopstate,
+  or pending until a latched data=false says "no stop pending" or a reset); data=true sends
+  zero torque with Enable = 0 to every wheel from the callback itself, persists the stop, then
   holds it until a reset and a fresh stream of valid commands (docs/can.md "Emergency stop");
+  in lockstep no encoder sample is published before the state is known;
 - it runs and stops like every rgiwm node (``rgiwm_common.noderun.run_node``: SIGINT/SIGTERM
   set a flag, the spin loop ends); on stop: the receive thread joined, then zero torque with
   Enable = 0 to every inverter as the last frames, the bus closed.
@@ -57,6 +60,7 @@ from std_srvs.srv import Trigger
 from rgiwm_can_bridge.codec import (EncoderFrame, FrameCodec, FrameKind, FrameReceiver,
                                     AliveCounters, InverterStatusFrame, TorqueCommandFrame)
 from rgiwm_can_bridge.errors import CodecError
+from rgiwm_can_bridge.estopstate import StopStateFile
 from rgiwm_can_bridge.fastrecv import FrameSource
 from rgiwm_can_bridge.params import BridgeParams, ParameterError, bus_kwargs, load_bridge_params
 from rgiwm_can_bridge.safety import (BusActivity, CommandWatchdog, EmergencyStop,
@@ -367,9 +371,12 @@ class CanBridge(Node):
     def _readers_ready(self, wheel: _Wheel) -> bool:
         """Whether a sample of ``wheel`` may be published now: always, unless lockstep holds
         samples until the encoder publisher has matched time_source.lockstep_encoder_subscribers
-        readers (checked until it has, then never again)."""
+        readers and the emergency stop's state is known (checked until both, then never again:
+        in virtual time the first answer is applied, so it must come after the state)."""
         if wheel.readers_matched:
             return True
+        if self._lockstep and not self.estop.known:
+            return False
         need = self.params.time_source.lockstep_encoder_subscribers
         if need == 0 or wheel.publisher.get_subscription_count() >= need:
             wheel.readers_matched = True
@@ -378,6 +385,9 @@ class CanBridge(Node):
     def _publish_sample(self, wheel: _Wheel, stamp_ns: int, data: bytes) -> None:
         with self._state_lock:     # recorded before it leaves: no answer overtakes it
             wheel.watchdog.on_sample_published(stamp_ns, self._safety_now())
+            self._last_stamp_ns = max(self._last_stamp_ns or stamp_ns, stamp_ns)
+            if self._first_stamp_ns is None:
+                self._first_stamp_ns = stamp_ns
         wheel.publisher.publish(data)
 
     def _release_held(self) -> None:
@@ -405,8 +415,24 @@ class CanBridge(Node):
 
     # -- emergency stop (executor thread) --------------------------------------------------
     def _init_emergency_stop(self) -> None:
-        self.estop = EmergencyStop([w.watchdog for w in self.wheels])
+        self._estop_store = StopStateFile()
+        persisted = self._estop_store.read()
+        self.estop = EmergencyStop([w.watchdog for w in self.wheels], time.monotonic_ns(),
+                                   persisted.engaged, self._estop_store)
         self._estop_frames_n = 0
+        #: the newest sample stamp published (ns, the bag's time axis), and its value when the
+        #: stop last engaged and was last reset (the report's "when", rgiwm_bags.estopdata)
+        self._first_stamp_ns: int | None = None
+        self._last_stamp_ns: int | None = None
+        self._estop_engaged_stamp_ns: int | None = None
+        self._estop_reset_stamp_ns: int | None = None
+        if persisted.engaged:
+            self.get_logger().warning(f'EMERGENCY STOP {persisted.detail}: zero torque on every '
+                                      f'wheel until {EMERGENCY_STOP_RESET_SERVICE}')
+        else:
+            self.get_logger().info(f'{persisted.detail}: zero torque until the emergency-stop '
+                                   f'state is seen ({EMERGENCY_STOP.name()} data=false: no stop '
+                                   f'pending) or {EMERGENCY_STOP_RESET_SERVICE}')
         self._estop_sub = self.create_subscription(Bool, EMERGENCY_STOP.name(),
                                                    self._on_emergency_stop,
                                                    topic_qos(EMERGENCY_STOP))
@@ -415,16 +441,27 @@ class CanBridge(Node):
 
     def _on_emergency_stop(self, msg: Bool) -> None:
         now_mono = time.monotonic_ns()
-        was_engaged = self.estop.engaged
+        was_engaged, was_known = self.estop.engaged, self.estop.known
         with self._state_lock:
-            decisions = self.estop.on_message(bool(msg.data), now_mono)
+            decisions = self.estop.on_message(bool(msg.data), now_mono, time.time_ns(),
+                                              f'can_bridge pid {os.getpid()}')
             # at once, from this callback: both wheels' zero frames, before anything else
             for wheel, decision in zip(self.wheels, decisions):
                 self._send_torque(wheel, decision, now_mono)
                 self._estop_frames_n += 1
+            if decisions and not was_engaged:
+                self._estop_engaged_stamp_ns = self._last_stamp_ns
         if decisions and not was_engaged:
             self.get_logger().warning('EMERGENCY STOP: zero torque on every wheel until '
                                       f'{EMERGENCY_STOP_RESET_SERVICE} and fresh commands')
+            if self.estop.store_error:
+                self.get_logger().error(f'{self.estop.store_error} (the stop holds in this '
+                                        'process; a restarted bridge would not know it)')
+            self._publish_diagnostics()
+        elif not decisions and not was_known and self.estop.known:
+            self.get_logger().info(f'{EMERGENCY_STOP.name()} data=false at start: no stop '
+                                   'pending; each wheel waits for a fresh stream of valid '
+                                   'commands')
             self._publish_diagnostics()
         elif not decisions and self._log_due('estop_false'):
             self.get_logger().warning(
@@ -436,8 +473,12 @@ class CanBridge(Node):
     def _on_reset_emergency_stop(self, _request: Trigger.Request,
                                  response: Trigger.Response) -> Trigger.Response:
         with self._state_lock:
+            was_engaged = self.estop.engaged
             response.success, response.message = self.estop.reset(time.monotonic_ns())
-        self.get_logger().info(response.message)
+            if was_engaged and not self.estop.engaged:
+                self._estop_reset_stamp_ns = self._last_stamp_ns
+        (self.get_logger().info if response.success else self.get_logger().error)(
+            response.message)
         self._publish_diagnostics()
         return response
 
@@ -449,11 +490,25 @@ class CanBridge(Node):
             st.level = DiagnosticStatus.ERROR
             st.message = ('ENGAGED: zero torque on every wheel until '
                           f'{EMERGENCY_STOP_RESET_SERVICE}')
+        elif not self.estop.known:
+            st.level = DiagnosticStatus.WARN
+            st.message = ('pending: zero torque until the emergency-stop state is seen '
+                          f'({EMERGENCY_STOP.name()} data=false) or a reset')
         else:
             st.level, st.message = DiagnosticStatus.OK, 'not engaged'
         values = dict(self.estop.counts)
+        values['state'] = self.estop.state
         values['engaged_now'] = int(self.estop.engaged)
         values['zero_frames_at_stop'] = self._estop_frames_n
+        values['state_file'] = str(self._estop_store.path)
+        if self.estop.store_error:
+            values['state_file_error'] = self.estop.store_error
+        for key, stamp in (('engaged_at_stamp_ns', self._estop_engaged_stamp_ns),
+                           ('reset_at_stamp_ns', self._estop_reset_stamp_ns),
+                           ('first_stamp_ns', self._first_stamp_ns),
+                           ('last_stamp_ns', self._last_stamp_ns)):
+            if stamp is not None:
+                values[key] = stamp
         if self.estop.engaged_at_ns is not None:
             held_ns = time.monotonic_ns() - self.estop.engaged_at_ns
             values['engaged_for_s'] = f'{held_ns / 1e9:.3f}'

@@ -26,11 +26,13 @@ Every fault ends in zero torque with Enable = 0:
 - ``command_fields``: what the watchdog gets of one torque command message as read from its
   bytes: ``(torque_nm, stamp_ns, malformed)``; bytes that are no JointState at all are
   malformed (and answer no sample).
-- ``EmergencyStop``: the operator's stop, for all wheels at once: ``/emergency_stop`` data=true
-  engages it (latched); only an explicit reset (the bridge's Trigger service) releases it, and
-  then every wheel's ``CommandWatchdog`` still holds zero torque (fault ``EMERGENCY_STOP``)
-  until ``recovery_good_commands_n`` valid answering commands arrived *after* the reset.
-  data=false is counted and otherwise ignored (see the class doc).
+- ``EmergencyStop``: the operator's stop, for all wheels at once. The bridge starts held (a
+  stop persisted before the start: engaged; else pending, until it sees "no stop pending"):
+  ``/emergency_stop`` data=true engages it (latched, persisted); only an explicit reset (the
+  bridge's Trigger service) releases an engaged stop, and then every wheel's
+  ``CommandWatchdog`` still holds zero torque until ``recovery_good_commands_n`` valid
+  answering commands arrived *after* the reset. data=false never releases an engaged stop; it
+  only ends the start's pending hold when nothing was persisted (see the class doc).
 """
 
 from __future__ import annotations
@@ -249,6 +251,13 @@ class CommandWatchdog:
         self.estop_held = True
         return self.force(FaultReason.EMERGENCY_STOP)
 
+    def hold_for_emergency_stop_state(self) -> None:
+        """The bridge's start: hold zero torque (nothing counts towards recovery) until the
+        emergency stop's state is known and released (``release_emergency_stop``); the fault
+        in force (``NO_COMMAND`` at start) is left as it is."""
+        self.estop_held = True
+        self._good_n = 0
+
     def release_emergency_stop(self) -> None:
         """The stop was reset: the fault stays latched; it clears like any other, after
         ``recovery_good_commands_n`` valid commands from now on (none before the reset count)."""
@@ -348,57 +357,124 @@ class EncoderSampler:
 
 class EmergencyStop:
     """The operator's emergency stop, one for the whole bridge: it acts on every wheel's
-    ``CommandWatchdog`` at once.
+    ``CommandWatchdog`` at once. Three states (``state``):
 
-    - ``on_message(True, now_ns)`` engages it (counted ``stop_messages``; ``engaged`` counts
-      the transitions) and returns one zero decision per wheel: the node sends those frames at
-      once, from the thread that received the message (the stop does not wait for the next
-      command). Each watchdog then holds zero torque whatever arrives (fault ``EMERGENCY_STOP``).
-    - ``on_message(False, now_ns)`` does **not** release it (counted ``release_messages``;
-      returns no decision). A Bool on a topic is not a deliberate act: it can be a late or
-      replayed message, a second publisher, the latched last value of a tool that is started
-      again, or a script that publishes false when it starts. Ending a stop must be a request
-      that gets an answer (the reset service), as a machine's emergency stop is reset by a
-      separate deliberate action, never by releasing the button.
-    - ``reset(now_ns)`` releases it and returns (success, message for the service's reply); each
-      wheel then still holds zero torque until ``recovery_good_commands_n`` valid answering
-      commands arrived after the reset (the watchdog's recovery rule; commands received while
-      the stop was engaged never count). A reset while not engaged changes nothing and says so
-      (success: the bridge is in the state asked for).
+    - ``PENDING``: the bridge's start with nothing persisted: every wheel holds zero torque
+      until the bridge has seen the emergency-stop state and it is "not stopped";
+    - ``ENGAGED``: a stop holds every wheel at zero torque (persisted in the state file);
+    - ``RELEASED``: no stop; the watchdogs decide alone.
 
-    Times are integer ns of the bridge's monotonic clock.
+    The rules (docs/can.md, "Emergency stop"):
+
+    - The start: ``persisted`` (what the state file said, rgiwm_can_bridge.estopstate) engaged
+      -> ``ENGAGED`` (counted ``engaged_at_start``); else ``PENDING``.
+    - ``on_message(True, now_ns, wall_ns)`` engages it from any state (counted
+      ``stop_messages``; ``engaged`` counts the transitions), persists it (``store.engage``)
+      and returns one zero decision per wheel: the node sends those frames at once, from the
+      thread that received the message (the stop does not wait for the next command). Each
+      watchdog then holds zero torque whatever arrives (fault ``EMERGENCY_STOP``).
+    - ``on_message(False, now_ns)`` never releases an engaged stop (counted
+      ``release_messages``; returns no decision). A Bool on a topic is not a deliberate act: it
+      can be a late or replayed message, a second publisher, the latched last value of a tool
+      that is started again, or a script that publishes false when it starts. Ending a stop
+      must be a request that gets an answer (the reset service), as a machine's emergency stop
+      is reset by a separate deliberate action, never by releasing the button. Its one use:
+      in ``PENDING`` (nothing persisted, no stop seen since the start) it is the state "no stop
+      pending" and releases the start hold (counted ``no_stop_pending``).
+    - ``reset(now_ns)`` releases it from ``ENGAGED`` or ``PENDING`` and returns (success,
+      message for the service's reply). From ``ENGAGED`` it first clears the persisted stop
+      (``store.clear``); when that fails the stop stays engaged and the reset fails (the stop
+      would come back at the next start). Each wheel then still holds zero torque until
+      ``recovery_good_commands_n`` valid answering commands arrived after the reset (the
+      watchdog's recovery rule; commands received while held never count). A reset while
+      released changes nothing and says so (success: the bridge is in the state asked for).
+
+    ``store``: an object with ``engage(since_wall_ns, by) -> str`` and ``clear() -> str`` ('' =
+    done, else why not; rgiwm_can_bridge.estopstate.StopStateFile), or None (nothing
+    persisted). Times are integer ns of the bridge's monotonic clock (``now_ns``) and of the
+    wall clock (``wall_ns``, what the state file records).
     """
 
-    def __init__(self, watchdogs: Sequence[CommandWatchdog]) -> None:
+    PENDING = 'PENDING'
+    ENGAGED = 'ENGAGED'
+    RELEASED = 'RELEASED'
+
+    def __init__(self, watchdogs: Sequence[CommandWatchdog], now_ns: int = 0,
+                 persisted_engaged: bool = False, store=None) -> None:
         self._watchdogs = list(watchdogs)
-        self.engaged = False
+        self._store = store
         self.engaged_at_ns: int | None = None
         self.counts: collections.Counter[str] = collections.Counter()
+        #: the last failure to persist or clear the stop ('' = none)
+        self.store_error = ''
+        if persisted_engaged:
+            self.state = self.ENGAGED
+            self.engaged_at_ns = now_ns
+            self.counts['engaged'] += 1
+            self.counts['engaged_at_start'] += 1
+            for wd in self._watchdogs:
+                wd.emergency_stop()
+        else:
+            self.state = self.PENDING
+            for wd in self._watchdogs:
+                wd.hold_for_emergency_stop_state()
 
-    def on_message(self, stop: bool, now_ns: int) -> list[TorqueDecision]:
+    @property
+    def engaged(self) -> bool:
+        return self.state == self.ENGAGED
+
+    @property
+    def known(self) -> bool:
+        """The bridge has seen the emergency-stop state (engaged or released)."""
+        return self.state != self.PENDING
+
+    def on_message(self, stop: bool, now_ns: int, wall_ns: int = 0,
+                   by: str = '') -> list[TorqueDecision]:
         """One ``/emergency_stop`` message; the decisions to send now, one per watchdog in the
         order given (empty for data=false)."""
         if not stop:
             self.counts['release_messages'] += 1
+            if self.state == self.PENDING:
+                self.state = self.RELEASED
+                self.counts['no_stop_pending'] += 1
+                for wd in self._watchdogs:
+                    wd.release_emergency_stop()
             return []
         self.counts['stop_messages'] += 1
-        if not self.engaged:
-            self.engaged = True
+        if self.state != self.ENGAGED:
+            self.state = self.ENGAGED
             self.engaged_at_ns = now_ns
             self.counts['engaged'] += 1
+            if self._store is not None:
+                self.store_error = self._store.engage(wall_ns, by)
+                if self.store_error:
+                    self.counts['persist_errors'] += 1
         return [wd.emergency_stop() for wd in self._watchdogs]
 
     def reset(self, now_ns: int) -> tuple[bool, str]:
         """The reset request: (success, message for the reply)."""
-        if not self.engaged:
+        n = self._watchdogs[0].params.recovery_good_commands_n if self._watchdogs else 0
+        if self.state == self.RELEASED:
             self.counts['resets_not_engaged'] += 1
             return True, 'emergency stop not engaged: nothing to reset'
+        if self.state == self.PENDING:
+            self.state = self.RELEASED
+            self.counts['resets_at_start'] += 1
+            for wd in self._watchdogs:
+                wd.release_emergency_stop()
+            return True, (f'no stop pending: released by the reset; each wheel stays at zero '
+                          f'torque until {n} valid commands in a row')
+        if self._store is not None:
+            error = self._store.clear()
+            if error:
+                self.store_error = error
+                self.counts['reset_failures'] += 1
+                return False, f'emergency stop NOT reset, still engaged: {error}'
         held_s = (now_ns - self.engaged_at_ns) / 1e9 if self.engaged_at_ns is not None else 0.0
-        self.engaged = False
+        self.state = self.RELEASED
         self.engaged_at_ns = None
         self.counts['resets'] += 1
         for wd in self._watchdogs:
             wd.release_emergency_stop()
-        n = self._watchdogs[0].params.recovery_good_commands_n if self._watchdogs else 0
         return True, (f'emergency stop reset after {held_s:.3f} s; each wheel stays at zero '
                       f'torque until {n} valid commands in a row')

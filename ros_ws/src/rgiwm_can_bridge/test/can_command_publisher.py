@@ -6,7 +6,10 @@ SIGUSR1 toggles a broken controller that answers NaN instead (``event: nan`` wit
 ``t_ns`` from which every command it publishes is NaN). ``--free-running-hz F``: the dangerous
 source of issue 9 instead, a publisher that answers nothing and sends the torque F times a
 second stamped with the current wall-clock time. ``--garbage``: answers every encoder message
-with bytes that are no JointState at all (published raw on the typed topic). Prints JSON lines
+with bytes that are no JointState at all (published raw on the typed topic). At start it also
+publishes the latched "no stop pending" state (``/emergency_stop`` data=false, as the launcher
+does for a run; a bridge starts held until it sees it, docs/can.md "Emergency stop"), unless
+``--no-stop-state``. Prints JSON lines
 on stdout: the first encoder message of each wheel (``event: encoder``), every diagnostics
 array of the bridge (``event: diagnostics``), and counts every 0.5 s.
 Run with the project's environment, inside the private network namespace.
@@ -21,12 +24,13 @@ import time
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
+from std_msgs.msg import Bool
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from rgiwm_common.contract import (CAN_BRIDGE_DIAGNOSTICS, ENCODERS, MOTOR_TORQUE_COMMAND, WHEELS,
-                                   header_stamp_ns, motor_joint)
+from rgiwm_common.contract import (CAN_BRIDGE_DIAGNOSTICS, EMERGENCY_STOP, ENCODERS,
+                                   MOTOR_TORQUE_COMMAND, WHEELS, header_stamp_ns, motor_joint)
 from rgiwm_common.contract_ros import topic_qos
 
 QOS = topic_qos(MOTOR_TORQUE_COMMAND)
@@ -41,8 +45,12 @@ def emit(**kwargs):
 
 
 class CommandPublisher(Node):
-    def __init__(self, wheels, torque_nm, free_running_hz=0.0, garbage=False):
+    def __init__(self, wheels, torque_nm, free_running_hz=0.0, garbage=False, stop_state=True):
         super().__init__('can_command_publisher')
+        if stop_state:          # latched: a bridge started later (a restart) gets it too
+            self.no_stop = self.create_publisher(Bool, EMERGENCY_STOP.name(),
+                                                 topic_qos(EMERGENCY_STOP))
+            self.no_stop.publish(Bool(data=False))
         self.torque_nm = torque_nm
         self.garbage = garbage
         self.nan = False
@@ -110,9 +118,11 @@ def main():
     parser.add_argument('--wheels', nargs='+', default=list(WHEELS))
     parser.add_argument('--free-running-hz', type=float, default=0.0)
     parser.add_argument('--garbage', action='store_true')
+    parser.add_argument('--no-stop-state', action='store_true')
     args, ros_args = parser.parse_known_args()
     rclpy.init(args=[sys.argv[0]] + ros_args)
-    node = CommandPublisher(args.wheels, args.torque_nm, args.free_running_hz, args.garbage)
+    node = CommandPublisher(args.wheels, args.torque_nm, args.free_running_hz, args.garbage,
+                            not args.no_stop_state)
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -235,6 +235,9 @@ class Lab:
                  inject: str | None = None) -> None:
         self.dir = Path(workdir)
         self.dir.mkdir(parents=True, exist_ok=True)
+        #: the emergency stop's state directory of this lab's processes (its own: a stop one
+        #: test persists never holds another test's bridge)
+        self.state_dir = self.dir / 'state'
         self.p = params
         self.inject = inject
         self.codec = FrameCodec()
@@ -272,6 +275,7 @@ class Lab:
         env = dict(os.environ)
         env['PYTHONPATH'] = os.pathsep.join(x for x in (str(HERE), env.get('PYTHONPATH')) if x)
         env['PYTHONUNBUFFERED'] = '1'
+        env['RGIWM_STATE_DIR'] = str(self.state_dir)
         err = open(self.dir / f'{name}.{len(self.procs)}.stderr', 'w')
         proc = subprocess.Popen([sys.executable] + args, stdout=subprocess.PIPE, stderr=err,
                                 text=True, env=env)
@@ -291,8 +295,8 @@ class Lab:
 
     def estop(self, *args: str, timeout_s: float = 60) -> dict:
         """Run the ``estop`` tool (``--json``); its one result line."""
-        proc = self.start('estop', ['-m', 'rgiwm_can_bridge.estop', '--json', '--wait-s', '30',
-                                    *args])
+        proc = self.start('estop', ['-m', 'rgiwm_can_bridge.estop', '--here', '--json',
+                                    '--wait-s', '30', *args])
         out, _ = proc.communicate(timeout=timeout_s)
         lines = [json.loads(x) for x in out.splitlines() if x.startswith('{')]
         assert proc.returncode == 0 and lines, (proc.returncode, out, self.stderr_of(proc))
