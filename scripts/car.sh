@@ -14,8 +14,10 @@
 # on the bus, then the recorder. Every run is recorded (bag with /can_bridge/diagnostics) and
 # reported (no ground truth on the car: see the report). --dry-run prints what would start.
 # --priority fifo: the launcher's layered SCHED_FIFO data path once the run is on (default none;
-# docs/architecture.md). Exit code: the launcher's (docs/architecture.md); 2 bad input or
-# refused; 130 interrupted.
+# docs/architecture.md). Emergency stop, from any shell of this user: `estop` (docs/can.md);
+# a stop persisted before the start holds the whole run at zero torque until `estop --reset`.
+# Exit code: the launcher's (docs/architecture.md); 2 bad input or refused; 10 the emergency
+# stop was engaged during the run (reported); 130 interrupted.
 set -euo pipefail
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -34,7 +36,7 @@ encoder_wait=2
 dry_run=
 priority=
 
-usage() { sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,20p' "$0" | sed 's/^# \{0,1\}//'; }
 need() { [ $# -ge 2 ] || { echo "car.sh: $1 needs a value (see --help)" >&2; exit 2; }; }
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -92,7 +94,7 @@ if [ -n "$dry_run" ]; then
 fi
 echo "== car: $method, $scenario_name, ${duration} s, $interface:$channel ==" >&2
 echo "   stop: Ctrl-C (or SIGTERM to $$): zero torque, Enable = 0 as the last frames" >&2
-echo "   emergency stop, from another shell: source scripts/env.sh && ROS_DOMAIN_ID=<the domain the launcher prints> estop   (reset: estop --reset)" >&2
+echo "   emergency stop, from any shell of this user: source scripts/env.sh && estop   (reset: estop --reset)" >&2
 
 launcher=
 trap '[ -z "$launcher" ] || kill -INT "$launcher" 2>/dev/null || true' INT TERM
@@ -101,7 +103,7 @@ launcher=$!
 code=0; wait "$launcher" || code=$?
 while kill -0 "$launcher" 2>/dev/null; do code=0; wait "$launcher" || code=$?; done
 launcher=
-if [ "$code" -ne 0 ] && [ "$code" -ne 130 ]; then
+if [ "$code" -ne 0 ] && [ "$code" -ne 130 ] && [ "$code" -ne 10 ]; then
     [ "$code" -eq 2 ] || echo "car.sh: the run failed (exit code $code); logs in $session/logs" >&2
     exit "$code"
 fi

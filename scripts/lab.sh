@@ -15,6 +15,9 @@
 # hold its rate). The bus: any python-can interface (default udp_multicast 239.74.163.2, inside
 # the private network namespace this script makes). --priority (--realtime): the launcher's
 # SCHED_FIFO data path (default none, measured: docs/can.md; fifo = layered SCHED_FIFO).
+# Emergency stop, from any shell of this user: `estop` (docs/can.md); a run during which it was
+# engaged is reported (the report's first line says so) and ends the session with exit 10 (the
+# methods after it are not run: the stop stays engaged until `estop --reset`).
 # Exit code: the launcher's, 2 bad input.
 set -euo pipefail
 
@@ -33,7 +36,7 @@ interface=udp_multicast
 channel=239.74.163.2
 priority=
 
-usage() { sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,21p' "$0" | sed 's/^# \{0,1\}//'; }
 need() { [ $# -ge 2 ] || { echo "lab.sh: $1 needs a value (see --help)" >&2; exit 2; }; }
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -85,10 +88,10 @@ mkdir -p "$session/logs"
 launcher=
 trap '[ -z "$launcher" ] || kill -INT "$launcher" 2>/dev/null || true' INT TERM
 bags=()
+estop_code=0
 for method in $methods; do
     bag=$bags_dir/${stamp}_${scenario_name}_lab-${mode}_${method}
     echo "== $method: $scenario_name, ${duration} s, lab ($mode, $interface:$channel) ==" >&2
-    echo "   emergency stop, from another shell (as root): nsenter -t $$ -n bash -c 'source scripts/env.sh && ROS_DOMAIN_ID=<the domain the launcher prints> estop'" >&2
     rgiwm_launch lab --method "$method" "${files[@]}" --bag "$bag" --log-dir "$session/logs/$method" \
         --mode "$mode" --interface "$interface" --channel "$channel" ${priority:+--priority "$priority"} \
         ${RGIWM_SIM_DOMAIN_ID:+--domain-id "$RGIWM_SIM_DOMAIN_ID"} &
@@ -96,6 +99,14 @@ for method in $methods; do
     code=0; wait "$launcher" || code=$?
     while kill -0 "$launcher" 2>/dev/null; do code=0; wait "$launcher" || code=$?; done
     launcher=
+    if [ "$code" -eq 10 ]; then
+        # the emergency stop was engaged: the bag is complete, reported below; no more methods
+        estop_code=10
+        bags+=("$bag")
+        echo "lab.sh: EMERGENCY STOP during the $method run (exit code 10): reporting it; the" \
+             "methods after it are not run (reset: estop --reset)" >&2
+        break
+    fi
     if [ "$code" -ne 0 ]; then
         echo "lab.sh: the $method run failed (exit code $code); logs in $session/logs/$method" >&2
         exit "$code"
@@ -123,6 +134,11 @@ echo "logs:    $session/logs"
 if [ "$report_code" -ne 0 ]; then
     echo "lab.sh: the report failed (exit code $report_code)" >&2
     exit "$report_code"
+fi
+if [ "$estop_code" -ne 0 ]; then
+    echo "lab.sh: FAILED: the emergency stop was engaged during the run (first line of" \
+         "$session/report.txt)" >&2
+    exit "$estop_code"
 fi
 if [ "$can_code" -ne 0 ]; then
     echo "lab.sh: FAILED: the CAN path did not pass (see the verdict lines of the report:" \

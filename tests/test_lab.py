@@ -12,7 +12,11 @@ from __future__ import annotations
 import json
 import os
 import re
+import signal
 import subprocess
+import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -121,3 +125,97 @@ def test_realtime_never_passes_silently(tmp_path):
     assert done.returncode == (0 if held else 9), (done.returncode, verdicts)
     assert re.search(r'encoder samples: \d+ published, \d+ stale, \d+ in the bag',
                      report), report
+
+
+#: Inside the run's network namespace: wait for the first torque frame with Enable = 1 on the
+#: run's bus (the run is on and its torque flows), say so, exit. No ROS: a python-can listener.
+_TORQUE_EAR = """
+import sys, can
+from rgiwm_can_bridge.codec import FrameCodec, TorqueCommandFrame
+from rgiwm_can_bridge.params import BusParams, bus_kwargs
+codec = FrameCodec()
+bus = can.Bus(**bus_kwargs(BusParams('udp_multicast', sys.argv[1], 0)))
+print('listening', flush=True)
+while True:
+    msg = bus.recv(timeout=1.0)
+    if msg is None:
+        continue
+    try:
+        frame = codec.decode(msg)
+    except Exception:
+        continue
+    if isinstance(frame, TorqueCommandFrame) and frame.enable:
+        print('torque', flush=True)
+        break
+bus.shutdown()
+"""
+
+
+def test_estop_from_another_shell_stops_a_lab_run_and_the_run_says_so(tmp_path):
+    """A lockstep lab run in a network namespace of its own (scripts/netns.sh, as lab.sh makes
+    from a shell); ``estop`` with no arguments from this process (outside that namespace, a
+    second shell) finds the run's record, stops it and names it; the run completes, exits 10
+    and its report's first line says that the emergency stop was engaged. Mid-run by
+    construction: a listener on the run's bus reports its first enabled torque frame, then the
+    fake car is held (SIGSTOP) while the stop is sent, however loaded the machine."""
+    require_confined()
+    from rgiwm_common.liveruns import live_runs
+    group = '239.74.163.77'
+    runs, state, bags = tmp_path / 'runs', tmp_path / 'state', tmp_path / 'bags'
+    env = {**os.environ, 'RGIWM_RUN_DIR': str(runs), 'RGIWM_STATE_DIR': str(state)}
+    env.pop('RGIWM_IN_NETNS', None)               # netns.sh: a namespace of the run's own
+    lab = subprocess.Popen(['bash', str(ROOT / 'scripts' / 'netns.sh'), 'bash',
+                            str(ROOT / 'scripts' / 'lab.sh'), '--duration', '3', '--methods',
+                            'proposed', '--channel', group, '--bags-dir', str(bags)],
+                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           env=env, start_new_session=True)
+    err: list[str] = []
+    reader = threading.Thread(target=lambda: err.extend(lab.stderr), daemon=True)
+    reader.start()
+    car = ear = None
+    try:
+        found: list = []
+        while not found and lab.poll() is None:   # the launcher records the run first
+            found = live_runs(runs)[0] if runs.exists() else []
+            time.sleep(0.05)
+        assert len(found) == 1, (found, ''.join(err[-30:]))
+        run = found[0]
+        assert run.backend == 'lab' and run.method == 'proposed', run
+        ear = subprocess.Popen(['nsenter', f'--target={run.pid}', '--net', '--',
+                                sys.executable, '-c', _TORQUE_EAR, group],
+                               stdout=subprocess.PIPE, text=True)
+        assert ear.stdout.readline().strip() == 'listening'
+        assert ear.stdout.readline().strip() == 'torque', ''.join(err[-30:])
+        car = dict(live_runs(runs)[0][0].processes)['fake_car']
+        os.kill(car, signal.SIGSTOP)                  # the run is on, and stays on
+        stop = subprocess.run([sys.executable, '-m', 'rgiwm_can_bridge.estop'],
+                              capture_output=True, text=True, timeout=HANG_S,
+                              env={**os.environ, 'RGIWM_RUN_DIR': str(runs)})
+        os.kill(car, signal.SIGCONT)
+        car = None
+        assert stop.returncode == 0, stop
+        lines = stop.stdout.strip().splitlines()
+        assert len(lines) == 1, stop.stdout
+        assert lines[0].startswith(f'estop: {run.name} (ROS domain {run.domain_id}, ') \
+            and 'emergency stop sent (data=true)' in lines[0], lines
+        lab.communicate(timeout=HANG_S)
+    finally:
+        if car is not None:
+            os.kill(car, signal.SIGCONT)
+        if ear is not None and ear.poll() is None:
+            ear.kill()
+            ear.communicate()
+        if lab.poll() is None:
+            os.killpg(lab.pid, signal.SIGINT)
+            lab.communicate(timeout=120)
+    reader.join(timeout=10)
+    assert lab.returncode == 10, ''.join(err[-30:])
+    report = next(bags.glob('*/report.txt')).read_text()
+    first = report.splitlines()[0]
+    assert re.match(rf'RUN FAILED: EMERGENCY STOP in {run.name}: engaged 1 time: at '
+                    r'\d+\.\d{3} s, held to the end of the run; zero torque on every wheel for '
+                    r'\d+\.\d{3} s of the 3\.\d{3} s run', first), report[:2000]
+    assert 'verdict: FAILED: the EMERGENCY STOP was engaged (1 time)' in report
+    # torque before the stop (mid-run), none after it
+    assert re.search(r'rear_left: [1-9]\d* torque frames', report), report
+    assert live_runs(runs) == ([], 0)             # the record went with the run

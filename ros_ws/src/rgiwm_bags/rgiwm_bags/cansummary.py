@@ -13,10 +13,13 @@ car's steps, deadline misses and inverter faults, and a verdict line:
   p99 <= ``LOOP_AGE_P99_MAX_MS``, at most ``MISSES_MAX_SHARE`` of the fake car's deadlines
   missed and every step's sample published (none stale at the bridge); otherwise
   the line says plainly ``DID NOT HOLD ITS RATE`` and why;
+- always: the emergency stop was never engaged (the bridge's ``engaged`` count: a run with
+  every wheel held at zero torque for part of it is no valid run, whatever else passed);
 - always: every encoder sample the bridge published is in the bag (its ``encoder_samples``
   against the bag's ``run.yaml`` count of ``/<wheel>/encoders``), or the run failed.
 
-Exit code 0, or 9 when a run failed its verdict (lab.sh/car.sh pass it on), 2 for a bad bag.
+Exit code 0, or 9 when a run failed its verdict (lab.sh/car.sh pass it on), 10 when the
+failure of a run is that its emergency stop was engaged (the launcher's code), 2 for a bad bag.
 No ROS import (rosbags).
 """
 
@@ -41,6 +44,8 @@ MISSES_MAX_SHARE = 0.01
 #: bridge had opened the bus and paired its first frames
 SAMPLES_START_MARGIN = 2
 EXIT_NOT_HELD = 9
+#: a run with the emergency stop engaged (the launcher's code, rgiwm_launch.policy)
+EXIT_EMERGENCY_STOP = 10
 #: the bridge's safety counters that a healthy run never increments (per wheel)
 _TRIPS = ('TIMEOUT', 'NO_ENCODER')
 _ANSWER_FAULTS = ('LATE', 'UNANSWERED', 'DUPLICATE', 'NON_FINITE', 'OVER_LIMIT', 'MALFORMED')
@@ -197,13 +202,23 @@ def summarize(label: str, diags: dict[str, dict[str, dict[str, str]]],
         problems.append('loop age p99 ' + ('unknown' if worst_p99 is None else
                                            f'{worst_p99:.2f} ms') +
                         f' > {LOOP_AGE_P99_MAX_MS:g} ms')
+    estop = bridge.get('can_bridge: emergency_stop', {})
+    if _int(estop, 'engaged'):
+        # every wheel held at zero torque for part of the run: the safety checks did not trip,
+        # but the run is no valid run of the controller (rgiwm_bags.estopdata says when)
+        ok = False
+        n = _int(estop, 'engaged')
+        problems.insert(0, f'the EMERGENCY STOP was engaged ({n} time{"s" if n != 1 else ""}'
+                           + (', from the start: a persisted stop'
+                              if _int(estop, 'engaged_at_start') else '') + ')')
     if ok:
         lines.append('  verdict: ' + ('lockstep, no safety check tripped' if mode == 'lockstep'
                                       else f'the loop held its rate (0 watchdog trips, 0 LATE, '
                                       f'loop age p99 {worst_p99:.2f} ms <= '
                                       f'{LOOP_AGE_P99_MAX_MS:g} ms)'))
     elif mode == 'lockstep':
-        lines.append('  verdict: FAILED: safety checks tripped in a lockstep run: '
+        lines.append('  verdict: FAILED: ' + ('' if _int(estop, 'engaged') else
+                                              'safety checks tripped in a lockstep run: ')
                      + '; '.join(problems))
     else:
         lines.append('  verdict: THE LOOP DID NOT HOLD ITS RATE: ' + '; '.join(problems))
@@ -217,6 +232,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print('can_summary: usage: can_summary BAG [BAG ...]', file=sys.stderr)
         return 2
     all_ok = True
+    estop = False
     print()
     print('CAN path (docs/can.md)')
     for bag in args:
@@ -238,8 +254,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             if info.get('topics') else None
         lines, ok = summarize(label, diags, written)
         all_ok &= ok
+        estop |= bool(_int(diags.get(CAN_BRIDGE_DIAGNOSTICS.name(), {}).get(
+            'can_bridge: emergency_stop', {}), 'engaged'))
         print('\n'.join(lines))
-    return 0 if all_ok else EXIT_NOT_HELD
+    return 0 if all_ok else EXIT_EMERGENCY_STOP if estop else EXIT_NOT_HELD
 
 
 if __name__ == '__main__':

@@ -28,6 +28,7 @@ from rgiwm_common.cli import ArgumentParser, existing_file, finite_float, output
 
 from rgiwm_bags.bagdata import BagDataError, RunData, load_run
 from rgiwm_bags.carreport import car_run_json, format_car_run, has_ground_truth, load_car_run
+from rgiwm_bags.estopdata import estop_verdict
 from rgiwm_bags.panels import (DEFAULT_ZOOM_S, FIG7_PANELS, FIG8_PANELS, MAX_ZOOM_S,
                                is_experiment, y_range)
 from rgiwm_bags.premesh_data import pre_mesh_report_lines
@@ -287,7 +288,7 @@ def _draw_panel(ax, layout: str, key: str, wheel: str, runs: Sequence[RunData],
 
 
 def make_figure(runs: Sequence[RunData], metrics: Sequence[RunMetrics], layout: str = 'fig7',
-                zoom_s: float = DEFAULT_ZOOM_S):  # -> matplotlib.figure.Figure
+                zoom_s: float = DEFAULT_ZOOM_S, banner: str = ''):  # -> matplotlib.figure.Figure
     """The paper's panels, all runs overlaid, as a matplotlib Figure (Agg).
 
     ``layout`` 'fig7': (a) vehicle speed [m/s], (b) motor torque [N m], (c) joint torque true /
@@ -296,6 +297,7 @@ def make_figure(runs: Sequence[RunData], metrics: Sequence[RunMetrics], layout: 
     Ts* and estimate, (c) the torsion angle. Per wheel a column over the whole run (the zoom
     range shaded) and, for ``zoom_s`` > 0, a column over [0, zoom_s] s with its own y range;
     the legends, one per row, sit in a column of their own to the right of the data.
+    ``banner``: why the run failed (the report's ``RUN FAILED`` lines), above the title in red.
     """
     import matplotlib  # noqa: PLC0415 - matplotlib only when a figure is asked for
     matplotlib.use('Agg')
@@ -352,17 +354,23 @@ def make_figure(runs: Sequence[RunData], metrics: Sequence[RunMetrics], layout: 
         axes[('legend', False, key)] = lax
     which = 'Fig. 8 (experiment)' if layout == 'fig8' else 'Fig. 7 (simulation)'
     zoom_text = f'; grey band: the zoom range 0-{zoom_s:g} s' if zoom_s > 0 else ''
-    fig.suptitle(f"rgiwm: the paper's {which} panels; conventional (blue) vs proposed (red); "
-                 f'dotted black: backlash borders ±L/2{zoom_text}', fontsize=11)
+    title = (f"rgiwm: the paper's {which} panels; conventional (blue) vs proposed (red); "
+             f'dotted black: backlash borders ±L/2{zoom_text}')
+    if banner:
+        fig.suptitle(f'{banner}\n{title}', fontsize=11, color='darkred', weight='bold',
+                     bbox={'facecolor': 'mistyrose', 'edgecolor': 'red', 'linewidth': 2})
+    else:
+        fig.suptitle(title, fontsize=11)
+    fig.rgiwm_banner = banner
     fig.set_layout_engine('constrained')
     fig.rgiwm_axes = axes  # (wheel, zoom, panel) -> Axes, for the tests
     return fig
 
 
 def write_figure(runs: Sequence[RunData], metrics: Sequence[RunMetrics], path: str | Path,
-                 layout: str = 'fig7', zoom_s: float = DEFAULT_ZOOM_S) -> None:
+                 layout: str = 'fig7', zoom_s: float = DEFAULT_ZOOM_S, banner: str = '') -> None:
     """:func:`make_figure` saved as a PNG."""
-    fig = make_figure(runs, metrics, layout, zoom_s)
+    fig = make_figure(runs, metrics, layout, zoom_s, banner)
     fig.savefig(path, dpi=100)
 
 
@@ -433,6 +441,13 @@ def _car_runs(paths: list, args: argparse.Namespace) -> list:
 def _main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     paths = list(args.bags) + (list(args.compare) if args.compare else [])
+    # The verdict's reasons first (rgiwm_bags.estopdata: the emergency stop was engaged)
+    failed = estop_verdict(paths)
+    for line in failed:
+        print(line, file=sys.stderr if str(args.json) == '-' else sys.stdout)
+    if failed:
+        print(file=sys.stderr if str(args.json) == '-' else sys.stdout)
+    banner = '\n'.join(failed)
     paths = _car_runs(paths, args) if not args.compare else paths
     if not paths:
         return 0
@@ -456,10 +471,10 @@ def _main(argv: Sequence[str] | None = None) -> int:
     if fig8 is None and args.png and is_experiment(r.scenario for r in runs):
         fig8 = Path(args.png).with_name(f'{Path(args.png).stem}_fig8{Path(args.png).suffix}')
     if args.png:
-        write_figure(runs, metrics, args.png, 'fig7', args.zoom_s)
+        write_figure(runs, metrics, args.png, 'fig7', args.zoom_s, banner)
         print(f'report: figure {args.png}', file=text_out)
     if fig8:
-        write_figure(runs, metrics, fig8, 'fig8', args.zoom_s)
+        write_figure(runs, metrics, fig8, 'fig8', args.zoom_s, banner)
         print(f'report: figure {fig8}', file=text_out)
     if args.rrd:
         # rerun (and its blueprint module) only when a recording is asked for

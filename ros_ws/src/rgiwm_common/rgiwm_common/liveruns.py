@@ -2,7 +2,7 @@
 
 While a run that drives wheels (``rgiwm_launch lab`` and ``car``: a CAN bridge) is on, its
 launcher keeps one JSON file in the run directory: the run's name, its ROS domain, the launcher's
-PID (a process inside the run's network namespace) and the PIDs of the graph's processes, the
+PID (a process inside the run's network namespace) and the PID of each graph process, the
 network and user namespaces it runs in (``/proc/<pid>/ns/net``, ``.../user``), and the start
 time of the launcher's process (``/proc/<pid>/stat``, field 22). It removes the file when the
 run ends. ``estop`` reads them to reach every run (rgiwm_can_bridge.estop).
@@ -108,7 +108,8 @@ class RunRecord:
     userns: str
     backend: str = ''
     method: str = ''
-    pids: tuple[int, ...] = ()
+    #: (process name, PID) of each process of the graph started so far
+    processes: tuple[tuple[str, int], ...] = ()
     started_wall_ns: int = 0
     path: Path | None = None
 
@@ -119,14 +120,17 @@ class RunRecord:
 
 
 def write_record(name: str, domain_id: int, backend: str, method: str,
-                 pids: tuple[int, ...] = (), directory: Path | None = None) -> Path:
-    """Write (or rewrite, with the PIDs started so far) this process's record; its path."""
+                 processes: tuple[tuple[str, int], ...] = (),
+                 directory: Path | None = None) -> Path:
+    """Write (or rewrite, with the processes started so far) this process's record; its
+    path."""
     d = _checked(directory or run_dir(), create=True)
     pid = os.getpid()
     doc = {'format': FORMAT, 'name': name, 'domain_id': int(domain_id), 'pid': pid,
            'pid_start': process_start(pid), 'netns': ns_id(pid, 'net'),
            'userns': ns_id(pid, 'user'), 'backend': backend, 'method': method,
-           'pids': [int(p) for p in pids], 'started_wall_ns': time.time_ns()}
+           'processes': [[str(n), int(p)] for n, p in processes],
+           'started_wall_ns': time.time_ns()}
     path = d / f'run-{pid}.json'
     tmp = d / f'.run-{pid}.json.tmp'
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
@@ -158,7 +162,8 @@ def _parse(path: Path) -> RunRecord | None:
                          pid=int(doc['pid']), pid_start=str(doc['pid_start']),
                          netns=str(doc['netns']), userns=str(doc['userns']),
                          backend=str(doc.get('backend', '')), method=str(doc.get('method', '')),
-                         pids=tuple(int(p) for p in doc.get('pids', ())),
+                         processes=tuple((str(n), int(p))
+                                         for n, p in doc.get('processes', ())),
                          started_wall_ns=int(doc.get('started_wall_ns', 0)), path=path)
     except (OSError, ValueError, KeyError, TypeError):
         return None

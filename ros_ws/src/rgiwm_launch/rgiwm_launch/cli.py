@@ -36,8 +36,8 @@ from rgiwm_common.plant_params import load_plant_params
 
 from rgiwm_launch.cliargs import (MAX_DURATION_S, ArgumentError, parse_domain_id, parse_duration,
                                   parse_methods)
-from rgiwm_launch.policy import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK, EXIT_PROCESS_FAILED,
-                                 Failure, bag_problem)
+from rgiwm_launch.policy import (EXIT_BAD_INPUT, EXIT_EMERGENCY_STOP, EXIT_INTERRUPTED, EXIT_OK,
+                                 EXIT_PROCESS_FAILED, Failure, bag_problem)
 
 __all__ = ['main']
 
@@ -316,13 +316,22 @@ def _sim(args) -> int:
     from rgiwm_launch.runner import Runner
     from rgiwm_launch.watcher import RclpyGraphView
     view = RclpyGraphView(lease.domain_id)
+    record = None
     try:
+        on_started = None
+        if args.command in ('lab', 'car'):
+            record, on_started = _record_run(args, bag.name, lease.domain_id, prefix)
+            _emergency_stop_state(view, bag.name, prefix)
         from rgiwm_launch.priority import DEFAULT_PRIORITY
         priority = getattr(args, 'priority', None) or DEFAULT_PRIORITY
         runner = Runner(graph, log_dir, env, view, lease.domain_id, stop_event=stop,
-                        prefix=prefix, ready_timeout_s=args.ready_timeout, priority=priority)
+                        prefix=prefix, ready_timeout_s=args.ready_timeout, priority=priority,
+                        on_started=on_started)
         failure = runner.run()
     finally:
+        if record is not None:
+            from rgiwm_common.liveruns import remove_record
+            remove_record(record)
         view.close()
         lease.release()
         cleaned = clean_fastdds_shm()
@@ -345,10 +354,71 @@ def _sim(args) -> int:
             failure = Failure(EXIT_PROCESS_FAILED,
                               f'recorder: the bag {bag} is incomplete: {problem}; log: '
                               f'{log_dir / "recorder.log"}', 'recorder')
+        elif args.command in ('lab', 'car'):
+            failure = _emergency_stop_failure(bag)
     if failure is not None:
         _report(failure, log_dir, runner.later)
         return failure.code
     return EXIT_OK
+
+
+def _record_run(args, name: str, domain_id: int, prefix: str):
+    """The run's record for ``estop`` (rgiwm_common.liveruns), rewritten with the PIDs as the
+    processes start; (its path, the runner's on_started callback). A run directory that cannot
+    be used is a warning: the run goes on, ``estop`` then does not find it."""
+    from rgiwm_common.liveruns import RunDirError, write_record
+    method = args.method
+
+    def write(processes=()):
+        return write_record(name, domain_id, args.command, method, tuple(processes))
+    try:
+        path = write()
+    except (RunDirError, OSError) as err:
+        print(f'{prefix}[launch] warning: this run is not recorded for estop ({err}); stop it '
+              f'with: estop --here, in its network namespace, ROS_DOMAIN_ID={domain_id}',
+              file=sys.stderr, flush=True)
+        return None, None
+    print(f'{prefix}[launch] emergency stop, from any shell of this user: estop (this run '
+          f'only: estop --run {name}; reset: estop --reset)', file=sys.stderr, flush=True)
+
+    def update(processes) -> None:       # the PIDs as they start; a failure costs only those
+        try:
+            write(processes)
+        except (RunDirError, OSError):
+            pass
+    return path, update
+
+
+def _emergency_stop_state(view, name: str, prefix: str) -> None:
+    """The bridge's start state (docs/can.md, "Emergency stop"): no stop persisted -> the
+    latched "no stop pending" (data=false); a persisted stop (or a state file that cannot be
+    trusted) -> nothing is announced, the bridge holds zero torque until a reset, one line."""
+    from rgiwm_can_bridge.estopstate import StopStateFile
+    persisted = StopStateFile().read()
+    if persisted.engaged:
+        print(f'{prefix}[launch] EMERGENCY STOP {persisted.detail}: no torque in this run until '
+              f'the reset: estop --reset --run {name} (the run is reported as one with the '
+              f'emergency stop engaged, exit code {EXIT_EMERGENCY_STOP})', file=sys.stderr,
+              flush=True)
+        return
+    view.announce_no_stop()
+
+
+def _emergency_stop_failure(bag: Path) -> Failure | None:
+    """A complete lab or car bag whose bridge had the emergency stop engaged: exit 10."""
+    from rgiwm_bags.estopdata import load_estop
+    try:
+        record = load_estop(bag)
+    except Exception as err:  # noqa: BLE001 - rosbags raises several unrelated types
+        return Failure(EXIT_PROCESS_FAILED, f'recorder: the bag {bag} cannot be read for the '
+                       f'emergency stop: {err}', 'recorder')
+    if not record.seen:
+        return Failure(EXIT_PROCESS_FAILED, f'recorder: the bag {bag} has no emergency-stop '
+                       'status of the bridge (/can_bridge/diagnostics)', 'recorder')
+    if record.engaged:
+        return Failure(EXIT_EMERGENCY_STOP, f'EMERGENCY STOP during the run: '
+                       f'{record.describe()}; the bag is complete: {bag}')
+    return None
 
 
 def parse_shm_clean(text: str) -> int:

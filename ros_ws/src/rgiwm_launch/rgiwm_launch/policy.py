@@ -14,6 +14,9 @@ N    the driver exited with code N (1..125): the simulator's own verdict, passed
      controller crashed, a process that did not stop when asked, an incomplete bag)
 5    a foreign publisher on one of the graph's topics
 6    start-up failed: the recorder (or a controller) did not become ready in time
+10   the run completed, but the emergency stop was engaged during it (lab, car: every wheel
+     held at zero torque for part of it, rgiwm_bags.estopdata); the bag is complete, the
+     run is no valid run of the controller
 130  interrupted (SIGINT / SIGTERM to the launcher): the graph was stopped in order
 ==== =====================================================================================
 
@@ -30,7 +33,7 @@ from dataclasses import dataclass
 from collections.abc import Iterable, Mapping
 
 __all__ = ['EXIT_OK', 'EXIT_BAD_INPUT', 'EXIT_PROCESS_FAILED', 'EXIT_FOREIGN_PUBLISHER',
-           'EXIT_STARTUP', 'EXIT_INTERRUPTED', 'Failure', 'describe_status',
+           'EXIT_STARTUP', 'EXIT_EMERGENCY_STOP', 'EXIT_INTERRUPTED', 'Failure', 'describe_status',
            'foreign_publishers', 'ForeignPublisher', 'driver_failure', 'process_failure',
            'stop_failure', 'foreign_failure', 'startup_failure', 'SEPARATE_RUNS_HINT',
            'bag_problem', 'UNKNOWN_NODE', 'unidentified_topics', 'unidentified_failure']
@@ -40,6 +43,7 @@ EXIT_BAD_INPUT = 2
 EXIT_PROCESS_FAILED = 4
 EXIT_FOREIGN_PUBLISHER = 5
 EXIT_STARTUP = 6
+EXIT_EMERGENCY_STOP = 10
 EXIT_INTERRUPTED = 130
 
 SEPARATE_RUNS_HINT = (

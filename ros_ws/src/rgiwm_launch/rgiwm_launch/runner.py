@@ -33,7 +33,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Protocol
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from rgiwm_launch import priority as prio
 from rgiwm_launch.graph import Graph, ProcessSpec
@@ -108,6 +108,9 @@ class Runner:
     #: this process's, probed when needed).
     priority: str = 'none'
     permission: object | None = None
+    #: called with (name, PID) of every process started so far, after each start (the
+    #: launcher's run record, rgiwm_common.liveruns)
+    on_started: Callable[[list[tuple[str, int]]], None] | None = None
     _unknown_since: dict[str, float] = field(default_factory=dict)
 
     # --- messages -----------------------------------------------------------------------------
@@ -149,6 +152,8 @@ class Runner:
             thread = None
         r = Running(spec, proc, log_path, thread)
         self.running.append(r)
+        if self.on_started is not None:
+            self.on_started([(x.spec.name, x.proc.pid) for x in self.running])
         return r
 
     def _ended(self) -> Running | None:
