@@ -127,8 +127,9 @@ def test_realtime_never_passes_silently(tmp_path):
                      report), report
 
 
-#: Inside the run's network namespace: wait for the first torque frame with Enable = 1 on the
-#: run's bus (the run is on and its torque flows), say so, exit. No ROS: a python-can listener.
+#: Inside the run's network namespace: wait for 500 torque frames with Enable = 1 on the run's
+#: bus (both wheels: 250 samples, 0.25 s of the run's time had torque), say so, exit. No ROS: a
+#: python-can listener.
 _TORQUE_EAR = """
 import sys, can
 from rgiwm_can_bridge.codec import FrameCodec, TorqueCommandFrame
@@ -136,7 +137,8 @@ from rgiwm_can_bridge.params import BusParams, bus_kwargs
 codec = FrameCodec()
 bus = can.Bus(**bus_kwargs(BusParams('udp_multicast', sys.argv[1], 0)))
 print('listening', flush=True)
-while True:
+n = 0
+while n < 500:
     msg = bus.recv(timeout=1.0)
     if msg is None:
         continue
@@ -144,9 +146,8 @@ while True:
         frame = codec.decode(msg)
     except Exception:
         continue
-    if isinstance(frame, TorqueCommandFrame) and frame.enable:
-        print('torque', flush=True)
-        break
+    n += isinstance(frame, TorqueCommandFrame) and frame.enable
+print('torque', flush=True)
 bus.shutdown()
 """
 
@@ -212,10 +213,15 @@ def test_estop_from_another_shell_stops_a_lab_run_and_the_run_says_so(tmp_path):
     assert lab.returncode == 10, ''.join(err[-30:])
     report = next(bags.glob('*/report.txt')).read_text()
     first = report.splitlines()[0]
-    assert re.match(rf'RUN FAILED: EMERGENCY STOP in {run.name}: engaged 1 time: at '
-                    r'\d+\.\d{3} s, held to the end of the run; zero torque on every wheel for '
-                    r'\d+\.\d{3} s of the 3\.\d{3} s run', first), report[:2000]
+    m = re.match(rf'RUN FAILED: EMERGENCY STOP in {run.name}: engaged 1 time: at '
+                 r'(\d+\.\d{3}) s, held to the end of the run; zero torque on every wheel for '
+                 r'(\d+\.\d{3}) s of the (3\.\d{3}) s run', first)
+    assert m, report[:2000]
+    at_s, held_s, span_s = (float(x) for x in m.groups())
+    # after the 250 samples with torque the listener saw; held from there to the end
+    assert at_s >= 0.249 and held_s == pytest.approx(span_s - at_s, abs=0.002), first
     assert 'verdict: FAILED: the EMERGENCY STOP was engaged (1 time)' in report
-    # torque before the stop (mid-run), none after it
-    assert re.search(r'rear_left: [1-9]\d* torque frames', report), report
+    # torque before the stop (mid-run): at least the listener's
+    frames = [int(x) for x in re.findall(r'(\d+) torque frames', report)]
+    assert len(frames) == 2 and sum(frames) >= 500, frames
     assert live_runs(runs) == ([], 0)             # the record went with the run
