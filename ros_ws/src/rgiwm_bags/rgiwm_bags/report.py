@@ -29,6 +29,7 @@ from rgiwm_common.cli import ArgumentParser, existing_file, finite_float, output
 from rgiwm_bags.bagdata import BagDataError, RunData, load_run
 from rgiwm_bags.computetime import compute_time_lines
 from rgiwm_bags.carreport import car_run_json, format_car_run, has_ground_truth, load_car_run
+from rgiwm_bags.estopdata import estop_verdict
 from rgiwm_bags.panels import (DEFAULT_ZOOM_S, FIG7_PANELS, FIG8_PANELS, MAX_ZOOM_S,
                                is_experiment, y_range)
 from rgiwm_bags.premesh_data import pre_mesh_report_lines
@@ -470,7 +471,15 @@ def _car_runs(paths: list, args: argparse.Namespace) -> list:
 def _main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     paths = list(args.bags) + (list(args.compare) if args.compare else [])
-    paths = _car_runs(paths, args) if not args.compare else paths
+    if not args.compare:
+        # Car bags (no ground truth) have no figures; an emergency stop engaged in one still
+        # comes first (rgiwm_bags.estopdata). The other runs' stop is in their verdict.
+        failed = estop_verdict([p for p in paths if not has_ground_truth(p)])
+        for line in failed:
+            print(line, file=sys.stderr if str(args.json) == '-' else sys.stdout)
+        if failed:
+            print(file=sys.stderr if str(args.json) == '-' else sys.stdout)
+        paths = _car_runs(paths, args)
     if not paths:
         return 0
     runs = [load_run(p, args.plant) for p in paths]

@@ -9,7 +9,8 @@ report, JSON, figures and recording are what they were without a verdict.
 
 Each reason comes from one function of :data:`REASONS`: it takes one run (RunData) and returns
 its reasons, one short line each (empty: nothing wrong). A new reason is one more such
-function in that tuple.
+function in that tuple, marked with :func:`reason` and the short name of what failed, which the
+headline lists (``RUN FAILED (EMERGENCY STOP; commands rejected): ...``).
 """
 
 from __future__ import annotations
@@ -20,9 +21,24 @@ from typing import Any
 
 from rgiwm_bags.bagdata import RunData
 from rgiwm_bags.cansummary import check_can_path, read_can_diagnostics, written_counts
+from rgiwm_bags.estopdata import load_estop
 
 __all__ = ['REASONS', 'Verdict', 'can_path_failed', 'can_reasons', 'commands_rejected',
-           'verdict_of']
+           'emergency_stop_engaged', 'reason', 'verdict_of']
+
+Check = Callable[[RunData], Sequence[str]]
+
+
+def reason(kind: str) -> Callable[[Check], Check]:
+    """Mark a reason function with ``kind``, the short name the headline gives it."""
+    def mark(check: Check) -> Check:
+        check.kind = kind
+        return check
+    return mark
+
+
+def _kind(check: Check) -> str:
+    return getattr(check, 'kind', check.__name__.replace('_', ' '))
 
 
 @dataclass(frozen=True)
@@ -30,6 +46,8 @@ class Verdict:
     """The runs held (no reasons) or failed with ``reasons`` (one short line each)."""
 
     reasons: tuple[str, ...] = ()
+    #: the short names of the checks that failed, in order, each once (the headline's)
+    kinds: tuple[str, ...] = ()
 
     @property
     def held(self) -> bool:
@@ -41,7 +59,8 @@ class Verdict:
         """One line that says it ('' for runs that held)."""
         if self.held:
             return ''
-        return ('RUN FAILED: these results are not valid (not the paper\'s comparison); '
+        what = f' ({"; ".join(self.kinds)})' if self.kinds else ''
+        return (f'RUN FAILED{what}: these results are not valid (not the paper\'s comparison); '
                 f'{len(self.reasons)} reason{"s" if len(self.reasons) != 1 else ""}:')
 
     def lines(self) -> list[str]:
@@ -55,6 +74,16 @@ class Verdict:
         return {'held': self.held, 'reasons': list(self.reasons)}
 
 
+@reason('EMERGENCY STOP')
+def emergency_stop_engaged(run: RunData) -> list[str]:
+    """The operator's emergency stop was engaged during the run (the bridge's emergency-stop
+    status in the bag, rgiwm_bags.estopdata): zero torque from then on, whatever the results
+    show. Bags without the bridge (the simulator's) never had one."""
+    record = load_estop(run.path)
+    return [f'{run.label}: EMERGENCY STOP {record.describe()}'] if record.engaged else []
+
+
+@reason('commands rejected')
 def commands_rejected(run: RunData) -> list[str]:
     """The simulator rejected foreign or broken motor-torque commands (its last
     /sim/diagnostics; the run completed but its physics may be wrong)."""
@@ -65,6 +94,7 @@ def commands_rejected(run: RunData) -> list[str]:
             f'command{"s" if total != 1 else ""}']
 
 
+@reason('CAN path')
 def can_path_failed(run: RunData) -> list[str]:
     """A run through the CAN path (lab, car) that failed its verdict (rgiwm_bags.cansummary):
     a real-time loop that did not hold its rate, a safety check tripped in lockstep, samples
@@ -87,10 +117,14 @@ def can_reasons(label: str, diags: dict[str, dict[str, dict[str, str]]],
 
 
 #: Every reason a run can fail for, each from one function (see the module doc).
-REASONS: tuple[Callable[[RunData], Sequence[str]], ...] = (commands_rejected, can_path_failed)
+REASONS: tuple[Check, ...] = (emergency_stop_engaged, commands_rejected, can_path_failed)
 
 
-def verdict_of(runs: Sequence[RunData],
-               reasons: Sequence[Callable[[RunData], Sequence[str]]] = REASONS) -> Verdict:
-    """The verdict on ``runs``: every reason of every run, runs in their order."""
-    return Verdict(tuple(text for run in runs for check in reasons for text in check(run)))
+def verdict_of(runs: Sequence[RunData], reasons: Sequence[Check] = REASONS) -> Verdict:
+    """The verdict on ``runs``: every reason of every run, runs in their order; the kinds of
+    the checks that gave one, in the order of ``reasons``."""
+    found = [(check, list(check(run))) for run in runs for check in reasons]
+    texts = tuple(text for _, lines in found for text in lines)
+    kinds = tuple(_kind(check) for check in reasons
+                  if any(lines for c, lines in found if c is check))
+    return Verdict(texts, kinds)

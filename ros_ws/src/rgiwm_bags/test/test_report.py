@@ -254,7 +254,8 @@ _ZERO = {f'rejected_{r}': 0 for r in ('stamp_behind', 'stamp_ahead', 'duplicate'
                                       'nonfinite')}
 _REJECTED = {'rear_left': {'steps': 3000, 'rejected_commands': 2, **_ZERO,
                            'rejected_stamp_ahead': 2}}
-_VERDICT = ["RUN FAILED: these results are not valid (not the paper's comparison); 1 reason:",
+_VERDICT = ["RUN FAILED (commands rejected): these results are not valid (not the paper's "
+            "comparison); 1 reason:",
             '  - conventional: the simulator rejected 2 motor-torque commands']
 
 
@@ -341,3 +342,5 @@ def test_the_verdict_is_every_reason_of_every_run_one_line_each(tmp_path):
     v = verdict_of([bad, clean], (*REASONS, stopped))
     assert v.reasons == (_VERDICT[1][4:], 'proposed: emergency stop engaged')
     assert v.lines()[0].endswith('2 reasons:') and not v.held
+    # the headline names what failed: a marked check by its kind, another by its name
+    assert v.lines()[0].startswith('RUN FAILED (commands rejected; stopped): ')
