@@ -62,12 +62,12 @@ for f in "$scenario_file" "$plant_file" "$controller_file"; do
     [ -f "$f" ] || { echo "car.sh: no such file: $f" >&2; exit 2; }
 done
 # udp_multicast (the lab's and the tests' stand-in for the car's bus) only inside a private
-# network namespace; socketcan needs the namespace that has the CAN interface (DDS then stays
-# on this host through ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, scripts/env.sh).
-if [ "$interface" = udp_multicast ] && [ -z "${RGIWM_IN_NETNS:-}" ]; then
-    echo "car.sh: --interface udp_multicast: only inside a private network namespace" \
-         "(RGIWM_IN_NETNS=1; docs/can.md); the car's bus is socketcan" >&2
-    exit 2
+# network namespace that holds nothing but lo, as the kernel lists it (RGIWM_IN_NETNS does not
+# count); socketcan needs the namespace that has the CAN interface (DDS then stays on this host
+# through ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, scripts/env.sh).
+if [ "$interface" = udp_multicast ]; then
+    python3 -I "$root/ros_ws/src/rgiwm_common/rgiwm_common/loopback.py" \
+        --prog "car.sh: --interface udp_multicast (the car's bus is socketcan)" || exit 2
 fi
 
 # shellcheck source=scripts/env.sh

@@ -70,6 +70,8 @@ if [ -z "${RGIWM_IN_NETNS:-}" ]; then
     exec bash "$root/scripts/netns.sh" bash "$0" "${args[@]}"
 fi
 
+# Inside: the kernel must list lo alone here (RGIWM_IN_NETNS only says someone meant it to).
+python3 -I "$root/ros_ws/src/rgiwm_common/rgiwm_common/loopback.py" --prog lab.sh || exit 2
 # shellcheck source=scripts/env.sh
 source "$root/scripts/env.sh"
 files=(--scenario "$scenario_file" --plant "$plant_file" --controller "$controller_file"

@@ -12,7 +12,9 @@
 # line, or with --or-here, a warning and COMMAND here (DDS still stays on loopback through
 # scripts/env.sh; nothing that uses udp_multicast may take this way), with RGIWM_NETNS_HERE=1
 # exported so that a script re-running itself through here does not come back.
-# Already inside (RGIWM_IN_NETNS=1): the environment is sourced and COMMAND runs at once.
+# Already inside (RGIWM_IN_NETNS=1): checked (ros_ws/src/rgiwm_common/rgiwm_common/loopback.py:
+# the kernel's list of this namespace's interfaces must be lo alone, whatever the variable
+# says), the environment sourced and COMMAND run at once.
 # Exit status: COMMAND's; 2 no namespace possible or a non-loopback interface inside.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -26,7 +28,11 @@ while [ $# -gt 0 ]; do
 done
 [ $# -gt 0 ] || { echo "netns.sh: usage: scripts/netns.sh [--or-here] [--] COMMAND [ARG...]" >&2; exit 2; }
 
+# The kernel, not the environment, says whether this namespace is loopback only.
+loopback_only() { python3 -I "$1/ros_ws/src/rgiwm_common/rgiwm_common/loopback.py" --prog netns.sh; }
+
 if [ -n "${RGIWM_IN_NETNS:-}" ]; then
+    loopback_only "$root" || exit 2
     # shellcheck source=scripts/env.sh
     source "$root/scripts/env.sh"
     exec "$@"
@@ -57,11 +63,7 @@ exec "${netns[@]}" bash -c '
     ip link set lo up
     ip link set lo multicast on
     ip route add 224.0.0.0/4 dev lo 2>/dev/null || true
-    others=$(ip -o link show | awk -F": " "\$2 != \"lo\" {print \$2}")
-    if [ -n "$others" ]; then
-        echo "netns.sh: the namespace has interfaces besides lo ($others): refusing" >&2
-        exit 2
-    fi
+    python3 -I "$0/ros_ws/src/rgiwm_common/rgiwm_common/loopback.py" --prog netns.sh || exit 2
     export RGIWM_IN_NETNS=1
     source "$0/scripts/env.sh"
     exec "$@"

@@ -54,6 +54,10 @@ if [ -z "${RGIWM_IN_NETNS:-}${RGIWM_NETNS_HERE:-}" ]; then
     exec bash "$root/scripts/netns.sh" --or-here bash "$0" "${args[@]}"
 fi
 
+# Inside a namespace: the kernel must list lo alone here (RGIWM_IN_NETNS does not prove it).
+if [ -n "${RGIWM_IN_NETNS:-}" ]; then
+    python3 -I "$root/ros_ws/src/rgiwm_common/rgiwm_common/loopback.py" --prog sim.sh || exit 2
+fi
 # shellcheck source=scripts/env.sh
 source "$root/scripts/env.sh"
 files=(--scenario "$scenario_file" --plant "$plant_file" --controller "$controller_file"

@@ -15,16 +15,17 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / 'helpers'))
 
-from rgiwm_testproc import Processes, interface_names
+from rgiwm_common.loopback import NotLoopbackOnlyError, require_loopback_only
+from rgiwm_testproc import Processes
 
 
 @pytest.fixture(scope='session', autouse=True)
 def _confined() -> None:
     """Refuse to run outside a loopback-only namespace with the project's environment."""
-    names = interface_names()
-    if names != ['lo']:
-        pytest.exit(f'tests/ must run inside the private network namespace of scripts/test.sh '
-                    f'(this one has {names}): run scripts/test.sh', returncode=3)
+    try:
+        require_loopback_only('tests/')   # the kernel's list of this namespace's interfaces
+    except NotLoopbackOnlyError as err:
+        pytest.exit(f'{err}: run scripts/test.sh', returncode=3)
     if os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') != 'LOCALHOST':
         pytest.exit('ROS_AUTOMATIC_DISCOVERY_RANGE is not LOCALHOST: run scripts/test.sh',
                     returncode=3)

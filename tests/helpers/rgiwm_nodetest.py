@@ -20,7 +20,8 @@ from typing import Any
 import pytest
 import yaml
 
-from rgiwm_testproc import HELPERS, ROOT, Finished, Processes, interface_names
+from rgiwm_common.loopback import NotLoopbackOnlyError, require_loopback_only
+from rgiwm_testproc import HELPERS, ROOT, Finished, Processes
 
 __all__ = ['ROOT', 'HELPERS', 'PLANT_FILE', 'CONTROLLER_FILE', 'SCENARIO_FILE', 'executable',
            'require_confined', 'Processes', 'edited_params', 'wait_for_file', 'wait_exit',
@@ -41,10 +42,10 @@ def executable(package: str, name: str) -> str:
 
 def require_confined() -> None:
     """pytest.fail unless this process is in a loopback-only namespace with DDS on localhost."""
-    names = interface_names()
-    if names != ['lo']:
-        pytest.fail(f'node tests must run inside the private network namespace of '
-                    f'scripts/test.sh (this one has {names})')
+    try:
+        require_loopback_only('node tests')   # the kernel's list of this namespace's interfaces
+    except NotLoopbackOnlyError as err:
+        pytest.fail(f'{err}: run scripts/test.sh')
     if os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') != 'LOCALHOST':
         pytest.fail('ROS_AUTOMATIC_DISCOVERY_RANGE is not LOCALHOST: run scripts/test.sh')
 

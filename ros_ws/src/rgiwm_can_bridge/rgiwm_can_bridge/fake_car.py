@@ -486,7 +486,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     # No bus filters: python-can's software filtering makes recv(timeout=0) return None at the
     # first filtered frame; FakeCar reads each period with FrameSource.queued (everything
     # queued, its own looped-back frames dropped cheaply), never with while recv(0).
-    with can.Bus(**bus_kwargs(params.bus)) as bus:
+    try:
+        kwargs = bus_kwargs(params.bus)   # udp_multicast: only lo here, before the socket
+    except ValueError as err:
+        print(f'fake_car: {err}', file=sys.stderr)
+        return 2
+    with can.Bus(**kwargs) as bus:
         car = FakeCar(params, bus, plant, codec)
         injector = _fault_injection(car, args.inject) if args.inject else None
         print(f'fake_car: {params.bus.interface}:{params.bus.channel}, '

@@ -24,6 +24,7 @@ import can
 
 from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
 from rgiwm_common.batch import RECORDER_BATCH_STEPS_BOUNDS
+from rgiwm_common.loopback import NotLoopbackOnlyError, require_loopback_only
 
 from rgiwm_can_bridge.codec import WHEEL_CODES, WHEELS
 from rgiwm_can_bridge.safety import (MAX_FRAME_TORQUE_NM, TIMEOUT_MAX_S, TIMEOUT_MIN_S,
@@ -212,7 +213,17 @@ def bus_kwargs(bus: BusParams) -> dict[str, Any]:
     """Keyword arguments for ``can.Bus``: every bus of rgiwm is opened CAN FD capable (the
     encoder frames are CAN FD, docs/can.md): ``fd=True`` (python-can's keyword of socketcan,
     udp_multicast and the adapters' interfaces), ``protocol=CAN_FD`` for ``virtual``; the
-    bitrate only when non-zero."""
+    bitrate only when non-zero.
+
+    ``udp_multicast`` only in a network namespace that holds nothing but lo (asked of the
+    kernel, :mod:`rgiwm_common.loopback`; every udp_multicast bus of rgiwm is opened with these
+    keywords, so this runs before its socket exists): anything else raises ParameterError, one
+    line (a node exits 2 with it)."""
+    if bus.interface == 'udp_multicast':
+        try:
+            require_loopback_only(f'bus.interface udp_multicast ({bus.channel})')
+        except NotLoopbackOnlyError as err:
+            raise ParameterError(str(err)) from None
     kwargs: dict[str, Any] = {'interface': bus.interface, 'channel': bus.channel}
     if bus.interface == 'virtual':
         kwargs['protocol'] = can.CanProtocol.CAN_FD

@@ -9,18 +9,20 @@ import can
 import pytest
 
 from rgiwm_can_bridge.fastrecv import FrameSource
+from rgiwm_common.loopback import interface_names, require_loopback_only
 
 GROUP = '239.74.163.9'        # apart from the other tests' bus
 PORT = 43199
 ACCEPT = (0x101, 0x102, 0x201)
 
-only_loopback = [name for _, name in socket.if_nameindex()] == ['lo']
+only_loopback = interface_names() == ['lo']
 pytestmark = pytest.mark.skipif(not only_loopback,
                                 reason='needs a private network namespace with only loopback '
                                        '(run through scripts/test.sh)')
 
 
 def bus(**kw):
+    require_loopback_only()   # this test opens udp_multicast buses itself (not bus_kwargs)
     return can.Bus(interface='udp_multicast', channel=GROUP, port=PORT, **kw)
 
 

@@ -34,6 +34,7 @@ from collections.abc import Mapping, Sequence
 import can
 
 from rgiwm_common import ParameterError
+from rgiwm_common.loopback import NotLoopbackOnlyError, require_loopback_only
 from rgiwm_control.design import load_controller_params
 from rgiwm_control.reference import load_scenario
 from rgiwm_sim.plant import load_plant_params
@@ -215,7 +216,8 @@ def check_can_bus(interface: str, channel: str, lab: bool,
     its flags) and CAN FD capable (its MTU is ``CANFD_MTU`` = 72, the size of the kernel's
     ``struct canfd_frame``; a classic CAN interface has 16): the encoder frames are CAN FD
     frames (docs/can.md). Set it up with ``{CAN_LINK_UP}``.
-    ``udp_multicast``: ``channel`` must be a multicast group address. ``virtual`` only for the
+    ``udp_multicast``: ``channel`` must be a multicast group address, and this network
+    namespace must hold nothing but lo (rgiwm_common.loopback). ``virtual`` only for the
     lab (one process: the bridge would talk to nobody on the car).
     """
     known = set(can.interfaces.VALID_INTERFACES)
@@ -253,6 +255,10 @@ def check_can_bus(interface: str, channel: str, lab: bool,
         if not ok:
             raise CheckError(f'--channel: udp_multicast needs a multicast group address '
                              f'(e.g. 239.74.163.2), got {channel!r}')
+        try:
+            require_loopback_only('--interface udp_multicast')
+        except NotLoopbackOnlyError as err:
+            raise CheckError(str(err)) from None
     elif interface == 'virtual' and not lab:
         raise CheckError('--interface: virtual connects buses inside one process only; '
                          'not a car\'s bus')
