@@ -87,8 +87,11 @@ car=(rgiwm_launch car --method "$method" "${files[@]}" --bag "$bag" --log-dir "$
      --interface "$interface" --channel "$channel" --encoder-wait "$encoder_wait"
      ${priority:+--priority "$priority"} ${RGIWM_SIM_DOMAIN_ID:+--domain-id "$RGIWM_SIM_DOMAIN_ID"})
 if [ -n "$dry_run" ]; then
-    "${car[@]}" --log-dir "$(mktemp -d)" --dry-run
-    exit 0
+    # the run's parameter files go to a directory of the dry run's own, removed after it
+    dry_logs=$(mktemp -d)
+    code=0; "${car[@]}" --log-dir "$dry_logs" --dry-run || code=$?
+    rm -rf -- "$dry_logs"
+    exit "$code"
 fi
 echo "== car: $method, $scenario_name, ${duration} s, $interface:$channel ==" >&2
 echo "   stop: Ctrl-C (or SIGTERM to $$): zero torque, Enable = 0 as the last frames" >&2

@@ -30,10 +30,10 @@ def _env() -> dict[str, str]:
     return {**os.environ, 'RGIWM_IN_NETNS': '1'}
 
 
-def _car_sh(*args: str, **kw) -> subprocess.Popen:
+def _car_sh(*args: str, env: dict[str, str] | None = None, **kw) -> subprocess.Popen:
     return subprocess.Popen(['bash', str(ROOT / 'scripts' / 'car.sh'), *args], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=_env(), start_new_session=True, **kw)
+                            env={**_env(), **(env or {})}, start_new_session=True, **kw)
 
 
 def _left_behind(marker: str) -> list[str]:
@@ -230,3 +230,32 @@ def test_dry_run_prints_what_would_start_and_starts_nothing(tmp_path):
     assert 'publishers /rear_left/encoders: /can_bridge' in out
     assert 'a real run would refuse: --channel: CAN interface can0 does not exist' in err
     assert not any(tmp_path.iterdir()) and _left_behind(str(tmp_path)) == []
+
+
+def test_dry_run_leaves_no_temporary_directory_behind(tmp_path):
+    """The dry run's parameter files (can_bridge.yaml) go to a directory of its own (mktemp
+    under TMPDIR), which is gone when car.sh ends."""
+    require_confined()
+    tmp = tmp_path / 'tmp'
+    tmp.mkdir()
+    p = _car_sh('--dry-run', '--bags-dir', str(tmp_path / 'bags'), env={'TMPDIR': str(tmp)})
+    out, err = p.communicate(timeout=HANG_S)
+    assert p.returncode == 0, err
+    assert 'can_bridge [/can_bridge]' in out   # it did write and use the bridge's file
+    assert list(tmp.iterdir()) == []
+
+
+def test_dry_run_with_a_bad_encoder_wait_is_bad_input(tmp_path):
+    """--encoder-wait nan: one line naming the range, exit 2, nothing left behind."""
+    require_confined()
+    tmp = tmp_path / 'tmp'
+    tmp.mkdir()
+    p = _car_sh('--dry-run', '--encoder-wait', 'nan', '--bags-dir', str(tmp_path / 'bags'),
+                env={'TMPDIR': str(tmp)})
+    out, err = p.communicate(timeout=HANG_S)
+    assert p.returncode == 2, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and '--encoder-wait: must be a number of seconds with 0 < S <= 60, ' \
+        "got 'nan'" in lines[0], err
+    assert ' stop rank ' not in out
+    assert list(tmp.iterdir()) == [] and not (tmp_path / 'bags').exists()

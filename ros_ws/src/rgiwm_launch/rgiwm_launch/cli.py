@@ -196,14 +196,8 @@ def _can_config(args, run, period_s: float):
     from rgiwm_launch.checks import check_can_bus
     from rgiwm_launch.graph import CanConfig, bridge_params_text, fake_car_params_text
     lab = args.command == 'lab'
-    try:
-        check_can_bus(args.interface, args.channel, lab)
-    except Exception as err:  # CheckError
-        if not args.dry_run:
-            raise
-        print(f'{PROG}: dry run: a real run would refuse: {err}', file=sys.stderr)
     wait = 0.0
-    if not lab:
+    if not lab:   # a bad value is bad input in a dry run too (before the bus's note)
         try:
             wait = float(args.encoder_wait)
         except ValueError:
@@ -211,6 +205,12 @@ def _can_config(args, run, period_s: float):
         if not (math.isfinite(wait) and 0 < wait <= 60):
             raise ArgumentError(f'--encoder-wait: must be a number of seconds with 0 < S <= 60, '
                                 f'got {args.encoder_wait!r}')
+    try:
+        check_can_bus(args.interface, args.channel, lab)
+    except Exception as err:  # CheckError
+        if not args.dry_run:
+            raise
+        print(f'{PROG}: dry run: a real run would refuse: {err}', file=sys.stderr)
     log_dir = args.log_dir.resolve()
     log_dir.mkdir(parents=True, exist_ok=True)
 
