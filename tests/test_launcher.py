@@ -144,6 +144,14 @@ def test_recorder_out_of_disk_ends_the_run_naming_it(tmp_path, launched):
             f'was stopped; log: {tmp_path / "logs" / "recorder.log"}') in job.lines, job.stderr
     assert 'No space left on device' in (tmp_path / 'logs' / 'recorder.log').read_text()
     assert job.wait_line('all controllers armed') < job.wait_line('recorder ended unexpectedly')
+    # the recorder's error is one line, echoed once (and once more in the log's tail that
+    # follows the failure line); no traceback anywhere
+    echoed = [ln for ln in job.lines if 'No space left on device' in ln
+              and not ln.startswith('rgiwm_launch:   | ')]
+    assert len(echoed) == 1 and 'recorder: error: ' in echoed[0], job.stderr
+    assert not [ln for ln in job.lines if 'Traceback' in ln or ln.lstrip(' |').startswith(
+        'File "')], job.stderr
+    assert 'Traceback' not in (tmp_path / 'logs' / 'recorder.log').read_text()
 
 
 def _talker(launched, domain_id: int) -> Launched:

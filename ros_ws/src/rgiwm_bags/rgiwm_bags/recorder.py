@@ -314,12 +314,24 @@ def main(argv: Sequence[str] | None = None) -> int:
                 if drain.done(now, stop.signals, stop.at_monotonic_s):
                     break
         except Exception as err:  # noqa: BLE001 - close the bag whatever happened
-            print(f'recorder: error: {err!r}', file=sys.stderr)
+            print(f'recorder: error: {one_line(err)}', file=sys.stderr, flush=True)
             rc = 1
         finally:
             wall = time.monotonic() - t_start
             cpu = time.process_time() - cpu0
-            writer.close()
+            closed = True
+            try:
+                writer.close()
+            except OSError as err:
+                closed = False
+                # disk full: the writer's last flush fails as its writes did; one line, no
+                # traceback (the launcher echoes the recorder's error lines)
+                if rc == 0:
+                    print(f'recorder: error: cannot close the bag {writer.path}: '
+                          f'{one_line(err)}', file=sys.stderr, flush=True)
+                rc = 1
+        if not closed:
+            return rc
         n = sum(writer.written)
         print(f'recorder: closed {writer.path}: {n} messages in {wall:.1f} s '
               f'({cpu:.1f} s CPU, {1e6 * cpu / n if n else 0:.0f} us/message, '
