@@ -24,10 +24,12 @@ Thin wrapper around the pure cores (``codec``, ``safety``, ``params``):
   set a flag, the spin loop ends); on stop: the receive thread joined, then zero torque with
   Enable = 0 to every inverter as the last frames, the bus closed.
 
-Parameters: one ROS parameter, ``params_file`` (default: the package's config/can_bridge.yaml),
-read by rgiwm's validating loader. Run (after ``source scripts/env.sh``, inside the private
-network namespace when the bus is udp_multicast):
-``python -m rgiwm_can_bridge.node --ros-args -p params_file:=my.yaml`` (or the entry point
+The parameter file: ``--params-file PATH`` before ``--ros-args`` (a plain argument, byte for
+byte whatever the path holds; or, by hand, the ROS parameter ``params_file``, which rcl parses as
+YAML; default: the package's config/can_bridge.yaml), read by rgiwm's validating loader. Run
+(after ``source scripts/env.sh``, inside the private network namespace when the bus is
+udp_multicast):
+``python -m rgiwm_can_bridge.node --params-file my.yaml`` (or the entry point
 ``can_bridge_node`` in ``install/rgiwm_can_bridge/lib/rgiwm_can_bridge/``).
 """
 
@@ -65,6 +67,7 @@ from rgiwm_can_bridge.safety import (BusActivity, CommandWatchdog, EmergencyStop
 from rgiwm_can_bridge.sampleclock import SampleClock
 from rgiwm_common.cdr import FixedCodec, command_codec, encoder_codec
 from rgiwm_common.cdr_ros import JointStateReader
+from rgiwm_common.cli import node_file_arguments
 from rgiwm_common.contract import (CAN_BRIDGE_DIAGNOSTICS, EMERGENCY_STOP,
                                    EMERGENCY_STOP_RESET_SERVICE, ENCODERS, MOTOR_TORQUE_COMMAND,
                                    motor_joint)
@@ -126,7 +129,9 @@ class CanBridge(Node):
 
     def __init__(self) -> None:
         super().__init__('can_bridge')
-        path = self.declare_parameter('params_file', '').value or str(_default_params_file())
+        path = node_file_arguments(
+            sys.argv, {'params_file': self.declare_parameter('params_file', '').value}
+        ).get('params_file') or str(_default_params_file())
         self.params: BridgeParams = load_bridge_params(path)
         p = self.params
         self.codec = FrameCodec(p.dbc_file or None, p.wheels)

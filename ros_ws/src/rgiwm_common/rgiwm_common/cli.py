@@ -9,6 +9,8 @@ the allowed range, exit code 2, and no traceback. Genuine bugs still show their 
 - argument types that check ranges (argparse names the argument in front of their message):
   :func:`finite_float`, :func:`int_range`, :func:`existing_file`, :func:`existing_dir`,
   :func:`safe_name`, :func:`output_file`;
+- :func:`node_file_arguments`: the files a node takes (``--params-file PATH``,
+  ``--scenario-file PATH``) as plain command-line arguments outside ``--ros-args``;
 - :func:`run_cli`: runs a ``main(argv)`` and turns the *expected* error classes (ParameterError,
   OSError such as a missing or unwritable file, and the tools' own error classes, e.g. a bag
   that cannot be read) into one line and exit 2; anything else propagates (traceback, exit 1).
@@ -22,13 +24,13 @@ import re
 import sys
 from pathlib import Path
 from typing import Any, NoReturn
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 from rgiwm_common.params import ParameterError, short_repr
 
 __all__ = ['ArgumentParser', 'finite_float', 'int_range', 'existing_file', 'existing_dir',
            'output_file', 'safe_name', 'SAFE_NAME_PATTERN', 'check_safe_name', 'one_line',
-           'run_cli', 'EXIT_BAD_INPUT']
+           'run_cli', 'EXIT_BAD_INPUT', 'node_file_arguments', 'NODE_FILE_FLAGS']
 
 #: Exit code of every rgiwm tool for bad input (argparse's own convention).
 EXIT_BAD_INPUT = 2
@@ -185,3 +187,50 @@ def run_cli(main: Callable[[Sequence[str] | None], int | None], argv: Sequence[s
             text = f'{err.filename}: {text}'
         print(f'{prog}: error: {one_line(text)}', file=sys.stderr, flush=True)
         return EXIT_BAD_INPUT
+
+
+#: The file arguments of rgiwm's nodes -> the ROS parameter each stands in for.
+NODE_FILE_FLAGS = {'--params-file': 'params_file', '--scenario-file': 'scenario_file'}
+
+
+def node_file_arguments(argv: Sequence[str], params: Mapping[str, str] | None = None
+                        ) -> dict[str, str]:
+    """The files a node takes, from its plain command-line arguments: ``{'params_file': PATH,
+    'scenario_file': PATH}`` for ``--params-file PATH`` / ``--scenario-file PATH`` given
+    outside ``--ros-args ... [--]`` (``argv[0]`` is the program).
+
+    Why not ``-p params_file:=PATH``: rcl reads the value of ``-p`` as YAML, so a path with
+    `` #`` is cut there (a comment), one with ``: `` or quotes is another value or an error,
+    and the node silently reads another file. A plain argument reaches the node byte for byte
+    (execve), whatever characters the path has. ``params``: the ROS parameters' values of the
+    same files (``''`` = not given); a file given both ways is refused (which one was meant?).
+    Raises ParameterError (one line) for an unknown argument or a flag without a path.
+    """
+    plain: list[str] = []
+    in_ros = False
+    for arg in list(argv)[1:]:
+        if arg == '--ros-args':
+            in_ros = True
+        elif in_ros and arg == '--':
+            in_ros = False
+        elif not in_ros:
+            plain.append(arg)
+    out: dict[str, str] = {}
+    i = 0
+    while i < len(plain):
+        flag = plain[i]
+        if flag not in NODE_FILE_FLAGS:
+            raise ParameterError(f'{flag}: unknown argument (known: '
+                                 f'{", ".join(NODE_FILE_FLAGS)}, then --ros-args ...)')
+        if i + 1 >= len(plain) or not plain[i + 1]:
+            raise ParameterError(f'{flag}: needs a path')
+        out[NODE_FILE_FLAGS[flag]] = plain[i + 1]
+        i += 2
+    for name, value in (params or {}).items():
+        if value and name in out:
+            flag = next(f for f, n in NODE_FILE_FLAGS.items() if n == name)
+            raise ParameterError(f'{flag} and the ROS parameter {name} are both given: give '
+                                 f'the file once ({flag} PATH)')
+        if value:
+            out[name] = value
+    return out

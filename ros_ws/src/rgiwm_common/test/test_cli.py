@@ -108,3 +108,26 @@ def test_run_cli_lets_bugs_through():
 def test_one_line():
     assert one_line('a\n  b\tc') == 'a b c'
     assert len(one_line('x' * 1000)) == 400
+
+
+@pytest.mark.parametrize('path', ['/t/a: b/p.yaml', '/t/c #d/p.yaml', "/t/q'u\"o/p.yaml",
+                                  '/t/sp ace/p.yaml', '/t/ünï/p.yaml', '/t/--ros-args/p.yaml'])
+def test_node_file_arguments_take_any_path_verbatim(path):
+    from rgiwm_common.cli import node_file_arguments
+    argv = ['node', '--params-file', path, '--scenario-file', path + '.s', '--ros-args', '-r',
+            '__ns:=/rear_left', '-p', 'method:=proposed']
+    assert node_file_arguments(argv) == {'params_file': path, 'scenario_file': path + '.s'}
+    # after the ROS arguments' own end (--) too; the ROS parameter when no argument is given
+    assert node_file_arguments(['node', '--ros-args', '-p', 'a:=1', '--', '--params-file',
+                                path]) == {'params_file': path}
+    assert node_file_arguments(['node'], {'params_file': path}) == {'params_file': path}
+
+
+def test_node_file_arguments_refuse_what_is_unclear():
+    from rgiwm_common.cli import node_file_arguments
+    with pytest.raises(ParameterError, match='--params-file: needs a path'):
+        node_file_arguments(['node', '--params-file'])
+    with pytest.raises(ParameterError, match='--plant: unknown argument'):
+        node_file_arguments(['node', '--plant', 'x.yaml'])
+    with pytest.raises(ParameterError, match='both given'):
+        node_file_arguments(['node', '--params-file', 'a.yaml'], {'params_file': 'b.yaml'})

@@ -5,8 +5,8 @@ results. Topics and QoS: docs/topics.md.
 
 Controller (one process per wheel, namespace = wheel name)::
 
-    ros2 run rgiwm_control controller_node --ros-args -r __ns:=/rear_left \
-        -p params_file:=config/controller.yaml -p method:=proposed
+    ros2 run rgiwm_control controller_node --params-file config/controller.yaml \
+        --ros-args -r __ns:=/rear_left -p method:=proposed
 
 It is *armed* once the latched reference trajectory has arrived and its outputs are connected
 (the hardware side and ``expected_recorders`` recorders): only then does it subscribe to the
@@ -19,7 +19,7 @@ decision about a sample (which samples
 are used, the reference at the stamp, zero torque for a rejected one) is
 :class:`rgiwm_control.core.ControllerCore`'s; a rejected sample gets a zero-torque command,
 stamped with its own stamp, no controller state, and a log line (docs/control.md). With
-``-p scenario_file:=FILE`` (the launcher passes the run's scenario) the scenario's ``pre_mesh``
+``--scenario-file FILE`` (the launcher passes the run's scenario) the scenario's ``pre_mesh``
 namespace adds the pre-meshing start (rgiwm_control.premesh); a pre-meshing timeout answers
 zero torque for the rest of the run and the node exits with code 8 when stopped.
 
@@ -42,8 +42,13 @@ before it).
 
 Reference generator::
 
-    ros2 run rgiwm_control reference_node --ros-args -p params_file:=config/paper_start.yaml \
-        -p method:=proposed -p use_sim_time:=true
+    ros2 run rgiwm_control reference_node --params-file config/paper_start.yaml \
+        --ros-args -p method:=proposed -p use_sim_time:=true
+
+Files are plain arguments before ``--ros-args`` (``--params-file``, ``--scenario-file``;
+:func:`rgiwm_common.cli.node_file_arguments`): any path, whatever characters it holds. The ROS
+parameters ``params_file``/``scenario_file`` are still read (by hand only: rcl parses ``-p``
+values as YAML, so a path with `` #``, ``: `` or quotes does not survive them).
 """
 
 from __future__ import annotations
@@ -62,6 +67,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from rgiwm_common import ParameterError, cdr
 from rgiwm_common.batch import SampleBatcher
+from rgiwm_common.cli import node_file_arguments
 from rgiwm_common.cdr_ros import JointStateReader
 from rgiwm_common.contract import (CONTROLLER_STATE, ENCODERS, MOTOR_TORQUE_COMMAND,
                                    TORQUE_REFERENCE, WHEELS, duration_s, reference_joint, time_ns,
@@ -99,7 +105,10 @@ class ControllerNode(Node):
         # Controller states per <wheel>/controller_state message; -1: the file's node namespace.
         self.declare_parameter('recorder_batch_steps', -1)
         self._expected_recorders = int(self.get_parameter('expected_recorders').value)
-        path = self.get_parameter('params_file').value
+        files = node_file_arguments(sys.argv, {
+            'params_file': self.get_parameter('params_file').value,
+            'scenario_file': self.get_parameter('scenario_file').value})
+        path = files.get('params_file', '')
         method = self.get_parameter('method').value
         try:
             wheel = wheel_of_namespace(self.get_parameter('wheel').value
@@ -115,7 +124,7 @@ class ControllerNode(Node):
             path, overrides={'recorder_batch_steps': batch_steps} if batch_steps != -1 else {})
         self.wheel = wheel
         self.params = params
-        scenario_file = self.get_parameter('scenario_file').value
+        scenario_file = files.get('scenario_file', '')
         pre_mesh = load_scenario(scenario_file).pre_mesh if scenario_file else None
         self.core = ControllerCore(params, wheel, pre_mesh=pre_mesh)
         if self.core.premesh is not None:
@@ -294,10 +303,12 @@ class ReferenceNode(Node):
         self.declare_parameter('params_file', '')
         self.declare_parameter('method', 'proposed')
         self.declare_parameter('wheels', list(WHEELS))
-        path = self.get_parameter('params_file').value
+        path = node_file_arguments(
+            sys.argv, {'params_file': self.get_parameter('params_file').value}
+        ).get('params_file', '')
         method = self.get_parameter('method').value
         if not path:
-            raise ParameterError('params_file: the scenario file is required')
+            raise ParameterError('--params-file: the scenario file is required')
         if method not in ('proposed', 'conventional'):
             raise ParameterError(f'method: must be proposed or conventional, got {method!r}')
         scenario = load_scenario(path)

@@ -11,6 +11,12 @@ later, issue 11) is a function ``RunConfig -> Graph``. A Graph lists
 - the recorder: its node and the topics it must subscribe to before it counts as ready;
 - the arming handshake: per controller node the topic whose subscription means "armed".
 
+Files reach the nodes as plain command-line arguments before ``--ros-args`` (``--params-file
+PATH``, ``--scenario-file PATH``; the lab car's and the recorder's own arguments), never as
+``-p name:=PATH``: rcl parses a ``-p`` value as YAML, which cuts a path at `` #`` and changes
+one with ``: `` or quotes, so a node would silently read another file. An argument reaches the
+node byte for byte (execve); no quoting, no file of our own to write.
+
 The runner (rgiwm_launch.runner) executes a Graph; nothing here starts a process.
 """
 
@@ -166,24 +172,24 @@ def sim_graph(run: RunConfig, executable: Callable[[str, str], str]) -> Graph:
         stop_timeout_s=30.0)]
     procs.append(ProcessSpec(
         'reference',
-        (executable('rgiwm_control', 'reference_node'), '--ros-args',
-         '-p', f'params_file:={run.scenario_file}', '-p', f'method:={run.method}',
-         '-p', 'use_sim_time:=true'),
+        (executable('rgiwm_control', 'reference_node'), '--params-file', str(run.scenario_file),
+         '--ros-args', '-p', f'method:={run.method}', '-p', 'use_sim_time:=true'),
         REFERENCE_NODE, stop_rank=1))
     for w in wheels:
         procs.append(ProcessSpec(
             f'controller_{w}',
-            (executable('rgiwm_control', 'controller_node'), '--ros-args', '-r', f'__ns:=/{w}',
-             '-p', f'params_file:={run.controller_file}', '-p', f'method:={run.method}',
+            (executable('rgiwm_control', 'controller_node'),
+             '--params-file', str(run.controller_file),
              # the scenario's pre_mesh namespace (rgiwm_control.premesh); the reference
              # itself comes on the topic
-             '-p', f'scenario_file:={run.scenario_file}',
+             '--scenario-file', str(run.scenario_file),
+             '--ros-args', '-r', f'__ns:=/{w}', '-p', f'method:={run.method}',
              '-p', 'expected_recorders:=1'),
             controller_node(w), stop_rank=2))
     procs.append(ProcessSpec(
         'sim',
-        (executable('rgiwm_sim', 'sim_node'), '--ros-args',
-         '-p', f'params_file:={run.plant_file}', '-p', 'mode:=lockstep',
+        (executable('rgiwm_sim', 'sim_node'), '--params-file', str(run.plant_file), '--ros-args',
+         '-p', 'mode:=lockstep',
          '-p', f'duration_s:={run.duration_s!r}', '-p', 'expected_recorders:=1'),
         SIM_NODE, stop_rank=0, driver=True, echo=('[sim]', 'error', 'Error')))
     return Graph(
@@ -275,25 +281,26 @@ def _can_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanCo
         stop_timeout_s=30.0, rt_rank=rank(1))]
     procs.append(ProcessSpec(
         'can_bridge',
-        (executable('rgiwm_can_bridge', 'can_bridge_node'), '--ros-args',
-         '-p', f'params_file:={can.bridge_params}'),
+        (executable('rgiwm_can_bridge', 'can_bridge_node'), '--params-file',
+         str(can.bridge_params)),
         CAN_BRIDGE_NODE, stop_rank=3, echo=('error', 'Error', 'refus'), rt_rank=rank(3),
         rt_threads='data'))
     # Lab: the reference's time is the plant's virtual time (use_sim_time without a /clock:
     # t = 0, the stamp of sample 0). Car: wall time, like the bridge's stamps there.
     procs.append(ProcessSpec(
         'reference',
-        (executable('rgiwm_control', 'reference_node'), '--ros-args',
-         '-p', f'params_file:={run.scenario_file}', '-p', f'method:={run.method}',
+        (executable('rgiwm_control', 'reference_node'), '--params-file', str(run.scenario_file),
+         '--ros-args', '-p', f'method:={run.method}',
          '-p', f'use_sim_time:={"true" if lab else "false"}'),
         REFERENCE_NODE, stop_rank=1))
     for w in wheels:
         procs.append(ProcessSpec(
             f'controller_{w}',
-            (executable('rgiwm_control', 'controller_node'), '--ros-args', '-r', f'__ns:=/{w}',
-             '-p', f'params_file:={run.controller_file}', '-p', f'method:={run.method}',
+            (executable('rgiwm_control', 'controller_node'),
+             '--params-file', str(run.controller_file),
              # the scenario's pre_mesh namespace, as in the simulator's graph
-             '-p', f'scenario_file:={run.scenario_file}',
+             '--scenario-file', str(run.scenario_file),
+             '--ros-args', '-r', f'__ns:=/{w}', '-p', f'method:={run.method}',
              '-p', 'expected_recorders:=1'),
             controller_node(w), stop_rank=2, rt_rank=rank(2), rt_threads='data'))
     if lab:

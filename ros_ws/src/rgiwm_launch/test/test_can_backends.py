@@ -52,7 +52,8 @@ def test_every_recorded_topic_has_its_publisher_and_the_stop_order(tmp_path, bac
     assert g.armed_on == {controller_node(w): f'/{w}/encoders' for w in WHEELS}
     # the controllers get the scenario (its pre-meshing phase), as in the simulator's graph
     for w in WHEELS:
-        assert any(a.startswith('scenario_file:=') for a in g.process(f'controller_{w}').argv)
+        argv = g.process(f'controller_{w}').argv
+        assert argv[argv.index('--scenario-file') + 1] == str(SCENARIO)
     ref = g.process('reference')
     if backend == 'lab':
         assert [p.name for p in g.processes if p.driver] == ['fake_car']

@@ -73,6 +73,38 @@ def _run(tmp_path, **kw) -> RunConfig:
     return RunConfig(**values)
 
 
+#: characters that rcl's YAML reading of ``-p name:=VALUE`` would change or cut
+ODD_DIRS = ('a: b', 'c #d', "q'uo\"te", 'sp ace', 'ünï', '[x]{y}, z', '*&!%@`')
+
+
+@pytest.mark.parametrize('odd', ODD_DIRS)
+def test_every_file_reaches_its_node_as_a_plain_argument(tmp_path, odd):
+    """Each file a node takes is one argv element, verbatim, after its flag and before
+    --ros-args; nothing after --ros-args names a file (rcl would parse it as YAML)."""
+    from rgiwm_launch.graph import CanConfig, lab_graph
+    d = tmp_path / odd
+    run = _run(tmp_path, scenario_file=d / 's.yaml', plant_file=d / 'p.yaml',
+               controller_file=d / 'c.yaml')
+    can = CanConfig(bridge_params=d / 'b.yaml', car_params=d / 'f.yaml')
+    exe = lambda pkg, name: f'/bin/{pkg}/{name}'   # noqa: E731
+    want = {'sim': {'--params-file': run.plant_file},
+            'reference': {'--params-file': run.scenario_file},
+            'controller_rear_left': {'--params-file': run.controller_file,
+                                     '--scenario-file': run.scenario_file},
+            'can_bridge': {'--params-file': can.bridge_params},
+            'fake_car': {'--params-file': can.car_params, '--plant': run.plant_file}}
+    seen = set()
+    for graph in (sim_graph(run, exe), lab_graph(run, exe, can)):
+        for p in graph.processes:
+            ros = p.argv.index('--ros-args') if '--ros-args' in p.argv else len(p.argv)
+            assert not any(odd in a for a in p.argv[ros:]), p.argv
+            for flag, path in want.get(p.name, {}).items():
+                i = p.argv.index(flag)
+                assert i < ros and p.argv[i + 1] == str(path), p.argv
+                seen.add(p.name)
+    assert seen == set(want)
+
+
 def test_sim_graph_every_recorded_topic_has_its_publishers(tmp_path):
     graph = sim_graph(_run(tmp_path), lambda pkg, exe: f'/bin/{pkg}/{exe}')
     recorded = {t.name for t in default_topics(WHEELS)}

@@ -1,6 +1,9 @@
 """ROS 2 node of the plant simulator: the hardware side of the topic contract (docs/topics.md).
 
-    ros2 run rgiwm_sim sim_node --ros-args -p params_file:=config/plant.yaml -p mode:=lockstep
+    ros2 run rgiwm_sim sim_node --params-file config/plant.yaml --ros-args -p mode:=lockstep
+
+(``--params-file`` is a plain argument, byte for byte whatever the path holds; the ROS
+parameter ``params_file`` is still read, by hand only: rcl parses ``-p`` values as YAML.)
 
 Modes:
 - **lockstep**: publish the encoder samples of step k (stamp k*T), wait until every wheel's
@@ -56,6 +59,7 @@ from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_para
 from rgiwm_common import cdr
 from rgiwm_common.batch import RECORDER_BATCH_STEPS_BOUNDS, SampleBatcher
 from rgiwm_common.cdr_ros import JointStateReader
+from rgiwm_common.cli import node_file_arguments
 from rgiwm_common.contract import (CLOCK, ENCODERS, GEAR_COLLISIONS, GROUND_TRUTH,
                                    MOTOR_TORQUE_COMMAND, SIM_DIAGNOSTICS, VEHICLE_VELOCITY,
                                    seconds_to_ns)
@@ -119,7 +123,9 @@ class SimNode(Node):
         self.declare_parameter('duration_s', -1.0, ParameterDescriptor(dynamic_typing=True))
         self.declare_parameter('expected_recorders', -1)
         self.declare_parameter('recorder_batch_steps', -1)
-        plant_params, settings = load_sim_config(self.get_parameter('params_file').value)
+        plant_params, settings = load_sim_config(node_file_arguments(
+            sys.argv, {'params_file': self.get_parameter('params_file').value}
+        ).get('params_file', ''))
         overrides = {}
         if self.get_parameter('mode').value:
             overrides['mode'] = self.get_parameter('mode').value
