@@ -37,6 +37,11 @@ ROAD_SURFACES: dict[str, tuple[float, float, float, float] | None] = {
     'ice': (4.0, 2.0, 0.1, 1.0),
 }
 
+#: Most integrator steps per control period: 1000 (h = 1 us at T = 1 ms) costs ~100 times
+#: the default 10 per step; 10^8 made a run that never ended. The RK4 steps of the stiff joint
+#: (600 N m/rad) converge long before (docs/model.md).
+SUBSTEPS_MAX = 1000
+
 #: The longest inverter dead time the plant kernel buffers [control periods].
 MAX_DEAD_TIME_PERIODS = 8
 
@@ -115,9 +120,9 @@ class PlantParams:
     #: epsilon of eq. (8) [m/s]: the smallest denominator of the slip ratio.
     slip_epsilon_mps: float = field(default=1e-5, metadata={'gt': 0.0})
     #: Control period T [s]: motor torque is held over it (zero-order hold).
-    control_period_s: float = field(default=1e-3, metadata={'gt': 0.0})
-    #: Integrator steps per control period (h = T/substeps).
-    substeps: int = field(default=10, metadata={'min': 1})
+    control_period_s: float = field(default=1e-3, metadata={'min': 1e-4, 'max': 0.1})
+    #: Integrator steps per control period (h = T/substeps); 1..SUBSTEPS_MAX.
+    substeps: int = field(default=10, metadata={'min': 1, 'max': SUBSTEPS_MAX})
     #: Encoder resolution [bit per revolution], both sides (paper: 20).
     encoder_resolution_bits: int = field(default=20, metadata={'min': 1, 'max': 62})
     #: Seed of the encoder noise: the noise of (wheel index, side, sample k) is a fixed function
@@ -201,8 +206,8 @@ def plant_params_from_mapping(params: Mapping[str, Any], where: str = '') -> Pla
 @dataclass(frozen=True)
 class _PlantTop:
     slip_epsilon_mps: float = field(default=1e-5, metadata={'gt': 0.0})
-    control_period_s: float = field(default=1e-3, metadata={'gt': 0.0})
-    substeps: int = field(default=10, metadata={'min': 1})
+    control_period_s: float = field(default=1e-3, metadata={'min': 1e-4, 'max': 0.1})
+    substeps: int = field(default=10, metadata={'min': 1, 'max': SUBSTEPS_MAX})
     encoder_resolution_bits: int = field(default=20, metadata={'min': 1, 'max': 62})
     encoder_noise_seed: int = field(default=0, metadata={'min': 0, 'max': 2**63 - 1})
 

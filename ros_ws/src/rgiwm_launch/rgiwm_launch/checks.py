@@ -38,6 +38,7 @@ from rgiwm_common.loopback import NotLoopbackOnlyError, require_loopback_only
 from rgiwm_control.design import load_controller_params
 from rgiwm_control.reference import load_scenario
 from rgiwm_sim.plant import load_plant_params
+from rgiwm_sim.settings import load_sim_config
 
 __all__ = ['check_can_bus', 'check_torque_limits', 'CheckError', 'RunFiles', 'load_run_files',
            'check_periods', 'check_wheels', 'check_backlash', 'check_scenario_name',
@@ -67,6 +68,7 @@ def load_run_files(scenario_file: Path, plant_file: Path, controller_file: Path)
     try:
         scenario = load_scenario(scenario_file)
         plant = load_plant_params(plant_file)
+        load_sim_config(plant_file)   # the simulator's own sim namespace, with its bounds
         controller = load_controller_params(controller_file)
     except ParameterError as err:
         raise CheckError(str(err)) from err

@@ -315,7 +315,7 @@ def test_backlash_widths_agree_where_two_files_name_one(tmp_path):
 def test_a_bad_field_in_one_file_is_reported_by_its_reader(tmp_path):
     plant = _edited(PLANT, tmp_path / 'p.yaml', 'rgiwm_sim',
                     lambda p: p['plant'].update(control_period_s=-1.0))
-    with pytest.raises(CheckError, match=r'plant\.control_period_s: must be > 0'):
+    with pytest.raises(CheckError, match=r'plant\.control_period_s: must be >= 0.0001'):
         load_run_files(SCENARIO, plant, CONTROLLER)
 
 
@@ -565,3 +565,25 @@ def test_a_killed_participants_shared_memory_is_removed_after_the_run():
     left = set(os.listdir(shm)) & alive
     assert not any(n.startswith('fastrtps_') and not n.startswith('fastrtps_port')
                    for n in left), left
+
+
+@pytest.mark.parametrize('section, field, value, fragment', [
+    ('plant', 'substeps', 100000000, 'plant.substeps: must be <= 1000'),
+    ('plant', 'control_period_s', 10.0, 'plant.control_period_s: must be <= 0.1'),
+    ('sim', 'mode', 'fast', "sim.mode: must be one of ['lockstep', 'realtime']"),
+    ('sim', 'lockstep_timeout_s', -1.0, 'sim.lockstep_timeout_s: must be >= 0.01'),
+    ('sim', 'startup_timeout_s', 1e9, 'sim.startup_timeout_s: must be <= 600'),
+])
+def test_check_bounds_every_plant_file_field_before_any_node(tmp_path, capsys, section, field,
+                                                             value, fragment):
+    """rgiwm_launch check (sim.sh and lab.sh call it first): one line naming the file and the
+    field, exit 2 (a plant with 10^8 substeps ran forever; mode fast and a negative lockstep
+    timeout started the whole graph before the simulator refused)."""
+    from rgiwm_launch import cli
+    doc = yaml.safe_load(PLANT.read_text(encoding='utf-8'))
+    doc['rgiwm_sim']['ros__parameters'][section][field] = value
+    plant = tmp_path / 'plant.yaml'
+    plant.write_text(yaml.safe_dump(doc), encoding='utf-8')
+    assert cli.main(['check', '--plant', str(plant), '--methods', 'proposed']) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and f'{plant}: {fragment}' in err, err

@@ -42,8 +42,6 @@ import gc
 import os
 import sys
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
@@ -55,9 +53,9 @@ from rgiwm_interfaces.msg import GearCollision, WheelGroundTruth, WheelGroundTru
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
+from rgiwm_common import ParameterError, build_dataclass
 from rgiwm_common import cdr
-from rgiwm_common.batch import RECORDER_BATCH_STEPS_BOUNDS, SampleBatcher
+from rgiwm_common.batch import SampleBatcher
 from rgiwm_common.cdr_ros import JointStateReader
 from rgiwm_common.cli import node_file_arguments
 from rgiwm_common.contract import (CLOCK, ENCODERS, GEAR_COLLISIONS, GROUND_TRUTH,
@@ -67,50 +65,11 @@ from rgiwm_common.contract_ros import qos_profile, to_time_msg
 from rgiwm_common.metrics import CollisionDetector
 from rgiwm_common.noderun import SubscriptionWaiter, drain_publishers, run_node
 from rgiwm_sim.lockstep import REASONS, REJECTED_EXIT_CODE, CommandGate
-from rgiwm_sim.plant import Plant, PlantParams, load_plant_params
+from rgiwm_sim.plant import Plant
+from rgiwm_sim.settings import SimSettings, load_sim_config
 from rgiwm_sim.schedule import TickSchedule, busy_wait_s_for_policy
 
 __all__ = ['SimSettings', 'SimNode', 'load_sim_config', 'main']
-
-MODES = ('lockstep', 'realtime')
-
-@dataclass(frozen=True)
-class SimSettings:
-    """Scheduling of the simulator node (namespace ``sim`` of its parameter file)."""
-
-    mode: str = field(default='lockstep', metadata={'choices': MODES})
-    #: Simulation time after which the node ends the run [s]; 0 runs until stopped.
-    duration_s: float = field(default=10.0, metadata={'min': 0.0})
-    #: Lockstep: wall time to wait for a wheel's command before ending the run [s].
-    lockstep_timeout_s: float = field(default=5.0, metadata={'gt': 0.0})
-    #: Lockstep: wall time to wait for the subscribers before step 0 [s].
-    startup_timeout_s: float = field(default=30.0, metadata={'gt': 0.0})
-    #: Recorders that must be listening before step 0 (0 or 1 in the scripts).
-    expected_recorders: int = field(default=0, metadata={'min': 0})
-    #: Period of /clock in simulation time [s] (a multiple of the control period).
-    clock_period_s: float = field(default=0.01, metadata={'gt': 0.0})
-    #: Print progress every this much simulation time [s]; 0: never.
-    progress_period_s: float = field(default=1.0, metadata={'min': 0.0})
-    #: Ground-truth samples per <wheel>/ground_truth message (a WheelGroundTruthArray; issue
-    #: 13): 1..100 control steps; the partial batch goes out at the end of the run.
-    recorder_batch_steps: int = field(default=10, metadata=RECORDER_BATCH_STEPS_BOUNDS)
-
-
-def load_sim_config(path: str | Path | None) -> tuple[PlantParams, SimSettings]:
-    """Plant parameters and settings from the node's parameter file (defaults without one)."""
-    if not path:
-        return PlantParams.table3(), SimSettings()
-    params = read_ros_parameters(path, 'rgiwm_sim')
-    unknown = sorted(set(params) - {'plant', 'sim'})
-    if unknown:
-        raise ParameterError(f'{path}: {unknown[0]}: unknown parameter namespace '
-                             '(expected plant, sim)')
-    # The plant namespace through the one plant reader; the sim namespace is the node's own.
-    plant = load_plant_params(path, 'rgiwm_sim')
-    settings = build_dataclass(SimSettings, flatten(params.get('sim') or {}),
-                               where=f'{path}: sim.')
-    return plant, settings
-
 
 class SimNode(Node):
     """The simulated car (see the module doc)."""
