@@ -5,6 +5,7 @@
 #   scripts/lab.sh [--lockstep | --realtime] [--duration S] [--scenario FILE] [--plant FILE]
 #                  [--controller FILE] [--methods "conventional proposed"] [--bags-dir DIR]
 #                  [--interface I] [--channel C] [--priority none|fifo]
+#                  [--bridge-params FILE] [--car-params FILE]
 #
 # For each method, the graph launcher (rgiwm_launch lab: recorder, CAN bridge, reference
 # generator, one controller per wheel, fake car with the plant, each with its log;
@@ -15,6 +16,9 @@
 # hold its rate). The bus: any python-can interface (default udp_multicast 239.74.163.2, inside
 # the private network namespace this script makes). --priority (--realtime): the launcher's
 # SCHED_FIFO data path (default none, measured: docs/can.md; fifo = layered SCHED_FIFO).
+# --bridge-params/--car-params: the bridge's and the fake car's files to start from (default the
+# package's config/can_bridge.yaml, config/fake_car.yaml); every file is checked first
+# (rgiwm_launch check --can lab), before any node of any run starts.
 # Exit code: the launcher's, 2 bad input.
 set -euo pipefail
 
@@ -26,6 +30,8 @@ duration=
 scenario_file=$root/ros_ws/src/rgiwm_control/config/paper_start.yaml
 plant_file=$root/ros_ws/src/rgiwm_sim/config/plant.yaml
 controller_file=$root/ros_ws/src/rgiwm_control/config/controller.yaml
+bridge_file=$root/ros_ws/src/rgiwm_can_bridge/config/can_bridge.yaml
+car_file=$root/ros_ws/src/rgiwm_can_bridge/config/fake_car.yaml
 methods="conventional proposed"
 bags_dir=$root/bags
 mode=lockstep
@@ -43,6 +49,8 @@ while [ $# -gt 0 ]; do
         --scenario) need "$@"; scenario_file=$(realpath -m "$2"); shift 2 ;;
         --plant) need "$@"; plant_file=$(realpath -m "$2"); shift 2 ;;
         --controller) need "$@"; controller_file=$(realpath -m "$2"); shift 2 ;;
+        --bridge-params) need "$@"; bridge_file=$(realpath -m "$2"); shift 2 ;;
+        --car-params) need "$@"; car_file=$(realpath -m "$2"); shift 2 ;;
         --methods) need "$@"; methods=$2; shift 2 ;;
         --bags-dir) need "$@"; bags_dir=$(realpath -m "$2"); shift 2 ;;
         --interface) need "$@"; interface=$2; shift 2 ;;
@@ -56,13 +64,14 @@ done
 check=(--methods "$methods" ${RGIWM_SIM_DOMAIN_ID+--env-domain-id "$RGIWM_SIM_DOMAIN_ID"})
 [ -z "$duration" ] || check+=(--duration "$duration")
 python3 "$root/ros_ws/src/rgiwm_launch/rgiwm_launch/cliargs.py" --prog lab.sh "${check[@]}" || exit 2
-for f in "$scenario_file" "$plant_file" "$controller_file"; do
+for f in "$scenario_file" "$plant_file" "$controller_file" "$bridge_file" "$car_file"; do
     [ -f "$f" ] || { echo "lab.sh: no such file: $f" >&2; exit 2; }
 done
 
 if [ -z "${RGIWM_IN_NETNS:-}" ]; then
     bash "$root/scripts/setup.sh" >&2
     args=(--"$mode" --scenario "$scenario_file" --plant "$plant_file" --controller "$controller_file"
+          --bridge-params "$bridge_file" --car-params "$car_file"
           --methods "$methods" --bags-dir "$bags_dir" --interface "$interface" --channel "$channel"
           ${duration:+--duration "$duration"} ${priority:+--priority "$priority"})
     # loopback only, multicast routed to it (python-can's udp_multicast; docs/can.md); no
@@ -76,7 +85,9 @@ python3 -I "$root/ros_ws/src/rgiwm_common/rgiwm_common/loopback.py" --prog lab.s
 source "$root/scripts/env.sh"
 files=(--scenario "$scenario_file" --plant "$plant_file" --controller "$controller_file"
        ${duration:+--duration "$duration"})
-read -r scenario_name duration < <(rgiwm_launch check "${files[@]}" --methods "$methods" || echo FAILED)
+can_files=(--bridge-params "$bridge_file" --car-params "$car_file")
+read -r scenario_name duration < <(rgiwm_launch check "${files[@]}" --methods "$methods" \
+    --can lab "$interface" "$channel" --mode "$mode" "${can_files[@]}" || echo FAILED)
 [ "$scenario_name" != FAILED ] || exit 2
 files+=(--duration "$duration")
 
@@ -92,7 +103,8 @@ for method in $methods; do
     echo "== $method: $scenario_name, ${duration} s, lab ($mode, $interface:$channel) ==" >&2
     echo "   emergency stop, from another shell (as root): nsenter -t $$ -n bash -c 'source scripts/env.sh && ROS_DOMAIN_ID=<the domain the launcher prints> estop'" >&2
     rgiwm_launch lab --method "$method" "${files[@]}" --bag "$bag" --log-dir "$session/logs/$method" \
-        --mode "$mode" --interface "$interface" --channel "$channel" ${priority:+--priority "$priority"} \
+        --mode "$mode" --interface "$interface" --channel "$channel" "${can_files[@]}" \
+        ${priority:+--priority "$priority"} \
         ${RGIWM_SIM_DOMAIN_ID:+--domain-id "$RGIWM_SIM_DOMAIN_ID"} &
     launcher=$!
     code=0; wait "$launcher" || code=$?

@@ -50,7 +50,12 @@ class BusParams:
     it; 0 = do not pass. Every bus is opened CAN FD capable (``bus_kwargs``).
     """
 
-    interface: str = 'socketcan'
+    #: one of python-can's interfaces (``can.interfaces.VALID_INTERFACES``): a misspelt name
+    #: stops the run when the file is read, not when the bus is opened
+    interface: str = dataclasses.field(
+        default='socketcan', metadata={'choices': tuple(sorted(can.interfaces.VALID_INTERFACES))})
+    #: the interface's channel (a kernel interface, a multicast group, an adapter's index): no
+    #: fixed set; the launcher's bus check asks that it exists and is up
     channel: str = 'can0'
     bitrate: int = dataclasses.field(default=1_000_000, metadata={'min': 0, 'max': 1_000_000})
 

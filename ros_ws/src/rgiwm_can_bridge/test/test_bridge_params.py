@@ -82,3 +82,10 @@ def test_fake_car_bad_field_is_named(tmp_path, body, field):
         load_fake_car_params(path)
     assert f'{path}: {field}' in str(err.value)
     assert '\n' not in str(err.value)
+
+
+def test_the_controllers_torque_limit_bound_is_the_largest_frame_torque():
+    """ControllerParams.motor_torque_limit_nm is bounded by what a command frame can carry."""
+    from rgiwm_can_bridge.safety import MAX_FRAME_TORQUE_NM
+    from rgiwm_control.design import MAX_MOTOR_TORQUE_NM
+    assert MAX_MOTOR_TORQUE_NM == pytest.approx(MAX_FRAME_TORQUE_NM, abs=1e-9)

@@ -42,6 +42,9 @@ ROAD_SURFACES: dict[str, tuple[float, float, float, float] | None] = {
 #: (600 N m/rad) converge long before (docs/model.md).
 SUBSTEPS_MAX = 1000
 
+#: Bounds of slip_epsilon_mps [m/s] (PlantParams).
+SLIP_EPSILON_BOUNDS = {'gt': 0.0, 'max': 0.1}
+
 #: The longest inverter dead time the plant kernel buffers [control periods].
 MAX_DEAD_TIME_PERIODS = 8
 
@@ -50,29 +53,52 @@ MAX_DEAD_TIME_PERIODS = 8
 class WheelParams:
     """One rear RG-IWM, its tyre and its share of the vehicle. Defaults: paper Table III."""
 
-    motor_inertia_kgm2: float = field(default=0.3, metadata={'gt': 0.0})
-    load_inertia_kgm2: float = field(default=1.13, metadata={'gt': 0.0})
-    joint_stiffness_nm_per_rad: float = field(default=600.0, metadata={'gt': 0.0})
-    backlash_width_rad: float = field(default=0.0366, metadata={'min': 0.0})
-    gear_ratio: float = field(default=4.1739, metadata={'gt': 0.0})
+    # Bounds (every field has both ends, checked when a file is read; docs/model.md
+    # "Parameter bounds"): physically possible for a road vehicle's wheel drive, about ten
+    # times beyond the largest real value, so that a unit or typing error (g instead of kg,
+    # a missing decimal point) stops the run with the field's name instead of simulating a
+    # car that cannot exist.
+    #: Jm [kg m^2]: an in-wheel motor's rotor is < 1 kg m^2 (Table III: 0.3); (0, 10].
+    motor_inertia_kgm2: float = field(default=0.3, metadata={'gt': 0.0, 'max': 10.0})
+    #: Jl [kg m^2]: wheel, tyre and hub, ~1-3 on a car, ~20 on a truck (Table III: 1.13);
+    #: (0, 100].
+    load_inertia_kgm2: float = field(default=1.13, metadata={'gt': 0.0, 'max': 100.0})
+    #: K [N m/rad]: a drive shaft is 10^3..10^5 (Table III: 600); (0, 10^6] (the default
+    #: step h = 0.1 ms still resolves sqrt(K/Jm) = 1.8e3 rad/s at 10^6 and Jm 0.3).
+    joint_stiffness_nm_per_rad: float = field(default=600.0, metadata={'gt': 0.0, 'max': 1e6})
+    #: L [rad], motor side (Table III: 0.0366); [0, 1] (a gear with a gap of 57 degrees is
+    #: not a gear; the controller's nominal_backlash_width_rad has the same bound).
+    backlash_width_rad: float = field(default=0.0366, metadata={'min': 0.0, 'max': 1.0})
+    #: g [1]: wheel hub reductions are 1..~15 (Table III: 4.1739); (0, 100].
+    gear_ratio: float = field(default=4.1739, metadata={'gt': 0.0, 'max': 100.0})
     #: Contact damping c [N m s/rad] of the Modelica ElastoBacklash kind; 0 = the paper's model.
-    #: Limited so that the contact never pulls: Ts keeps the sign of bl(dtheta).
-    contact_damping_nms_per_rad: float = field(default=0.0, metadata={'min': 0.0})
-    tire_radius_m: float = field(default=0.3, metadata={'gt': 0.0})
-    #: N: half of the vehicle normal force, on this wheel.
-    normal_force_n: float = field(default=6370.0, metadata={'min': 0.0})
-    #: M: half of the vehicle mass, carried by this wheel.
-    vehicle_mass_share_kg: float = field(default=650.0, metadata={'gt': 0.0})
-    magic_b: float = 11.43
-    magic_c: float = 1.314
-    #: D: peak friction coefficient (1.0 dry asphalt, about 0.5 wet, 0.2 snow).
-    magic_d: float = field(default=1.0, metadata={'min': 0.0})
-    magic_e: float = -0.225
+    #: Limited so that the contact never pulls: Ts keeps the sign of bl(dtheta). [0, 10^4]
+    #: (critical damping of the Table III joint is 2 sqrt(K Jm) = 27).
+    contact_damping_nms_per_rad: float = field(default=0.0, metadata={'min': 0.0, 'max': 1e4})
+    #: r [m] (Table III: 0.3); (0, 2] (the largest mining-truck tyres are ~1.8 m).
+    tire_radius_m: float = field(default=0.3, metadata={'gt': 0.0, 'max': 2.0})
+    #: N: half of the vehicle normal force, on this wheel [N]; [0, 10^5] (10 t on one wheel).
+    normal_force_n: float = field(default=6370.0, metadata={'min': 0.0, 'max': 1e5})
+    #: M: half of the vehicle mass, carried by this wheel [kg]; (0, 10^4] (as normal_force_n).
+    vehicle_mass_share_kg: float = field(default=650.0, metadata={'gt': 0.0, 'max': 1e4})
+    #: B of eq. (9), stiffness factor [1]: road tyres 4..15 (sec. IV-B: 11.43); (0, 100].
+    magic_b: float = field(default=11.43, metadata={'gt': 0.0, 'max': 100.0})
+    #: C of eq. (9), shape factor [1]: 1.3-2.3 (sec. IV-B: 1.314; the wet_asphalt preset 2.3);
+    #: (0, 3] (C arctan reaches C pi/2: much beyond 2 the force turns negative at large slip).
+    magic_c: float = field(default=1.314, metadata={'gt': 0.0, 'max': 3.0})
+    #: D: peak friction coefficient (1.0 dry asphalt, about 0.5 wet, 0.2 snow); [0, 3] (racing
+    #: slicks reach ~1.8).
+    magic_d: float = field(default=1.0, metadata={'min': 0.0, 'max': 3.0})
+    #: E of eq. (9), curvature factor [1] (sec. IV-B: -0.225); [-10, 1] (Pacejka: E <= 1, or
+    #: the curve folds back; below -10 the peak is a cusp).
+    magic_e: float = field(default=-0.225, metadata={'min': -10.0, 'max': 1.0})
     #: False removes the tyre (the wheel turns freely): for analytic tests of the drivetrain.
     tire_enabled: bool = True
     #: Driving resistance Fr = crr N + c_aero V|V| on this wheel's share (paper: neglected, 0).
-    rolling_resistance_coefficient: float = field(default=0.0, metadata={'min': 0.0})
-    aero_drag_n_per_mps2: float = field(default=0.0, metadata={'min': 0.0})
+    #: crr [1]: 0.01 on asphalt, 0.3 in sand; [0, 0.5].
+    rolling_resistance_coefficient: float = field(default=0.0, metadata={'min': 0.0, 'max': 0.5})
+    #: c_aero [N s^2/m^2], this wheel's share of rho cd A / 2: ~0.2 for a car; [0, 10].
+    aero_drag_n_per_mps2: float = field(default=0.0, metadata={'min': 0.0, 'max': 10.0})
     #: Initial position in the gap as a fraction of L/2: -1 = coast flank (paper sec. IV-B), 0 =
     #: middle, +1 = driving flank. The torsion angle starts at initial_gap_position * L/2.
     initial_gap_position: float = field(default=-1.0, metadata={'min': -1.0, 'max': 1.0})
@@ -117,8 +143,9 @@ class PlantParams:
 
     wheels: tuple[WheelParams, ...] = (WheelParams(), WheelParams())
     wheel_names: tuple[str, ...] = WHEEL_NAMES
-    #: epsilon of eq. (8) [m/s]: the smallest denominator of the slip ratio.
-    slip_epsilon_mps: float = field(default=1e-5, metadata={'gt': 0.0})
+    #: epsilon of eq. (8) [m/s]: the smallest denominator of the slip ratio; (0, 0.1] (larger
+    #: changes the slip of a car rolling at walking pace).
+    slip_epsilon_mps: float = field(default=1e-5, metadata=SLIP_EPSILON_BOUNDS)
     #: Control period T [s]: motor torque is held over it (zero-order hold).
     control_period_s: float = field(default=1e-3, metadata={'min': 1e-4, 'max': 0.1})
     #: Integrator steps per control period (h = T/substeps); 1..SUBSTEPS_MAX.
@@ -205,7 +232,7 @@ def plant_params_from_mapping(params: Mapping[str, Any], where: str = '') -> Pla
 
 @dataclass(frozen=True)
 class _PlantTop:
-    slip_epsilon_mps: float = field(default=1e-5, metadata={'gt': 0.0})
+    slip_epsilon_mps: float = field(default=1e-5, metadata=SLIP_EPSILON_BOUNDS)
     control_period_s: float = field(default=1e-3, metadata={'min': 1e-4, 'max': 0.1})
     substeps: int = field(default=10, metadata={'min': 1, 'max': SUBSTEPS_MAX})
     encoder_resolution_bits: int = field(default=20, metadata={'min': 1, 'max': 62})

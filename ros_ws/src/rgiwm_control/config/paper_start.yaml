@@ -11,7 +11,7 @@
 #   duration_s  and every profile time: finite, > 0 (start_s, hold_s: >= 0), at most 3600 s
 #   *_nm        finite, |x| <= 10000 N m
 #   sine        sample_period_s >= duration_s / 100000 (at most 100 000 points; 10 s at 0.1 ms),
-#               frequency_hz <= 0.5 / sample_period_s
+#               frequency_hz <= 0.5 / sample_period_s and <= 5000 Hz (Nyquist of a 0.1 ms period)
 #   methods     proposed, conventional; wheels under each: rear_left, rear_right
 rgiwm_reference:
   ros__parameters:

@@ -25,6 +25,12 @@ __all__ = ['ControllerParams', 'Gains', 'design', 'sigmoid_x1', 'load_controller
            'ControllerNodeSettings', 'load_controller_node_settings']
 
 METHODS = ('proposed', 'conventional')
+#: Bounds of the controller's frequencies [Hz]: below the Nyquist frequency of the shortest
+#: control period (0.1 ms: 5 kHz); design() checks them against the file's own period.
+_FREQUENCY_BOUNDS = {'gt': 0.0, 'max': 5000.0}
+#: Largest |Tm| limit [N m]: the largest torque of a command frame (32767 x 0.01 N m,
+#: rgiwm_can_bridge.safety.MAX_FRAME_TORQUE_NM, which its test keeps equal).
+MAX_MOTOR_TORQUE_NM = 327.67
 
 
 @dataclass(frozen=True)
@@ -33,11 +39,20 @@ class ControllerParams:
 
     #: "proposed" joint-torque control (sec. III) or "conventional" motor-torque control (IV-A).
     method: str = field(default='proposed', metadata={'choices': METHODS})
-    #: Control period T [s]; the discrete filters are designed for it.
-    control_period_s: float = field(default=1e-3, metadata={'gt': 0.0})
-    nominal_motor_inertia_kgm2: float = field(default=0.3, metadata={'gt': 0.0})
-    nominal_joint_stiffness_nm_per_rad: float = field(default=600.0, metadata={'gt': 0.0})
-    nominal_gear_ratio: float = field(default=4.1739, metadata={'gt': 0.0})
+    # Bounds (every number has both ends, checked when the file is read; docs/control.md
+    # "Parameter bounds"): the plant's own bounds for the nominal values
+    # (rgiwm_common.plant_params), the Nyquist frequency of the shortest control period for
+    # the frequencies (design() then checks them against this file's period).
+    #: Control period T [s]; the discrete filters are designed for it. 0.1..100 ms, the
+    #: plant's bounds (the launcher checks that both are equal).
+    control_period_s: float = field(default=1e-3, metadata={'min': 1e-4, 'max': 0.1})
+    #: Jmn [kg m^2], (0, 10] as the plant's Jm.
+    nominal_motor_inertia_kgm2: float = field(default=0.3, metadata={'gt': 0.0, 'max': 10.0})
+    #: Kn [N m/rad], (0, 10^6] as the plant's K.
+    nominal_joint_stiffness_nm_per_rad: float = field(default=600.0,
+                                                      metadata={'gt': 0.0, 'max': 1e6})
+    #: g_n [1], (0, 100] as the plant's g.
+    nominal_gear_ratio: float = field(default=4.1739, metadata={'gt': 0.0, 'max': 100.0})
     #: L_n: nominal backlash width, motor side [rad] (Table III: 0.0366); the pre-meshing start
     #: detects contact at dtheta <= -L_n/2 + tolerance (rgiwm_control.premesh). The launcher
     #: checks it against the plant's backlash_width_rad.
@@ -46,33 +61,44 @@ class ControllerParams:
     #: theta_m - g_n theta_l in the middle of the gap (0 in the simulator, where theta_m =
     #: theta_l = 0 is the middle; on a car it is measured once, see docs/control.md).
     torsion_angle_offset_rad: float = field(default=0.0, metadata={'min': -100.0, 'max': 100.0})
-    #: Cp: P gain of the motor angular-velocity minor loop [N m per rad/s] (Table III: 10).
-    motor_velocity_p_gain_nm_per_radps: float = field(default=10.0, metadata={'gt': 0.0})
+    #: Cp: P gain of the motor angular-velocity minor loop [N m per rad/s] (Table III: 10);
+    #: (0, 1000]: the loop's bandwidth Cp/Jmn is 33 rad/s with Table III, 3300 rad/s (above the
+    #: Nyquist frequency of a 1 ms period) at 1000.
+    motor_velocity_p_gain_nm_per_radps: float = field(default=10.0,
+                                                      metadata={'gt': 0.0, 'max': 1000.0})
     #: Double pole of the joint-torque PI loop [Hz] (Table III: 5 Hz).
-    joint_torque_pi_pole_hz: float = field(default=5.0, metadata={'gt': 0.0})
+    joint_torque_pi_pole_hz: float = field(default=5.0, metadata=_FREQUENCY_BOUNDS)
     #: Q_TsOB cut-off [Hz], applied to the joint-torque reference (Table III: 50 Hz).
-    joint_torque_reference_filter_hz: float = field(default=50.0, metadata={'gt': 0.0})
+    joint_torque_reference_filter_hz: float = field(default=50.0, metadata=_FREQUENCY_BOUNDS)
     #: Q_RFOB cut-off [Hz] of the reaction-force observer (Table III: 50 Hz).
-    reaction_force_observer_cutoff_hz: float = field(default=50.0, metadata={'gt': 0.0})
+    reaction_force_observer_cutoff_hz: float = field(default=50.0, metadata=_FREQUENCY_BOUNDS)
     #: Cut-off [Hz] of the pseudo-derivative that turns encoder angles into angular velocities
     #: (Table III: Q_wmOB, 50 Hz); used for the motor and the load side.
-    velocity_filter_cutoff_hz: float = field(default=50.0, metadata={'gt': 0.0})
+    velocity_filter_cutoff_hz: float = field(default=50.0, metadata=_FREQUENCY_BOUNDS)
     #: Q_TsFF cut-off [Hz], makes s*bl^-1 proper in (11) (Table III: 50 Hz).
-    joint_torque_feedforward_filter_hz: float = field(default=50.0, metadata={'gt': 0.0})
+    joint_torque_feedforward_filter_hz: float = field(default=50.0, metadata=_FREQUENCY_BOUNDS)
     #: Q_wmFF cut-off [Hz] of the minor loop's inverse-model feedforward Jmn s Q_wmFF w_m*
     #: (Table II names it, Table III gives no value: 50 Hz like the other filters).
-    motor_velocity_feedforward_filter_hz: float = field(default=50.0, metadata={'gt': 0.0})
-    #: Ksig of the sigmoid (12) [rad] (Table III: 0.025).
-    sigmoid_gain_rad: float = field(default=0.025, metadata={'gt': 0.0})
-    #: a of the sigmoid (12) [1/rad] (Table III: 10000).
-    sigmoid_similarity_per_rad: float = field(default=10000.0, metadata={'gt': 0.0})
+    motor_velocity_feedforward_filter_hz: float = field(default=50.0, metadata=_FREQUENCY_BOUNDS)
+    #: Ksig of the sigmoid (12) [rad] (Table III: 0.025); (0, 1], the bound of the backlash
+    #: width (Ksig is of the order of the half gap).
+    sigmoid_gain_rad: float = field(default=0.025, metadata={'gt': 0.0, 'max': 1.0})
+    #: a of the sigmoid (12) [1/rad] (Table III: 10000); (0, 10^6]: the sigmoid's width 1/a is
+    #: then 1 urad, below one count of a 20-bit encoder (6 urad): a step for the encoders.
+    sigmoid_similarity_per_rad: float = field(default=10000.0,
+                                              metadata={'gt': 0.0, 'max': 1e6})
     #: Add the RFOB estimate to the motor torque so that the minor loop sees the nominal motor
     #: inertia alone (see docs/control.md: without it the PI plant is not Kn/s).
     reaction_torque_compensation: bool = True
-    #: |Tm| limit [N m], both methods.
-    motor_torque_limit_nm: float = field(default=100.0, metadata={'gt': 0.0})
-    #: |dTm/dt| limit [N m/s], both methods.
-    motor_torque_rate_limit_nm_per_s: float = field(default=100000.0, metadata={'gt': 0.0})
+    #: |Tm| limit [N m], both methods; (0, 327.67], the largest torque a command frame
+    #: carries (rgiwm_can_bridge.safety.MAX_FRAME_TORQUE_NM; the launcher also checks it
+    #: against the bridge's safety.max_abs_torque_nm).
+    motor_torque_limit_nm: float = field(default=100.0,
+                                         metadata={'gt': 0.0, 'max': MAX_MOTOR_TORQUE_NM})
+    #: |dTm/dt| limit [N m/s], both methods; (0, 10^7]: at 10^7 the limit lets 1000 N m pass
+    #: within one 0.1 ms period, i.e. it no longer limits anything.
+    motor_torque_rate_limit_nm_per_s: float = field(default=100000.0,
+                                                    metadata={'gt': 0.0, 'max': 1e7})
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,8 @@ violation is a ParameterError of one line naming the file and the field):
   (10 000 N m: a bound on typing errors, far above any motor; the controller limits the output);
 - sine: ``sample_period_s`` at least ``duration_s / MAX_POINTS`` (at most ``MAX_POINTS`` =
   100 000 breakpoints, 10 s at 0.1 ms) and ``frequency_hz`` at most ``0.5 / sample_period_s``
-  (no aliasing);
+  (no aliasing) and at most ``MAX_FREQUENCY_HZ`` (5 kHz, the Nyquist frequency of the shortest
+  control period, 0.1 ms: the controller samples the reference once per period);
 - ``pre_mesh`` (optional; rgiwm_control.premesh): ``motor_torque_nm`` in [-20, 0) and
   |x| <= ``max_abs_torque_nm`` in (0, 20] N m, ``tolerance_rad`` in [0, 0.01] (and below L_n/2,
   checked by the controller and the launcher), ``debounce_samples`` 1..100, ``hold_s`` in
@@ -54,7 +55,8 @@ from rgiwm_control.design import METHODS
 from rgiwm_control.premesh import PreMeshConfig, check_pre_mesh
 
 __all__ = ['Profile', 'Scenario', 'Trajectory', 'load_scenario', 'scenario_from_mapping',
-           'check_profile', 'PROFILES', 'MAX_POINTS', 'MAX_TIME_S', 'MAX_ABS_TORQUE_NM']
+           'check_profile', 'PROFILES', 'MAX_POINTS', 'MAX_TIME_S', 'MAX_ABS_TORQUE_NM',
+           'MAX_FREQUENCY_HZ']
 
 PROFILES = ('ramp', 'step', 'trapezoid', 'sine')
 #: Most breakpoints of one generated trajectory (a sine): 10 s at 0.1 ms.
@@ -63,6 +65,9 @@ MAX_POINTS = 100_000
 MAX_TIME_S = 3600.0
 #: Largest |torque| [N m] a scenario may ask for (catches typing errors, e.g. 6400 for 64.00).
 MAX_ABS_TORQUE_NM = 10_000.0
+#: Highest sine frequency [Hz]: the Nyquist frequency of the shortest control period (0.1 ms;
+#: the controller samples its reference once per period, rgiwm_control.design).
+MAX_FREQUENCY_HZ = 5000.0
 
 _TIME = {'max': MAX_TIME_S}
 _TORQUE = {'min': -MAX_ABS_TORQUE_NM, 'max': MAX_ABS_TORQUE_NM}
@@ -80,7 +85,8 @@ class Profile:
     hold_s: float = field(default=0.0, metadata={'min': 0.0, **_TIME})
     fall_time_s: float = field(default=1.0, metadata={'gt': 0.0, **_TIME})
     amplitude_nm: float = field(default=0.0, metadata=_TORQUE)
-    frequency_hz: float = field(default=1.0, metadata={'gt': 0.0})
+    #: (0, MAX_FREQUENCY_HZ]: the controller samples its reference once per control period.
+    frequency_hz: float = field(default=1.0, metadata={'gt': 0.0, 'max': MAX_FREQUENCY_HZ})
     duration_s: float = field(default=10.0, metadata={'gt': 0.0, **_TIME})
     sample_period_s: float = field(default=1e-3, metadata={'gt': 0.0, **_TIME})
 

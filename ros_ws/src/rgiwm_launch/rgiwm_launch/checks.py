@@ -35,7 +35,7 @@ import can
 
 from rgiwm_common import ParameterError
 from rgiwm_common.loopback import NotLoopbackOnlyError, require_loopback_only
-from rgiwm_control.design import load_controller_params
+from rgiwm_control.design import load_controller_node_settings, load_controller_params
 from rgiwm_control.reference import load_scenario
 from rgiwm_sim.plant import load_plant_params
 from rgiwm_sim.settings import load_sim_config
@@ -70,6 +70,7 @@ def load_run_files(scenario_file: Path, plant_file: Path, controller_file: Path)
         plant = load_plant_params(plant_file)
         load_sim_config(plant_file)   # the simulator's own sim namespace, with its bounds
         controller = load_controller_params(controller_file)
+        load_controller_node_settings(controller_file)   # the node's own node namespace
     except ParameterError as err:
         raise CheckError(str(err)) from err
     return RunFiles(Path(scenario_file), Path(plant_file), Path(controller_file),

@@ -89,7 +89,17 @@ def _parser() -> argparse.ArgumentParser:
     files(check)
     check.add_argument('--methods', default='conventional proposed')
     check.add_argument('--can', nargs=3, metavar=('BACKEND', 'INTERFACE', 'CHANNEL'),
-                       help='also check the CAN bus of a lab or car run (exists, is up)')
+                       help='also check the CAN bus of a lab or car run (exists, is up) and '
+                            'the bridge\'s (and in the lab the fake car\'s) parameter files as '
+                            'that run composes them')
+    check.add_argument('--mode', choices=('lockstep', 'realtime'), default='lockstep',
+                       help='with --can lab: the lab run\'s mode (default lockstep)')
+    check.add_argument('--bridge-params', type=Path,
+                       default=_default('rgiwm_can_bridge', 'config', 'can_bridge.yaml'),
+                       help='with --can: the bridge\'s parameter file the run starts from')
+    check.add_argument('--car-params', type=Path,
+                       default=_default('rgiwm_can_bridge', 'config', 'fake_car.yaml'),
+                       help='with --can lab: the fake car\'s parameter file')
 
     sim = sub.add_parser('sim', help='one run of the lockstep simulator graph')
     files(sim)
@@ -174,6 +184,14 @@ def _check(args) -> int:
         if backend not in ('lab', 'car'):
             raise ArgumentError(f'--can: backend must be lab or car, got {backend!r}')
         check_can_bus(interface, channel, backend == 'lab')
+        # The bridge's (and the fake car's) files as the run composes them, through their own
+        # readers: a bad value is one line here, before any node of any run starts.
+        import tempfile
+        with tempfile.TemporaryDirectory(prefix='rgiwm_check_') as tmp:
+            _can_files(Path(tmp), args.bridge_params,
+                       args.car_params if backend == 'lab' else None, interface, channel,
+                       args.mode if backend == 'lab' else 'realtime', backend == 'lab',
+                       files.plant.control_period_s, 2.0, files.controller_file)
     print(f'{files.scenario.name} {duration:g}')
     return EXIT_OK
 
@@ -192,9 +210,8 @@ def _can_config(args, run, period_s: float):
     """Write the run's bridge (and fake car) parameter files; the CanConfig of the run."""
     import math
 
-    import yaml
     from rgiwm_launch.checks import check_can_bus
-    from rgiwm_launch.graph import CanConfig, bridge_params_text, fake_car_params_text
+    from rgiwm_launch.graph import CanConfig
     lab = args.command == 'lab'
     wait = 0.0
     if not lab:   # a bad value is bad input in a dry run too (before the bus's note)
@@ -213,6 +230,23 @@ def _can_config(args, run, period_s: float):
         print(f'{PROG}: dry run: a real run would refuse: {err}', file=sys.stderr)
     log_dir = args.log_dir.resolve()
     log_dir.mkdir(parents=True, exist_ok=True)
+    mode = getattr(args, 'mode', 'realtime')
+    bridge, car = _can_files(log_dir, args.bridge_params, args.car_params if lab else None,
+                             args.interface, args.channel, mode, lab, period_s, wait,
+                             run.controller_file)
+    return CanConfig(bridge_params=bridge, car_params=car, mode=mode, interface=args.interface,
+                     channel=args.channel)
+
+
+def _can_files(out_dir: Path, bridge_template: Path, car_template: Path | None, interface: str,
+               channel: str, mode: str, lab: bool, period_s: float, wait_s: float,
+               controller_file: Path) -> tuple[Path, Path | None]:
+    """Write the run's bridge (and, with ``car_template``, fake car) parameter files into
+    ``out_dir`` and read them back through their own validating readers, with the torque
+    limits against each other: a bad value is an ArgumentError of one line naming the file
+    and the field. Returns the paths written."""
+    import yaml
+    from rgiwm_launch.graph import bridge_params_text, fake_car_params_text
 
     def template(path: Path, section: str) -> dict:
         if not path.is_file():
@@ -222,16 +256,15 @@ def _can_config(args, run, period_s: float):
             raise ArgumentError(f'{path}: no section {section!r}')
         return doc
 
-    bridge = log_dir / 'can_bridge.yaml'
-    mode = getattr(args, 'mode', 'realtime')
+    bridge = out_dir / 'can_bridge.yaml'
     bridge.write_text(yaml.safe_dump(bridge_params_text(
-        template(args.bridge_params, 'can_bridge'), args.interface, args.channel, mode, lab,
-        period_s, wait), sort_keys=False), encoding='utf-8')
+        template(bridge_template, 'can_bridge'), interface, channel, mode, lab,
+        period_s, wait_s), sort_keys=False), encoding='utf-8')
     car = None
-    if lab:
-        car = log_dir / 'fake_car.yaml'
+    if car_template is not None:
+        car = out_dir / 'fake_car.yaml'
         car.write_text(yaml.safe_dump(fake_car_params_text(
-            template(args.car_params, 'fake_car'), args.interface, args.channel, period_s),
+            template(car_template, 'fake_car'), interface, channel, period_s),
             sort_keys=False), encoding='utf-8')
     # Both files through their own validating readers now: a bad one is one line, exit 2.
     from rgiwm_can_bridge.params import load_bridge_params, load_fake_car_params
@@ -241,15 +274,24 @@ def _can_config(args, run, period_s: float):
     try:
         bridge_p = load_bridge_params(bridge)
         car_p = load_fake_car_params(car) if car is not None else None
-        controller_p = load_controller_params(run.controller_file)
+        controller_p = load_controller_params(controller_file)
     except ParameterError as err:
-        raise ArgumentError(str(err)) from None
-    check_torque_limits(run.controller_file, controller_p.motor_torque_limit_nm,
-                        args.bridge_params, bridge_p.safety.max_abs_torque_nm,
-                        args.car_params if car is not None else None,
+        raise ArgumentError(_template_named(str(err), {bridge: bridge_template,
+                                                       car: car_template})) from None
+    check_torque_limits(controller_file, controller_p.motor_torque_limit_nm,
+                        bridge_template, bridge_p.safety.max_abs_torque_nm,
+                        car_template if car is not None else None,
                         car_p.inverter_max_abs_torque_nm if car_p is not None else None)
-    return CanConfig(bridge_params=bridge, car_params=car, mode=mode, interface=args.interface,
-                     channel=args.channel)
+    return bridge, car
+
+
+def _template_named(line: str, written: dict) -> str:
+    """``line`` with a composed file's path replaced by the file the user wrote (the value
+    that is wrong is in it: the launcher sets only the bus and the time source)."""
+    for path, source in written.items():
+        if path is not None and source is not None and line.startswith(f'{path}: '):
+            return f'{source}: {line[len(str(path)) + 2:]}'
+    return line
 
 
 def _sim(args) -> int:

@@ -587,3 +587,57 @@ def test_check_bounds_every_plant_file_field_before_any_node(tmp_path, capsys, s
     assert cli.main(['check', '--plant', str(plant), '--methods', 'proposed']) == 2
     err = capsys.readouterr().err
     assert err.count('\n') == 1 and f'{plant}: {fragment}' in err, err
+
+
+BRIDGE = SRC / 'rgiwm_can_bridge/config/can_bridge.yaml'
+FAKE_CAR = SRC / 'rgiwm_can_bridge/config/fake_car.yaml'
+
+
+def _sine(p):
+    p['scenario']['proposed']['rear_left'] = {'profile': 'sine', 'amplitude_nm': 1.0,
+                                              'frequency_hz': 1e6, 'sample_period_s': 1e-7,
+                                              'duration_s': 0.001}
+
+
+@pytest.mark.parametrize('kind, edit, fragment', [
+    ('scenario', _sine, 'scenario.proposed.rear_left.frequency_hz: must be <= 5000'),
+    ('controller', lambda p: p['node'].update(recorder_batch_steps=1000),
+     'node.recorder_batch_steps: must be <= 100'),
+    ('controller', lambda p: p['controller'].update(motor_velocity_p_gain_nm_per_radps=1e9),
+     'controller.motor_velocity_p_gain_nm_per_radps: must be <= 1000'),
+    ('controller', lambda p: p['controller'].update(joint_torque_pi_pole_hz=1e9),
+     'controller.joint_torque_pi_pole_hz: must be <= 5000'),
+    ('plant', lambda p: p['plant']['wheel'].update(magic_b=1e9),
+     'plant.wheel.magic_b: must be <= 100'),
+    ('plant', lambda p: p['plant']['rear_right'].update(load_inertia_kgm2=1130.0),
+     'plant.rear_right.load_inertia_kgm2: must be <= 100'),
+    ('bridge', lambda p: p['safety'].update(command_timeout_s=5.0),
+     'safety.command_timeout_s: must be <= 0.1'),
+    ('car', lambda p: p.update(inverter_timeout_s=5.0), 'inverter_timeout_s: must be <= 0.1'),
+])
+def test_check_bounds_every_file_of_the_lab_graph_before_any_node(tmp_path, capsys, kind, edit,
+                                                                  fragment):
+    """rgiwm_launch check --can lab (lab.sh calls it first; sim.sh without --can): every file
+    the graph reads, every section, through its reader's bounds: one line naming the file
+    (the user's, not a composed copy) and the field, exit 2."""
+    from rgiwm_launch import cli
+    sources = {'scenario': (SCENARIO, 'rgiwm_reference'), 'plant': (PLANT, 'rgiwm_sim'),
+               'controller': (CONTROLLER, 'rgiwm_controller'), 'bridge': (BRIDGE, 'can_bridge'),
+               'car': (FAKE_CAR, 'fake_car')}
+    files = {k: src for k, (src, _) in sources.items()}
+    src, section = sources[kind]
+    files[kind] = _edited(src, tmp_path / f'{kind} odd #.yaml', section, edit)
+    argv = ['check', '--scenario', files['scenario'], '--plant', files['plant'],
+            '--controller', files['controller'], '--methods', 'proposed',
+            '--can', 'lab', 'udp_multicast', '239.74.163.2',
+            '--bridge-params', files['bridge'], '--car-params', files['car']]
+    assert cli.main([str(a) for a in argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and f'{files[kind]}: {fragment}' in err, err
+
+
+def test_check_with_the_shipped_lab_files_passes(capsys):
+    from rgiwm_launch import cli
+    assert cli.main(['check', '--methods', 'proposed', '--can', 'lab', 'udp_multicast',
+                     '239.74.163.2']) == 0
+    assert capsys.readouterr().out == 'paper_start 10\n'
