@@ -76,6 +76,8 @@ def y_range(series: Sequence[tuple[np.ndarray, np.ndarray]], t_range_s: tuple[fl
     lo, hi = np.inf, -np.inf
     for t, v in series:
         t = np.asarray(t, dtype=np.float64)
+        if t.size == 0:   # e.g. a run without collisions: nothing to scale (and no reshape)
+            continue
         v = np.asarray(v, dtype=np.float64).reshape(t.size, -1)
         sel = (t >= t_range_s[0]) & (t <= t_range_s[1])
         vals = v[sel]
@@ -105,6 +107,8 @@ def samples_in_box(series: Sequence[tuple[np.ndarray, np.ndarray]],
     n = 0
     for t, v in series:
         t = np.asarray(t, dtype=np.float64)
+        if t.size == 0:   # e.g. a run without collisions: nothing to scale (and no reshape)
+            continue
         v = np.asarray(v, dtype=np.float64).reshape(t.size, -1)
         sel = (t >= t0) & (t <= t1)
         vals = v[sel]

@@ -230,3 +230,13 @@ def test_corner_check_sees_data():
     assert samples_in_box(rising, corner_box('RightBottom', (0, 10), (0, 10))) == 0
     assert samples_in_box(rising, corner_box('LeftTop', (0, 10), (0, 10))) == 0
     assert CORNERS[0] == 'RightBottom'
+
+
+def test_y_range_skips_a_series_without_samples():
+    """A run without collisions (e.g. 0.1 s long) has empty series: they scale nothing (the
+    rerun export died on them with a reshape error)."""
+    from rgiwm_bags.panels import y_range
+    empty = (np.zeros(0), np.zeros(0))
+    assert y_range([empty], (0.0, 1.0)) is None
+    lo, hi = y_range([empty, (np.array([0.0, 1.0]), np.array([2.0, 4.0]))], (0.0, 1.0))
+    assert lo < 2.0 and hi > 4.0
