@@ -100,7 +100,7 @@ def format_run(run: RunData, m: RunMetrics) -> str:
             out.append(f'    simulator /gear_collisions: {len(online)} '
                        f'({"the same" if same else "DIFFERENT from the ground-truth count"})')
     rows = [[name, str(w.n_collisions), _f(w.first_impact_peak_nm), _f(w.largest_impact_peak_nm),
-             _f(w.load_velocity_at_end_radps), f'[{w.rms_from_s:.3f}, {w.rms_to_s:.3f}]',
+             _f(w.load_velocity_at_end_radps), _rms_window(w),
              _f(w.tracking_rms_nm, '.4f'), _f(w.estimate_rms_nm, '.4f')]
             for name, w in m.wheels.items()]
     out += ['  summary'] + _table(
@@ -116,8 +116,20 @@ def format_run(run: RunData, m: RunMetrics) -> str:
     return '\n'.join(out)
 
 
-def acceptance_checks(cmp: Comparison, prop: RunMetrics) -> list[tuple[str, bool]]:
-    """issue 4's acceptance criteria, each as (description, passed)."""
+#: What an acceptance line says for a metric whose window the run did not reach.
+NOT_JUDGED = 'not judged: shorter than the window'
+
+
+def _rms_window(w) -> str:
+    """The RMS window of a wheel's summary row: ``[from, to]``, or that the run ended first."""
+    if not w.rms_window_reached:
+        return f'{NOT_JUDGED} (from {w.rms_from_s:.3f} s, run to {w.rms_to_s:.3f} s)'
+    return f'[{w.rms_from_s:.3f}, {w.rms_to_s:.3f}]'
+
+
+def acceptance_checks(cmp: Comparison, prop: RunMetrics) -> list[tuple[str, bool | None]]:
+    """issue 4's acceptance criteria, each as (description, passed); passed is None (not
+    judged) for an RMS whose window the run does not reach."""
     a = ACCEPTANCE
     checks = []
     for name, w in cmp.wheels.items():
@@ -133,12 +145,13 @@ def acceptance_checks(cmp: Comparison, prop: RunMetrics) -> list[tuple[str, bool
                        f'({w.collisions_proposed} < {w.collisions_conventional})',
                        w.collisions_proposed < w.collisions_conventional))
         p = prop.wheels[name]
+        judged = p.rms_window_reached
         checks.append((f'{name}: tracking RMS <= {a["tracking_rms_max_nm"]:g} N m '
                        f'({_f(p.tracking_rms_nm, ".4f")})',
-                       p.tracking_rms_nm <= a['tracking_rms_max_nm']))
+                       p.tracking_rms_nm <= a['tracking_rms_max_nm'] if judged else None))
         checks.append((f'{name}: estimate RMS <= {a["estimate_rms_max_nm"]:g} N m '
                        f'({_f(p.estimate_rms_nm, ".4f")})',
-                       p.estimate_rms_nm <= a['estimate_rms_max_nm']))
+                       p.estimate_rms_nm <= a['estimate_rms_max_nm'] if judged else None))
     checks.append((f'vehicle speeds within {a["speed_difference_max_pct"]:g} % '
                    f'({_f(cmp.speed_difference_pct, "+.2f")} %)',
                    abs(cmp.speed_difference_pct) <= a['speed_difference_max_pct']))
@@ -174,9 +187,14 @@ def format_comparison(cmp: Comparison, conv: RunMetrics, prop: RunMetrics) -> st
                  paper['speed_at_10s']])
     out += _table(['metric', 'conventional', 'proposed', 'reduction [%]', 'paper (sec. IV-C)'],
                   rows)
-    out.append('  acceptance (issue 4):')
-    out += [f'    [{"PASS" if ok else "FAIL"}] {text}' for text, ok in acceptance_checks(cmp, prop)]
+    out.append("  acceptance (issue 4): the paper's claims (sec. IV-C), a comparison with the "
+               'paper under its conditions, not a verdict on the run:')
+    out += [f'    [{_verdict(ok)}] {text}' for text, ok in acceptance_checks(cmp, prop)]
     return '\n'.join(out)
+
+
+def _verdict(ok: bool | None) -> str:
+    return NOT_JUDGED if ok is None else 'PASS' if ok else 'FAIL'
 
 
 def _jsonable(x: Any) -> Any:

@@ -245,3 +245,30 @@ def test_a_run_whose_simulator_rejected_commands_is_marked_failed(tmp_path):
     # the line belongs to the bad run's block
     blocks = res.stdout.split('== ')
     assert 'RUN FAILED' in next(b for b in blocks if b and str(bad) in b.splitlines()[0])
+
+
+def test_a_run_shorter_than_the_rms_window_is_not_judged(tmp_path, monkeypatch):
+    """A 1.5 s pair with the default RMS window [max(2 s, first collision), end]: the window is
+    not reached, so the RMS lines say "not judged", never FAIL or an inverted window; the
+    metrics the run does reach (impacts, collisions, speed) are judged as usual."""
+    monkeypatch.setattr(synthbag, 'N', 1501)   # samples 0 .. 1.5 s (every event in it)
+    conv = synthbag.write_run(tmp_path / 'conv', 'conventional')
+    prop = synthbag.write_run(tmp_path / 'prop', 'proposed')
+    out = tmp_path / 'm.json'
+    res = run('report', '--compare', conv, prop, '--json', out)
+    assert res.returncode == 0, res.stderr
+    text = res.stdout
+    assert '[FAIL]' not in text, text
+    assert '[2.000, 1.500]' not in text
+    lines = text.splitlines()
+    not_judged = [ln for ln in lines if ln.strip().startswith('[not judged: shorter than the '
+                                                              'window]')]
+    assert len(not_judged) == 4, text   # tracking and estimate RMS, both wheels
+    assert all(' RMS <= ' in ln for ln in not_judged)
+    assert sum('not judged: shorter than the window (from 2.000 s, run to 1.500 s)' in ln
+               for ln in lines) == 4, text   # each run's summary row, both wheels
+    assert text.count('[PASS]') == 7, text   # 3 per wheel, and the speeds
+    doc = json.loads(out.read_text())
+    m = doc['runs'][1]['metrics']['wheels']['rear_left']
+    assert m['rms_window_reached'] is False and m['tracking_rms_nm'] is None
+    assert [a['passed'] for a in doc['acceptance']].count(None) == 4

@@ -418,7 +418,10 @@ class WheelMetrics:
 
     Times in s, torques in N m. ``largest_impact`` is the impact of largest |peak|; the RMS
     window is ``[rms_from_s, rms_to_s]`` = [max(2 s, first collision), end time]; RMS values are
-    NaN where a signal is missing (estimate for the conventional method).
+    NaN where a signal is missing (estimate for the conventional method). A run that ends
+    before the window starts (``rms_to_s < rms_from_s``) does not reach it:
+    ``rms_window_reached`` is False and the RMS values are NaN: not judged, never an RMS over
+    an inverted window.
     """
 
     wheel: str
@@ -437,6 +440,9 @@ class WheelMetrics:
     #: RMS of the estimate minus its zero-phase 20 Hz low-pass over the RMS window [N m]
     #: (:func:`estimate_vibration_rms`); NaN without an estimate.
     estimate_vibration_rms_nm: float = math.nan
+    #: False when the run ends before the RMS window starts (rms_to_s < rms_from_s): the RMS
+    #: values are NaN, not judged (docs/metrics.md, "What is judged when").
+    rms_window_reached: bool = True
 
     @property
     def first_impact_peak_nm(self) -> float:
@@ -483,6 +489,8 @@ def compute_wheel_metrics(series: WheelSeries,
     largest = max(in_time, key=lambda i: abs(i.peak_joint_torque_nm)) if in_time else None
     t0 = max(rms_start_s, cols[0].time_s) if cols else rms_start_s
     est = _on(stamps, series.cs_stamp_ns, series.cs_estimate_nm)
+    reached = t0 <= end_s
+    nan = math.nan
     return WheelMetrics(
         wheel=series.wheel, method=series.method,
         n_collisions=sum(1 for c in cols if c.stamp_ns <= end_s * NS_PER_S),
@@ -490,10 +498,14 @@ def compute_wheel_metrics(series: WheelSeries,
         end_time_s=end_s,
         load_velocity_at_end_radps=value_at(stamps, series.load_velocity_radps, end_s),
         rms_from_s=t0, rms_to_s=end_s,
-        tracking_rms_nm=_rms_or_nan(stamps, series.joint_torque_nm, ref, t0, end_s),
-        estimate_rms_nm=_rms_or_nan(stamps, est, series.joint_torque_nm, t0, end_s),
+        tracking_rms_nm=(_rms_or_nan(stamps, series.joint_torque_nm, ref, t0, end_s)
+                         if reached else nan),
+        estimate_rms_nm=_rms_or_nan(stamps, est, series.joint_torque_nm, t0, end_s)
+        if reached else nan,
         estimate_vibration_rms_nm=estimate_vibration_rms(series.cs_stamp_ns,
-                                                         series.cs_estimate_nm, t0, end_s),
+                                                         series.cs_estimate_nm, t0, end_s)
+        if reached else nan,
+        rms_window_reached=reached,
     )
 
 
