@@ -228,6 +228,72 @@ def test_sim_sh_files_that_disagree_start_nothing(tmp_path):
     assert not bags.exists()
 
 
+def test_sim_sh_out_of_bounds_controller_node_section_starts_nothing(tmp_path):
+    # The controller's own node namespace is read by the pre-start check too (it was read
+    # only by the controller nodes, after the whole graph had started).
+    ctl = edited_params(CONTROLLER_FILE, tmp_path / 'ctl.yaml', 'rgiwm_controller',
+                        lambda p: p['node'].update(recorder_batch_steps=1000))
+    bags = tmp_path / 'bags'
+    done = _sim_sh('--controller', ctl, '--bags-dir', bags, env={'RGIWM_IN_NETNS': '1'})
+    assert done.returncode == 2, done.stderr
+    assert done.stderr == (f'rgiwm_launch: {ctl}: node.recorder_batch_steps: must be <= 100, '
+                           'got 1000\n')
+    assert not bags.exists()
+
+
+def _lab_sh(*args) -> subprocess.CompletedProcess:
+    # Already inside test.sh's namespace and set up: RGIWM_IN_NETNS=1 skips both (lab.sh still
+    # asks the kernel that lo is alone here).
+    return subprocess.run(['bash', ROOT / 'scripts' / 'lab.sh', *map(str, args)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=HANG_S,
+                          env={**os.environ, 'RGIWM_IN_NETNS': '1'})
+
+
+@pytest.mark.parametrize('kind', ['bridge', 'car'])
+def test_lab_sh_out_of_bounds_bridge_or_fake_car_file_starts_nothing(tmp_path, kind):
+    src = ROOT / 'ros_ws/src/rgiwm_can_bridge/config'
+    if kind == 'bridge':
+        bad = edited_params(src / 'can_bridge.yaml', tmp_path / 'bridge.yaml', 'can_bridge',
+                            lambda p: p['safety'].update(command_timeout_s=5.0))
+        field = 'safety.command_timeout_s'
+    else:
+        bad = edited_params(src / 'fake_car.yaml', tmp_path / 'car.yaml', 'fake_car',
+                            lambda p: p.update(inverter_timeout_s=5.0))
+        field = 'inverter_timeout_s'
+    bags = tmp_path / 'bags'
+    done = _lab_sh(f'--{kind}-params', bad, '--bags-dir', bags)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr == f'rgiwm_launch: {bad}: {field}: must be <= 0.1, got 5.0\n'
+    assert not bags.exists()
+
+
+def test_sim_sh_a_run_without_a_step_is_refused_before_anything_starts(tmp_path):
+    # --duration 1e-9 ran a graph of 0 steps and the report died with a traceback.
+    bags = tmp_path / 'bags'
+    done = _sim_sh('--duration', '1e-9', '--bags-dir', bags, env={'RGIWM_IN_NETNS': '1'})
+    assert done.returncode == 2, done.stderr
+    assert done.stderr == (f"rgiwm_launch: --duration: must be >= 0.1 s, 100 control periods "
+                           f"({PLANT_FILE}: plant.control_period_s = 0.001 s), the shortest run "
+                           "the report has figures for (the impact window, a full recorder "
+                           "batch), got '1e-9'\n")
+    assert not bags.exists()
+
+
+def test_sim_sh_a_run_shorter_than_the_rms_window_is_not_judged_and_exits_0(tmp_path):
+    # --duration 1: the RMS window [max(2 s, first collision), end] is not reached. The report
+    # judged RMS over [2.000, 1.000] and printed [FAIL] four times (sim.sh exited 0 all the
+    # same); now those lines say "not judged", nothing FAILs.
+    done = _sim_sh('--duration', '1', '--bags-dir', tmp_path / 'bags',
+                   env={'RGIWM_IN_NETNS': '1'})
+    assert done.returncode == 0, done.stderr
+    out = done.stdout
+    assert '[FAIL]' not in out and ', 1.000]' not in out, out
+    judged = [ln.strip() for ln in out.splitlines() if ln.strip().startswith('[')]
+    not_judged = [ln for ln in judged if ln.startswith('[not judged: shorter than the window]')]
+    assert len(not_judged) == 4 and all(' RMS <= ' in ln for ln in not_judged), judged
+    assert out.count('not judged: shorter than the window (from ') == 4, out   # summary rows
+
+
 def test_launcher_misspelled_wheel_is_exit_2_before_any_node(tmp_path):
     def misspell(p):
         p['scenario']['proposed']['rear_rihgt'] = p['scenario']['proposed'].pop('rear_right')

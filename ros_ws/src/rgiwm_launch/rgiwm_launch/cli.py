@@ -42,6 +42,8 @@ from rgiwm_launch.policy import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK, EXIT
 __all__ = ['main']
 
 PROG = 'rgiwm_launch'
+#: The shortest run [control periods]: 100 (0.1 s at 1 kHz), see _duration.
+MIN_RUN_PERIODS = 100
 
 
 class _Parser(argparse.ArgumentParser):
@@ -162,14 +164,32 @@ def _files(args) -> tuple:
 
 
 def _duration(args, files) -> float:
+    """The run's length [s]: --duration, else the scenario's; at least MIN_RUN_PERIODS control
+    periods of the plant: the report's shortest window (an impact's, 0.1 s) and a full message
+    of every recorder batch size (recorder_batch_steps <= 100). Shorter runs had nothing to
+    report: 1e-9 s ran no step (the report died on the empty bag), 1 ms one step (its rerun
+    views had no samples to scale)."""
+    period = files.plant.control_period_s
+    shortest = MIN_RUN_PERIODS * period
+    why = (f'{MIN_RUN_PERIODS} control periods ({files.plant_file}: plant.control_period_s = '
+           f'{period:g} s), the shortest run the report has figures for (the impact window, a '
+           'full recorder batch)')
+    enough = shortest * (1.0 - 1e-9)   # 0.1 given for 100 x 1 ms is enough
     if args.duration is None:
         d = files.scenario.duration_s
         if not d <= MAX_DURATION_S:
             raise ArgumentError(f'{files.scenario_file}: scenario.duration_s: must be <= '
                                 f'{MAX_DURATION_S:g} for a run of the node graph, got {d:g} '
                                 '(or give --duration)')
+        if not d >= enough:
+            raise ArgumentError(f'{files.scenario_file}: scenario.duration_s: must be >= '
+                                f'{shortest:g} s, {why}, got {d:g} (or give --duration)')
         return d
-    return parse_duration(args.duration)
+    d = parse_duration(args.duration)
+    if not d >= enough:
+        raise ArgumentError(f'--duration: must be >= {shortest:g} s, {why}, '
+                            f'got {args.duration!r}')
+    return d
 
 
 def _check(args) -> int:
