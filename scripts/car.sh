@@ -64,12 +64,12 @@ for f in "$scenario_file" "$plant_file" "$controller_file"; do
     [ -f "$f" ] || { echo "car.sh: no such file: $f" >&2; exit 2; }
 done
 # udp_multicast (the lab's and the tests' stand-in for the car's bus) only inside a private
-# network namespace; socketcan needs the namespace that has the CAN interface (DDS then stays
-# on this host through ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, scripts/env.sh).
-if [ "$interface" = udp_multicast ] && [ -z "${RGIWM_IN_NETNS:-}" ]; then
-    echo "car.sh: --interface udp_multicast: only inside a private network namespace" \
-         "(RGIWM_IN_NETNS=1; docs/can.md); the car's bus is socketcan" >&2
-    exit 2
+# network namespace that holds nothing but lo, as the kernel lists it (RGIWM_IN_NETNS does not
+# count); socketcan needs the namespace that has the CAN interface (DDS then stays on this host
+# through ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, scripts/env.sh).
+if [ "$interface" = udp_multicast ]; then
+    python3 -I "$root/ros_ws/src/rgiwm_common/rgiwm_common/loopback.py" \
+        --prog "car.sh: --interface udp_multicast (the car's bus is socketcan)" || exit 2
 fi
 
 # shellcheck source=scripts/env.sh
@@ -89,8 +89,11 @@ car=(rgiwm_launch car --method "$method" "${files[@]}" --bag "$bag" --log-dir "$
      --interface "$interface" --channel "$channel" --encoder-wait "$encoder_wait"
      ${priority:+--priority "$priority"} ${RGIWM_SIM_DOMAIN_ID:+--domain-id "$RGIWM_SIM_DOMAIN_ID"})
 if [ -n "$dry_run" ]; then
-    "${car[@]}" --log-dir "$(mktemp -d)" --dry-run
-    exit 0
+    # the run's parameter files go to a directory of the dry run's own, removed after it
+    dry_logs=$(mktemp -d)
+    code=0; "${car[@]}" --log-dir "$dry_logs" --dry-run || code=$?
+    rm -rf -- "$dry_logs"
+    exit "$code"
 fi
 echo "== car: $method, $scenario_name, ${duration} s, $interface:$channel ==" >&2
 echo "   stop: Ctrl-C (or SIGTERM to $$): zero torque, Enable = 0 as the last frames" >&2

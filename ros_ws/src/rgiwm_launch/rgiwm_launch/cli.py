@@ -48,6 +48,8 @@ from rgiwm_launch.policy import (EXIT_BAD_INPUT, EXIT_EMERGENCY_STOP, EXIT_INTER
 __all__ = ['main']
 
 PROG = 'rgiwm_launch'
+#: The shortest run [control periods]: 100 (0.1 s at 1 kHz), see _duration.
+MIN_RUN_PERIODS = 100
 
 
 class _Parser(argparse.ArgumentParser):
@@ -95,7 +97,17 @@ def _parser() -> argparse.ArgumentParser:
     files(check)
     check.add_argument('--methods', default='conventional proposed')
     check.add_argument('--can', nargs=3, metavar=('BACKEND', 'INTERFACE', 'CHANNEL'),
-                       help='also check the CAN bus of a lab or car run (exists, is up)')
+                       help='also check the CAN bus of a lab or car run (exists, is up) and '
+                            'the bridge\'s (and in the lab the fake car\'s) parameter files as '
+                            'that run composes them')
+    check.add_argument('--mode', choices=('lockstep', 'realtime'), default='lockstep',
+                       help='with --can lab: the lab run\'s mode (default lockstep)')
+    check.add_argument('--bridge-params', type=Path,
+                       default=_default('rgiwm_can_bridge', 'config', 'can_bridge.yaml'),
+                       help='with --can: the bridge\'s parameter file the run starts from')
+    check.add_argument('--car-params', type=Path,
+                       default=_default('rgiwm_can_bridge', 'config', 'fake_car.yaml'),
+                       help='with --can lab: the fake car\'s parameter file')
 
     sim = sub.add_parser('sim', help='one run of the lockstep simulator graph')
     files(sim)
@@ -169,14 +181,32 @@ def _files(args) -> tuple:
 
 
 def _duration(args, files) -> float:
+    """The run's length [s]: --duration, else the scenario's; at least MIN_RUN_PERIODS control
+    periods of the plant: the report's shortest window (an impact's, 0.1 s) and a full message
+    of every recorder batch size (recorder_batch_steps <= 100). Shorter runs had nothing to
+    report: 1e-9 s ran no step (the report died on the empty bag), 1 ms one step (its rerun
+    views had no samples to scale)."""
+    period = files.plant.control_period_s
+    shortest = MIN_RUN_PERIODS * period
+    why = (f'{MIN_RUN_PERIODS} control periods ({files.plant_file}: plant.control_period_s = '
+           f'{period:g} s), the shortest run the report has figures for (the impact window, a '
+           'full recorder batch)')
+    enough = shortest * (1.0 - 1e-9)   # 0.1 given for 100 x 1 ms is enough
     if args.duration is None:
         d = files.scenario.duration_s
         if not d <= MAX_DURATION_S:
             raise ArgumentError(f'{files.scenario_file}: scenario.duration_s: must be <= '
                                 f'{MAX_DURATION_S:g} for a run of the node graph, got {d:g} '
                                 '(or give --duration)')
+        if not d >= enough:
+            raise ArgumentError(f'{files.scenario_file}: scenario.duration_s: must be >= '
+                                f'{shortest:g} s, {why}, got {d:g} (or give --duration)')
         return d
-    return parse_duration(args.duration)
+    d = parse_duration(args.duration)
+    if not d >= enough:
+        raise ArgumentError(f'--duration: must be >= {shortest:g} s, {why}, '
+                            f'got {args.duration!r}')
+    return d
 
 
 def _check(args) -> int:
@@ -191,6 +221,14 @@ def _check(args) -> int:
         if backend not in ('lab', 'car'):
             raise ArgumentError(f'--can: backend must be lab or car, got {backend!r}')
         check_can_bus(interface, channel, backend == 'lab')
+        # The bridge's (and the fake car's) files as the run composes them, through their own
+        # readers: a bad value is one line here, before any node of any run starts.
+        import tempfile
+        with tempfile.TemporaryDirectory(prefix='rgiwm_check_') as tmp:
+            _can_files(Path(tmp), args.bridge_params,
+                       args.car_params if backend == 'lab' else None, interface, channel,
+                       args.mode if backend == 'lab' else 'realtime', backend == 'lab',
+                       files.plant.control_period_s, 2.0, files.controller_file)
     print(f'{files.scenario.name} {duration:g}')
     return EXIT_OK
 
@@ -246,18 +284,11 @@ def _can_config(args, run, period_s: float):
     """Write the run's bridge (and fake car) parameter files; the CanConfig of the run."""
     import math
 
-    import yaml
     from rgiwm_launch.checks import check_can_bus
-    from rgiwm_launch.graph import CanConfig, bridge_params_text, fake_car_params_text
+    from rgiwm_launch.graph import CanConfig
     lab = args.command == 'lab'
-    try:
-        check_can_bus(args.interface, args.channel, lab)
-    except Exception as err:  # CheckError
-        if not args.dry_run:
-            raise
-        print(f'{PROG}: dry run: a real run would refuse: {err}', file=sys.stderr)
     wait = 0.0
-    if not lab:
+    if not lab:   # a bad value is bad input in a dry run too (before the bus's note)
         try:
             wait = float(args.encoder_wait)
         except ValueError:
@@ -265,8 +296,31 @@ def _can_config(args, run, period_s: float):
         if not (math.isfinite(wait) and 0 < wait <= 60):
             raise ArgumentError(f'--encoder-wait: must be a number of seconds with 0 < S <= 60, '
                                 f'got {args.encoder_wait!r}')
+    try:
+        check_can_bus(args.interface, args.channel, lab)
+    except Exception as err:  # CheckError
+        if not args.dry_run:
+            raise
+        print(f'{PROG}: dry run: a real run would refuse: {err}', file=sys.stderr)
     log_dir = args.log_dir.resolve()
     log_dir.mkdir(parents=True, exist_ok=True)
+    mode = getattr(args, 'mode', 'realtime')
+    bridge, car = _can_files(log_dir, args.bridge_params, args.car_params if lab else None,
+                             args.interface, args.channel, mode, lab, period_s, wait,
+                             run.controller_file)
+    return CanConfig(bridge_params=bridge, car_params=car, mode=mode, interface=args.interface,
+                     channel=args.channel)
+
+
+def _can_files(out_dir: Path, bridge_template: Path, car_template: Path | None, interface: str,
+               channel: str, mode: str, lab: bool, period_s: float, wait_s: float,
+               controller_file: Path) -> tuple[Path, Path | None]:
+    """Write the run's bridge (and, with ``car_template``, fake car) parameter files into
+    ``out_dir`` and read them back through their own validating readers, with the torque
+    limits against each other: a bad value is an ArgumentError of one line naming the file
+    and the field. Returns the paths written."""
+    import yaml
+    from rgiwm_launch.graph import bridge_params_text, fake_car_params_text
 
     def template(path: Path, section: str) -> dict:
         if not path.is_file():
@@ -276,16 +330,15 @@ def _can_config(args, run, period_s: float):
             raise ArgumentError(f'{path}: no section {section!r}')
         return doc
 
-    bridge = log_dir / 'can_bridge.yaml'
-    mode = getattr(args, 'mode', 'realtime')
+    bridge = out_dir / 'can_bridge.yaml'
     bridge.write_text(yaml.safe_dump(bridge_params_text(
-        template(args.bridge_params, 'can_bridge'), args.interface, args.channel, mode, lab,
-        period_s, wait), sort_keys=False), encoding='utf-8')
+        template(bridge_template, 'can_bridge'), interface, channel, mode, lab,
+        period_s, wait_s), sort_keys=False), encoding='utf-8')
     car = None
-    if lab:
-        car = log_dir / 'fake_car.yaml'
+    if car_template is not None:
+        car = out_dir / 'fake_car.yaml'
         car.write_text(yaml.safe_dump(fake_car_params_text(
-            template(args.car_params, 'fake_car'), args.interface, args.channel, period_s),
+            template(car_template, 'fake_car'), interface, channel, period_s),
             sort_keys=False), encoding='utf-8')
     # Both files through their own validating readers now: a bad one is one line, exit 2.
     from rgiwm_can_bridge.params import load_bridge_params, load_fake_car_params
@@ -295,15 +348,24 @@ def _can_config(args, run, period_s: float):
     try:
         bridge_p = load_bridge_params(bridge)
         car_p = load_fake_car_params(car) if car is not None else None
-        controller_p = load_controller_params(run.controller_file)
+        controller_p = load_controller_params(controller_file)
     except ParameterError as err:
-        raise ArgumentError(str(err)) from None
-    check_torque_limits(run.controller_file, controller_p.motor_torque_limit_nm,
-                        args.bridge_params, bridge_p.safety.max_abs_torque_nm,
-                        args.car_params if car is not None else None,
+        raise ArgumentError(_template_named(str(err), {bridge: bridge_template,
+                                                       car: car_template})) from None
+    check_torque_limits(controller_file, controller_p.motor_torque_limit_nm,
+                        bridge_template, bridge_p.safety.max_abs_torque_nm,
+                        car_template if car is not None else None,
                         car_p.inverter_max_abs_torque_nm if car_p is not None else None)
-    return CanConfig(bridge_params=bridge, car_params=car, mode=mode, interface=args.interface,
-                     channel=args.channel)
+    return bridge, car
+
+
+def _template_named(line: str, written: dict) -> str:
+    """``line`` with a composed file's path replaced by the file the user wrote (the value
+    that is wrong is in it: the launcher sets only the bus and the time source)."""
+    for path, source in written.items():
+        if path is not None and source is not None and line.startswith(f'{path}: '):
+            return f'{source}: {line[len(str(path)) + 2:]}'
+    return line
 
 
 def _sim(args) -> int:

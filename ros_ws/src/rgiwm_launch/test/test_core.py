@@ -73,6 +73,38 @@ def _run(tmp_path, **kw) -> RunConfig:
     return RunConfig(**values)
 
 
+#: characters that rcl's YAML reading of ``-p name:=VALUE`` would change or cut
+ODD_DIRS = ('a: b', 'c #d', "q'uo\"te", 'sp ace', 'ünï', '[x]{y}, z', '*&!%@`')
+
+
+@pytest.mark.parametrize('odd', ODD_DIRS)
+def test_every_file_reaches_its_node_as_a_plain_argument(tmp_path, odd):
+    """Each file a node takes is one argv element, verbatim, after its flag and before
+    --ros-args; nothing after --ros-args names a file (rcl would parse it as YAML)."""
+    from rgiwm_launch.graph import CanConfig, lab_graph
+    d = tmp_path / odd
+    run = _run(tmp_path, scenario_file=d / 's.yaml', plant_file=d / 'p.yaml',
+               controller_file=d / 'c.yaml')
+    can = CanConfig(bridge_params=d / 'b.yaml', car_params=d / 'f.yaml')
+    exe = lambda pkg, name: f'/bin/{pkg}/{name}'   # noqa: E731
+    want = {'sim': {'--params-file': run.plant_file},
+            'reference': {'--params-file': run.scenario_file},
+            'controller_rear_left': {'--params-file': run.controller_file,
+                                     '--scenario-file': run.scenario_file},
+            'can_bridge': {'--params-file': can.bridge_params},
+            'fake_car': {'--params-file': can.car_params, '--plant': run.plant_file}}
+    seen = set()
+    for graph in (sim_graph(run, exe), lab_graph(run, exe, can)):
+        for p in graph.processes:
+            ros = p.argv.index('--ros-args') if '--ros-args' in p.argv else len(p.argv)
+            assert not any(odd in a for a in p.argv[ros:]), p.argv
+            for flag, path in want.get(p.name, {}).items():
+                i = p.argv.index(flag)
+                assert i < ros and p.argv[i + 1] == str(path), p.argv
+                seen.add(p.name)
+    assert seen == set(want)
+
+
 def test_sim_graph_every_recorded_topic_has_its_publishers(tmp_path):
     graph = sim_graph(_run(tmp_path), lambda pkg, exe: f'/bin/{pkg}/{exe}')
     recorded = {t.name for t in default_topics(WHEELS)}
@@ -323,7 +355,7 @@ def test_backlash_widths_agree_where_two_files_name_one(tmp_path):
 def test_a_bad_field_in_one_file_is_reported_by_its_reader(tmp_path):
     plant = _edited(PLANT, tmp_path / 'p.yaml', 'rgiwm_sim',
                     lambda p: p['plant'].update(control_period_s=-1.0))
-    with pytest.raises(CheckError, match=r'plant\.control_period_s: must be > 0'):
+    with pytest.raises(CheckError, match=r'plant\.control_period_s: must be >= 0.0001'):
         load_run_files(SCENARIO, plant, CONTROLLER)
 
 
@@ -573,3 +605,79 @@ def test_a_killed_participants_shared_memory_is_removed_after_the_run():
     left = set(os.listdir(shm)) & alive
     assert not any(n.startswith('fastrtps_') and not n.startswith('fastrtps_port')
                    for n in left), left
+
+
+@pytest.mark.parametrize('section, field, value, fragment', [
+    ('plant', 'substeps', 100000000, 'plant.substeps: must be <= 1000'),
+    ('plant', 'control_period_s', 10.0, 'plant.control_period_s: must be <= 0.1'),
+    ('sim', 'mode', 'fast', "sim.mode: must be one of ['lockstep', 'realtime']"),
+    ('sim', 'lockstep_timeout_s', -1.0, 'sim.lockstep_timeout_s: must be >= 0.01'),
+    ('sim', 'startup_timeout_s', 1e9, 'sim.startup_timeout_s: must be <= 600'),
+])
+def test_check_bounds_every_plant_file_field_before_any_node(tmp_path, capsys, section, field,
+                                                             value, fragment):
+    """rgiwm_launch check (sim.sh and lab.sh call it first): one line naming the file and the
+    field, exit 2 (a plant with 10^8 substeps ran forever; mode fast and a negative lockstep
+    timeout started the whole graph before the simulator refused)."""
+    from rgiwm_launch import cli
+    doc = yaml.safe_load(PLANT.read_text(encoding='utf-8'))
+    doc['rgiwm_sim']['ros__parameters'][section][field] = value
+    plant = tmp_path / 'plant.yaml'
+    plant.write_text(yaml.safe_dump(doc), encoding='utf-8')
+    assert cli.main(['check', '--plant', str(plant), '--methods', 'proposed']) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and f'{plant}: {fragment}' in err, err
+
+
+BRIDGE = SRC / 'rgiwm_can_bridge/config/can_bridge.yaml'
+FAKE_CAR = SRC / 'rgiwm_can_bridge/config/fake_car.yaml'
+
+
+def _sine(p):
+    p['scenario']['proposed']['rear_left'] = {'profile': 'sine', 'amplitude_nm': 1.0,
+                                              'frequency_hz': 1e6, 'sample_period_s': 1e-7,
+                                              'duration_s': 0.001}
+
+
+@pytest.mark.parametrize('kind, edit, fragment', [
+    ('scenario', _sine, 'scenario.proposed.rear_left.frequency_hz: must be <= 5000'),
+    ('controller', lambda p: p['node'].update(recorder_batch_steps=1000),
+     'node.recorder_batch_steps: must be <= 100'),
+    ('controller', lambda p: p['controller'].update(motor_velocity_p_gain_nm_per_radps=1e9),
+     'controller.motor_velocity_p_gain_nm_per_radps: must be <= 1000'),
+    ('controller', lambda p: p['controller'].update(joint_torque_pi_pole_hz=1e9),
+     'controller.joint_torque_pi_pole_hz: must be <= 5000'),
+    ('plant', lambda p: p['plant']['wheel'].update(magic_b=1e9),
+     'plant.wheel.magic_b: must be <= 100'),
+    ('plant', lambda p: p['plant']['rear_right'].update(load_inertia_kgm2=1130.0),
+     'plant.rear_right.load_inertia_kgm2: must be <= 100'),
+    ('bridge', lambda p: p['safety'].update(command_timeout_s=5.0),
+     'safety.command_timeout_s: must be <= 0.1'),
+    ('car', lambda p: p.update(inverter_timeout_s=5.0), 'inverter_timeout_s: must be <= 0.1'),
+])
+def test_check_bounds_every_file_of_the_lab_graph_before_any_node(tmp_path, capsys, kind, edit,
+                                                                  fragment):
+    """rgiwm_launch check --can lab (lab.sh calls it first; sim.sh without --can): every file
+    the graph reads, every section, through its reader's bounds: one line naming the file
+    (the user's, not a composed copy) and the field, exit 2."""
+    from rgiwm_launch import cli
+    sources = {'scenario': (SCENARIO, 'rgiwm_reference'), 'plant': (PLANT, 'rgiwm_sim'),
+               'controller': (CONTROLLER, 'rgiwm_controller'), 'bridge': (BRIDGE, 'can_bridge'),
+               'car': (FAKE_CAR, 'fake_car')}
+    files = {k: src for k, (src, _) in sources.items()}
+    src, section = sources[kind]
+    files[kind] = _edited(src, tmp_path / f'{kind} odd #.yaml', section, edit)
+    argv = ['check', '--scenario', files['scenario'], '--plant', files['plant'],
+            '--controller', files['controller'], '--methods', 'proposed',
+            '--can', 'lab', 'udp_multicast', '239.74.163.2',
+            '--bridge-params', files['bridge'], '--car-params', files['car']]
+    assert cli.main([str(a) for a in argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and f'{files[kind]}: {fragment}' in err, err
+
+
+def test_check_with_the_shipped_lab_files_passes(capsys):
+    from rgiwm_launch import cli
+    assert cli.main(['check', '--methods', 'proposed', '--can', 'lab', 'udp_multicast',
+                     '239.74.163.2']) == 0
+    assert capsys.readouterr().out == 'paper_start 10\n'
