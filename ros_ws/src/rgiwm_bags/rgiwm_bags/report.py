@@ -130,39 +130,54 @@ def _rms_window(w) -> str:
     return f'[{w.rms_from_s:.3f}, {w.rms_to_s:.3f}]'
 
 
-def acceptance_checks(cmp: Comparison, prop: RunMetrics) -> list[tuple[str, bool | None]]:
-    """issue 4's acceptance criteria, each as (description, passed); passed is None (not
-    judged) for an RMS whose window the run does not reach."""
+#: Why a check is not judged when one of the runs has nothing to compare (no impact, no
+#: collision: a run too short for one, or a car without a collision at all).
+NOTHING_TO_COMPARE = 'not judged: nothing to compare'
+
+
+def _judged(value: float, passed: bool) -> bool | str:
+    """``passed``, or :data:`NOTHING_TO_COMPARE` when ``value`` is no number (n/a)."""
+    return passed if math.isfinite(value) else NOTHING_TO_COMPARE
+
+
+def acceptance_checks(cmp: Comparison, prop: RunMetrics) -> list[tuple[str, bool | str]]:
+    """The paper's claims as acceptance criteria, each as (description, passed); passed is
+    why it is not judged instead (a str: :data:`NOT_JUDGED` for an RMS whose window the run
+    does not reach, :data:`NOTHING_TO_COMPARE` for a reduction of an impact that one of the
+    runs does not have and for fewer collisions than a conventional run without any)."""
     a = ACCEPTANCE
     checks = []
     for name, w in cmp.wheels.items():
+        largest, first = w.largest_impact_reduction_pct, w.first_impact_reduction_pct
         checks.append((f'{name}: largest impact reduced by >= '
                        f'{a["largest_impact_reduction_min_pct"]:g} % '
-                       f'({_f(w.largest_impact_reduction_pct, ".1f")} %)',
-                       w.largest_impact_reduction_pct >= a['largest_impact_reduction_min_pct']))
+                       f'({_f(largest, ".1f")} %)',
+                       _judged(largest, largest >= a['largest_impact_reduction_min_pct'])))
         checks.append((f'{name}: first impact reduced by >= '
                        f'{a["first_impact_reduction_min_pct"]:g} % '
-                       f'({_f(w.first_impact_reduction_pct, ".1f")} %)',
-                       w.first_impact_reduction_pct >= a['first_impact_reduction_min_pct']))
+                       f'({_f(first, ".1f")} %)',
+                       _judged(first, first >= a['first_impact_reduction_min_pct'])))
         checks.append((f'{name}: fewer collisions '
                        f'({w.collisions_proposed} < {w.collisions_conventional})',
-                       w.collisions_proposed < w.collisions_conventional))
+                       w.collisions_proposed < w.collisions_conventional
+                       if w.collisions_conventional else NOTHING_TO_COMPARE))
         p = prop.wheels[name]
         judged = p.rms_window_reached
         checks.append((f'{name}: tracking RMS <= {a["tracking_rms_max_nm"]:g} N m '
                        f'({_f(p.tracking_rms_nm, ".4f")})',
-                       p.tracking_rms_nm <= a['tracking_rms_max_nm'] if judged else None))
+                       p.tracking_rms_nm <= a['tracking_rms_max_nm'] if judged else NOT_JUDGED))
         checks.append((f'{name}: estimate RMS <= {a["estimate_rms_max_nm"]:g} N m '
                        f'({_f(p.estimate_rms_nm, ".4f")})',
-                       p.estimate_rms_nm <= a['estimate_rms_max_nm'] if judged else None))
+                       p.estimate_rms_nm <= a['estimate_rms_max_nm'] if judged else NOT_JUDGED))
+    speed = cmp.speed_difference_pct
     checks.append((f'vehicle speeds within {a["speed_difference_max_pct"]:g} % '
-                   f'({_f(cmp.speed_difference_pct, "+.2f")} %)',
-                   abs(cmp.speed_difference_pct) <= a['speed_difference_max_pct']))
+                   f'({_f(speed, "+.2f")} %)',
+                   _judged(speed, abs(speed) <= a['speed_difference_max_pct'])))
     return checks
 
 
 def format_comparison(cmp: Comparison, conv: RunMetrics, prop: RunMetrics) -> str:
-    """The comparison table next to the paper's values, and issue 4's acceptance checks."""
+    """The comparison table next to the paper's values, and the paper's claims as checks."""
     out = ['== comparison: conventional (motor-torque control) vs proposed (joint-torque control)']
     paper = PAPER_FIG7
     rows = []
@@ -190,14 +205,14 @@ def format_comparison(cmp: Comparison, conv: RunMetrics, prop: RunMetrics) -> st
                  paper['speed_at_10s']])
     out += _table(['metric', 'conventional', 'proposed', 'reduction [%]', 'paper (sec. IV-C)'],
                   rows)
-    out.append("  acceptance (issue 4): the paper's claims (sec. IV-C), a comparison with the "
+    out.append("  acceptance: the paper's claims (sec. IV-C), a comparison with the "
                'paper under its conditions, not a verdict on the run:')
     out += [f'    [{_verdict(ok)}] {text}' for text, ok in acceptance_checks(cmp, prop)]
     return '\n'.join(out)
 
 
-def _verdict(ok: bool | None) -> str:
-    return NOT_JUDGED if ok is None else 'PASS' if ok else 'FAIL'
+def _verdict(ok: bool | str) -> str:
+    return ok if isinstance(ok, str) else 'PASS' if ok else 'FAIL'
 
 
 def _jsonable(x: Any) -> Any:
@@ -236,7 +251,7 @@ def metrics_to_json(runs: Sequence[RunData], metrics: Sequence[RunMetrics],
         for r, m in zip(runs, metrics)], 'paper': PAPER_FIG7, 'acceptance_thresholds': ACCEPTANCE}
     if cmp is not None and proposed is not None:
         doc['comparison'] = _jsonable(cmp)
-        doc['acceptance'] = [{'check': t, 'passed': ok}
+        doc['acceptance'] = [{'check': t, 'passed': None if isinstance(ok, str) else ok}
                              for t, ok in acceptance_checks(cmp, proposed)]
     return doc
 

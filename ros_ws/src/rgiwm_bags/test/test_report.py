@@ -345,6 +345,7 @@ def test_the_verdict_is_every_reason_of_every_run_one_line_each(tmp_path):
     # the headline names what failed: a marked check by its kind, another by its name
     assert v.lines()[0].startswith('RUN FAILED (commands rejected; stopped): ')
 
+
 def test_a_run_shorter_than_the_rms_window_is_not_judged(tmp_path, monkeypatch):
     """A 1.5 s pair with the default RMS window [max(2 s, first collision), end]: the window is
     not reached, so the RMS lines say "not judged", never FAIL or an inverted window; the
@@ -370,3 +371,25 @@ def test_a_run_shorter_than_the_rms_window_is_not_judged(tmp_path, monkeypatch):
     m = doc['runs'][1]['metrics']['wheels']['rear_left']
     assert m['rms_window_reached'] is False and m['tracking_rms_nm'] is None
     assert [a['passed'] for a in doc['acceptance']].count(None) == 4
+
+
+def test_a_run_without_impacts_is_not_judged_on_them(tmp_path, monkeypatch):
+    """A pair without any collision (a run too short for one, or a car that has none): the
+    impact reductions and "fewer collisions" have nothing to compare and say so, never FAIL."""
+    for method in ('conventional', 'proposed'):
+        monkeypatch.setitem(synthbag.EXPECTED, method, [])
+    conv = synthbag.write_run(tmp_path / 'conv', 'conventional')
+    prop = synthbag.write_run(tmp_path / 'prop', 'proposed')
+    out = tmp_path / 'm.json'
+    res = run('report', '--compare', conv, prop, '--json', out)
+    assert res.returncode == 0, res.stderr
+    text = res.stdout
+    about = [ln.strip() for ln in text.splitlines()
+             if 'impact reduced' in ln or 'fewer collisions' in ln]
+    assert about and not any(ln.startswith('[FAIL]') for ln in about), text
+    nothing = [ln.strip() for ln in text.splitlines()
+               if ln.strip().startswith('[not judged: nothing to compare]')]
+    assert len(nothing) == 6, text   # largest and first impact, collisions; both wheels
+    assert sum('impact reduced' in ln for ln in nothing) == 4
+    doc = json.loads(out.read_text())
+    assert [a['passed'] for a in doc['acceptance']].count(None) == 6
