@@ -1,4 +1,4 @@
-"""Control-loop latency on the topics: encoder message in, motor-torque command out (issue 6, 3).
+"""Control-loop latency on the topics: encoder message in, motor-torque command out (figure 3).
 
 The statistics core of the latency probe (the node is :mod:`rgiwm_bags.latency_probe`). The probe
 watches only the topic contract of docs/topics.md, so it measures the simulator in

@@ -1,4 +1,4 @@
-"""Control-loop latency on the topics: encoder message in, motor-torque command out (issue 6, 3).
+"""Control-loop latency on the topics: encoder message in, motor-torque command out (figure 3).
 
 The latency probe node::
 

@@ -34,7 +34,7 @@ FIG8_PANELS = {
     'c': ('(c) torsion angle', 'rad'),
 }
 
-#: A run whose scenario name contains this is an experiment scenario (issue 12: pre-meshing,
+#: A run whose scenario name contains this is an experiment scenario (pre-meshing start,
 #: encoder noise, inverter lag), shown as Fig. 8 by default.
 EXPERIMENT_MARK = 'experiment'
 

@@ -1,4 +1,4 @@
-"""The pre-meshing start as recorded (issue 12): read, summarised, printed, drawn. No ROS import.
+"""The pre-meshing start as recorded: read, summarised, printed, drawn. No ROS import.
 
 The controller state (rgiwm_interfaces/WheelControllerState, docs/topics.md) carries per step
 ``phase`` (0 reference, 1 pre_mesh, 2 hold, 3 fault), ``mesh_detected_time_s`` and

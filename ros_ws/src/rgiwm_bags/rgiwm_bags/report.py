@@ -8,7 +8,7 @@ Reads bags (never live topics); every number comes from :mod:`rgiwm_common.metri
 
 Given a conventional and a proposed run (recognised from run.yaml or controller_state.method,
 or given in that order with ``--compare``), it prints the comparison next to the paper's values
-(section IV-C) and the acceptance checks of issue 4. No ROS import.
+(section IV-C) and the acceptance checks (ACCEPTANCE). No ROS import.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ from rgiwm_common.metrics import (NS_PER_S, PAPER_FIG7, VIBRATION_CUTOFF_HZ, Com
 __all__ = ['ACCEPTANCE', 'acceptance_checks', 'format_comparison', 'format_run', 'main',
            'make_figure', 'metrics_to_json', 'parse_args', 'write_figure']
 
-#: issue 4's acceptance thresholds for proposed vs conventional under the paper's conditions.
+#: The acceptance thresholds for proposed vs conventional under the paper's conditions.
 ACCEPTANCE = {
     'largest_impact_reduction_min_pct': 45.0,
     'first_impact_reduction_min_pct': 30.0,
@@ -529,7 +529,7 @@ def _main(argv: Sequence[str] | None = None) -> int:
         print(file=text_out)
     for r, m in zip(runs, metrics):
         print(format_run(r, m), file=text_out)
-        for line in pre_mesh_report_lines(r):   # issue 12 (rgiwm_bags.premesh_data)
+        for line in pre_mesh_report_lines(r):   # the pre-meshing start (rgiwm_bags.premesh_data)
             print(line, file=text_out)
         for line in compute_time_lines(r.path):   # rgiwm_bags.computetime
             print(line, file=text_out)

@@ -323,7 +323,7 @@ def export(runs: Sequence[RunData], metrics: Sequence[RunMetrics], path: str | P
         rec.log(p, rr.SeriesLines(colors=colors, names=names, **kw), static=True)
         _series(rec, p, st, val)
     for run, root in zip(runs, roots):
-        log_pre_mesh_rerun(rec, run, root, TIMELINE)   # issue 12 (rgiwm_bags.premesh_data)
+        log_pre_mesh_rerun(rec, run, root, TIMELINE)   # pre-meshing (rgiwm_bags.premesh_data)
     rec.flush()
     rec.disconnect()
     return path

@@ -5,7 +5,7 @@ through the controller kernel (rgiwm_control.law.law_step) with the reference sa
 instant, and the commands drive the plant kernel (rgiwm_sim.plant) for one period. It computes
 exactly what the node graph computes in lockstep (same kernels, same sample alignment: the
 sample at stamp k is the state at t_k and the controller's answer to the encoders at t_k), so it
-serves as the in-process benchmark of issue 6 and as the engine of the robustness sweeps. Runs
+serves as the in-process speed benchmark (figure 1) and as the engine of the robustness sweeps. Runs
 are independent and spread over the cores (numba prange). No ROS import.
 """
 

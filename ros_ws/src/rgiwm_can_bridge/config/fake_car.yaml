@@ -18,4 +18,4 @@ fake_car:
     duration_s: 0.0             # 0 = until SIGINT
     max_lag_periods_n: 20
     lockstep_timeout_s: 30.0    # lockstep: wall s to wait for the answers to one sample
-    recorder_batch_steps: 10    # lab car only: ground-truth samples per <wheel>/ground_truth message (1..100; issue 13); the last of a run may hold fewer
+    recorder_batch_steps: 10    # lab car only: ground-truth samples per <wheel>/ground_truth message (1..100); the last of a run may hold fewer

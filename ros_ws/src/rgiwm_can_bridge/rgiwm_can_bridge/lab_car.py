@@ -121,7 +121,7 @@ class _Truth:
         # published as their serialized bytes (docs/can.md, "Message path"): the same
         # messages as the objects rclpy would serialize, without building them
         truth, self._velocity_codec = truth_codecs(self.wheels)
-        # batch_steps samples per ground-truth message (issue 13; read by the recorder only)
+        # batch_steps samples per ground-truth message (read by the recorder only)
         self._batchers = [SampleBatcher(c, batch_steps, p.publish)
                           for c, p in zip(truth, self.truth_pubs)]
         self._half_backlash = [0.5 * b for b in self._backlash]

@@ -131,7 +131,7 @@ class FakeCarParams:
     lockstep_timeout_s: float = dataclasses.field(default=30.0,
                                                   metadata={'min': 0.1, 'max': 600.0})
     #: the lab car (lab_car.py) only: ground-truth samples per <wheel>/ground_truth message
-    #: (a WheelGroundTruthArray; issue 13), 1..100; the plain fake car has no ROS side
+    #: (a WheelGroundTruthArray), 1..100; the plain fake car has no ROS side
     recorder_batch_steps: int = dataclasses.field(default=10,
                                                   metadata=RECORDER_BATCH_STEPS_BOUNDS)
 

@@ -1,4 +1,4 @@
-"""Batches of per-step samples for the recorder-only topics (issue 13; no ROS import).
+"""Batches of per-step samples for the recorder-only topics (no ROS import).
 
 ``<wheel>/ground_truth`` and ``<wheel>/controller_state`` are read by the recorder only, so
 their publishers send ``recorder_batch_steps`` consecutive samples per message (the arrays

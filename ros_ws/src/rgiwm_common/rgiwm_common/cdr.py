@@ -1,4 +1,4 @@
-"""Fixed-layout CDR codec for the per-step messages (issue 13; no ROS import).
+"""Fixed-layout CDR codec for the per-step messages (no ROS import).
 
 The 1 kHz messages of the contract (docs/topics.md) have a layout that never changes within a
 run: the joint names, the frame id, the sequence lengths and the ``method`` string are fixed by
@@ -114,7 +114,7 @@ WHEEL_CONTROLLER_STATE_FIELDS: tuple[tuple[str, str], ...] = (
     ('motor_velocity_estimate_radps', 'double'), ('load_velocity_estimate_radps', 'double'),
     ('motor_torque_unlimited_nm', 'double'), ('motor_torque_command_nm', 'double'),
     ('limited', 'boolean'),
-    # issue 12: the pre-meshing phase (WheelControllerState.PHASE_*) and its figures
+    # the pre-meshing start: its phase (WheelControllerState.PHASE_*) and its figures
     ('phase', 'uint8'), ('reference_time_s', 'double'), ('torsion_angle_measured_rad', 'double'),
     ('mesh_detected_time_s', 'double'), ('torsion_angle_at_mesh_rad', 'double'),
 )

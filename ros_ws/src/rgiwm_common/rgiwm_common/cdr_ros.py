@@ -1,6 +1,6 @@
 """The rclpy side of :mod:`rgiwm_common.cdr`: read a raw JointState sample, fast or general.
 
-A node that takes its 1 kHz JointState samples raw (``raw=True``, issue 13) reads each one
+A node that takes its 1 kHz JointState samples raw (``raw=True``) reads each one
 through a :class:`JointStateReader`: the fixed-layout codec when the bytes are exactly the
 expected message (the normal case), rclpy's ``deserialize_message`` otherwise (a foreign
 publisher, other names, other array lengths), so that the node's core sees the same

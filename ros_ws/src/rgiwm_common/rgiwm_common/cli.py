@@ -1,6 +1,6 @@
 """How rgiwm's command-line tools take their arguments and fail. No ROS import.
 
-The rule (issue 9): a bad value gives one line on stderr that names the argument or field and
+The rule for every input: a bad value gives one line on stderr that names the argument or field and
 the allowed range, exit code 2, and no traceback. Genuine bugs still show their traceback.
 
 - :class:`ArgumentParser`: argparse, but an error is one line,

@@ -99,7 +99,7 @@ ENCODERS = Topic('encoders', 'sensor_msgs/msg/JointState', STREAM_QOS, True,
                  ('sim', 'can_bridge'), '1 kHz')
 MOTOR_TORQUE_COMMAND = Topic('motor_torque_command', 'sensor_msgs/msg/JointState', STREAM_QOS,
                              True, ('controller',), '1 kHz, one per encoder message')
-# The recorder-only per-step topics carry batches (issue 13): arrays of consecutive 1 kHz
+# The recorder-only per-step topics carry batches: arrays of consecutive 1 kHz
 # samples, recorder_batch_steps per message (docs/topics.md; rgiwm_common.batch).
 GROUND_TRUTH = Topic('ground_truth', 'rgiwm_interfaces/msg/WheelGroundTruthArray', STREAM_QOS,
                      True, ('sim', 'fake_car'),

@@ -9,7 +9,7 @@ stamps, simulation time in the simulator) and are turned into seconds only where
 window is given in seconds. Torques in N m (``_nm``), angles in rad, angular velocities in
 rad/s, speeds in m/s.
 
-Definitions (paper eq. 6 and issue 4):
+Definitions (paper eq. 6 and the acceptance checks):
 
 - contact state of a sample: +1 where the torsion angle ``dtheta > L/2`` (driving flank), -1
   where ``dtheta < -L/2`` (coast flank), 0 in the gap ``-L/2 <= dtheta <= L/2`` (the borders
@@ -401,7 +401,7 @@ def joint_torque_reference_nm(series: WheelSeries, drivetrain: WheelParams) -> F
 
     proposed: controller_state.reference_nm (the raw Ts*); conventional: the joint torque that
     its motor-torque reference Tm* transmits through a rigid drivetrain
-    (:func:`transmitted_joint_torque_nm`), as issue 4 asks for the conventional overshoot.
+    (:func:`transmitted_joint_torque_nm`), as the acceptance asks for the conventional overshoot.
     """
     ref = _on(series.gt_stamp_ns, series.cs_stamp_ns, series.cs_reference_nm)
     if series.method == 'conventional':

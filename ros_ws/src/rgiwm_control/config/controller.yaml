@@ -14,7 +14,7 @@ rgiwm_controller:
   ros__parameters:
     controller:
       method: proposed                            # proposed (sec. III) | conventional (sec. IV-A, Tm* applied directly)
-      control_period_s: 0.001                     # s, T, one step per encoder sample, 1 kHz (issue 3); filters are discretised for it
+      control_period_s: 0.001                     # s, T, one step per encoder sample, 1 kHz; filters are discretised for it
       nominal_motor_inertia_kgm2: 0.3             # kg m^2, Jmn (Table III)
       nominal_joint_stiffness_nm_per_rad: 600.0   # N m/rad, Kn (Table III)
       nominal_gear_ratio: 4.1739                  # 1, g in w_m* = dw* + g w_l, eq. (15) (Table III)
@@ -35,4 +35,4 @@ rgiwm_controller:
     # The node's own settings (rgiwm_control.design.ControllerNodeSettings; no design input).
     # -p recorder_batch_steps:=N on the command line overrides.
     node:
-      recorder_batch_steps: 10                    # controller states per <wheel>/controller_state message (1..100; issue 13); the last of a run (sent before the node exits) may hold fewer
+      recorder_batch_steps: 10                    # controller states per <wheel>/controller_state message (1..100); the last of a run (sent before the node exits) may hold fewer

@@ -1,4 +1,4 @@
-# The paper's experiment (sec. V, Fig. 8; issue 12): before the run "minute minus motor torque
+# The paper's experiment (sec. V, Fig. 8): before the run "minute minus motor torque
 # is inputted and the motor side and load side are meshed with each other", then the ramps of
 # the simulation (paper_start.yaml). Run with the experiment plant, whose teeth start in the
 # middle of the gap (rgiwm_sim/config/plant_experiment.yaml):

@@ -185,7 +185,7 @@ class ControllerNodeSettings:
     input: the control law never sees them)."""
 
     #: Controller states per <wheel>/controller_state message (a WheelControllerStateArray;
-    #: issue 13): 1..100 answered samples; the partial batch goes out before the node exits.
+    #: recorder only): 1..100 answered samples; the partial batch goes out before the node exits.
     recorder_batch_steps: int = field(default=10, metadata=RECORDER_BATCH_STEPS_BOUNDS)
 
 

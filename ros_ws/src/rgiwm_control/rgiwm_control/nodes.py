@@ -23,7 +23,7 @@ stamped with its own stamp, no controller state, and a log line (docs/control.md
 namespace adds the pre-meshing start (rgiwm_control.premesh); a pre-meshing timeout answers
 zero torque for the rest of the run and the node exits with code 8 when stopped.
 
-Message path (issue 13, docs/performance.md): the encoder samples are taken raw and read by
+Message path (docs/performance.md): the encoder samples are taken raw and read by
 :class:`rgiwm_common.cdr_ros.JointStateReader` (the fixed-layout codec of
 :mod:`rgiwm_common.cdr` for the expected layout, rclpy's ``deserialize_message`` for any other),
 so the core gets the same ``(stamp, names, positions)`` as from a message object. Bytes that are
@@ -153,14 +153,14 @@ class ControllerNode(Node):
                                                  qos_profile(TORQUE_REFERENCE.qos))
         self._enc_sub = None
         self._arm_timer = None
-        # The per-step messages as fixed-layout codecs (built once; issue 13).
+        # The per-step messages as fixed-layout codecs (built once).
         self._reader = JointStateReader(cdr.encoder_codec(wheel), 'position')
         self._log_throttle = LogThrottle(1.0)   # s, per call site of the 1 kHz path
         self._cmd_codec = cdr.command_codec(wheel)
         if self._cmd_codec.joint_names != (self.core.motor_joint,):
             raise RuntimeError(f'command codec for {self._cmd_codec.joint_names}, the core '
                                f'answers for {self.core.motor_joint}')
-        # The states go out in batches of recorder_batch_steps samples (issue 13: read by the
+        # The states go out in batches of recorder_batch_steps samples (they are read by the
         # recorder only; rgiwm_common.batch); the partial one before the node exits.
         self._state_codec = cdr.checked_order(cdr.wheel_controller_state_array(
             wheel, params.method, WheelControllerState.get_fields_and_field_types(),

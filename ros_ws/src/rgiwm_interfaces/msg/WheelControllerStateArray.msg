@@ -1,4 +1,4 @@
-# A batch of consecutive controller states of one rear wheel's controller (issue 13: fewer
+# A batch of consecutive controller states of one rear wheel's controller (batched: fewer
 # messages per step on a topic that only the recorder reads), published on
 # <wheel>/controller_state by rgiwm_control's controller every recorder_batch_steps answered
 # samples (parameter, 1..100, default 10; 1 = one sample per message). The ROS "...Array"

@@ -1,4 +1,4 @@
-# A batch of consecutive ground-truth samples of one rear wheel (issue 13: fewer messages per
+# A batch of consecutive ground-truth samples of one rear wheel (batched: fewer messages per
 # step on a topic that only the recorder reads), published on <wheel>/ground_truth by rgiwm_sim
 # (and the lab car, node /fake_car) every recorder_batch_steps control steps (parameter, 1..100,
 # default 10; 1 = one sample per message). The ROS "...Array" convention

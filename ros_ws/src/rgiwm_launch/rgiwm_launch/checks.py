@@ -3,7 +3,7 @@
 Every file is read by its own validating reader (rgiwm_sim.plant.load_plant_params,
 rgiwm_control.design.load_controller_params, rgiwm_control.reference.load_scenario), so a bad
 field in one file is reported as that reader reports it. Then the files are checked against
-each other (issue 9, section 5):
+each other:
 
 - the plant's ``plant.control_period_s`` equals the controller's ``controller.control_period_s``
   (the controller's filters are discretised for its period; the simulator holds each command
@@ -152,7 +152,7 @@ def check_run_files(files: RunFiles, method: str | None = None) -> None:
     check_pre_mesh_tolerance(files)
 
 
-# -- pre-meshing (issue 12): the controller's nominal backlash width -------------------------
+# -- pre-meshing: the controller's nominal backlash width -------------------------
 def controller_backlash_sources(files: RunFiles) -> list[BacklashSource]:
     """The controller's ``nominal_backlash_width_rad`` (every wheel), when the scenario's
     pre-meshing uses it (without pre-meshing nothing reads it, and a plant study with another

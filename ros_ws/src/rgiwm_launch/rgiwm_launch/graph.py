@@ -1,7 +1,7 @@
 """The graph of one run, known once: processes, namespaces, files, expected publishers. No ROS.
 
 A backend (``sim`` now; ``lab`` = CAN bridge + fake car and ``car`` = CAN bridge on a real bus
-later, issue 11) is a function ``RunConfig -> Graph``. A Graph lists
+on the CAN path) is a function ``RunConfig -> Graph``. A Graph lists
 
 - the processes in start order, each with its command line, the ROS node it runs (fully
   qualified name), its stop rank (lower ranks are stopped first) and whether its own end is the
@@ -198,7 +198,7 @@ def sim_graph(run: RunConfig, executable: Callable[[str, str], str]) -> Graph:
         armed_on={controller_node(w): ENCODERS.name(w) for w in wheels})
 
 
-# -- the CAN path (issue 11): lab = CAN bridge + fake car, car = CAN bridge on a real bus ------
+# -- the CAN path: lab = CAN bridge + fake car, car = CAN bridge on a real bus ------
 CAN_BRIDGE_NODE = '/can_bridge'
 FAKE_CAR_NODE = '/fake_car'
 

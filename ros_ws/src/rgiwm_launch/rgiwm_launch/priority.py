@@ -51,7 +51,7 @@ THREAD_SETS = ('python', 'data', 'dds')
 #: RTPS well-known ports (DDSI-RTPS 9.6.1.1): PB + DG * domain + offset; the user-traffic
 #: offsets d2 = 1 and d3 + PG * participant = 11 + 2 p are odd, the metatraffic ones even.
 RTPS_PORT_BASE = 7400
-#: The launcher's default (--priority), decided by measurement (docs/can.md, "Session 5"): on
+#: The launcher's default (--priority), decided by measurement (docs/can.md, "The floor"): on
 #: this 2-core machine the 1 kHz lab graph needs 85-97 % of the machine. At normal priority it
 #: degrades gracefully (late answers, trips; every sample answered and recorded); a FIFO data
 #: path holds the fake car's schedule and a sub-millisecond loop age p50 but, without headroom,

@@ -1,4 +1,4 @@
-# Plant parameters of the simulator with what the real car adds (issue 12, docs/model.md "Car
+# Plant parameters of the simulator with what the real car adds (docs/model.md "Car
 # effects"): the mechanics of Table III (config/plant.yaml) plus encoder noise and eccentricity,
 # the inverter's dead time and lag, and the i-MiEV's driving resistance. The values and their
 # sources: docs/model.md (from /work/shared/notes/car-effects.md). Used by the tuning command
@@ -9,7 +9,7 @@ rgiwm_sim:
     plant:
       wheel_names: [rear_left, rear_right]  # the two driven rear wheels (docs/topics.md namespaces)
       slip_epsilon_mps: 1.0e-5      # m/s, epsilon of eq. (8), the smallest slip denominator (sec. IV-B)
-      control_period_s: 0.001       # s, motor torque held over each period, 1 kHz (issue 3)
+      control_period_s: 0.001       # s, motor torque held over each period, 1 kHz
       substeps: 10                  # 1, integrator steps per control period, h = 0.1 ms (docs/model.md error table)
       encoder_resolution_bits: 20   # bit/rev, motor- and load-side encoders (sec. II-B)
       encoder_noise_seed: 1         # 1, seed of the encoder noise (a run is reproducible)
@@ -54,4 +54,4 @@ rgiwm_sim:
       expected_recorders: 0         # recorders that must listen before step 0 (scripts/sim.sh sets 1)
       clock_period_s: 0.01          # s of simulation time between /clock messages (100 Hz)
       progress_period_s: 1.0        # s of simulation time between progress lines on stderr; 0 = none
-      recorder_batch_steps: 10      # ground-truth samples per <wheel>/ground_truth message (1..100; issue 13); the last of a run may hold fewer
+      recorder_batch_steps: 10      # ground-truth samples per <wheel>/ground_truth message (1..100); the last of a run may hold fewer

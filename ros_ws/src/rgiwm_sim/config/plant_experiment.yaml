@@ -1,4 +1,4 @@
-# The experiment plant (issue 12, paper sec. V): the paper's car (plant.yaml, Table III) with
+# The experiment plant (paper sec. V): the paper's car (plant.yaml, Table III) with
 # the teeth at rest in the MIDDLE of the backlash gap (initial_gap_position: 0, torsion angle 0),
 # as a real car stands before its pre-meshing start (scenario experiment.yaml): the controller's
 # pre-meshing torque has to close the gap on the negative flank before the ramps begin.
@@ -13,7 +13,7 @@ rgiwm_sim:
     plant:
       wheel_names: [rear_left, rear_right]  # the two driven rear wheels (docs/topics.md namespaces)
       slip_epsilon_mps: 1.0e-5      # m/s, epsilon of eq. (8), the smallest slip denominator (sec. IV-B)
-      control_period_s: 0.001       # s, motor torque held over each period, 1 kHz (issue 3)
+      control_period_s: 0.001       # s, motor torque held over each period, 1 kHz
       substeps: 10                  # 1, integrator steps per control period, h = 0.1 ms (docs/model.md error table)
       encoder_resolution_bits: 20   # bit/rev, motor- and load-side encoders (sec. II-B)
       encoder_noise_seed: 1         # 1, seed of the encoder noise (a run is reproducible)
@@ -34,7 +34,7 @@ rgiwm_sim:
         tire_enabled: true                  # bool, false removes the tyre (analytic tests only)
         rolling_resistance_coefficient: 0.0 # 1, Fr neglected as in the paper (sec. II-D)
         aero_drag_n_per_mps2: 0.0           # N s^2/m^2, Fr neglected as in the paper (sec. II-D)
-        # --- EXPERIMENT EFFECTS (issue 12): the values of plant_car.yaml, sources in docs/model.md ---
+        # --- EXPERIMENT EFFECTS: the values of plant_car.yaml, sources in docs/model.md ---
         motor_encoder_noise_counts: 1.0 # counts RMS, white (est.: no datasheet figure found)
         load_encoder_noise_counts: 1.0 # counts RMS, white (est.)
         motor_encoder_eccentricity_arcsec: 15.0 # arcsec, once per motor revolution (Heidenhain 412 e/D, 1 um on 25-38 mm: 11-17)
@@ -58,4 +58,4 @@ rgiwm_sim:
       expected_recorders: 0         # recorders that must listen before step 0 (scripts/sim.sh sets 1)
       clock_period_s: 0.01          # s of simulation time between /clock messages (100 Hz)
       progress_period_s: 1.0        # s of simulation time between progress lines on stderr; 0 = none
-      recorder_batch_steps: 10      # ground-truth samples per <wheel>/ground_truth message (1..100; issue 13); the last of a run may hold fewer
+      recorder_batch_steps: 10      # ground-truth samples per <wheel>/ground_truth message (1..100); the last of a run may hold fewer

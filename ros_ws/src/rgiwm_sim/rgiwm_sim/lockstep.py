@@ -15,7 +15,7 @@ effort is rejected as in lockstep; a stamp not newer than the one applied is sta
 not a rejection).
 
 Unreadable commands (bytes on the command topic that are no JointState at all, which the node
-takes raw since issue 13) carry no stamp, names or effort to judge: the gate only counts them
+takes raw, as bytes) carry no stamp, names or effort to judge: the gate only counts them
 per wheel (:meth:`CommandGate.on_unreadable`), like the typed take before them they are never
 applied and never a rejection (the exit code does not change), but they are no longer lost
 without a trace.

@@ -22,7 +22,7 @@ Modes:
 In both modes a non-finite command is never applied: it is logged and counted, and that wheel
 gets zero torque. The run ends after ``duration_s`` of simulation time (0: never).
 
-Message path (issue 13, docs/performance.md): the per-step messages go out as bytes packed by
+Message path (docs/performance.md): the per-step messages go out as bytes packed by
 the fixed-layout codecs of :mod:`rgiwm_common.cdr` (built once, from the rclpy classes'
 fields), through the typed publishers, so every subscriber, bag and ``ros2 topic echo`` sees
 the same standard messages. ``<wheel>/ground_truth``, read by the recorder only, carries
@@ -134,11 +134,11 @@ class SimNode(Node):
         # CPU time of this thread per step (rgiwm_common.computetime): the plant's step and
         # the publication of the step's samples (the commands' reading is not in it).
         self.compute = ComputeTimer()
-        # The per-step messages as fixed-layout codecs (built once; issue 13): the encoders'
+        # The per-step messages as fixed-layout codecs (built once): the encoders'
         # names and the frame ids are the constants of the layout. The layouts follow the .msg
         # files through the rclpy classes' fields.
         self._encoder_codecs = [cdr.encoder_codec(w) for w in self.wheels]
-        # The ground truth goes out in batches of recorder_batch_steps samples (issue 13:
+        # The ground truth goes out in batches of recorder_batch_steps samples (they are
         # read by the recorder only; rgiwm_common.batch).
         self._truth_batchers = [
             SampleBatcher(cdr.checked_order(cdr.wheel_ground_truth_array(
