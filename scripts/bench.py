@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""The speed figures of issue 6, each with its reference measured in the same run.
+"""The four speed figures (docs/performance.md), each with its reference measured in the same run.
 
     scripts/bench.sh [--quick] [--skip-graph] [--skip-realtime] [--skip-sweep]
 
@@ -150,7 +150,7 @@ def _main_job_s(duration: float | None, in_turn: bool) -> tuple[float, int]:
 
 
 def figure2b(duration: float | None, repeats: int) -> None:
-    """The main job (issue 13: under 30 s), both methods at once against in turn, alternated."""
+    """The main job (target: under 30 s), both methods at once against in turn, alternated."""
     label = 'the scenario\'s 10 s' if duration is None else f'{duration:g} s'
     print(f'\n== 2b. the main job: scripts/sim.sh, both methods and the report ({label}) ==')
     walls: dict[str, list[float]] = {'at once': [], 'in turn': []}

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The speed figures of issue 6 (scripts/bench.py says which): sets up, then runs the benchmark
+# The four speed figures (scripts/bench.py says which): sets up, then runs the benchmark
 # inside a private network namespace (root: unshare -n; else unshare -rn), DDS on loopback.
 #   scripts/bench.sh [--quick] [--skip-graph] [--skip-realtime] [--skip-sweep]
 set -euo pipefail

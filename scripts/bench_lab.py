@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Benchmark of the CAN path in real time (issue 11, section 2): lab.sh --realtime, the figures.
+"""Benchmark of the CAN path in real time: lab.sh --realtime, the figures.
 
     python3 scripts/bench_lab.py [--duration 10] [--method proposed] [--runs 1] [--profile]
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Issue 13: what one message operation of the per-step path costs on this machine.
+"""What one message operation of the per-step path costs on this machine.
 
     scripts/bench_msgpath.py [--count 2000] [--period-us 500] [--pingpong 2000] [--quick]
                              [--modes sync,async] [--json FILE] [--no-setup]
@@ -27,7 +27,7 @@ encoder message):
    topics (the recorder): round-trip p50 / p99 and exchanges per second.
 
 Then a table of the ratios measured in the same run and the per-step cost they predict for the
-node graph in lockstep (docs/performance.md, "Issue 13: the message path").
+node graph in lockstep (docs/performance.md, "The per-step message path").
 
 Inside a private network namespace (lo only, scripts/env.sh: DDS discovery on loopback), entered
 by itself like scripts/bench_realtime.py. Sets itself up first (scripts/setup.sh; --no-setup
@@ -474,7 +474,7 @@ def bench_codec() -> list[dict]:
          (0.5,) * 12 + (1,)),
         ('WheelControllerState', cs, WheelControllerState,
          cdr.wheel_controller_state(WHEEL, 'proposed'),
-         (7,) + (0.5,) * 10 + (0,) + (0,) + (0.5,) * 4),   # ... limited, phase, issue 12's figures
+         (7,) + (0.5,) * 10 + (0,) + (0,) + (0.5,) * 4),   # ... limited, phase, pre-meshing figures
         ('TwistStamped', tw, TwistStamped, cdr.twist_stamped(), (1.0,) + (0.0,) * 5),
         ('Clock', Clock(), Clock, cdr.clock(), ()),
     ]

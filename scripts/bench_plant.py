@@ -160,7 +160,7 @@ def speed(args) -> None:
     print(f'  (c) step + node reads         {_fmt(d, time_stepped(base, d, args.repeats, True))}')
     rtf = d / _stats(_wall(batched))[0]
     rtf_cpu = d / _stats(_cpu(batched))[0]
-    print(f'  issue 3 asks the core alone for >= 100 x real time: {rtf:.0f} x wall, '
+    print(f'  target: the core alone at >= 100 x real time: {rtf:.0f} x wall, '
           f'{rtf_cpu:.0f} x CPU ({"met" if min(rtf, rtf_cpu) >= 100 else "NOT met"}, medians)')
     if args.no_sweep:
         return

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Real-time mode at 1 kHz (issue 6, figure 3): latency encoder -> command on the topics.
+"""Real-time mode at 1 kHz (figure 3): latency encoder -> command on the topics.
 
     scripts/bench_realtime.py [--duration 60] [--ref-duration S] [--no-reference] [--warmup 1]
                               [--fifo P [--fifo-all]] [--nice N] [--affinity]

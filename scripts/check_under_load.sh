@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The suite's stability check (issue 9, section 6): fresh clones of the committed HEAD run
+# The suite's stability check (docs/setup.md): fresh clones of the committed HEAD run
 # .ci/run one after the other while one core is kept busy by a background process.
 #
 # Usage: scripts/check_under_load.sh [--runs N] [--no-load] [--keep]
