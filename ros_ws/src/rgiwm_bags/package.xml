@@ -7,6 +7,8 @@
   <maintainer email="rgiwm@vehicle-motion-lab.org">rgiwm developers</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>rgiwm_interfaces</exec_depend>
   <exec_depend>rgiwm_common</exec_depend>
   <test_depend>python3-pytest</test_depend>

@@ -11,6 +11,7 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>rgiwm_common</exec_depend>
   <!-- fake_car steps the simulator's plant core -->
   <exec_depend>rgiwm_sim</exec_depend>

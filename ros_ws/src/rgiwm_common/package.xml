@@ -12,6 +12,7 @@
   <exec_depend>rclpy</exec_depend>
   <!-- cdr_ros.py: the raw JointState reader -->
   <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <!-- test_cdr.py: round trips against the serializer of the per-step messages -->
   <test_depend>geometry_msgs</test_depend>

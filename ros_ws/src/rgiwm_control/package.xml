@@ -9,6 +9,7 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>trajectory_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rgiwm_interfaces</exec_depend>
   <exec_depend>rgiwm_common</exec_depend>
   <test_depend>python3-pytest</test_depend>

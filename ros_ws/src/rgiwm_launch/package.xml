@@ -7,6 +7,7 @@
   <maintainer email="rgiwm@vehicle-motion-lab.org">rgiwm developers</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
   <exec_depend>rgiwm_common</exec_depend>
   <exec_depend>rgiwm_sim</exec_depend>
   <exec_depend>rgiwm_control</exec_depend>
