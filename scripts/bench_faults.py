@@ -6,7 +6,7 @@
                             [--encoder-timeout-s 0.05] [--inverter-timeout-s 0.05]
                             [--plant standin|sim] [--json FILE] [--logs DIR] [--no-setup]
 
-Runs the scenarios of ros_ws/src/rgiwm_can_bridge/test/fault_scenarios.py (the same code as
+Runs the scenarios of ros_ws/src/rgiwm_lab/test/fault_scenarios.py (the same code as
 test_faults_process.py: fake car + CAN bridge + a controller as processes over udp_multicast)
 --repeat times each, and prints per fault the time from the fault to zero torque on the bus
 (ms, from the bus's own receive timestamps; both wheels of every repetition pooled): p50 and
@@ -36,9 +36,9 @@ import traceback
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-TEST_DIR = ROOT / 'ros_ws' / 'src' / 'rgiwm_can_bridge' / 'test'
+TEST_DIR = ROOT / 'ros_ws' / 'src' / 'rgiwm_lab' / 'test'
 FAULTS = ('controller_kill', 'bridge_kill', 'corrupt', 'replay', 'silence', 'estop')
-PLANTS = {'standin': 'standin_plant:make_plant', 'sim': 'rgiwm_can_bridge.fake_car:table3_plant'}
+PLANTS = {'standin': 'standin_plant:make_plant', 'sim': 'rgiwm_lab.fake_car:table3_plant'}
 
 
 def _bounded(name: str, lo: float, hi: float):

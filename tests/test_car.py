@@ -95,7 +95,7 @@ def _fake_car(tmp_path, channel: str) -> subprocess.Popen:
   ros__parameters:
     bus: {{interface: udp_multicast, channel: '{channel}', bitrate: 0}}
 """)
-    return subprocess.Popen([sys.executable, '-m', 'rgiwm_can_bridge.fake_car', '--params-file',
+    return subprocess.Popen([sys.executable, '-m', 'rgiwm_lab.fake_car', '--params-file',
                              str(car_yaml)], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
 

@@ -14,6 +14,7 @@ from pathlib import Path
 from rgiwm_testproc import ROOT
 
 EXPECTED = {'rgiwm_interfaces', 'rgiwm_common', 'rgiwm_sim', 'rgiwm_control', 'rgiwm_can_bridge',
+            'rgiwm_lab',
             'rgiwm_bags', 'rgiwm_batch', 'rgiwm_launch'}
 
 

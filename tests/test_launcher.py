@@ -254,14 +254,15 @@ def _lab_sh(*args) -> subprocess.CompletedProcess:
 
 @pytest.mark.parametrize('kind', ['bridge', 'car'])
 def test_lab_sh_out_of_bounds_bridge_or_fake_car_file_starts_nothing(tmp_path, kind):
-    src = ROOT / 'ros_ws/src/rgiwm_can_bridge/config'
+    src = ROOT / 'ros_ws/src'
     if kind == 'bridge':
-        bad = edited_params(src / 'can_bridge.yaml', tmp_path / 'bridge.yaml', 'can_bridge',
+        bad = edited_params(src / 'rgiwm_can_bridge/config/can_bridge.yaml',
+                            tmp_path / 'bridge.yaml', 'can_bridge',
                             lambda p: p['safety'].update(command_timeout_s=5.0))
         field = 'safety.command_timeout_s'
     else:
-        bad = edited_params(src / 'fake_car.yaml', tmp_path / 'car.yaml', 'fake_car',
-                            lambda p: p.update(inverter_timeout_s=5.0))
+        bad = edited_params(src / 'rgiwm_lab/config/fake_car.yaml', tmp_path / 'car.yaml',
+                            'fake_car', lambda p: p.update(inverter_timeout_s=5.0))
         field = 'inverter_timeout_s'
     bags = tmp_path / 'bags'
     done = _lab_sh(f'--{kind}-params', bad, '--bags-dir', bags)

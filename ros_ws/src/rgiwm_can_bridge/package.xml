@@ -13,8 +13,6 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>rgiwm_common</exec_depend>
-  <!-- fake_car steps the simulator's plant core -->
-  <exec_depend>rgiwm_sim</exec_depend>
   <!-- python-can, cantools, crccheck, numpy: pinned in the repository's requirements.txt -->
   <exec_depend>python3-can</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

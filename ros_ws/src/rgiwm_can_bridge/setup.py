@@ -23,8 +23,6 @@ setup(
     entry_points={
         'console_scripts': [
             'can_bridge_node=rgiwm_can_bridge.node:main',
-            'fake_car=rgiwm_can_bridge.fake_car:main',
-            'lab_car=rgiwm_can_bridge.lab_car:main',
             'estop=rgiwm_can_bridge.estop:main',
         ],
     },

@@ -12,6 +12,10 @@
   <exec_depend>rgiwm_sim</exec_depend>
   <exec_depend>rgiwm_control</exec_depend>
   <exec_depend>rgiwm_bags</exec_depend>
+  <!-- lab and car: the bridge's parameter readers, its executable -->
+  <exec_depend>rgiwm_can_bridge</exec_depend>
+  <!-- lab: the lab car's executable and its parameter file -->
+  <exec_depend>rgiwm_lab</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>

@@ -14,7 +14,8 @@ setup(
     zip_safe=True,
     maintainer='rgiwm developers',
     maintainer_email='rgiwm@vehicle-motion-lab.org',
-    description='The one graph launcher of rgiwm (sim backend now; lab and car to come).',
+    description=('The one graph launcher of rgiwm: the sim, lab and car backends, their checks, '
+                 'supervision and exit codes.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -1,9 +1,9 @@
 """rgiwm_can_bridge: the encoder/inverter CAN bridge of the two rear RG-IWMs.
 
 Pure cores (no ROS import): ``codec`` (DBC frames, CRC, alive counters, angles), ``safety``
-(command watchdog, encoder staleness), ``params`` (validated parameter files), ``fake_car``
-(the car side over CAN). The ROS node is ``rgiwm_can_bridge.node`` (imported on its own, so
-that importing this package never pulls in rclpy).
+(command watchdog, encoder staleness), ``params`` (validated parameter files). The ROS node
+is ``rgiwm_can_bridge.node`` (imported on its own, so that importing this package never pulls
+in rclpy). The car side of the lab (the fake car) is package rgiwm_lab.
 """
 
 from rgiwm_can_bridge.codec import (WHEELS, EncoderFrame, FrameCodec, FrameReceiver,

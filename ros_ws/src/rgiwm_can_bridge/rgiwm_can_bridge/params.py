@@ -1,5 +1,8 @@
 """Parameters of the CAN bridge and of the fake car, read from ROS-convention YAML files.
 
+The fake car (package rgiwm_lab, the car side of the lab) reads its file here, with the bus
+and wheel rules of the bridge's; nothing of this module imports it.
+
 No ROS import. Files look like ``config/can_bridge.yaml``::
 
     can_bridge:
@@ -116,10 +119,10 @@ class FakeCarParams:
     status_every_n: int = dataclasses.field(default=10, metadata={'min': 1, 'max': 1000})
     max_counter_delta: int = dataclasses.field(default=1, metadata={'min': 1, 'max': 15})
     #: "module:callable" building the plant: callable(period_s) -> object with step(),
-    #: encoder_angles_rad() and time_s (see fake_car.PlantLike)
-    plant_factory: str = 'rgiwm_can_bridge.fake_car:table3_plant'
-    #: a plant parameter file (rgiwm_sim config/plant.yaml layout, e.g. plant_car.yaml with the
-    #: car effects): the fake car simulates that car; '' = Table III through plant_factory.
+    #: encoder_angles_rad() and time_s (see rgiwm_lab.fake_car.PlantLike)
+    plant_factory: str = 'rgiwm_lab.fake_car:table3_plant'
+    #: a plant parameter file (the simulator's config/plant.yaml layout, e.g. plant_car.yaml
+    #: with the car effects): the fake car simulates that car; '' = Table III through plant_factory.
     #: Only with the default plant_factory; its control_period_s must equal period_s.
     plant_file: str = ''
     #: run for this long (s) and stop; 0 = until SIGINT
@@ -130,7 +133,7 @@ class FakeCarParams:
     #: fails (a hung bridge or controller stops virtual time; this ends it)
     lockstep_timeout_s: float = dataclasses.field(default=30.0,
                                                   metadata={'min': 0.1, 'max': 600.0})
-    #: the lab car (lab_car.py) only: ground-truth samples per <wheel>/ground_truth message
+    #: the lab car (rgiwm_lab.lab_car) only: ground-truth samples per <wheel>/ground_truth message
     #: (a WheelGroundTruthArray; issue 13), 1..100; the plain fake car has no ROS side
     recorder_batch_steps: int = dataclasses.field(default=10,
                                                   metadata=RECORDER_BATCH_STEPS_BOUNDS)

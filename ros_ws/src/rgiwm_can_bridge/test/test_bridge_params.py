@@ -4,16 +4,14 @@ from pathlib import Path
 
 import pytest
 
-from rgiwm_can_bridge.params import (BridgeParams, FakeCarParams, ParameterError,
-                                     load_bridge_params, load_fake_car_params)
+from rgiwm_can_bridge.params import (BridgeParams, ParameterError, load_bridge_params,
+                                     load_fake_car_params)
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 
-def test_default_files_equal_the_dataclass_defaults():
+def test_default_file_equals_the_dataclass_defaults():
     assert load_bridge_params(CONFIG / 'can_bridge.yaml') == BridgeParams()
-    car = load_fake_car_params(CONFIG / 'fake_car.yaml')
-    assert car == FakeCarParams()
 
 
 @pytest.mark.parametrize('body, field', [

@@ -106,7 +106,7 @@ def _parser() -> argparse.ArgumentParser:
                        default=_default('rgiwm_can_bridge', 'config', 'can_bridge.yaml'),
                        help='with --can: the bridge\'s parameter file the run starts from')
     check.add_argument('--car-params', type=Path,
-                       default=_default('rgiwm_can_bridge', 'config', 'fake_car.yaml'),
+                       default=_default('rgiwm_lab', 'config', 'fake_car.yaml'),
                        help='with --can lab: the fake car\'s parameter file')
 
     sim = sub.add_parser('sim', help='one run of the lockstep simulator graph')
@@ -161,7 +161,7 @@ def _parser() -> argparse.ArgumentParser:
         if name == 'lab':
             p.add_argument('--mode', choices=('lockstep', 'realtime'), default='lockstep')
             p.add_argument('--car-params', type=Path,
-                           default=_default('rgiwm_can_bridge', 'config', 'fake_car.yaml'))
+                           default=_default('rgiwm_lab', 'config', 'fake_car.yaml'))
         else:
             p.add_argument('--encoder-wait', default='2.0',
                            help='s the bridge waits for encoder samples of every wheel after '

@@ -307,7 +307,7 @@ def _can_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanCo
         assert can.car_params is not None
         procs.append(ProcessSpec(
             'fake_car',
-            (executable('rgiwm_can_bridge', 'lab_car'), '--params-file', str(can.car_params),
+            (executable('rgiwm_lab', 'lab_car'), '--params-file', str(can.car_params),
              '--plant', str(run.plant_file), '--mode', can.mode,
              '--duration-s', repr(run.duration_s), '--expected-recorders', '1'),
             FAKE_CAR_NODE, stop_rank=0, driver=True, echo=('fake_car:', 'error:', 'Error'),
@@ -321,7 +321,7 @@ def _can_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanCo
 
 
 def lab_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanConfig) -> Graph:
-    """The lab: CAN bridge + fake car (rgiwm_can_bridge.lab_car) on a lab bus.
+    """The lab: CAN bridge + fake car (rgiwm_lab.lab_car) on a lab bus.
 
     Start order: recorder (waited for), CAN bridge, reference generator, controllers, fake car
     (the driver: it waits until the controllers are armed and the recorder listens, then opens

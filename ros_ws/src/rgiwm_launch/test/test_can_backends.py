@@ -16,7 +16,7 @@ SCENARIO = SRC / 'rgiwm_control' / 'config' / 'paper_start.yaml'
 PLANT = SRC / 'rgiwm_sim' / 'config' / 'plant.yaml'
 CONTROLLER = SRC / 'rgiwm_control' / 'config' / 'controller.yaml'
 BRIDGE_YAML = SRC / 'rgiwm_can_bridge' / 'config' / 'can_bridge.yaml'
-CAR_YAML = SRC / 'rgiwm_can_bridge' / 'config' / 'fake_car.yaml'
+CAR_YAML = SRC / 'rgiwm_lab' / 'config' / 'fake_car.yaml'
 WHEELS = ('rear_left', 'rear_right')
 
 

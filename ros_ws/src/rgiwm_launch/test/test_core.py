@@ -630,7 +630,7 @@ def test_check_bounds_every_plant_file_field_before_any_node(tmp_path, capsys, s
 
 
 BRIDGE = SRC / 'rgiwm_can_bridge/config/can_bridge.yaml'
-FAKE_CAR = SRC / 'rgiwm_can_bridge/config/fake_car.yaml'
+FAKE_CAR = SRC / 'rgiwm_lab/config/fake_car.yaml'
 
 
 def _sine(p):

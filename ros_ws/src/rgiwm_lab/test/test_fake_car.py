@@ -15,7 +15,7 @@ import pytest
 from rgiwm_can_bridge.codec import (RAD_PER_COUNT, AliveCounters, EncoderFrame, FrameCodec,
                                     FrameKind, InverterFault, InverterState, InverterStatusFrame,
                                     MultiTurnUnwrapper, TorqueCommandFrame)
-from rgiwm_can_bridge.fake_car import FakeCar, run_realtime, table3_plant
+from rgiwm_lab.fake_car import FakeCar, run_realtime, table3_plant
 from rgiwm_can_bridge.params import FakeCarParams
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))   # the stand-in lives next to us
@@ -244,7 +244,7 @@ def test_plant_file_gives_the_lab_car_the_simulators_car_effects():
     """plant_file = the simulator's plant_car.yaml: the encoder frames carry the same noisy
     readings as the simulator's Plant of that file, sample by sample (same seed, same step),
     and the inverter's dead time acts inside the plant."""
-    from rgiwm_can_bridge.fake_car import make_plant
+    from rgiwm_lab.fake_car import make_plant
     from rgiwm_sim.plant import Plant, load_plant_params
 
     params = FakeCarParams(plant_file=str(CAR_FILE))
@@ -268,7 +268,7 @@ def test_plant_file_gives_the_lab_car_the_simulators_car_effects():
 
 @pytest.mark.skipif(importlib.util.find_spec('rgiwm_sim') is None, reason='rgiwm_sim missing')
 def test_plant_file_errors_name_the_field(tmp_path):
-    from rgiwm_can_bridge.fake_car import make_plant
+    from rgiwm_lab.fake_car import make_plant
     with pytest.raises(ValueError, match='plant_file: set either plant_file or plant_factory'):
         make_plant(FakeCarParams(plant_file=str(CAR_FILE), plant_factory='standin_plant:make'))
     with pytest.raises(ValueError, match='control_period_s 0.001 s differs from period_s 0.002'):

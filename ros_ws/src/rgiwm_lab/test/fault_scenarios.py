@@ -45,6 +45,8 @@ from rgiwm_can_bridge.errors import CodecError
 from rgiwm_can_bridge.params import BusParams, bus_kwargs
 
 HERE = Path(__file__).resolve().parent
+#: the bridge's test helpers (the stand-in controller on ROS)
+BRIDGE_TESTS = HERE.parents[1] / 'rgiwm_can_bridge' / 'test'
 GROUP = '239.74.163.2'
 WHEELS = ('rear_left', 'rear_right')
 TORQUE_NM = 5.0
@@ -289,7 +291,7 @@ class Lab:
         return Path(proc.err_file.name).read_text()
 
     def start_controller(self) -> tuple[subprocess.Popen, Lines]:
-        proc = self.start('controller', [str(HERE / 'can_command_publisher.py'),
+        proc = self.start('controller', [str(BRIDGE_TESTS / 'can_command_publisher.py'),
                                          '--torque-nm', str(TORQUE_NM)])
         return proc, Lines(proc.stdout)
 
@@ -305,7 +307,7 @@ class Lab:
     def __enter__(self) -> Lab:
         bridge_yaml, car_yaml = self._write_params()
         self.ear = Ear()
-        car_args = ['-m', 'rgiwm_can_bridge.fake_car', '--params-file', str(car_yaml)]
+        car_args = ['-m', 'rgiwm_lab.fake_car', '--params-file', str(car_yaml)]
         if self.inject:
             car_args += ['--inject', self.inject]
         self.car = self.start('fake_car', car_args)

@@ -41,6 +41,8 @@ from rgiwm_can_bridge.safety import FaultReason
 MALFORMED_MESSAGE = FaultReason.MALFORMED.value
 
 HERE = Path(__file__).resolve().parent
+#: the bridge's test helpers (the stand-in controller on ROS)
+BRIDGE_TESTS = HERE.parents[1] / 'rgiwm_can_bridge' / 'test'
 GROUP = '239.74.163.2'
 TORQUE_NM = 5.0
 # 500 Hz and wide margins: three Python processes at 1 kHz saturate this shared 2-core machine
@@ -222,7 +224,7 @@ def assert_last_frames_zero(ear, wheels, since_s, n):
 
 
 @pytest.mark.parametrize('plant', [
-    pytest.param('rgiwm_can_bridge.fake_car:table3_plant', id='sim_plant',
+    pytest.param('rgiwm_lab.fake_car:table3_plant', id='sim_plant',
                  marks=pytest.mark.skipif(importlib.util.find_spec('rgiwm_sim') is None,
                                           reason='rgiwm_sim missing')),
     pytest.param('standin_plant:make_plant', id='kinematic_standin'),
@@ -231,9 +233,9 @@ def test_bridge_between_fake_car_and_controller(tmp_path, procs, plant):
     codec = FrameCodec()
     bridge_yaml, car_yaml = write_params(tmp_path, plant)
     ear = Ear(codec)
-    ctl_args = [str(HERE / 'can_command_publisher.py'), '--torque-nm', str(TORQUE_NM)]
+    ctl_args = [str(BRIDGE_TESTS / 'can_command_publisher.py'), '--torque-nm', str(TORQUE_NM)]
     try:
-        car = procs(['-m', 'rgiwm_can_bridge.fake_car', '--params-file', str(car_yaml)])
+        car = procs(['-m', 'rgiwm_lab.fake_car', '--params-file', str(car_yaml)])
         bridge = procs(['-m', 'rgiwm_can_bridge.node', '--ros-args',
                         '-p', f'params_file:={bridge_yaml}'])
         ctl = procs(ctl_args)
@@ -392,7 +394,7 @@ def test_commands_without_encoder_frames_never_enable(tmp_path, procs):
     try:
         bridge = procs(['-m', 'rgiwm_can_bridge.node', '--ros-args',
                         '-p', f'params_file:={bridge_yaml}'])
-        pub = procs([str(HERE / 'can_command_publisher.py'), '--torque-nm', '50',
+        pub = procs([str(BRIDGE_TESTS / 'can_command_publisher.py'), '--torque-nm', '50',
                      '--wheels', 'rear_left', '--free-running-hz', '500'])
         pub_out = Lines(pub)
 
@@ -438,10 +440,10 @@ def test_garbage_command_bytes_are_malformed_zero_torque(tmp_path, procs):
     bridge_yaml, car_yaml = write_params(tmp_path, 'standin_plant:make_plant')
     ear = Ear(codec)
     try:
-        car = procs(['-m', 'rgiwm_can_bridge.fake_car', '--params-file', str(car_yaml)])
+        car = procs(['-m', 'rgiwm_lab.fake_car', '--params-file', str(car_yaml)])
         bridge = procs(['-m', 'rgiwm_can_bridge.node', '--ros-args',
                         '-p', f'params_file:={bridge_yaml}'])
-        pub = procs([str(HERE / 'can_command_publisher.py'), '--garbage'])
+        pub = procs([str(BRIDGE_TESTS / 'can_command_publisher.py'), '--garbage'])
         pub_out = Lines(pub)
 
         def many_malformed(e):
@@ -483,10 +485,10 @@ def test_bridge_killed_leaves_the_inverter_watchdog(tmp_path, procs):
     bridge_yaml, car_yaml = write_params(tmp_path, 'standin_plant:make_plant')
     ear = Ear(codec, kinds=(FrameKind.TORQUE_COMMAND, FrameKind.INVERTER_STATUS))
     try:
-        car = procs(['-m', 'rgiwm_can_bridge.fake_car', '--params-file', str(car_yaml)])
+        car = procs(['-m', 'rgiwm_lab.fake_car', '--params-file', str(car_yaml)])
         bridge = procs(['-m', 'rgiwm_can_bridge.node', '--ros-args',
                         '-p', f'params_file:={bridge_yaml}'])
-        ctl = procs([str(HERE / 'can_command_publisher.py'), '--torque-nm', str(TORQUE_NM)])
+        ctl = procs([str(BRIDGE_TESTS / 'can_command_publisher.py'), '--torque-nm', str(TORQUE_NM)])
         for wheel in WHEELS:
             ear.wait(lambda f, w=wheel: isinstance(f, TorqueCommandFrame) and f.wheel == w
                      and f.enable, 60, f'{wheel} torque frames')
@@ -611,7 +613,7 @@ def test_lockstep_sample_held_for_its_readers_is_published_when_they_come(tmp_pa
             except AssertionError:
                 assert time.monotonic() < end, f'sample 0 never held: {diag.all[-2:]}'
         # the reader comes; nothing more is sent: the held sample must reach it
-        ctl = Lines(procs([str(HERE / 'can_command_publisher.py'), '--torque-nm', '0']))
+        ctl = Lines(procs([str(BRIDGE_TESTS / 'can_command_publisher.py'), '--torque-nm', '0']))
         ctl.wait(lambda e: {x['wheel'] for x in ctl.all if x.get('event') == 'encoder'}
                  >= set(WHEELS), 60, 'the held sample 0 of both wheels')
         for wheel in WHEELS:

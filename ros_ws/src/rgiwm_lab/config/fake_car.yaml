@@ -1,4 +1,4 @@
-# Parameters of the fake car (rgiwm_can_bridge/fake_car.py, not a ROS node), ROS convention.
+# Parameters of the fake car (rgiwm_lab/fake_car.py, not a ROS node), ROS convention.
 # The car side over CAN: inverters with their own watchdog, the plant, encoder frames at 1 kHz.
 fake_car:
   ros__parameters:
@@ -13,8 +13,8 @@ fake_car:
     inverter_max_abs_torque_nm: 150.0
     status_every_n: 10          # inverter status at 100 Hz
     max_counter_delta: 1
-    plant_factory: 'rgiwm_can_bridge.fake_car:table3_plant'
-    plant_file: ''              # '' = Table III; a plant file (rgiwm_sim config/plant.yaml layout, e.g. plant_car.yaml)
+    plant_factory: 'rgiwm_lab.fake_car:table3_plant'
+    plant_file: ''              # '' = Table III; a plant file (the simulator's config/plant.yaml layout, e.g. plant_car.yaml)
     duration_s: 0.0             # 0 = until SIGINT
     max_lag_periods_n: 20
     lockstep_timeout_s: 30.0    # lockstep: wall s to wait for the answers to one sample

@@ -24,7 +24,7 @@ Lockstep (``run_lockstep``, the lab's default through ``lab_car``): no clock, vi
 ``k * T``; sample ``k + 1`` is sent only after both wheels' torque frames answering sample ``k``
 arrived, the inverters' watchdogs run on virtual time (docs/can.md, "Time").
 
-Run: ``python -m rgiwm_can_bridge.fake_car --params-file config/fake_car.yaml [--duration-s 10]``
+Run: ``python -m rgiwm_lab.fake_car --params-file config/fake_car.yaml [--duration-s 10]``
 (entry point ``fake_car``); SIGINT ends it and it prints one JSON line of statistics on stdout.
 """
 
@@ -52,10 +52,11 @@ from rgiwm_can_bridge.codec import (AliveCounters, EncoderFrame, FrameCodec, Fra
                                     InverterStatusFrame, TorqueCommandFrame,
                                     angle_to_counts, split_counts)
 from rgiwm_can_bridge.fastrecv import FrameSource
-from rgiwm_can_bridge.faults import FAULT_MODES, TxFaultInjector, install_signal
 from rgiwm_can_bridge.params import FakeCarParams, bus_kwargs, load_fake_car_params
 from rgiwm_common.computetime import ComputeTimer
-from rgiwm_sim.plant import Plant, PlantParams, load_plant_params   # the plant core of rgiwm_sim
+from rgiwm_common.plant_params import PlantParams, load_plant_params
+from rgiwm_lab.faults import FAULT_MODES, TxFaultInjector, install_signal
+from rgiwm_sim.plant import Plant   # the plant core of rgiwm_sim
 
 __all__ = ['PlantLike', 'SimPlantAdapter', 'table3_plant', 'file_plant', 'make_plant',
            'load_plant_factory', 'Inverter', 'FakeCar', 'run_realtime', 'run_lockstep',
@@ -239,7 +240,7 @@ class FakeCar:
         #: CPU time of the loop's thread per period (``advance``; rgiwm_common.computetime)
         self.compute = ComputeTimer()
         self._period_ns = int(round(params.period_s * 1e9))
-        #: fault injection (rgiwm_can_bridge.faults, tests only): message -> message or None
+        #: fault injection (rgiwm_lab.faults, tests only): message -> message or None
         self.tx_hook: Callable[[can.Message], can.Message | None] | None = None
 
     def _own_frame(self) -> None:
@@ -445,7 +446,7 @@ def run_lockstep(car: FakeCar, stop: threading.Event,
 def _default_params_file() -> Path:
     here = Path(__file__).resolve()
     for path in (here.parents[1] / 'config' / 'fake_car.yaml',
-                 here.parents[4] / 'share' / 'rgiwm_can_bridge' / 'config' / 'fake_car.yaml'):
+                 here.parents[4] / 'share' / 'rgiwm_lab' / 'config' / 'fake_car.yaml'):
         if path.is_file():
             return path
     raise FileNotFoundError('fake_car.yaml not found; pass --params-file')
@@ -470,7 +471,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help='override duration_s (0 = until SIGINT)')
     parser.add_argument('--inject', default=None, metavar='FAULT',
                         help='tests only: SIGUSR2 toggles this transmit fault '
-                             '(silence, corrupt, replay; rgiwm_can_bridge.faults)')
+                             '(silence, corrupt, replay; rgiwm_lab.faults)')
     args = parser.parse_args(argv)
     try:
         params = load_fake_car_params(args.params_file or _default_params_file())

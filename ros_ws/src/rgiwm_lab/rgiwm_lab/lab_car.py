@@ -1,4 +1,4 @@
-"""The lab's car: the fake car (rgiwm_can_bridge.fake_car) with its plant's ground truth on ROS.
+"""The lab's car: the fake car (rgiwm_lab.fake_car) with its plant's ground truth on ROS.
 
 A hardware-in-the-loop rig has two sides: the car side on the bus (inverters, plant, encoder
 frames: exactly ``fake_car.FakeCar``, nothing of it on ROS) and the rig's own instrumentation,
@@ -49,7 +49,7 @@ from rclpy.serialization import serialize_message
 
 from rgiwm_can_bridge.codec import FrameCodec
 from rgiwm_can_bridge.codec import warm_up as warm_up_codec
-from rgiwm_can_bridge.fake_car import (FakeCar, LockstepError, SimPlantAdapter, run_lockstep,
+from rgiwm_lab.fake_car import (FakeCar, LockstepError, SimPlantAdapter, run_lockstep,
                                        run_realtime)
 from rgiwm_can_bridge.node import profiled
 from rgiwm_can_bridge.params import FakeCarParams, bus_kwargs, load_fake_car_params
@@ -80,8 +80,8 @@ def truth_codecs(wheels: Sequence[str]) -> tuple[list, Any]:
              for w in wheels]
     velocity = twist_stamped('base_link', TwistStamped.get_fields_and_field_types())
     for codec in truth:
-        checked_order(codec, GROUND_TRUTH_VALUES, 'rgiwm_can_bridge.lab_car')
-    return truth, checked_order(velocity, TWIST_VALUES, 'rgiwm_can_bridge.lab_car')
+        checked_order(codec, GROUND_TRUTH_VALUES, 'rgiwm_lab.lab_car')
+    return truth, checked_order(velocity, TWIST_VALUES, 'rgiwm_lab.lab_car')
 
 
 def _parse(argv: Sequence[str] | None) -> argparse.Namespace:

@@ -1,4 +1,4 @@
-"""The fake car's transmit fault injection (rgiwm_can_bridge.faults), in-process over python-can's
+"""The fake car's transmit fault injection (rgiwm_lab.faults), in-process over python-can's
 virtual bus: what the bridge's receiver makes of each injected fault."""
 
 import sys
@@ -8,8 +8,8 @@ import can
 import pytest
 
 from rgiwm_can_bridge.codec import FrameCodec, FrameKind, FrameReceiver
-from rgiwm_can_bridge.fake_car import FakeCar
-from rgiwm_can_bridge.faults import TxFaultInjector
+from rgiwm_lab.fake_car import FakeCar
+from rgiwm_lab.faults import TxFaultInjector
 from rgiwm_can_bridge.params import FakeCarParams
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
