@@ -42,7 +42,8 @@ from rgiwm_common.contract import WHEELS
 from rgiwm_control.design import ControllerParams
 from rgiwm_control.law import N_OUT, N_STATE, coefficients, law_step
 from rgiwm_control.reference import load_scenario
-from rgiwm_sim.plant import Plant, PlantParams
+from rgiwm_common.plant_params import PlantParams
+from rgiwm_sim.plant import Plant
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -40,7 +40,8 @@ import numpy as np  # noqa: E402
 # after the sys.path fallback above
 from rgiwm_common.cli import ArgumentParser, finite_float, int_range  # noqa: E402
 from rgiwm_common.metrics import detect_collisions, impacts  # noqa: E402
-from rgiwm_sim.plant import Plant, PlantParams  # noqa: E402
+from rgiwm_common.plant_params import PlantParams  # noqa: E402
+from rgiwm_sim.plant import Plant  # noqa: E402
 
 T_RAMP_NM_PER_S = 7.0
 T_MAX_NM = 70.0
@@ -121,7 +122,8 @@ def time_stepped(params, duration_s: float, repeats: int,
 _COLD = r'''
 import time, numpy as np
 t0 = time.perf_counter()
-from rgiwm_sim.plant import Plant, PlantParams
+from rgiwm_common.plant_params import PlantParams
+from rgiwm_sim.plant import Plant
 t1 = time.perf_counter()
 p = Plant(PlantParams.table3())
 p.step(np.zeros(2))

@@ -35,7 +35,8 @@ from rgiwm_common.metrics import (PAPER_FIG7, VehicleSeries, WheelSeries, compar
 from rgiwm_control.analysis import analyse, closed_loop_jacobian, run_to
 from rgiwm_control.design import ControllerParams
 from rgiwm_control.law import JointTorqueController, make_controller
-from rgiwm_sim.plant import Plant, PlantParams
+from rgiwm_common.plant_params import PlantParams
+from rgiwm_sim.plant import Plant
 
 PAPER = ControllerParams()
 NO_COMP = dataclasses.replace(PAPER, reaction_torque_compensation=False)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 from rgiwm_common.contract import samples_of
-from rgiwm_sim.plant import load_plant_params
+from rgiwm_common.plant_params import load_plant_params
 from rgiwm_nodetest import (PLANT_FILE, ROOT, Processes, descendants, end_pids, wait_exit)
 
 WHEELS = ('rear_left', 'rear_right')

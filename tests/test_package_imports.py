@@ -12,6 +12,10 @@ and do not count):
   and ``rgiwm_can_bridge`` on it only; ``rgiwm_lab``, ``rgiwm_bags`` and ``rgiwm_batch`` above
   them; ``rgiwm_launch`` on top). So the bridge, which runs on the car, never pulls in the
   simulator.
+
+And the plant's parameters have one door: every name of ``rgiwm_common.plant_params`` (the
+dataclasses, the one plant-file reader) is imported from there, never through
+``rgiwm_sim.plant`` (modules, tests, scripts).
 """
 
 from __future__ import annotations
@@ -22,6 +26,8 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
+
+from rgiwm_common import plant_params
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / 'ros_ws/src'
@@ -142,3 +148,20 @@ def test_the_checker_catches_an_undeclared_and_an_upward_import(tmp_path):
         'the dependency order (docs/architecture.md)',
         'rgiwm_sim/rgiwm_sim/a.py:10: imports sensor_msgs, not declared in '
         'rgiwm_sim/package.xml (<exec_depend>sensor_msgs</exec_depend>)'], found
+
+
+def plant_params_through_the_simulator(path: Path) -> list[str]:
+    """Imports of rgiwm_common.plant_params' names from rgiwm_sim.plant in ``path``."""
+    tree = ast.parse(path.read_text(encoding='utf-8'), str(path))
+    return [f'{path.relative_to(ROOT)}:{node.lineno}: imports {a.name} from rgiwm_sim.plant '
+            '(the one door: rgiwm_common.plant_params)'
+            for node in ast.walk(tree)
+            if isinstance(node, ast.ImportFrom) and node.module == 'rgiwm_sim.plant'
+            for a in node.names if a.name in plant_params.__all__]
+
+
+def test_the_plant_parameters_have_one_door():
+    paths = [p for pkg in python_packages() for p in sorted((SRC / pkg).rglob('*.py'))]
+    paths += sorted((ROOT / 'scripts').glob('*.py')) + sorted((ROOT / 'tests').rglob('*.py'))
+    bad = [v for p in paths for v in plant_params_through_the_simulator(p)]
+    assert not bad, '\n'.join(bad)

@@ -14,7 +14,7 @@ from rgiwm_bags.premesh_data import PHASE_FAULT, PHASE_HOLD, PHASE_PRE_MESH, PHA
 from rgiwm_common.contract import samples_of
 from rgiwm_control.reference import load_scenario
 from rgiwm_nodetest import ROOT, Processes, descendants, edited_params, end_pids
-from rgiwm_sim.plant import load_plant_params
+from rgiwm_common.plant_params import load_plant_params
 
 WHEELS = ('rear_left', 'rear_right')
 CONFIG = ROOT / 'ros_ws' / 'src'

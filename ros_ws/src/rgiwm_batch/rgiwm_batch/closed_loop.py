@@ -21,8 +21,9 @@ from rgiwm_common.metrics import RunMetrics, VehicleSeries, WheelSeries, compute
 from rgiwm_control.design import ControllerParams
 from rgiwm_control.law import N_OUT, N_STATE, O_TM, O_TS_HAT, coefficients, law_step
 from rgiwm_control.reference import Trajectory, interpolate
-from rgiwm_sim.plant import (B_V, P_G, S_THL, S_THM, S_TM, S_TS, S_WL, S_WM, Plant, PlantParams,
-                             advance, encoder_pair)
+from rgiwm_common.plant_params import PlantParams
+from rgiwm_sim.plant import (B_V, P_G, S_THL, S_THM, S_TM, S_TS, S_WL, S_WM, Plant, advance,
+                             encoder_pair)
 
 __all__ = ['RunSpec', 'Traces', 'run_closed_loop', 'metrics_of']
 

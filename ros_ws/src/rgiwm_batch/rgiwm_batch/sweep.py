@@ -35,7 +35,7 @@ from rgiwm_batch.closed_loop import RunSpec, metrics_of, run_closed_loop
 from rgiwm_common.cli import ArgumentParser, finite_float, int_range, run_cli
 from rgiwm_control.design import ControllerParams
 from rgiwm_control.reference import Profile, Trajectory
-from rgiwm_sim.plant import PlantParams, WheelParams
+from rgiwm_common.plant_params import PlantParams, WheelParams
 
 __all__ = ['RANGES', 'Case', 'make_cases', 'run_cases', 'summarise', 'plot', 'parse_args', 'main']
 

@@ -58,7 +58,8 @@ from rgiwm_control.analysis import analyse, closed_loop_jacobian, run_to
 from rgiwm_control.design import ControllerParams, design, load_controller_params
 from rgiwm_control.law import JointTorqueController
 from rgiwm_control.reference import Scenario, load_scenario
-from rgiwm_sim.plant import Plant, PlantParams, load_plant_params
+from rgiwm_common.plant_params import PlantParams, load_plant_params
+from rgiwm_sim.plant import Plant
 
 __all__ = ['TUNED', 'DEFAULT_GRID', 'Weights', 'Evaluation', 'estimate_vibration_nm',
            'spread_cars', 'Tuner', 'write_controller_file', 'parse_args', 'main']

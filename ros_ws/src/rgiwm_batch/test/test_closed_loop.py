@@ -9,7 +9,8 @@ from rgiwm_batch.closed_loop import RunSpec, metrics_of, run_closed_loop
 from rgiwm_control.design import ControllerParams
 from rgiwm_control.law import make_controller
 from rgiwm_control.reference import Profile, Trajectory
-from rgiwm_sim.plant import Plant, PlantParams, WheelParams
+from rgiwm_common.plant_params import PlantParams, WheelParams
+from rgiwm_sim.plant import Plant
 
 RAMP = {'proposed': Trajectory.from_profile(Profile(final_nm=64.0, ramp_time_s=10.0)),
         'conventional': Trajectory.from_profile(Profile(final_nm=70.0, ramp_time_s=10.0))}

@@ -20,7 +20,7 @@ from rgiwm_batch.closed_loop import RunSpec, metrics_of, run_closed_loop
 from rgiwm_batch.tune import estimate_vibration_nm, main, spread_cars
 from rgiwm_control.design import ControllerParams, load_controller_params
 from rgiwm_control.reference import load_scenario
-from rgiwm_sim.plant import load_plant_params
+from rgiwm_common.plant_params import load_plant_params
 
 SRC = Path(__file__).resolve().parents[2]
 SCENARIO = SRC / 'rgiwm_control' / 'config' / 'paper_start.yaml'

@@ -4,7 +4,8 @@
 (the car: wheels, slip epsilon, time step, encoders), with paper Table III as the defaults,
 and ``load_plant_params``, the one reader of a plant parameter file (rgiwm_sim's
 config/plant.yaml layout). The simulator, the fake car, the bag report and the sweeps all take
-their plant values from here; ``rgiwm_sim.plant`` re-exports these names next to the physics.
+their plant values from here, and only from here (``rgiwm_sim.plant`` holds the physics only;
+tests/test_package_imports.py fails on these names imported from anywhere else).
 """
 
 from __future__ import annotations

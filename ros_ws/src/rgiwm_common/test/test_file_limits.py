@@ -47,7 +47,7 @@ def alias_bomb(node: str, namespace: list[str], field: str, mapping: bool) -> st
 
 READERS = {
     # name: (import + call, node, namespace, field)
-    'plant': ('from rgiwm_sim.plant import load_plant_params as read', 'rgiwm_sim',
+    'plant': ('from rgiwm_common.plant_params import load_plant_params as read', 'rgiwm_sim',
               ['plant', 'wheel'], 'motor_inertia_kgm2'),
     'sim_settings': ('from rgiwm_sim.node import load_sim_config as read', 'rgiwm_sim',
                      ['sim'], 'duration_s'),

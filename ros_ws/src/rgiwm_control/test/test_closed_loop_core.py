@@ -14,7 +14,7 @@ from rgiwm_common.metrics import compare
 from rgiwm_batch.closed_loop import RunSpec, metrics_of, run_closed_loop
 from rgiwm_control.design import ControllerParams
 from rgiwm_control.reference import Profile, Trajectory
-from rgiwm_sim.plant import PlantParams
+from rgiwm_common.plant_params import PlantParams
 
 DURATION_S = 10.0
 #: Sec. IV-B: joint-torque ramp to 64 N m in 10 s (proposed), motor-torque ramp to 70 N m in

@@ -17,7 +17,8 @@ from rgiwm_control.core import FAULTS, ControllerCore, SampleRules
 from rgiwm_control.design import ControllerParams
 from rgiwm_control.law import make_controller
 from rgiwm_control.reference import Profile, Trajectory
-from rgiwm_sim.plant import Plant, PlantParams
+from rgiwm_common.plant_params import PlantParams
+from rgiwm_sim.plant import Plant
 
 T_NS = 1_000_000
 WHEELS = ('rear_left', 'rear_right')

@@ -19,7 +19,8 @@ from rgiwm_control.premesh import (PHASE_FAULT, PHASE_HOLD, PHASE_PRE_MESH, PHAS
                                    REFERENCE_ONSET_S, PreMesh, PreMeshConfig, onset_time_s)
 from rgiwm_control.reference import (Profile, Trajectory, load_scenario,
                                      scenario_from_mapping)
-from rgiwm_sim.plant import Plant, PlantParams, WheelParams
+from rgiwm_common.plant_params import PlantParams, WheelParams
+from rgiwm_sim.plant import Plant
 
 from pathlib import Path
 

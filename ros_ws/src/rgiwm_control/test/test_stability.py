@@ -19,7 +19,8 @@ import pytest
 from rgiwm_control.analysis import analyse, closed_loop_jacobian, run_to
 from rgiwm_control.design import ControllerParams
 from rgiwm_control.law import JointTorqueController
-from rgiwm_sim.plant import Plant, PlantParams
+from rgiwm_common.plant_params import PlantParams
+from rgiwm_sim.plant import Plant
 
 T = 1e-3
 PAPER = ControllerParams()

@@ -63,7 +63,8 @@ from rgiwm_common.contract_ros import qos_profile, to_time_msg
 from rgiwm_common.metrics import CollisionDetector
 from rgiwm_common.noderun import run_node
 from rgiwm_interfaces.msg import GearCollision, WheelGroundTruth, WheelGroundTruthArray
-from rgiwm_sim.plant import Plant, load_plant_params, warm_up
+from rgiwm_common.plant_params import load_plant_params
+from rgiwm_sim.plant import Plant, warm_up
 
 __all__ = ['main', 'FAKE_CAR_NODE']
 

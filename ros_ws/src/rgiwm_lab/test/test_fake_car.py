@@ -245,7 +245,8 @@ def test_plant_file_gives_the_lab_car_the_simulators_car_effects():
     readings as the simulator's Plant of that file, sample by sample (same seed, same step),
     and the inverter's dead time acts inside the plant."""
     from rgiwm_lab.fake_car import make_plant
-    from rgiwm_sim.plant import Plant, load_plant_params
+    from rgiwm_common.plant_params import load_plant_params
+    from rgiwm_sim.plant import Plant
 
     params = FakeCarParams(plant_file=str(CAR_FILE))
     car_plant = make_plant(params)

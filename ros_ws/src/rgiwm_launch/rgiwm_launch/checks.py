@@ -1,6 +1,6 @@
 """Start-up checks across the parameter files of a run. No ROS.
 
-Every file is read by its own validating reader (rgiwm_sim.plant.load_plant_params,
+Every file is read by its own validating reader (rgiwm_common.plant_params.load_plant_params,
 rgiwm_control.design.load_controller_params, rgiwm_control.reference.load_scenario), so a bad
 field in one file is reported as that reader reports it. Then the files are checked against
 each other (issue 9, section 5):
@@ -37,7 +37,7 @@ from rgiwm_common import ParameterError
 from rgiwm_common.loopback import NotLoopbackOnlyError, require_loopback_only
 from rgiwm_control.design import load_controller_node_settings, load_controller_params
 from rgiwm_control.reference import load_scenario
-from rgiwm_sim.plant import load_plant_params
+from rgiwm_common.plant_params import load_plant_params
 from rgiwm_sim.settings import load_sim_config
 
 __all__ = ['check_can_bus', 'check_torque_limits', 'CheckError', 'RunFiles', 'load_run_files',

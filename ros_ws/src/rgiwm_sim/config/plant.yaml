@@ -2,7 +2,7 @@
 # Wakui et al., "Gear Collision Reduction of In-wheel-motor by Joint Torque Control Using
 # Load-side High-resolution Encoder", and the values its section IV-B gives in the text.
 #
-# Read by rgiwm_sim.plant.load_plant_params (docs/model.md): only the `plant` namespace below;
+# Read by rgiwm_common.plant_params.load_plant_params (docs/model.md): only the `plant` namespace below;
 # unknown keys, wrong types and out-of-range values stop the node with the field's name.
 # Layout: top-level fields; `wheel` = the parameters shared by every wheel; one namespace per
 # wheel name (`rear_left`, `rear_right`) overrides single fields for that wheel only, e.g.

@@ -55,17 +55,13 @@ from numba import njit
 from numpy.typing import ArrayLike
 
 from rgiwm_common.layout import FieldLayout
-from rgiwm_common.plant_params import (MAX_DEAD_TIME_PERIODS, ROAD_SURFACES, WHEEL_NAMES,
-                                       PlantParams, WheelParams, load_plant_params,
-                                       plant_params_from_mapping)
+from rgiwm_common.plant_params import MAX_DEAD_TIME_PERIODS, PlantParams, WheelParams
 
 __all__ = [
-    'WheelParams', 'PlantParams', 'Plant', 'load_plant_params', 'plant_params_from_mapping',
-    'magic_formula', 'slip_ratio', 'warm_up',
+    'Plant', 'magic_formula', 'slip_ratio', 'warm_up',
     'deadzone', 'encoder_quantise', 'encoder_quantum_rad', 'quantise', 'advance', 'PlantArrays',
     'encoder_noise_normal', 'encoder_reading', 'encoder_readings', 'ARCSEC_RAD',
-    'PARAM_LAYOUT', 'STATE_LAYOUT', 'BODY_LAYOUT', 'WHEEL_NAMES', 'ROAD_SURFACES',
-    'MAX_DEAD_TIME_PERIODS',
+    'PARAM_LAYOUT', 'STATE_LAYOUT', 'BODY_LAYOUT',
 ]
 
 #: One arcsecond [rad].

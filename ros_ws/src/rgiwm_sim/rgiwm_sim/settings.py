@@ -10,7 +10,7 @@ from pathlib import Path
 
 from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
 from rgiwm_common.batch import RECORDER_BATCH_STEPS_BOUNDS
-from rgiwm_sim.plant import PlantParams, load_plant_params
+from rgiwm_common.plant_params import PlantParams, load_plant_params
 
 __all__ = ['MODES', 'SimSettings', 'load_sim_config']
 

@@ -11,7 +11,8 @@ import pytest
 
 from rgiwm_common.metrics import CollisionDetector
 from rgiwm_sim.lockstep import REASONS, REJECTED_EXIT_CODE, CommandGate
-from rgiwm_sim.plant import Plant, PlantParams
+from rgiwm_common.plant_params import PlantParams
+from rgiwm_sim.plant import Plant
 
 WHEELS = ('rear_left', 'rear_right')
 T_NS = 1_000_000

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq, minimize_scalar
 
-from rgiwm_sim.plant import (Plant, PlantParams, WheelParams, deadzone, encoder_quantise,
-                             magic_formula, slip_ratio)
+from rgiwm_common.plant_params import PlantParams, WheelParams
+from rgiwm_sim.plant import Plant, deadzone, encoder_quantise, magic_formula, slip_ratio
 
 T_S = 1e-3  # default control period [s]
 

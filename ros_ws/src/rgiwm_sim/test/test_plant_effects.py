@@ -17,8 +17,8 @@ import yaml
 from scipy.optimize import minimize_scalar
 
 from rgiwm_common import ParameterError
-from rgiwm_sim.plant import (Plant, PlantParams, WheelParams, encoder_noise_normal,
-                             load_plant_params, magic_formula)
+from rgiwm_common.plant_params import PlantParams, WheelParams, load_plant_params
+from rgiwm_sim.plant import Plant, encoder_noise_normal, magic_formula
 
 Q_20BIT = 2.0 * math.pi / 2 ** 20          # one count [rad], written out on purpose
 ARCSEC = math.pi / 180.0 / 3600.0          # [rad]

@@ -11,7 +11,7 @@ import yaml
 from rclpy.parameter import parameter_dict_from_yaml_file
 
 from rgiwm_common import ParameterError
-from rgiwm_sim.plant import PlantParams, WheelParams, load_plant_params
+from rgiwm_common.plant_params import PlantParams, WheelParams, load_plant_params
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'plant.yaml'
 

@@ -16,7 +16,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from rgiwm_common.metrics import detect_collisions, impacts
-from rgiwm_sim.plant import Plant, PlantParams
+from rgiwm_common.plant_params import PlantParams
+from rgiwm_sim.plant import Plant
 
 T_S = 1e-3
 DURATION_S = 0.7
