@@ -192,7 +192,7 @@ def _radau(duration_s: float, params, rtol: float) -> np.ndarray:
     from scipy.integrate import solve_ivp  # noqa: PLC0415 - scipy only for --accuracy
     w = params.wheels[0]
     jm, jl, k_s, half, g = (w.motor_inertia_kgm2, w.load_inertia_kgm2,
-                            w.joint_stiffness_nm_per_rad, w.backlash_width_rad / 2, w.gear_ratio)
+                            w.joint_stiffness_nm_per_rad, w.half_backlash_rad, w.gear_ratio)
     r, n_f, m = w.tire_radius_m, w.normal_force_n, w.vehicle_mass_share_kg
     b, c, dd, e, eps = w.magic_b, w.magic_c, w.magic_d, w.magic_e, params.slip_epsilon_mps
     period = params.control_period_s
@@ -220,7 +220,7 @@ def _radau(duration_s: float, params, rtol: float) -> np.ndarray:
 def accuracy(args) -> None:
     base = PlantParams.table3()
     w = base.wheels[0]
-    half, g, k_s = w.backlash_width_rad / 2, w.gear_ratio, w.joint_stiffness_nm_per_rad
+    half, g, k_s = w.half_backlash_rad, w.gear_ratio, w.joint_stiffness_nm_per_rad
     d = args.duration
     n = int(round(d / base.control_period_s))
     stamps = np.arange(1, n + 1, dtype=np.int64) * int(round(base.control_period_s * 1e9))

@@ -72,7 +72,7 @@ def analyse_reading(reading: str, t_s: float, **changes):
     law = JointTorqueController(params)
     run_to(plant, law, joint_ramp_nm, t_s)  # ends in phase: the law has answered the sample at t_s
     dtheta = float(plant.torsion_angle_rad()[0])
-    if abs(dtheta) <= 0.5 * plant.params.wheels[0].backlash_width_rad * 1.01:
+    if abs(dtheta) <= plant.params.wheels[0].half_backlash_rad * 1.01:
         return None, dtheta, plant.vehicle_speed_mps()
     if reading == 'naive':
         state = law.state_vector()

@@ -8,7 +8,7 @@ the plant file attached to the run), the joint-torque estimate of the proposed c
 (controller_state), and **estimated** gear collisions.
 
 Why estimated from the encoders' torsion angle (and not left out): the encoders resolve
-2 pi / 2^20 = 6 urad, the backlash gap L = 0.0366 rad is ~6,100 counts wide, so a crossing of
+2 pi / 2^20 = 6 urad, the backlash gap L of Table III is ~6,100 counts wide, so a crossing of
 the gap's border is visible in the encoder angles at every sample; what the encoders cannot
 know is where the gap sits (the angle offset between the two encoders). The estimate takes the
 run's start as the reference: at rest, teeth on the flank the plant file names
@@ -120,7 +120,7 @@ def _wheel_figures(run: CarRun, wheel: str) -> dict[str, Any]:
     if e is not None and len(e) and p is not None:
         stamps = e[:, 0].astype(np.int64)
         d_enc = e[:, 1] - p.gear_ratio * e[:, 2]
-        half = 0.5 * p.backlash_width_rad
+        half = p.half_backlash_rad
         dth = d_enc - d_enc[0] + p.initial_gap_position * half
         cols = detect_collisions(stamps, dth, p.backlash_width_rad)
         t0 = stamps[0]

@@ -153,7 +153,7 @@ def format_pre_mesh(summaries: Mapping[str, PreMeshSummary],
         series = (wheels or {}).get(name)
         true = _true_dtheta_at(series, s.reference_start_s)
         if not math.isnan(true):
-            half = 0.5 * float(series.backlash_width_rad[0])
+            half = float(series.half_backlash_rad[0])
             flank = ('negative flank' if true <= -half else
                      'positive flank' if true >= half else 'in the gap')
             line += f', true dtheta then {true:+.5f} rad ({flank})'

@@ -311,7 +311,7 @@ def _draw_panel(ax, layout: str, key: str, wheel: str, runs: Sequence[RunData],
             plot(t, ref, color='k', lw=lw + 0.4, ls='--', label=f'{run.label}: Ts*')
         elif kind == 'torsion':
             plot(t, s.torsion_angle_rad, color=color, lw=lw, label=f'{run.label}: dtheta')
-            halves.append(0.5 * float(np.nanmax(s.backlash_width_rad)))
+            halves.append(float(np.nanmax(s.half_backlash_rad)))
             cols = m.wheels[wheel].collisions
             if cols:
                 ct = np.array([c.stamp_ns for c in cols]) / NS_PER_S

@@ -271,7 +271,7 @@ def _entities(runs: Sequence[RunData], metrics: Sequence[RunMetrics], roots: Seq
                 out.append((f'{base}/{leaf}', 'line', [c], None, [f'{root}: {name}'], st, val))
             # backlash borders +-L/2 per sample, one entity with two series; drawn once per
             # wheel when the runs share the same L (the paper's case), else per run
-            half = 0.5 * s.backlash_width_rad
+            half = s.half_backlash_rad
             if not any(np.array_equal(half, h) for h in drawn_borders.setdefault(wheel, [])):
                 drawn_borders[wheel].append(half)
                 out.append((f'{base}/backlash_rad', 'line', [[0, 0, 0, 255]] * 2, [1.0] * 2,

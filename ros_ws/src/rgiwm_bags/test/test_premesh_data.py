@@ -42,7 +42,7 @@ def test_summary_of_a_detection():
     st = np.arange(750) * MS
     dth = np.where(st < 650 * MS, 0.0, -0.0188)
     wheels = {'rear_left': SimpleNamespace(gt_stamp_ns=st, torsion_angle_rad=dth,
-                                           backlash_width_rad=np.full(750, 0.0366))}
+                                           half_backlash_rad=np.full(750, 0.5 * 0.0366))}
     (line,) = format_pre_mesh({'rear_left': s}, wheels)
     assert line == ('  rear_left: pre-mesh detected at 0.150 s, dtheta -0.01790 rad; torque '
                     '-1.500 N m (at detection -1.400, largest |Tm| 1.500 N m); reference from '

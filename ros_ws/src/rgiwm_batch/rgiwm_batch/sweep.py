@@ -39,9 +39,12 @@ from rgiwm_common.plant_params import PlantParams, WheelParams
 
 __all__ = ['RANGES', 'Case', 'make_cases', 'run_cases', 'summarise', 'plot', 'parse_args', 'main']
 
+#: Table III's backlash width L [rad] (rgiwm_common.plant_params).
+_L_RAD = WheelParams.backlash_width_rad
+
 #: Parameter -> (low, high, nominal). Nominal = Table III and the paper's conditions.
 RANGES: dict[str, tuple[float, float, float]] = {
-    'backlash_width_rad': (0.5 * 0.0366, 1.5 * 0.0366, 0.0366),
+    'backlash_width_rad': (0.5 * _L_RAD, 1.5 * _L_RAD, _L_RAD),
     'joint_stiffness_nm_per_rad': (300.0, 900.0, 600.0),
     'motor_inertia_kgm2': (0.24, 0.36, 0.3),
     'load_inertia_kgm2': (0.9, 1.36, 1.13),

@@ -36,7 +36,8 @@ from rgiwm_common.plant_params import WheelParams
 __all__ = [
     'Collision', 'CollisionDetector', 'Comparison', 'Impact',
     'PAPER_FIG7', 'RunMetrics', 'VehicleSeries', 'WheelComparison', 'WheelMetrics',
-    'WheelSeries', 'compare', 'compute_run_metrics', 'compute_wheel_metrics', 'contact_state',
+    'WheelSeries', 'compare', 'compute_run_metrics', 'compute_wheel_metrics', 'contact_flank',
+    'contact_state',
     'detect_collisions', 'estimate_vibration_rms', 'high_pass_residual', 'impacts',
     'joint_torque_reference_nm', 'rms', 'transmitted_joint_torque_nm', 'value_at',
     'VIBRATION_CUTOFF_HZ', 'VIBRATION_FILTER_ORDER',
@@ -66,9 +67,23 @@ PAPER_FIG7 = {
 # ---------------------------------------------------------------------------------------------
 # collisions
 
+def contact_flank(torsion_angle_rad: float, half_backlash_rad: float) -> int:
+    """Contact state of one sample: +1 (``dtheta > L/2``, driving flank), -1 (``dtheta <
+    -L/2``, coast flank), 0 in the gap; the borders ``|dtheta| == L/2`` are in the gap (paper
+    eq. 6). The rule of every online use: :class:`CollisionDetector` and the ground truth's
+    ``contact`` field (rgiwm_sim.truth); :func:`contact_state` is its array form (tested
+    equal). ``half_backlash_rad``: L/2 (``WheelParams.half_backlash_rad``)."""
+    if torsion_angle_rad > half_backlash_rad:
+        return 1
+    if torsion_angle_rad < -half_backlash_rad:
+        return -1
+    return 0
+
+
 def contact_state(torsion_angle_rad: ArrayLike, backlash_width_rad: ArrayLike
                   ) -> npt.NDArray[np.int8]:
-    """Contact state per sample: +1 (``dtheta > L/2``), -1 (``dtheta < -L/2``), 0 in the gap.
+    """Contact state per sample: +1 (``dtheta > L/2``), -1 (``dtheta < -L/2``), 0 in the gap
+    (:func:`contact_flank` on arrays).
 
     ``backlash_width_rad`` (L, rad) is a scalar or one value per sample. The borders
     ``|dtheta| == L/2`` are in the gap (paper eq. 6). Raises ValueError for a negative or
@@ -153,6 +168,11 @@ class CollisionDetector:
         return 2.0 * self._half_rad
 
     @property
+    def half_backlash_rad(self) -> float:
+        """L/2 [rad], the threshold of :func:`contact_flank`."""
+        return self._half_rad
+
+    @property
     def count(self) -> int:
         """Number of collisions detected so far."""
         return self._count
@@ -170,12 +190,7 @@ class CollisionDetector:
         """
         if not math.isfinite(torsion_angle_rad):
             raise ValueError('torsion_angle_rad: non-finite value')
-        if torsion_angle_rad > self._half_rad:
-            state = 1
-        elif torsion_angle_rad < -self._half_rad:
-            state = -1
-        else:
-            state = 0
+        state = contact_flank(torsion_angle_rad, self._half_rad)
         previous, self._previous = self._previous, state
         if previous is None or state == 0 or state == previous:
             return None
@@ -376,6 +391,11 @@ class WheelSeries:
     cs_stamp_ns: IntArray
     cs_reference_nm: FloatArray
     cs_estimate_nm: FloatArray
+
+    @property
+    def half_backlash_rad(self) -> FloatArray:
+        """L/2 per ground-truth sample [rad] (the recorded ``backlash_width_rad`` halved)."""
+        return 0.5 * self.backlash_width_rad
 
 
 @dataclass(frozen=True)

@@ -131,6 +131,12 @@ class WheelParams:
     #: 0.16 ms; 0 = off, the torque follows the command at once).
     inverter_lag_time_constant_s: float = field(default=0.0, metadata={'min': 0.0, 'max': 0.1})
 
+    @property
+    def half_backlash_rad(self) -> float:
+        """L/2 [rad]: the gap is ``-L/2 <= dtheta <= L/2`` (eq. 6), the teeth touch beyond it
+        (rgiwm_common.metrics.contact_flank); the one place the half gap is computed."""
+        return 0.5 * self.backlash_width_rad
+
     def tyre_coefficients(self) -> tuple[float, float, float, float]:
         """(B, C, D, E) of eq. (9) in force: the road surface's preset, or magic_b..magic_e."""
         preset = ROAD_SURFACES[self.road_surface]

@@ -8,7 +8,8 @@ import pytest
 
 from rgiwm_common.metrics import (VIBRATION_CUTOFF_HZ, Collision, CollisionDetector, VehicleSeries,
                                   WheelSeries, compare, compute_run_metrics,
-                                  compute_wheel_metrics, contact_state, detect_collisions,
+                                  compute_wheel_metrics, contact_flank, contact_state,
+                                  detect_collisions,
                                   estimate_vibration_rms, high_pass_residual, impacts, rms,
                                   transmitted_joint_torque_nm, value_at)
 from rgiwm_common.plant_params import WheelParams
@@ -23,6 +24,17 @@ def test_contact_state_borders_are_gap():
     assert contact_state(dtheta, L).tolist() == [0, 0, 1, -1, 0, 1, -1]
     # per-sample widths
     assert contact_state([0.01, 0.01], [0.01, 0.03]).tolist() == [1, 0]
+
+
+def test_one_contact_rule_online_and_offline():
+    """contact_flank (the detector's and the ground truth's rule) is contact_state sample by
+    sample, borders included, with the half gap of WheelParams."""
+    half = WheelParams().half_backlash_rad
+    assert half == 0.5 * WheelParams().backlash_width_rad == H
+    dtheta = [-H, H, np.nextafter(H, 1.0), np.nextafter(-H, -1.0), 0.0, 1.0, -1.0,
+              *np.random.default_rng(3).uniform(-2 * H, 2 * H, 200)]
+    assert [contact_flank(float(x), half) for x in dtheta] == contact_state(dtheta, L).tolist()
+    assert CollisionDetector(L).half_backlash_rad == half
 
 
 def test_contact_state_rejects_bad_input():

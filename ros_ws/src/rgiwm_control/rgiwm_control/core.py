@@ -104,7 +104,7 @@ class ControllerCore:
         #: The pre-meshing start (None: none, the run is exactly as without it).
         self.premesh: PreMesh | None = None
         if pre_mesh is not None and pre_mesh.enabled:
-            self.premesh = PreMesh(pre_mesh, 0.5 * params.nominal_backlash_width_rad,
+            self.premesh = PreMesh(pre_mesh, params.nominal_half_backlash_rad,
                                    params.motor_torque_limit_nm)
         #: The torsion angle of the last accepted sample, theta_m - g_n theta_l - offset [rad].
         self.torsion_angle_rad = math.nan
@@ -366,7 +366,7 @@ def warm_up(params: ControllerParams, wheel: str, rules: SampleRules | None = No
     period = rules.period_ns
     trajectory = Trajectory([0.0, 1.0], [0.0, 1.0])
     # at the coast flank: dtheta = -L_n/2 - 1 mrad (below any tolerance's threshold)
-    thm = params.torsion_angle_offset_rad - 0.5 * params.nominal_backlash_width_rad - 1e-3
+    thm = params.torsion_angle_offset_rad - params.nominal_half_backlash_rad - 1e-3
     fed = 0
 
     def feed(core: ControllerCore, k: int, thm_rad: float, thl_rad: float = 0.0) -> None:

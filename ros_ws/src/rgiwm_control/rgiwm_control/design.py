@@ -20,6 +20,7 @@ from pathlib import Path
 
 from rgiwm_common import ParameterError, build_dataclass, flatten, read_ros_parameters
 from rgiwm_common.batch import RECORDER_BATCH_STEPS_BOUNDS
+from rgiwm_common.plant_params import WheelParams
 
 __all__ = ['ControllerParams', 'Gains', 'design', 'sigmoid_x1', 'load_controller_params', 'METHODS',
            'ControllerNodeSettings', 'load_controller_node_settings']
@@ -53,10 +54,12 @@ class ControllerParams:
                                                       metadata={'gt': 0.0, 'max': 1e6})
     #: g_n [1], (0, 100] as the plant's g.
     nominal_gear_ratio: float = field(default=4.1739, metadata={'gt': 0.0, 'max': 100.0})
-    #: L_n: nominal backlash width, motor side [rad] (Table III: 0.0366); the pre-meshing start
-    #: detects contact at dtheta <= -L_n/2 + tolerance (rgiwm_control.premesh). The launcher
-    #: checks it against the plant's backlash_width_rad.
-    nominal_backlash_width_rad: float = field(default=0.0366, metadata={'gt': 0.0, 'max': 1.0})
+    #: L_n: nominal backlash width, motor side [rad] (Table III: the plant's default,
+    #: rgiwm_common.plant_params.WheelParams); the pre-meshing start detects contact at
+    #: dtheta <= -L_n/2 + tolerance (rgiwm_control.premesh). The launcher checks it against
+    #: the plant's backlash_width_rad.
+    nominal_backlash_width_rad: float = field(default=WheelParams.backlash_width_rad,
+                                              metadata={'gt': 0.0, 'max': 1.0})
     #: Calibration of the torsion angle from the two absolute encoders [rad]: the value of
     #: theta_m - g_n theta_l in the middle of the gap (0 in the simulator, where theta_m =
     #: theta_l = 0 is the middle; on a car it is measured once, see docs/control.md).
@@ -99,6 +102,11 @@ class ControllerParams:
     #: within one 0.1 ms period, i.e. it no longer limits anything.
     motor_torque_rate_limit_nm_per_s: float = field(default=100000.0,
                                                     metadata={'gt': 0.0, 'max': 1e7})
+
+    @property
+    def nominal_half_backlash_rad(self) -> float:
+        """L_n/2 [rad]: the nominal half gap (the pre-meshing's contact threshold)."""
+        return 0.5 * self.nominal_backlash_width_rad
 
 
 @dataclass(frozen=True)

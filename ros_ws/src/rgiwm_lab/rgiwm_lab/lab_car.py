@@ -8,8 +8,9 @@ reported like a simulator run: besides the CAN frames it publishes, as node ``/f
 - ``/<wheel>/ground_truth`` (rgiwm_interfaces/WheelGroundTruthArray: ``recorder_batch_steps``
   of the parameter file, 1..100, default 10, consecutive samples per message; the partial batch
   at the end of the run or on SIGINT), ``/vehicle/velocity`` (one per sample) and
-  ``/gear_collisions`` exactly as rgiwm_sim does, stamped with the sample's virtual time
-  ``k * T`` (the same stamps as the bridge's encoder messages: docs/can.md, "Time");
+  ``/gear_collisions`` through the simulator's own publisher (rgiwm_sim.truth), stamped with
+  the sample's virtual time ``k * T`` (the same stamps as the bridge's encoder messages:
+  docs/can.md, "Time");
 - ``/fake_car/diagnostics`` (diagnostic_msgs/DiagnosticArray): steps, frames, the inverters'
   states, faults and counters, and the loop timing (1 Hz wall and once at the end).
 
@@ -43,46 +44,27 @@ from collections.abc import Sequence
 
 import can
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import TwistStamped
 from rclpy.node import Node
-from rclpy.serialization import serialize_message
 
 from rgiwm_can_bridge.codec import FrameCodec
 from rgiwm_can_bridge.codec import warm_up as warm_up_codec
-from rgiwm_lab.fake_car import (FakeCar, LockstepError, SimPlantAdapter, run_lockstep,
-                                       run_realtime)
 from rgiwm_can_bridge.node import profiled
 from rgiwm_can_bridge.params import FakeCarParams, bus_kwargs, load_fake_car_params
 from rgiwm_common import ParameterError
-from rgiwm_common.batch import SampleBatcher
-from rgiwm_common.cdr import (GROUND_TRUTH_VALUES, TWIST_VALUES, checked_order, twist_stamped,
-                              wheel_ground_truth_array)
-from rgiwm_common.contract import (ENCODERS, FAKE_CAR_DIAGNOSTICS, GEAR_COLLISIONS, GROUND_TRUTH,
-                                   VEHICLE_VELOCITY, encoder_subscribers_expected)
+from rgiwm_common.contract import ENCODERS, FAKE_CAR_DIAGNOSTICS, encoder_subscribers_expected
 from rgiwm_common.contract_ros import qos_profile, to_time_msg
-from rgiwm_common.metrics import CollisionDetector
 from rgiwm_common.noderun import run_node
-from rgiwm_interfaces.msg import GearCollision, WheelGroundTruth, WheelGroundTruthArray
 from rgiwm_common.plant_params import load_plant_params
+from rgiwm_lab.fake_car import (FakeCar, LockstepError, SimPlantAdapter, run_lockstep,
+                                run_realtime)
 from rgiwm_sim.plant import Plant, warm_up
+from rgiwm_sim.truth import GroundTruthPublisher
 
 __all__ = ['main', 'FAKE_CAR_NODE']
 
 FAKE_CAR_NODE = '/fake_car'
 EXIT_LOOP_BROKEN = 3
 _DIAG_PERIOD_NS = 1_000_000_000
-def truth_codecs(wheels: Sequence[str]) -> tuple[list, Any]:
-    """The fixed-layout codecs (rgiwm_common.cdr) of each wheel's ground-truth batches (frame
-    id: the wheel) and of the vehicle velocity (frame id ``base_link``), built from the rclpy
-    classes' fields; raises CdrLayoutError when their values are not the ones this module
-    packs."""
-    truth = [wheel_ground_truth_array(w, WheelGroundTruth.get_fields_and_field_types(),
-                                      WheelGroundTruthArray.get_fields_and_field_types())
-             for w in wheels]
-    velocity = twist_stamped('base_link', TwistStamped.get_fields_and_field_types())
-    for codec in truth:
-        checked_order(codec, GROUND_TRUTH_VALUES, 'rgiwm_lab.lab_car')
-    return truth, checked_order(velocity, TWIST_VALUES, 'rgiwm_lab.lab_car')
 
 
 def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -97,112 +79,12 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     return args
 
 
-class _Truth:
-    """Publishes the plant's ground truth of each sample (the rig's instrumentation)."""
-
-    def __init__(self, node: Any, plant: Any, wheels: Sequence[str], period_ns: int,
-                 batch_steps: int) -> None:
-        self._GearCollision, self._WheelGroundTruth = GearCollision, WheelGroundTruth
-        self.plant = plant
-        self.wheels = list(wheels)
-        self.period_ns = period_ns
-        names = list(plant.params.wheel_names)
-        self._index = [names.index(w) for w in self.wheels]
-        self.truth_pubs = [node.create_publisher(WheelGroundTruthArray, GROUND_TRUTH.name(w),
-                                                 qos_profile(GROUND_TRUTH.qos))
-                           for w in self.wheels]
-        self.vehicle_pub = node.create_publisher(TwistStamped, VEHICLE_VELOCITY.name(),
-                                                 qos_profile(VEHICLE_VELOCITY.qos))
-        self.collision_pub = node.create_publisher(GearCollision, GEAR_COLLISIONS.name(),
-                                                   qos_profile(GEAR_COLLISIONS.qos))
-        wp = [plant.params.wheel(w) for w in self.wheels]
-        self._backlash = [p.backlash_width_rad for p in wp]
-        self.detectors = [CollisionDetector(b) for b in self._backlash]
-        self.collisions = [0] * len(self.wheels)
-        # published as their serialized bytes (docs/can.md, "Message path"): the same
-        # messages as the objects rclpy would serialize, without building them
-        truth, self._velocity_codec = truth_codecs(self.wheels)
-        # batch_steps samples per ground-truth message (issue 13; read by the recorder only)
-        self._batchers = [SampleBatcher(c, batch_steps, p.publish)
-                          for c, p in zip(truth, self.truth_pubs)]
-        self._half_backlash = [0.5 * b for b in self._backlash]
-        self._backlash_f = [float(b) for b in self._backlash]
-
-    def warm_up(self) -> None:
-        """The per-sample path once on throw-away state: the plant's accessors of a
-        snapshot, a full batch (and a single sample) packed by each ground-truth codec through
-        a throw-away batcher (the array codec builds its layout per batch size on first use),
-        the velocity codec, a collision event's message serialized; nothing is published."""
-        snap = self.snapshot(0)
-        gap = self._WheelGroundTruth.CONTACT_GAP
-        for batcher in self._batchers:
-            for n in {1, batcher.steps}:
-                scratch = SampleBatcher(batcher.codec, n, lambda data: None)
-                for k in range(n):
-                    scratch.append(k, *(0.0,) * 12, gap)
-        self._velocity_codec.pack(0, float(snap[-1]), 0.0, 0.0, 0.0, 0.0, 0.0)
-        detector = CollisionDetector(self._backlash[0])
-        for k, dth in enumerate((0.0, self._backlash[0])):
-            if detector.update(k * self.period_ns, dth, 1.0) is not None:
-                event = self._GearCollision()
-                event.header.stamp = to_time_msg(0)
-                serialize_message(event)
-
-    def snapshot(self, k: int) -> tuple:
-        """The plant's present state (sample ``k``), copied: cheap, on the loop's path."""
-        p = self.plant
-        return (k, p.motor_angle_rad().copy(), p.load_angle_rad().copy(),
-                p.motor_velocity_radps().copy(), p.load_velocity_radps().copy(),
-                p.torsion_angle_rad().copy(), p.torsional_velocity_radps().copy(),
-                p.joint_torque_nm().copy(), p.motor_torque_nm().copy(), p.slip().copy(),
-                p.friction_coefficient().copy(), p.driving_force_n().copy(),
-                float(p.vehicle_speed_mps()))
-
-    def flush(self) -> None:
-        """The partial ground-truth batches (the end of the run, a stop): no sample lost."""
-        for batcher in self._batchers:
-            batcher.flush()
-
-    def publish(self, k: int) -> None:
-        """Ground truth of sample ``k`` (the plant's present state), stamped ``k * T``."""
-        self.publish_snapshot(self.snapshot(k))
-
-    def publish_snapshot(self, snap: tuple) -> None:
-        """Publish one :meth:`snapshot` (any thread; snapshots in sample order)."""
-        k, thm, thl, wm, wl, dth, dw, ts, tm, slip, mu, fd, speed = snap
-        stamp_ns = k * self.period_ns
-        WGT = self._WheelGroundTruth
-        for j, i in enumerate(self._index):
-            half = self._half_backlash[j]
-            theta_s, dtheta_s = float(dth[i]), float(dw[i])
-            contact = (WGT.CONTACT_POSITIVE if theta_s > half else
-                       WGT.CONTACT_NEGATIVE if theta_s < -half else WGT.CONTACT_GAP)
-            # GROUND_TRUTH_VALUES' order
-            self._batchers[j].append(
-                stamp_ns, float(thm[i]), float(thl[i]), float(wm[i]), float(wl[i]), theta_s,
-                dtheta_s, float(ts[i]), float(tm[i]), float(slip[i]), float(mu[i]),
-                float(fd[i]), self._backlash_f[j], contact)
-            hit = self.detectors[j].update(stamp_ns, theta_s, dtheta_s)
-            if hit is not None:
-                self.collisions[j] += 1
-                event = self._GearCollision()
-                event.header.stamp = to_time_msg(stamp_ns)
-                event.header.frame_id = self.wheels[j]
-                event.wheel = self.wheels[j]
-                event.index = hit.index
-                event.flank = hit.flank
-                event.torsional_velocity_radps = hit.torsional_velocity_radps
-                self.collision_pub.publish(event)
-        self.vehicle_pub.publish(self._velocity_codec.pack(stamp_ns, speed, 0.0, 0.0, 0.0, 0.0,
-                                                           0.0))
-
-
 class _TruthThread:
     """Real time: the ground truth is published by a thread of its own, off the loop's path
     (an rclpy publish costs more than the rest of a step on a loaded machine: measured ~0.2 ms
     each, 3 per step); the loop only queues snapshots. ``close()`` publishes what is left."""
 
-    def __init__(self, truth: _Truth) -> None:
+    def __init__(self, truth: GroundTruthPublisher) -> None:
         self.truth = truth
         self._queue: collections.deque = collections.deque()
         self._cv = threading.Condition()
@@ -237,7 +119,7 @@ class _TruthThread:
 class _LabCar(FakeCar):
     """The fake car whose every sample also goes out as ground truth (and diagnostics)."""
 
-    truth: _Truth
+    truth: GroundTruthPublisher
     diagnostics: Any
 
     def send_encoders(self) -> None:
@@ -286,7 +168,7 @@ class _Diagnostics:
 
 
 def _wait_for_graph(node: Any, executor: Any, stop: Any, wheels: Sequence[str],
-                    truth: _Truth, recorders: int, timeout_s: float) -> None:
+                    truth: GroundTruthPublisher, recorders: int, timeout_s: float) -> None:
     """Until the controllers are armed (encoder subscribers) and the recorders listen."""
     need = encoder_subscribers_expected(recorders)
     deadline = time.monotonic() + timeout_s
@@ -337,8 +219,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             super().__init__(FAKE_CAR_NODE.lstrip('/'))
             params, plant = _build(args)
             holder['params'], holder['plant'] = params, plant
-            self.truth = _Truth(self, plant, params.wheels,
-                                int(round(params.period_s * 1e9)), params.recorder_batch_steps)
+            self.truth = GroundTruthPublisher(self, plant, params.wheels,
+                                              int(round(params.period_s * 1e9)),
+                                              params.recorder_batch_steps, 'rgiwm_lab.lab_car')
             self.diag = _Diagnostics(self, args.mode)
             # before the controllers can arm (docs/architecture.md, "Warm-up before arming")
             holder['codec'] = codec = FrameCodec(params.dbc_file or None, params.wheels)

@@ -170,7 +170,7 @@ def check_pre_mesh_tolerance(files: RunFiles) -> None:
     pre_mesh = getattr(files.scenario, 'pre_mesh', None)
     if pre_mesh is None or not pre_mesh.enabled:
         return
-    half = 0.5 * files.controller.nominal_backlash_width_rad
+    half = files.controller.nominal_half_backlash_rad
     if not pre_mesh.tolerance_rad < half:
         raise CheckError(
             f'{files.scenario_file}: scenario.pre_mesh.tolerance_rad = '

@@ -49,27 +49,23 @@ from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import TwistStamped
-from rgiwm_interfaces.msg import GearCollision, WheelGroundTruth, WheelGroundTruthArray
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from rgiwm_common import ParameterError, build_dataclass
 from rgiwm_common import cdr
-from rgiwm_common.batch import SampleBatcher
 from rgiwm_common.cdr_ros import JointStateReader
 from rgiwm_common.cli import node_file_arguments
 from rgiwm_common.computetime import ComputeTimer
-from rgiwm_common.contract import (CLOCK, ENCODERS, GEAR_COLLISIONS, GROUND_TRUTH,
-                                   MOTOR_TORQUE_COMMAND, SIM_DIAGNOSTICS, VEHICLE_VELOCITY,
+from rgiwm_common.contract import (CLOCK, ENCODERS, MOTOR_TORQUE_COMMAND, SIM_DIAGNOSTICS,
                                    motor_joint, seconds_to_ns)
 from rgiwm_common.contract_ros import qos_profile, to_time_msg
-from rgiwm_common.metrics import CollisionDetector
 from rgiwm_common.noderun import SubscriptionWaiter, drain_publishers, run_node
 from rgiwm_sim.lockstep import REASONS, REJECTED_EXIT_CODE, CommandGate
 from rgiwm_sim.plant import Plant, warm_up
 from rgiwm_sim.settings import SimSettings, load_sim_config
 from rgiwm_sim.schedule import TickSchedule, busy_wait_s_for_policy
+from rgiwm_sim.truth import GroundTruthPublisher
 
 __all__ = ['SimSettings', 'SimNode', 'load_sim_config', 'main']
 
@@ -108,13 +104,13 @@ class SimNode(Node):
         self.period_ns = seconds_to_ns(plant_params.control_period_s)
         self.clock_every = max(1, int(round(settings.clock_period_s
                                             / plant_params.control_period_s)))
-        n = len(self.wheels)
         def pub(msg_type, topic, wheel=None):
             return self.create_publisher(msg_type, topic.name(wheel), qos_profile(topic.qos))
         self._encoder_pubs = [pub(JointState, ENCODERS, w) for w in self.wheels]
-        self._truth_pubs = [pub(WheelGroundTruthArray, GROUND_TRUTH, w) for w in self.wheels]
-        self._vehicle_pub = pub(TwistStamped, VEHICLE_VELOCITY)
-        self._collision_pub = pub(GearCollision, GEAR_COLLISIONS)
+        # The ground truth, the vehicle velocity and the collisions (rgiwm_sim.truth, the lab
+        # car's too): in batches of recorder_batch_steps samples (read by the recorder only).
+        self.truth = GroundTruthPublisher(self, self.plant, self.wheels, self.period_ns,
+                                          settings.recorder_batch_steps, 'rgiwm_sim.node')
         self._clock_pub = pub(Clock, CLOCK)
         self._diag_pub = pub(DiagnosticArray, SIM_DIAGNOSTICS)
         # Raw: the callbacks get the serialized bytes (read by self._readers).
@@ -124,13 +120,9 @@ class SimNode(Node):
                                      qos_profile(MOTOR_TORQUE_COMMAND.qos), raw=True)
             for i, w in enumerate(self.wheels)]
         self._readers = [JointStateReader(cdr.command_codec(w), 'effort') for w in self.wheels]
-        self._detectors = [CollisionDetector(wp.backlash_width_rad) for wp in plant_params.wheels]
-        self._backlash = [wp.backlash_width_rad for wp in plant_params.wheels]
-        self._gear = [wp.gear_ratio for wp in plant_params.wheels]
         # Which commands are applied: the gate (ROS-free, rgiwm_sim.lockstep).
         self.gate = CommandGate(self.wheels, self.period_ns,
                                 lockstep=settings.mode == 'lockstep')
-        self.collisions = [0] * n
         # CPU time of this thread per step (rgiwm_common.computetime): the plant's step and
         # the publication of the step's samples (the commands' reading is not in it).
         self.compute = ComputeTimer()
@@ -138,22 +130,8 @@ class SimNode(Node):
         # names and the frame ids are the constants of the layout. The layouts follow the .msg
         # files through the rclpy classes' fields.
         self._encoder_codecs = [cdr.encoder_codec(w) for w in self.wheels]
-        # The ground truth goes out in batches of recorder_batch_steps samples (issue 13:
-        # read by the recorder only; rgiwm_common.batch).
-        self._truth_batchers = [
-            SampleBatcher(cdr.checked_order(cdr.wheel_ground_truth_array(
-                w, WheelGroundTruth.get_fields_and_field_types(),
-                WheelGroundTruthArray.get_fields_and_field_types()),
-                cdr.GROUND_TRUTH_VALUES, 'rgiwm_sim.node'), settings.recorder_batch_steps,
-                pub_.publish)
-            for w, pub_ in zip(self.wheels, self._truth_pubs)]
-        self._velocity_codec = cdr.checked_order(cdr.twist_stamped(
-            'base_link', fields=TwistStamped.get_fields_and_field_types()), cdr.TWIST_VALUES,
-            'rgiwm_sim.node')
         self._clock_codec = cdr.checked_order(
             cdr.clock(fields=Clock.get_fields_and_field_types()), (), 'rgiwm_sim.node')
-        self._contact = (WheelGroundTruth.CONTACT_GAP, WheelGroundTruth.CONTACT_POSITIVE,
-                         WheelGroundTruth.CONTACT_NEGATIVE)
         self._warm_up()
         self.get_logger().info(
             f'{settings.mode} simulation of {", ".join(self.wheels)}, T = '
@@ -166,32 +144,21 @@ class SimNode(Node):
         and encoder readings (rgiwm_sim.plant.warm_up: numba, compiled here when the cache is
         cold), the codecs of every per-step message (the ground-truth array codec builds its
         layout per batch size on first use: a full batch through a throw-away batcher; nothing
-        is published), a command read on both paths, the gate, a collision event's message
-        and the diagnostics built and serialized, and the compute timer."""
+        is published; rgiwm_sim.truth), a command read on both paths, the gate, a collision
+        event's message and the diagnostics built and serialized, and the compute timer."""
         warm_up(self.plant.params)
         for i, codec in enumerate(self._encoder_codecs):
             codec.pack(0, 0.0, 0.0)
             data = self._readers[i].codec.pack(0, 0.0)
             JointStateReader(self._readers[i].codec, 'effort').read(data)
             deserialize_message(data, JointState)
-            batcher = self._truth_batchers[i]
-            gap = self._contact[0]
-            for n in {1, batcher.steps}:
-                scratch = SampleBatcher(batcher.codec, n, lambda data: None)
-                for k in range(n):
-                    scratch.append(k, *(0.0,) * 12, gap)
+        self.truth.warm_up()
         gate = CommandGate(self.wheels, self.period_ns, lockstep=True)
         gate.open_step(0)
         for i, w in enumerate(self.wheels):
             gate.on_command(i, 0, [motor_joint(w)], [0.0])
         gate.open_step(1)
-        self._velocity_codec.pack(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._clock_codec.pack(0)
-        detector = CollisionDetector(self._backlash[0])
-        for k, dth in enumerate((0.0, self._backlash[0], 0.0, -self._backlash[0])):
-            hit = detector.update(k * self.period_ns, dth, 1.0)
-            if hit is not None:
-                serialize_message(self._collision_event(0, k * self.period_ns, hit))
         timer = ComputeTimer()
         timer.start()
         timer.stop(0)
@@ -232,43 +199,13 @@ class SimNode(Node):
         thm_q, thl_q = thm_q.tolist(), thl_q.tolist()   # Python floats, the same doubles
         for i, pub in enumerate(self._encoder_pubs):
             pub.publish(self._encoder_codecs[i].pack(stamp_ns, thm_q[i], thl_q[i]))
-        p = self.plant
-        thm, thl = p.motor_angle_rad().tolist(), p.load_angle_rad().tolist()
-        wm, wl = p.motor_velocity_radps().tolist(), p.load_velocity_radps().tolist()
-        dth, dw = p.torsion_angle_rad().tolist(), p.torsional_velocity_radps().tolist()
-        ts, tm = p.joint_torque_nm().tolist(), p.motor_torque_nm().tolist()
-        slip, mu = p.slip().tolist(), p.friction_coefficient().tolist()
-        fd = p.driving_force_n().tolist()
-        gap, positive, negative = self._contact
-        for i, batcher in enumerate(self._truth_batchers):
-            half = 0.5 * self._backlash[i]
-            contact = positive if dth[i] > half else negative if dth[i] < -half else gap
-            batcher.append(
-                stamp_ns, thm[i], thl[i], wm[i], wl[i], dth[i], dw[i], ts[i], tm[i], slip[i],
-                mu[i], fd[i], self._backlash[i], contact)
-            hit = self._detectors[i].update(stamp_ns, dth[i], dw[i])
-            if hit is not None:
-                self.collisions[i] += 1
-                self._collision_pub.publish(self._collision_event(i, stamp_ns, hit))
-        self._vehicle_pub.publish(self._velocity_codec.pack(
-            stamp_ns, float(p.vehicle_speed_mps()), 0.0, 0.0, 0.0, 0.0, 0.0))
+        self.truth.publish(k)
         if k % self.clock_every == 0:
             self._clock_pub.publish(self._clock_codec.pack(stamp_ns))
 
-    def _collision_event(self, i: int, stamp_ns: int, hit) -> GearCollision:
-        event = GearCollision()
-        event.header.stamp = to_time_msg(stamp_ns)
-        event.header.frame_id = self.wheels[i]
-        event.wheel = self.wheels[i]
-        event.index = hit.index
-        event.flank = hit.flank
-        event.torsional_velocity_radps = hit.torsional_velocity_radps
-        return event
-
     def flush_batches(self) -> None:
         """The partial ground-truth batches (the end of a run, a stop): no sample is lost."""
-        for batcher in self._truth_batchers:
-            batcher.flush()
+        self.truth.flush()
 
     def publish_diagnostics(self, k: int, wall_s: float) -> None:
         """Counters on /sim/diagnostics."""
@@ -294,7 +231,7 @@ class SimNode(Node):
                 *((f'rejected_{r}', n) for r, n in gate.rejected[i].items()),
                 ('unreadable_commands', gate.unreadable[i]),
                 ('commands_read_fast', reader.fast), ('commands_read_general', reader.general),
-                ('gear_collisions', self.collisions[i]), ('wall_time_s', f'{wall_s:.3f}'))]
+                ('gear_collisions', self.truth.collisions[i]), ('wall_time_s', f'{wall_s:.3f}'))]
             arr.status.append(st)
         arr.status.append(DiagnosticStatus(
             name='rgiwm_sim/compute', hardware_id='rgiwm_sim', message='per step',
@@ -328,7 +265,8 @@ class SimNode(Node):
             missing += [sub.topic_name for sub in self._command_subs
                         if sub.get_publisher_count() < 1]
             if need_rec:
-                missing += [pub.topic_name for pub in (*self._truth_pubs, self._vehicle_pub)
+                missing += [pub.topic_name for pub in (*self.truth.truth_pubs,
+                                                       self.truth.vehicle_pub)
                             if pub.get_subscription_count() < need_rec]
             if not missing or stop:
                 break
@@ -391,7 +329,7 @@ class SimNode(Node):
         self.get_logger().info(
             f'done: {k} steps, {k * self.period_ns * 1e-9:g} s simulated in {wall:.2f} s wall '
             f'(real-time factor {k * self.period_ns * 1e-9 / wall:.2f}x); collisions '
-            + ', '.join(f'{w} {c}' for w, c in zip(self.wheels, self.collisions))
+            + ', '.join(f'{w} {c}' for w, c in zip(self.wheels, self.truth.collisions))
             + '; ' + self._read_counts())
 
     def run_realtime(self, executor, stop) -> None:

@@ -413,7 +413,7 @@ def _pack(wheel: WheelParams) -> np.ndarray:
     """The kernel's parameter vector (PARAM_LAYOUT) of one wheel."""
     values = {f.name: getattr(wheel, f.name) for f in dataclasses.fields(WheelParams)
               if f.name in PARAM_LAYOUT}
-    values['half_gap_rad'] = 0.5 * wheel.backlash_width_rad
+    values['half_gap_rad'] = wheel.half_backlash_rad
     values['tire_enabled'] = 1.0 if wheel.tire_enabled else 0.0
     (values['magic_b'], values['magic_c'], values['magic_d'],
      values['magic_e']) = wheel.tyre_coefficients()
