@@ -40,7 +40,8 @@ import numpy as np  # noqa: E402
 # after the sys.path fallback above
 from rgiwm_common.cli import ArgumentParser, finite_float, int_range  # noqa: E402
 from rgiwm_common.metrics import detect_collisions, impacts  # noqa: E402
-from rgiwm_sim.plant import Plant, PlantParams  # noqa: E402
+from rgiwm_common.plant_params import PlantParams  # noqa: E402
+from rgiwm_sim.plant import Plant  # noqa: E402
 
 T_RAMP_NM_PER_S = 7.0
 T_MAX_NM = 70.0
@@ -121,7 +122,8 @@ def time_stepped(params, duration_s: float, repeats: int,
 _COLD = r'''
 import time, numpy as np
 t0 = time.perf_counter()
-from rgiwm_sim.plant import Plant, PlantParams
+from rgiwm_common.plant_params import PlantParams
+from rgiwm_sim.plant import Plant
 t1 = time.perf_counter()
 p = Plant(PlantParams.table3())
 p.step(np.zeros(2))
@@ -190,7 +192,7 @@ def _radau(duration_s: float, params, rtol: float) -> np.ndarray:
     from scipy.integrate import solve_ivp  # noqa: PLC0415 - scipy only for --accuracy
     w = params.wheels[0]
     jm, jl, k_s, half, g = (w.motor_inertia_kgm2, w.load_inertia_kgm2,
-                            w.joint_stiffness_nm_per_rad, w.backlash_width_rad / 2, w.gear_ratio)
+                            w.joint_stiffness_nm_per_rad, w.half_backlash_rad, w.gear_ratio)
     r, n_f, m = w.tire_radius_m, w.normal_force_n, w.vehicle_mass_share_kg
     b, c, dd, e, eps = w.magic_b, w.magic_c, w.magic_d, w.magic_e, params.slip_epsilon_mps
     period = params.control_period_s
@@ -218,7 +220,7 @@ def _radau(duration_s: float, params, rtol: float) -> np.ndarray:
 def accuracy(args) -> None:
     base = PlantParams.table3()
     w = base.wheels[0]
-    half, g, k_s = w.backlash_width_rad / 2, w.gear_ratio, w.joint_stiffness_nm_per_rad
+    half, g, k_s = w.half_backlash_rad, w.gear_ratio, w.joint_stiffness_nm_per_rad
     d = args.duration
     n = int(round(d / base.control_period_s))
     stamps = np.arange(1, n + 1, dtype=np.int64) * int(round(base.control_period_s * 1e9))

@@ -4,7 +4,8 @@
 (the car: wheels, slip epsilon, time step, encoders), with paper Table III as the defaults,
 and ``load_plant_params``, the one reader of a plant parameter file (rgiwm_sim's
 config/plant.yaml layout). The simulator, the fake car, the bag report and the sweeps all take
-their plant values from here; ``rgiwm_sim.plant`` re-exports these names next to the physics.
+their plant values from here, and only from here (``rgiwm_sim.plant`` holds the physics only;
+tests/test_package_imports.py fails on these names imported from anywhere else).
 """
 
 from __future__ import annotations
@@ -129,6 +130,12 @@ class WheelParams:
     #: Inverter first-order lag tau [s]: dTm/dt = (Tm_cmd - Tm)/tau (1 kHz current loop:
     #: 0.16 ms; 0 = off, the torque follows the command at once).
     inverter_lag_time_constant_s: float = field(default=0.0, metadata={'min': 0.0, 'max': 0.1})
+
+    @property
+    def half_backlash_rad(self) -> float:
+        """L/2 [rad]: the gap is ``-L/2 <= dtheta <= L/2`` (eq. 6), the teeth touch beyond it
+        (rgiwm_common.metrics.contact_flank); the one place the half gap is computed."""
+        return 0.5 * self.backlash_width_rad
 
     def tyre_coefficients(self) -> tuple[float, float, float, float]:
         """(B, C, D, E) of eq. (9) in force: the road surface's preset, or magic_b..magic_e."""

@@ -55,17 +55,13 @@ from numba import njit
 from numpy.typing import ArrayLike
 
 from rgiwm_common.layout import FieldLayout
-from rgiwm_common.plant_params import (MAX_DEAD_TIME_PERIODS, ROAD_SURFACES, WHEEL_NAMES,
-                                       PlantParams, WheelParams, load_plant_params,
-                                       plant_params_from_mapping)
+from rgiwm_common.plant_params import MAX_DEAD_TIME_PERIODS, PlantParams, WheelParams
 
 __all__ = [
-    'WheelParams', 'PlantParams', 'Plant', 'load_plant_params', 'plant_params_from_mapping',
-    'magic_formula', 'slip_ratio', 'warm_up',
+    'Plant', 'magic_formula', 'slip_ratio', 'warm_up',
     'deadzone', 'encoder_quantise', 'encoder_quantum_rad', 'quantise', 'advance', 'PlantArrays',
     'encoder_noise_normal', 'encoder_reading', 'encoder_readings', 'ARCSEC_RAD',
-    'PARAM_LAYOUT', 'STATE_LAYOUT', 'BODY_LAYOUT', 'WHEEL_NAMES', 'ROAD_SURFACES',
-    'MAX_DEAD_TIME_PERIODS',
+    'PARAM_LAYOUT', 'STATE_LAYOUT', 'BODY_LAYOUT',
 ]
 
 #: One arcsecond [rad].
@@ -417,7 +413,7 @@ def _pack(wheel: WheelParams) -> np.ndarray:
     """The kernel's parameter vector (PARAM_LAYOUT) of one wheel."""
     values = {f.name: getattr(wheel, f.name) for f in dataclasses.fields(WheelParams)
               if f.name in PARAM_LAYOUT}
-    values['half_gap_rad'] = 0.5 * wheel.backlash_width_rad
+    values['half_gap_rad'] = wheel.half_backlash_rad
     values['tire_enabled'] = 1.0 if wheel.tire_enabled else 0.0
     (values['magic_b'], values['magic_c'], values['magic_d'],
      values['magic_e']) = wheel.tyre_coefficients()
