@@ -9,13 +9,15 @@
 # Refuses to start (one line, exit 2, nothing left running) when the interface or channel does
 # not exist or is down, or when the bridge sees no encoder samples of every wheel within
 # --encoder-wait s (default 2) after opening the bus; no controller is armed before that
-# (docs/can.md, "The car"). Ctrl-C or SIGTERM stops everything in order: controllers (their last
-# zero-torque command), then the bridge, whose zero-torque frames with Enable = 0 are the last
-# on the bus, then the recorder. Every run is recorded (bag with /can_bridge/diagnostics) and
-# reported (no ground truth on the car: see the report). --dry-run prints what would start.
+# (docs/can.md, "The car"). Ctrl-C or SIGTERM stops everything in order: the bridge first (zero
+# torque with Enable = 0 from its signal on, its zero-torque frames the last on the bus), then
+# the reference, the controllers (their last zero-torque command), the recorder. Every run is
+# recorded (bag with /can_bridge/diagnostics) and reported (no ground truth on the car: see the
+# report). --dry-run prints what would start.
 # --priority fifo: the launcher's layered SCHED_FIFO data path once the run is on (default none;
 # docs/architecture.md). Exit code: the launcher's (docs/architecture.md); 2 bad input or
-# refused; 130 interrupted.
+# refused; 5 a foreign publisher (also one the bridge refused on a wheel's torque commands,
+# even after a Ctrl-C); 130 interrupted.
 set -euo pipefail
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -34,7 +36,7 @@ encoder_wait=2
 dry_run=
 priority=
 
-usage() { sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,20p' "$0" | sed 's/^# \{0,1\}//'; }
 need() { [ $# -ge 2 ] || { echo "car.sh: $1 needs a value (see --help)" >&2; exit 2; }; }
 while [ $# -gt 0 ]; do
     case "$1" in

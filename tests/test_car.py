@@ -4,13 +4,18 @@ zero torque as the last frames on the bus, a recorded and reported run without g
 The car's bus is stood in for by udp_multicast on a group of this test's own, inside the
 private network namespace of scripts/test.sh, with a fake car process started by the test.
 Assertions are on exit codes, lines, and the order of the frames on the bus (the test's own
-listener), never on wall-clock time (the timeouts only keep a hung test from hanging).
+listener), never on wall-clock time (the timeouts only keep a hung test from hanging). The
+Ctrl-C test places each torque frame in the bridge's own sequence (its alive counters) and
+compares it with the frame the bridge names in its log line at the signal: no frame with
+Enable = 1 after that one.
 """
 
 from __future__ import annotations
 
 import os
+import re
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -120,6 +125,12 @@ class _Ear:
         ids = [self.codec.arbitration_id(FrameKind.TORQUE_COMMAND, w) for w in WHEELS]
         self.bus = can.Bus(**bus_kwargs(BusParams('udp_multicast', channel, 0)),   # CAN FD
                            can_filters=[{'can_id': i, 'can_mask': 0x7FF} for i in ids])
+        # a deep socket buffer, so that the ear loses nothing while it waits for the CPU
+        # (python-can keeps its socket private: best effort)
+        try:
+            self.bus._multicast._socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        except (AttributeError, OSError):
+            pass
         self.frames: list[TorqueCommandFrame] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -137,6 +148,19 @@ class _Ear:
         self._stop.set()
         self._thread.join(timeout=5)
         self.bus.shutdown()
+
+
+def _frame_numbers(frames: list[TorqueCommandFrame]) -> list[int]:
+    """Each frame's number in the bridge's sequence of one wheel (0, 1, ...), from the alive
+    counters (the bridge starts at 0 and advances by one per frame): a frame the ear missed
+    is a gap; 16 or more missed in a row cannot be told from fewer (the caller checks the last
+    number against the bridge's own count)."""
+    if not frames:
+        return []
+    out = [frames[0].alive_counter]
+    for a, b in zip(frames, frames[1:]):
+        out.append(out[-1] + ((b.alive_counter - a.alive_counter) % 16 or 16))
+    return out
 
 
 def test_ctrl_c_stops_in_order_with_zero_torque_last_on_the_bus(tmp_path):
@@ -184,11 +208,37 @@ def test_ctrl_c_stops_in_order_with_zero_torque_last_on_the_bus(tmp_path):
     err = ''.join(lines)
     assert p.returncode == 130, err
     assert 'interrupted: the graph was stopped in order' in err
+    # The bridge's own line at its signal: from which of its frames on every frame is zero,
+    # and the state of each wheel just before: not the controllers' stop (their last word,
+    # STOPPED, or their publishers gone): the launcher stopped the bridge first, while the
+    # controllers still commanded (a transient fault of this loaded machine may be in force,
+    # NO_ENCODER, LATE ...). Its last line: how many frames it sent in all.
+    log = next(bags.glob('*_car/logs/can_bridge.log')).read_text()
+    at_signal = re.search(r'SIGINT: zero torque with Enable = 0 on every wheel from here on: '
+                          r'(.*)$', log, re.M)
+    assert at_signal, log[-3000:]
+    marks = {m[0]: (int(m[1]), m[2]) for m in
+             re.findall(r'(\w+) from frame #(\d+) \(was: ([^)]*)\)', at_signal[1])}
+    totals = {m[0]: int(m[1]) for m in re.findall(r'(\w+) (\d+) torque frames in all', log)}
+    assert set(marks) == set(totals) == set(WHEELS), (at_signal[0], totals)
     for w in WHEELS:
         frames = [f for f in ear.frames if f.wheel == w]
+        numbers = _frame_numbers(frames)
+        assert numbers[-1] + 1 == totals[w], \
+            f'{w}: the ear lost 16 frames or more in a row: its frames cannot be placed'
+        first_zero, was = marks[w]
+        assert was not in ('STOPPED', 'PUBLISHER_GONE'), (w, at_signal[0])
+        assert not re.search(rf'{w}: the armed publisher .* left /', log[:at_signal.start()]), \
+            log[-3000:]
+        # Nothing with Enable = 1 from the bridge's first frame after its signal on; the frame
+        # before the signal, as far as the ear heard, carried the controller's torque.
+        after = [f for n, f in zip(numbers, frames) if n >= first_zero]
+        assert after and all(not f.enable and f.torque_nm == 0.0 for f in after), \
+            (w, first_zero, [f for f in after if f.enable][:3])
+        assert any(f.enable for n, f in zip(numbers, frames) if n < first_zero)
+        # The bridge's shutdown frames (3) are the last; nothing with torque after them.
         last_enabled = max(i for i, f in enumerate(frames) if f.enable)
         tail = frames[last_enabled + 1:]
-        # The bridge's shutdown frames (3) are the last; nothing with torque after them.
         assert len(tail) >= 3, (w, frames[-6:])
         assert all(not f.enable and f.torque_nm == 0.0 for f in tail), (w, tail[-6:])
     assert _left_behind(str(bags)) == []

@@ -43,7 +43,10 @@ SAMPLES_START_MARGIN = 2
 EXIT_NOT_HELD = 9
 #: the bridge's safety counters that a healthy run never increments (per wheel)
 _TRIPS = ('TIMEOUT', 'NO_ENCODER')
-_ANSWER_FAULTS = ('LATE', 'UNANSWERED', 'DUPLICATE', 'NON_FINITE', 'OVER_LIMIT', 'MALFORMED')
+#: (FOREIGN_PUBLISHER: commands refused while another publisher than the armed one was on the
+#: wheel's command topic, docs/can.md "Rules in force")
+_ANSWER_FAULTS = ('LATE', 'UNANSWERED', 'DUPLICATE', 'NON_FINITE', 'OVER_LIMIT', 'MALFORMED',
+                  'FOREIGN_PUBLISHER')
 _FRAME_ERRORS = ('ChecksumError', 'DlcError', 'CounterJumpError', 'RepeatedCounterError',
                  'FrameFormatError', 'UnknownFrameError', 'SignalValueError')
 

@@ -14,6 +14,12 @@ Thin wrapper around the pure cores (``codec``, ``safety``, ``params``):
   before it leaves; each ``<wheel>/motor_torque_command`` (JointState, effort = [T_m] N m,
   stamp = the encoder stamp answered) goes through that watchdog, which passes it only if it
   answers one of those samples, fresh and for the first time, and becomes one torque frame;
+- before that, each command goes through the wheel's ``PublisherGuard``: it may pass only while
+  the publisher the wheel armed with is the only one matched on the command topic (the
+  subscription's matched status, read for every command: ~1 us; the graph's endpoint GIDs and
+  node names looked up only when it changes); otherwise zero torque (``FOREIGN_PUBLISHER``,
+  named in the diagnostics and the log; ``PUBLISHER_GONE``; a restart re-arms through the
+  recovery), docs/can.md "Rules in force";
 - ``/can_bridge/diagnostics`` (diagnostic_msgs/DiagnosticArray) every ``diagnostics_period_s``
   with every counter; warnings are logged on state changes and throttled (an idle bus logs once);
 - ``/emergency_stop`` (std_msgs/Bool, latched) and the service
@@ -21,8 +27,13 @@ Thin wrapper around the pure cores (``codec``, ``safety``, ``params``):
   data=true sends zero torque with Enable = 0 to every wheel from the callback itself, then
   holds it until a reset and a fresh stream of valid commands (docs/can.md "Emergency stop");
 - it runs and stops like every rgiwm node (``rgiwm_common.noderun.run_node``: SIGINT/SIGTERM
-  set a flag, the spin loop ends); on stop: the receive thread joined, then zero torque with
-  Enable = 0 to every inverter as the last frames, the bus closed.
+  set a flag, the spin loop ends). **At the signal** (whichever thread sees the flag first: the
+  receive thread within one turn, the command path before the next command) every wheel
+  latches ``SHUTDOWN`` and gets a zero-torque frame with Enable = 0 at once, and from then on
+  every torque frame is zero with Enable = 0 (one log line says from which frame of each
+  wheel); then, in order: the receive thread joined, ``shutdown_zero_frames_n`` zero frames to
+  every inverter as the last frames, the bus closed. Exit 0, or ``EXIT_FOREIGN_PUBLISHER`` (5,
+  as the launcher's code for it) when a foreign publisher was seen on a command topic.
 
 Parameters: one ROS parameter, ``params_file`` (default: the package's config/can_bridge.yaml),
 read by rgiwm's validating loader. Run (after ``source scripts/env.sh``, inside the private
@@ -49,6 +60,8 @@ import numpy as np
 import rclpy
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.event_handler import QoSSubscriptionEventType, UnsupportedEventTypeError
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
@@ -60,8 +73,8 @@ from rgiwm_can_bridge.errors import CodecError
 from rgiwm_can_bridge.fastrecv import FrameSource
 from rgiwm_can_bridge.params import BridgeParams, ParameterError, bus_kwargs, load_bridge_params
 from rgiwm_can_bridge.safety import (BusActivity, CommandWatchdog, EmergencyStop,
-                                     EncoderSampler, FaultReason, TorqueDecision,
-                                     command_fields)
+                                     EncoderSampler, Endpoint, FaultReason, PublisherGuard,
+                                     TorqueDecision, command_fields)
 from rgiwm_can_bridge.sampleclock import SampleClock
 from rgiwm_common.cdr import FixedCodec, command_codec, encoder_codec
 from rgiwm_common.cdr_ros import JointStateReader
@@ -69,9 +82,14 @@ from rgiwm_common.contract import (CAN_BRIDGE_DIAGNOSTICS, EMERGENCY_STOP,
                                    EMERGENCY_STOP_RESET_SERVICE, ENCODERS, MOTOR_TORQUE_COMMAND,
                                    motor_joint)
 from rgiwm_common.contract_ros import topic_qos
-from rgiwm_common.noderun import SubscriptionWaiter, run_node
+from rgiwm_common.noderun import StopFlag, SubscriptionWaiter, run_node
 
-__all__ = ['CanBridge', 'main', 'DATA_QOS']
+__all__ = ['CanBridge', 'main', 'DATA_QOS', 'EXIT_FOREIGN_PUBLISHER']
+
+#: Exit code when a foreign publisher was seen on a wheel's command topic during the run: the
+#: launcher's code for a foreign publisher (rgiwm_launch.policy.EXIT_FOREIGN_PUBLISHER; the
+#: launcher's tests check that the two agree).
+EXIT_FOREIGN_PUBLISHER = 5
 
 #: The 1 kHz topics: reliable, depth 1000 (the contract's, docs/topics.md).
 DATA_QOS = topic_qos(ENCODERS)
@@ -100,9 +118,16 @@ class _Wheel:
     #: deserialize_message for anything else, None for bytes that are no JointState
     command_reader: JointStateReader
     motor_joint: str
+    #: who may command this wheel (the publisher it armed with)
+    guard: PublisherGuard
     publisher: object = None
     subscription: object = None
+    #: the command subscription's matched event (rmw_matched_status_t: current and total
+    #: count), read for every command; None when the middleware has no such event
+    matched_event: object = None
     last_tx_ns: int = 0
+    #: torque frames handed to the bus for this wheel so far (the alive counter's advances)
+    tx_seq: int = 0
     #: lockstep: the encoder publisher has matched every expected reader (no more holding)
     readers_matched: bool = False
     #: lockstep: the sample (stamp ns, serialized) held until the readers are matched
@@ -140,7 +165,8 @@ class CanBridge(Node):
                    sampler=EncoderSampler(w, p.safety.encoder_timeout_s),
                    encoder_codec=encoder_codec(w),
                    command_reader=JointStateReader(command_codec(w), 'effort'),
-                   motor_joint=motor_joint(w))
+                   motor_joint=motor_joint(w),
+                   guard=PublisherGuard(w, MOTOR_TORQUE_COMMAND.name(w)))
             for w in p.wheels]
         self._by_name = {w.name: w for w in self.wheels}
         rx_ids = [self.codec.arbitration_id(FrameKind.ENCODER, w) for w in p.wheels] + \
@@ -178,6 +204,11 @@ class CanBridge(Node):
         self._init_emergency_stop()
         self._stop = threading.Event()
         self._closed = False
+        #: the process's stop signal (run_node's StopFlag, attach_stop); until then a flag
+        #: nobody sets
+        self._stop_flag = StopFlag()
+        #: zero torque for good: the signal has been seen (``_halt``)
+        self._halted = False
         self._rx_thread = threading.Thread(
             target=lambda: profiled('can_bridge_rx', self._rx_loop), name='can_rx', daemon=True)
         self._rx_thread.start()
@@ -194,10 +225,19 @@ class CanBridge(Node):
         for wheel in self.wheels:
             # raw: the bytes as they came (docs/can.md, "Message path"); a message that does
             # not deserialize reaches the watchdog as MALFORMED instead of being dropped
-            wheel.subscription = self.create_subscription(
+            sub = self.create_subscription(
                 JointState, MOTOR_TORQUE_COMMAND.name(wheel.name),
                 lambda data, w=wheel: self._on_command(w, data), topic_qos(MOTOR_TORQUE_COMMAND),
                 raw=True)
+            try:
+                # not added to the executor: read (take_event) on the command path itself
+                with sub.handle:
+                    wheel.matched_event = _rclpy.EventHandle(
+                        sub.handle, QoSSubscriptionEventType.RCL_SUBSCRIPTION_MATCHED)
+            except UnsupportedEventTypeError:
+                wheel.matched_event = None     # the count alone (docs/can.md, Rules in force)
+            with self._state_lock:
+                wheel.subscription = sub
 
     def _listen_when_encoders_seen(self) -> None:
         """Timer (executor thread): subscribe to the commands once every wheel's encoder
@@ -252,7 +292,12 @@ class CanBridge(Node):
         with self._tx_lock:
             if self._closed and not closing:
                 return                 # the shutdown frames are the last ones
+            if decision.enable and (self._halted or self._stop_flag.event.is_set()):
+                # the stop signal came: never Enable = 1 again, whoever decided this frame
+                wheel.counts['zeroed_at_stop'] += 1
+                decision = TorqueDecision(0.0, False, FaultReason.SHUTDOWN)
             try:
+                wheel.tx_seq += 1
                 frame = TorqueCommandFrame(wheel.name, self._tx.next(wheel.cmd_id),
                                            decision.torque_nm, decision.enable)
                 self.bus.send(self.codec.encode(frame), timeout=0.001)
@@ -269,6 +314,8 @@ class CanBridge(Node):
         if fault == wheel.reported_fault:
             return
         wheel.reported_fault = fault
+        if fault is FaultReason.SHUTDOWN:
+            return                     # the stop's own line says it (_halt), for every wheel
         # throttled per wheel, faults and recoveries apart: a flapping wheel cannot flood the
         # log (each call ~0.2 ms of a thread on the loop) nor hide the other wheel's fault;
         # the diagnostics count every latch and recovery
@@ -278,20 +325,89 @@ class CanBridge(Node):
         elif self._log_due(f'fault:{wheel.name}'):
             self.get_logger().warning(f'{wheel.name}: {fault.value}: zero torque')
 
+    # -- who may command a wheel (PublisherGuard) -----------------------------------------
+    def _command_publishers(self, wheel: _Wheel) -> list[Endpoint]:
+        """The graph's publishers on the wheel's command topic (GID, node name)."""
+        return [Endpoint(bytes(i.endpoint_gid),
+                         '' if i.node_name == '_NODE_NAME_UNKNOWN_' else
+                         f'{i.node_namespace.rstrip("/")}/{i.node_name}')
+                for i in self.get_publishers_info_by_topic(MOTOR_TORQUE_COMMAND.name(wheel.name))]
+
+    def _guard(self, wheel: _Wheel) -> FaultReason | None:
+        """The guard's verdict on a command of ``wheel`` taken now (under the state lock):
+        the matched status (one rmw call, ~1 us), the graph only when it changed."""
+        event = wheel.matched_event
+        if event is not None:
+            status = event.take_event()
+            matched, total = status.current_count, status.total_count
+        else:
+            matched, total = wheel.subscription.get_publisher_count(), None
+        return wheel.guard.check(matched, total, time.monotonic_ns(),
+                                 lambda: self._command_publishers(wheel))
+
+    def _log_guard(self, wheel: _Wheel) -> None:
+        """The guard's events, in the log (not throttled: they come only on changes)."""
+        events = wheel.guard.events
+        log = self.get_logger()
+        while events:
+            level, text = events.popleft()
+            # one call site per severity: rclpy's logger refuses a severity change at a site
+            if level == 'info':
+                log.info(text)
+            elif level == 'warning':
+                log.warning(text)
+            else:
+                log.error(text)
+
     # -- commands (executor thread) ------------------------------------------------------------
     def _on_command(self, wheel: _Wheel, data: bytes) -> None:
         """One serialized ``<wheel>/motor_torque_command`` (taken raw)."""
+        if self._halted or self._stop_flag.event.is_set():
+            self._halt()               # the signal came: no command is looked at any more
+            wheel.counts['commands_after_stop'] += 1
+            return
         now_mono = self._safety_now()
         torque, stamp_ns, malformed = command_fields(wheel.command_reader.read(data),
                                                      wheel.motor_joint)
         if stamp_ns is not None:
             self._loop_age(wheel, stamp_ns, time.monotonic_ns())
         # decided and sent under one lock: a frame on the bus always reflects the state in
-        # force when it left, so no enabled frame can follow a fault's first zero frame
+        # force when it left, so no enabled frame can follow a fault's first zero frame; the
+        # guard first: a command of a foreign publisher is refused before it is validated
         with self._state_lock:
-            decision = wheel.watchdog.on_command(torque, stamp_ns, now_mono, malformed)
+            refused = self._guard(wheel)
+            decision = wheel.watchdog.on_command(torque, stamp_ns, now_mono, malformed,
+                                                 refused=refused)
             self._send_torque(wheel, decision, now_mono)
+        if wheel.guard.events:
+            self._log_guard(wheel)
         self._report_fault(wheel)
+
+    # -- the stop signal -------------------------------------------------------------------
+    def attach_stop(self, stop: StopFlag) -> None:
+        """The process's stop flag (run_node's): from the moment it is set, zero torque."""
+        self._stop_flag = stop
+
+    def _halt(self) -> None:
+        """The stop signal: ``SHUTDOWN`` latched on every wheel and a zero-torque frame with
+        Enable = 0 to each at once; from now on every frame is zero (``_send_torque``). One log
+        line names, per wheel, the number of its first frame after the signal (frames counted
+        from 0 since the start, the alive counter's advances) and the state before it."""
+        with self._state_lock:
+            if self._halted:
+                return
+            self._halted = True
+            now_mono = self._safety_now()
+            marks = []
+            for wheel in self.wheels:
+                was = wheel.watchdog.fault
+                decision = wheel.watchdog.force(FaultReason.SHUTDOWN)
+                marks.append(f'{wheel.name} from frame #{wheel.tx_seq} (was: '
+                             f'{was.name if was is not None else "torque enabled"})')
+                self._send_torque(wheel, decision, now_mono)
+        self.get_logger().info(
+            f'{self._stop_flag.signal_name or "stop"}: zero torque with Enable = 0 on every '
+            f'wheel from here on: {", ".join(marks)}')
 
     # -- receive (own thread) --------------------------------------------------------------
     def _rx_loop(self) -> None:
@@ -311,6 +427,8 @@ class CanBridge(Node):
             now_mono = self._safety_now()
             # This thread is also the watchdog's clock: nothing may end it but close().
             try:
+                if not self._halted and self._stop_flag.event.is_set():
+                    self._halt()       # the signal: zero torque now, not after the drain
                 if msg is not None:
                     self._handle(msg, now_mono)
                 # On every turn, not in _periodic: in lockstep now_mono is virtual time, which
@@ -390,9 +508,17 @@ class CanBridge(Node):
     def _periodic(self, now_mono: int, fault_period_ns: int) -> None:
         for wheel in self.wheels:
             with self._state_lock:
+                if wheel.subscription is not None and not self._halted:
+                    # a foreign publisher or the armed one gone is latched when it happens,
+                    # not only at the next command
+                    refused = self._guard(wheel)
+                    if refused is not None and wheel.watchdog.fault is not refused:
+                        wheel.watchdog.force(refused)
                 fault = wheel.watchdog.check(now_mono)
                 if fault is not None and now_mono - wheel.last_tx_ns >= fault_period_ns:
                     self._send_torque(wheel, TorqueDecision(0.0, False, fault), now_mono)
+            if wheel.guard.events:
+                self._log_guard(wheel)
             self._report_fault(wheel)
         idle = self._bus_activity.idle(time.monotonic_ns())
         if idle != self._idle:
@@ -502,6 +628,15 @@ class CanBridge(Node):
             values.update(dict(wheel.counts))
             values['fault'] = fault.name if fault else 'NONE'
             values['emergency_stop_held'] = int(wheel.watchdog.estop_held)
+            guard = wheel.guard
+            values.update({f'publisher_{k}': v for k, v in dict(guard.counts).items()})
+            values['publishers_matched'] = guard.matched
+            values['armed_publisher'] = str(guard.armed) if guard.armed is not None else 'none'
+            if guard.gone:
+                values['armed_publisher'] += ' (gone)'
+            values['foreign_publishers'] = ', '.join(str(e) for e in guard.foreign) or 'none'
+            if fault is FaultReason.FOREIGN_PUBLISHER:
+                st.message += ': ' + values['foreign_publishers']
             ages, wheel.ages_ns = wheel.ages_ns, []
             if ages:
                 a = np.asarray(ages, dtype=np.float64) / 1e6
@@ -520,22 +655,40 @@ class CanBridge(Node):
         self._diag_pub.publish(arr)
 
     # -- shutdown --------------------------------------------------------------------------
+    def exit_code(self) -> int:
+        """0, or EXIT_FOREIGN_PUBLISHER (with an ``error:`` line naming them) when a foreign
+        publisher was seen on a command topic this run."""
+        seen = [w for w in self.wheels if w.guard.foreign_seen_ever]
+        if not seen:
+            return 0
+        print(f'error: can_bridge: a foreign publisher was seen on the torque commands of '
+              f'{", ".join(w.name for w in seen)} (zero torque for every command taken while '
+              f'it was there; the log names it); exit code {EXIT_FOREIGN_PUBLISHER}',
+              file=sys.stderr, flush=True)
+        return EXIT_FOREIGN_PUBLISHER
+
     def close(self) -> None:
         """Stop the receive thread, send zero torque to every inverter, close the bus; the
         final diagnostics (whole-run figures) go out after the last frame."""
         if self._closed:
             return
+        self._halt()                   # zero torque first (done already at a signal)
         self._closed = True
         self._stop.set()
         self._rx_thread.join(timeout=2.0)
         now_mono = self._safety_now()
+        decision = TorqueDecision(0.0, False, FaultReason.SHUTDOWN)
         for wheel in self.wheels:
-            with self._state_lock:
-                decision = wheel.watchdog.force(FaultReason.SHUTDOWN)
             for _ in range(self.params.shutdown_zero_frames_n):
                 self._send_torque(wheel, decision, now_mono, closing=True)
         self._source.close()
         self.bus.shutdown()
+        self.get_logger().info('bus closed: ' + ', '.join(
+            f'{w.name} {w.tx_seq} torque frames in all' for w in self.wheels))
+        for wheel in self.wheels:
+            if wheel.matched_event is not None:
+                wheel.matched_event.destroy_when_not_in_use()
+                wheel.matched_event = None
         try:
             self._publish_diagnostics(final=True)
         except Exception as err:  # noqa: BLE001 - the frames are out; report and go on
@@ -584,6 +737,7 @@ def _command_loop(node: CanBridge, executor, stop) -> int:
     executor costs ~10x a command's own work; measured: ~30 % of this thread), the executor
     only every ``_EXECUTOR_PERIOD_S`` for the timers. A ParameterError of a timer (the bridge
     refusing a bus without encoders) ends the run with exit 2 (run_node)."""
+    node.attach_stop(stop)
     waiter = None
     next_spin = 0.0
     while not stop:
@@ -604,7 +758,8 @@ def _command_loop(node: CanBridge, executor, stop) -> int:
         if now >= next_spin:
             next_spin = now + _EXECUTOR_PERIOD_S
             executor.spin_once(timeout_sec=0.0)
-    return 0
+    node._halt()
+    return node.exit_code()
 
 
 def profiled(name: str, run):

@@ -31,6 +31,17 @@ Every fault ends in zero torque with Enable = 0:
   then every wheel's ``CommandWatchdog`` still holds zero torque (fault ``EMERGENCY_STOP``)
   until ``recovery_good_commands_n`` valid answering commands arrived *after* the reset.
   data=false is counted and otherwise ignored (see the class doc).
+- ``PublisherGuard``: who may command a wheel. The wheel arms with the one publisher matched on
+  its command topic when its first command arrives (GID and node name); from then on a
+  command may pass only while that publisher is the only one matched or listed on the topic
+  (docs/can.md, "Rules in force"). Anything else holds zero torque before the watchdog
+  validates the command (``CommandWatchdog.on_command(refused=...)``): another publisher
+  (``FOREIGN_PUBLISHER``, named), the armed one gone (``PUBLISHER_GONE``), a new publisher of
+  the armed node after it (a restart: re-armed, ``PUBLISHER_CHANGED``, then the normal
+  recovery). ROS DDS matches a writer with the reader before any of its data can be taken, so
+  at the moment a command is taken every publisher that could have sent it is counted in the
+  subscription's matched publishers; the guard needs no publisher identity on the message
+  (rclpy's message info has none).
 """
 
 from __future__ import annotations
@@ -46,7 +57,7 @@ from rgiwm_can_bridge.codec import TORQUE_LSB_NM, EncoderFrame, MultiTurnUnwrapp
 __all__ = ['SafetyParams', 'FaultReason', 'TorqueDecision', 'ZERO_TORQUE', 'CommandWatchdog',
            'command_fields',
            'EncoderSample', 'EncoderSampler', 'BusActivity', 'EmergencyStop',
-           'MAX_FRAME_TORQUE_NM',
+           'Endpoint', 'gid_text', 'PublisherGuard', 'MAX_FRAME_TORQUE_NM',
            'TIMEOUT_MIN_S', 'TIMEOUT_MAX_S']
 
 #: Largest torque the TorqueCommand signal can carry (int16 * 0.01 N m).
@@ -104,6 +115,14 @@ class FaultReason(str, enum.Enum):
     #: it accepted): zero torque, latched, counted apart from UNANSWERED so that the normal
     #: end of a run is not reported as a fault
     STOPPED = 'the controller stopped (its last zero-torque command)'
+    #: PublisherGuard: a publisher other than the armed one on the wheel's command topic
+    FOREIGN_PUBLISHER = 'foreign publisher on the command topic (only the armed one may command)'
+    #: PublisherGuard: the armed publisher left the command topic (a new one must arm)
+    PUBLISHER_GONE = 'the armed command publisher left'
+    #: PublisherGuard: a new publisher of the armed node (a restart) re-armed: zero torque
+    #: until a fresh stream of valid commands (or while it is being identified)
+    PUBLISHER_CHANGED = ('the command publisher changed (re-armed: a fresh stream of valid '
+                         'commands first)')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -196,11 +215,19 @@ class CommandWatchdog:
         return None
 
     def on_command(self, torque_nm: float, stamp_ns: int | None, now_ns: int,
-                   malformed: bool = False) -> TorqueDecision:
+                   malformed: bool = False,
+                   refused: FaultReason | None = None) -> TorqueDecision:
         """Validate one command (``stamp_ns``: its header stamp, the sample it answers); return
-        the torque to send for it (zero while faulted)."""
+        the torque to send for it (zero while faulted). ``refused``: the command may not pass
+        whatever it says (``PublisherGuard``: its publisher is not the armed one alone): that
+        reason is counted and latched, zero torque, the command is not validated (it answers
+        no sample and counts towards no recovery)."""
         self.counts['commands'] += 1
         self.check(now_ns)
+        if refused is not None:
+            self.counts[refused.name] += 1
+            self._latch(refused)
+            return self._zero()
         reason = FaultReason.MALFORMED if malformed else self._answer_fault(stamp_ns, now_ns)
         if (reason is FaultReason.UNANSWERED and torque_nm == 0.0 and stamp_ns is not None
                 and stamp_ns - 1 in self._samples):
@@ -402,3 +429,240 @@ class EmergencyStop:
         n = self._watchdogs[0].params.recovery_good_commands_n if self._watchdogs else 0
         return True, (f'emergency stop reset after {held_s:.3f} s; each wheel stays at zero '
                       f'torque until {n} valid commands in a row')
+
+
+def gid_text(gid: bytes) -> str:
+    """An endpoint GID as ``ros2 topic info -v`` prints it: ``01.0f.7f.01....``."""
+    return '.'.join(f'{b:02x}' for b in gid)
+
+
+@dataclasses.dataclass(frozen=True)
+class Endpoint:
+    """One publisher on a topic as the ROS graph lists it: its GID (unique to the writer: a
+    restarted process has a new one, whatever its node name) and the fully qualified name of its
+    node ('' while the graph does not know it yet: Fast DDS lists an endpoint ~0.2 ms after it
+    matched, its node's name 20-80 ms later, measured here)."""
+
+    gid: bytes
+    node: str = ''
+
+    def __str__(self) -> str:
+        return f'{self.node or "?"} (gid {gid_text(self.gid)})'
+
+
+class PublisherGuard:
+    """Who may command one wheel: the publisher it armed with, and nobody else.
+
+    ``check(matched, total, now_ns, lookup)`` is asked before each command of the wheel is
+    validated (and by the bridge's receive thread in its periodic checks, every 0.5 ms, so that
+    a change is latched even when no command comes). ``matched``: the command subscription's
+    matched publisher count now; ``total``: the number of publishers it ever matched (the
+    matched event's ``total_count``: a publisher that matched and left between two checks
+    still shows; None when the middleware has no such event); ``lookup()``: the graph's
+    publishers on the topic (Endpoints), called only when ``(matched, total)`` changed since
+    the last call or, while the last answer could not decide (an endpoint not listed or not
+    named yet), at most every ``retry_ns`` (the fast path is two integer comparisons).
+    ``now_ns``: any monotonic clock.
+    Returns None when a command taken now may pass, else the FaultReason the watchdog must
+    latch for it (zero torque).
+
+    The rules (docs/can.md, "Rules in force"):
+
+    - **arming**: the first time exactly one publisher is matched and listed, the wheel arms
+      with it (its GID; its node name as soon as the graph knows it), counted ``armings``.
+      Before that: ``NO_COMMAND``.
+    - **one owner**: while armed, a command passes only while the armed publisher is the only
+      one matched, no other matched since the last check, and the graph (looked at when the
+      match status changes) lists no other on the topic. Another one (two matched, another
+      listed, or one that matched and left between two checks): ``FOREIGN_PUBLISHER`` for
+      every command while it is there, named in
+      ``foreign`` and in an event; counted ``foreign_seen`` (once per appearance). When it is
+      gone (the armed one alone again) commands pass the guard and the watchdog's normal
+      recovery (a fresh stream of valid commands) gives the torque back. An endpoint once
+      foreign never arms.
+    - **restart**: the armed publisher gone (no publisher matched): ``PUBLISHER_GONE``,
+      counted ``gone``. A new single publisher then re-arms only if its node is the armed
+      one's (a restarted controller; ``PUBLISHER_CHANGED`` latched once, so that its torque
+      comes only after the watchdog's recovery; counted ``rearmings``); until its node name is
+      known, ``PUBLISHER_CHANGED``; a publisher of another node is ``FOREIGN_PUBLISHER``.
+
+    ``events``: (level 'info' | 'warning' | 'error', text) for the log, appended on every
+    change; the node takes them out. ``foreign_seen_ever``: any foreign publisher this run
+    (the bridge's exit code).
+    """
+
+    def __init__(self, wheel: str, topic: str, retry_ns: int = 10_000_000) -> None:
+        self.wheel = wheel
+        self.topic = topic
+        self._retry_ns = retry_ns
+        self.armed: Endpoint | None = None
+        #: the armed publisher left (it is kept: a new one must be of its node)
+        self.gone = False
+        self.foreign: tuple[Endpoint, ...] = ()
+        self.counts: collections.Counter[str] = collections.Counter()
+        for key in ('armings', 'rearmings', 'foreign_seen', 'gone', 'lookups'):
+            self.counts[key] = 0
+        self.events: collections.deque[tuple[str, str]] = collections.deque()
+        self.matched = 0
+        self._key: tuple[int, int | None] | None = None
+        self._armed_total: int | None = None
+        self._retry_at: int | None = None
+        self._reason: FaultReason | None = FaultReason.NO_COMMAND
+        self._once: FaultReason | None = None
+        self._refused_gids: set[bytes] = set()
+        self._in_foreign = False
+        self._announced: tuple[Endpoint, ...] | None = None
+
+    @property
+    def foreign_seen_ever(self) -> bool:
+        return self.counts['foreign_seen'] > 0
+
+    def check(self, matched: int, total: int | None, now_ns: int, lookup) -> FaultReason | None:
+        """The verdict on a command taken now (see the class doc)."""
+        if ((matched, total) != self._key
+                or (self._retry_at is not None and now_ns >= self._retry_at)):
+            pubs = tuple(lookup())         # first: if it raises, the next check asks again
+            self.counts['lookups'] += 1
+            self._key = (matched, total)
+            self.matched = matched
+            self._retry_at = None
+            self._decide(matched, total, pubs, now_ns)
+        once = self._once
+        if once is not None:
+            self._once = None
+            return once
+        return self._reason
+
+    # -- the rules ---------------------------------------------------------------------------
+    def _say(self, level: str, text: str) -> None:
+        self.events.append((level, f'{self.wheel}: {text}'))
+
+    def _retry(self, now_ns: int) -> None:
+        self._retry_at = now_ns + self._retry_ns
+
+    def _set_foreign(self, foreign: tuple[Endpoint, ...], matched: int, now_ns: int,
+                     why: str = '') -> None:
+        """A foreign publisher is there: zero torque while it is (``_reason``)."""
+        if not self._in_foreign:
+            self._in_foreign = True
+            self.counts['foreign_seen'] += 1
+        self._reason = FaultReason.FOREIGN_PUBLISHER
+        self.foreign = foreign
+        self._refused_gids.update(p.gid for p in foreign)
+        owner = 1 if self.armed is not None and not self.gone else 0
+        if any(not p.node for p in foreign) or matched - owner > len(foreign):
+            self._retry(now_ns)                # not all listed or named yet: name them later
+        if foreign != self._announced:
+            self._announced = foreign
+            self._say_foreign(', '.join(str(p) for p in foreign) or 'a publisher not listed '
+                              'yet', why, matched)
+
+    def _say_foreign(self, who: str, why: str, matched: int) -> None:
+        armed = f'armed: {self.armed}' if self.armed is not None else 'none armed yet'
+        self._say('error', f'FOREIGN PUBLISHER on {self.topic}: {who}{why} ({matched} '
+                           f'matched; {armed}): zero torque while it is there')
+
+    def _no_foreign(self) -> None:
+        self._in_foreign = False
+        self.foreign = ()
+        self._announced = None
+
+    def _arm(self, cand: Endpoint, total: int | None) -> None:
+        rearm = self.armed is not None
+        old = self.armed
+        self.armed = cand
+        self.gone = False
+        self._armed_total = total
+        self._reason = None
+        self._no_foreign()
+        if rearm:
+            self.counts['rearmings'] += 1
+            self._once = FaultReason.PUBLISHER_CHANGED
+            self._say('warning', f're-armed with {cand} on {self.topic} (the node of {old}, '
+                                 'restarted): zero torque until a fresh stream of valid '
+                                 'commands')
+        else:
+            self.counts['armings'] += 1
+            self._say('info', f'armed with {cand} on {self.topic}: only it may command this '
+                              'wheel' + ('' if cand.node else ' (its node: when the graph '
+                                         'knows it)'))
+
+    def _decide(self, matched: int, total: int | None, pubs: tuple[Endpoint, ...],
+                now_ns: int) -> None:
+        armed = self.armed
+        if armed is not None and not self.gone:
+            others = tuple(p for p in pubs if p.gid != armed.gid)
+            listed = len(others) < len(pubs)
+            if listed and not armed.node:          # its name has come: record it, say so
+                named = next(p for p in pubs if p.gid == armed.gid)
+                if named.node:
+                    self.armed = armed = named
+                    self._say('info', f'the armed publisher is {armed}')
+            if matched == 0:
+                self.gone = True
+                self.counts['gone'] += 1
+                self._reason = FaultReason.PUBLISHER_GONE
+                self._no_foreign()
+                self._say('warning', f'the armed publisher {armed} left {self.topic}: zero '
+                                     'torque; only a new publisher of its node may arm, through '
+                                     'a fresh stream of valid commands')
+                return
+            if matched == 1 and not others and listed:
+                new_match = (total is not None and self._armed_total is not None
+                             and total > self._armed_total)
+                if self._reason is FaultReason.FOREIGN_PUBLISHER:
+                    self._say('info', f'foreign publisher gone from {self.topic}: only '
+                                      f'{armed} again; torque after a fresh stream of valid '
+                                      'commands')
+                elif new_match:
+                    # matched and left between two checks: it may have sent a command; latched
+                    # once (this command), then the armed one's fresh stream recovers
+                    self.counts['foreign_seen'] += 1
+                    self._once = FaultReason.FOREIGN_PUBLISHER
+                    self._say_foreign('a publisher that matched and left before it could be '
+                                      'identified', '', matched)
+                self._armed_total = total
+                self._reason = None
+                self._no_foreign()
+                if not armed.node:
+                    self._retry(now_ns)
+                return
+            if matched == 1 and not listed and len(others) == 1:
+                # replaced between two checks (gone and a new one): the restart rules below
+                self.gone = True
+                self.counts['gone'] += 1
+                self._say('warning', f'the armed publisher {armed} left {self.topic}: zero '
+                                     'torque')
+            elif matched == 1 and not pubs:
+                self._retry(now_ns)                # not listed (yet): decide when it is
+                return
+            else:
+                self._set_foreign(others, matched, now_ns)
+                return
+        # not armed: never yet, or the armed one left
+        if matched == 0:
+            self._reason = (FaultReason.PUBLISHER_GONE if self.gone
+                            else FaultReason.NO_COMMAND)
+            self._no_foreign()
+            return
+        if matched == 1 and len(pubs) == 1 and pubs[0].gid not in self._refused_gids:
+            cand = pubs[0]
+            if armed is None:
+                self._arm(cand, total)
+                if not cand.node:
+                    self._retry(now_ns)
+            elif not cand.node:
+                self._reason = FaultReason.PUBLISHER_CHANGED     # who is it? ask again soon
+                self._retry(now_ns)
+            elif cand.node == armed.node:
+                self._arm(cand, total)
+            else:
+                self._set_foreign((cand,), matched, now_ns,
+                                  why=f' (not of {armed.node}, the armed node, which left)')
+            return
+        if matched == 1 and not pubs:
+            self._reason = (FaultReason.PUBLISHER_CHANGED if self.gone
+                            else FaultReason.NO_COMMAND)
+            self._retry(now_ns)
+            return
+        self._set_foreign(pubs, matched, now_ns)

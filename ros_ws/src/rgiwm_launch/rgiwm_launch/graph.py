@@ -273,12 +273,17 @@ def _can_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanCo
          '--wheels', *wheels, '--topics', *topics, '--latched', *latched, '--attach', *files),
         RECORDER_NODE, stop_rank=4, echo=('recorder: closed', 'error', 'Error'),
         stop_timeout_s=30.0, rt_rank=rank(1))]
+    # The car's stop begins with the bridge (rank 0): zero torque with Enable = 0 from its
+    # signal on, before anything else stops; stopped after the controllers, the bridge had kept
+    # passing their torque while the reference and the controllers stopped (329 enabled frames
+    # in the 658 ms after a Ctrl-C). The lab keeps the bridge after the controllers: its fake
+    # car (rank 0, the driver) stops first, and with it the torque.
     procs.append(ProcessSpec(
         'can_bridge',
         (executable('rgiwm_can_bridge', 'can_bridge_node'), '--ros-args',
          '-p', f'params_file:={can.bridge_params}'),
-        CAN_BRIDGE_NODE, stop_rank=3, echo=('error', 'Error', 'refus'), rt_rank=rank(3),
-        rt_threads='data'))
+        CAN_BRIDGE_NODE, stop_rank=3 if lab else 0, echo=('error', 'Error', 'refus'),
+        rt_rank=rank(3), rt_threads='data'))
     # Lab: the reference's time is the plant's virtual time (use_sim_time without a /clock:
     # t = 0, the stamp of sample 0). Car: wall time, like the bridge's stamps there.
     procs.append(ProcessSpec(
@@ -332,7 +337,10 @@ def car_graph(run: RunConfig, executable: Callable[[str, str], str], can: CanCon
     every wheel (``encoders_before_commands_s``; none within that time: it exits 2), and a
     controller arms only once the hardware side listens to its commands: so no controller is
     armed before the encoders are seen. The run ends ``duration_s`` (wall) after every
-    controller armed, or on SIGINT/SIGTERM; the stop order is the lab's.
+    controller armed, or on SIGINT/SIGTERM. Stop order: the CAN bridge first (from its signal
+    on every torque frame is zero with Enable = 0; its last frames are zero torque, then its
+    final diagnostics), then the reference, the controllers (their last zero-torque command
+    reaches only the recorder), the recorder last.
     """
     return _can_graph(run, executable, can, lab=False)
 

@@ -12,13 +12,17 @@ N    the driver exited with code N (1..125): the simulator's own verdict, passed
      the bag is complete, its physics may be wrong)
 4    another process of the graph ended unexpectedly or failed (recorder killed, ENOSPC, a
      controller crashed, a process that did not stop when asked, an incomplete bag)
-5    a foreign publisher on one of the graph's topics
+5    a foreign publisher on one of the graph's topics: seen by the launcher, or by the CAN
+     bridge on a wheel's torque commands (its own exit code 5, rgiwm_can_bridge.node.
+     EXIT_FOREIGN_PUBLISHER); a foreign publisher outranks an interruption (130): a car run
+     stopped with Ctrl-C after one was seen exits 5
 6    start-up failed: the recorder (or a controller) did not become ready in time
 130  interrupted (SIGINT / SIGTERM to the launcher): the graph was stopped in order
 ==== =====================================================================================
 
 The first failure decides the code; later ones (processes that fail while being stopped
-because of it) are reported but do not change it.
+because of it) are reported but do not change it, except that a foreign publisher (5) reported
+by a process when it stops replaces an interruption (130).
 """
 
 from __future__ import annotations
@@ -33,7 +37,8 @@ __all__ = ['EXIT_OK', 'EXIT_BAD_INPUT', 'EXIT_PROCESS_FAILED', 'EXIT_FOREIGN_PUB
            'EXIT_STARTUP', 'EXIT_INTERRUPTED', 'Failure', 'describe_status',
            'foreign_publishers', 'ForeignPublisher', 'driver_failure', 'process_failure',
            'stop_failure', 'foreign_failure', 'startup_failure', 'SEPARATE_RUNS_HINT',
-           'bag_problem', 'UNKNOWN_NODE', 'unidentified_topics', 'unidentified_failure']
+           'bag_problem', 'UNKNOWN_NODE', 'unidentified_topics', 'unidentified_failure',
+           'foreign_exit_failure', 'refusal_failure']
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
@@ -84,6 +89,12 @@ def process_failure(name: str, returncode: int, log: str, phase: str) -> Failure
 def refusal_failure(name: str, log: str) -> Failure:
     """A process that refused to run (exit 2: bad input, or the CAN bridge finding no encoder
     samples on the bus): exit 2 with its own one-line reason (its last ``error:`` line)."""
+    reason = _last_error_line(log)
+    return Failure(EXIT_BAD_INPUT, f'{name} refused to run: {reason or "exit code 2"}', name)
+
+
+def _last_error_line(log: str) -> str:
+    """The process's own reason: the last line of its log that starts with ``error: ``."""
     reason = ''
     try:
         for line in Path(log).read_text(encoding='utf-8', errors='replace').splitlines():
@@ -91,11 +102,22 @@ def refusal_failure(name: str, log: str) -> Failure:
                 reason = line[len('error: '):]
     except OSError:
         pass
-    return Failure(EXIT_BAD_INPUT, f'{name} refused to run: {reason or "exit code 2"}', name)
+    return reason
+
+
+def foreign_exit_failure(name: str, log: str) -> Failure:
+    """A process that exited 5 (EXIT_FOREIGN_PUBLISHER): it saw a foreign publisher (the CAN
+    bridge on a wheel's torque commands); its own ``error:`` line says where."""
+    reason = _last_error_line(log) or 'a foreign publisher (exit code 5)'
+    return Failure(EXIT_FOREIGN_PUBLISHER,
+                   f'{name} saw a foreign publisher: {reason}; log: {log}', name)
 
 
 def stop_failure(name: str, returncode: int | None, log: str, killed: bool) -> Failure:
-    """A process asked to stop (SIGINT) that failed or had to be killed."""
+    """A process asked to stop (SIGINT) that failed or had to be killed (exit 5: it saw a
+    foreign publisher, :func:`foreign_exit_failure`)."""
+    if not killed and returncode == EXIT_FOREIGN_PUBLISHER:
+        return foreign_exit_failure(name, log)
     if killed:
         what = 'did not stop after SIGINT and was killed'
     else:

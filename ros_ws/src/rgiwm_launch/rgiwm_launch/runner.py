@@ -15,7 +15,9 @@ Sequence of a run:
    every topic. The driver's exit 0 is the normal end. Anything else (another process ending,
    the driver failing, a foreign publisher, SIGINT/SIGTERM to the launcher) ends the run;
 5. stop in the Graph's stop order (SIGINT to each process of a rank, wait, SIGKILL after its
-   ``stop_timeout_s``), whatever happened before; then the exit status of every process.
+   ``stop_timeout_s``), whatever happened before; then the exit status of every process (5:
+   the process saw a foreign publisher, the CAN bridge on its torque commands; that outranks
+   an interruption).
 
 Every process writes stdout and stderr to ``<log_dir>/<name>.log``; lines of processes with an
 ``echo`` filter also go to the launcher's stderr (progress), prefixed.
@@ -37,10 +39,11 @@ from collections.abc import Sequence
 
 from rgiwm_launch import priority as prio
 from rgiwm_launch.graph import Graph, ProcessSpec
-from rgiwm_launch.policy import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, Failure, driver_failure,
-                                 foreign_failure, foreign_publishers, process_failure,
-                                 refusal_failure, startup_failure, stop_failure,
-                                 unidentified_failure, unidentified_topics)
+from rgiwm_launch.policy import (EXIT_BAD_INPUT, EXIT_FOREIGN_PUBLISHER, EXIT_INTERRUPTED,
+                                 Failure, driver_failure, foreign_exit_failure, foreign_failure,
+                                 foreign_publishers, process_failure, refusal_failure,
+                                 startup_failure, stop_failure, unidentified_failure,
+                                 unidentified_topics)
 
 __all__ = ['GraphView', 'Runner', 'Running']
 
@@ -162,6 +165,8 @@ class Runner:
         rc = r.proc.returncode
         if rc == EXIT_BAD_INPUT and not r.spec.driver:
             return refusal_failure(r.spec.name, str(r.log))
+        if rc == EXIT_FOREIGN_PUBLISHER and not r.spec.driver:
+            return foreign_exit_failure(r.spec.name, str(r.log))
         if r.spec.driver and phase == 'during the run':
             return None if rc == 0 else driver_failure(r.spec.name, rc, str(r.log))
         if r.spec.driver and rc != 0:
@@ -203,6 +208,12 @@ class Runner:
             later = self._stop_all()
         if failure is not None:
             later = [f for f in later if not (f.process and f.process == failure.process)]
+            foreign = [f for f in later if f.code == EXIT_FOREIGN_PUBLISHER]
+            if failure.code == EXIT_INTERRUPTED and foreign:
+                # a foreign publisher seen by a process (the CAN bridge) decides the code even
+                # when the run was ended by Ctrl-C: the run was not clean
+                later = [failure] + [f for f in later if f is not foreign[0]]
+                failure = foreign[0]
         elif later:
             failure, later = later[0], later[1:]
         self.later.extend(later)

@@ -46,8 +46,14 @@ def test_every_recorded_topic_has_its_publisher_and_the_stop_order(tmp_path, bac
     assert g.publishers['/clock'] == {} and g.publishers['/sim/diagnostics'] == {}
     assert '/can_bridge/diagnostics' in g.recorder_topics
     rank = {p.name: p.stop_rank for p in g.processes}
-    assert rank['reference'] < rank['controller_rear_left'] < rank['can_bridge'] \
-        < rank['recorder']
+    if backend == 'lab':      # the fake car first (the torque goes with it), the bridge late
+        assert rank['reference'] < rank['controller_rear_left'] < rank['can_bridge'] \
+            < rank['recorder']
+    else:                     # the car: the bridge first (zero torque from its signal on)
+        assert rank['can_bridge'] < rank['reference'] < rank['controller_rear_left'] \
+            < rank['recorder']
+        assert [p.name for p in g.processes if p.stop_rank == rank['can_bridge']] == \
+            ['can_bridge']
     assert [p.name for p in g.processes][:2] == ['recorder', 'can_bridge']
     assert g.armed_on == {controller_node(w): f'/{w}/encoders' for w in WHEELS}
     # the controllers get the scenario (its pre-meshing phase), as in the simulator's graph
@@ -120,6 +126,21 @@ def test_can_bus_checks(tmp_path):
     with pytest.raises(CheckError, match="not a car's bus"):
         check_can_bus('virtual', 'x', False, net)
     check_can_bus('virtual', 'x', True, net)
+
+
+def test_the_bridge_exit_code_for_a_foreign_publisher_is_the_launchers(tmp_path):
+    from rgiwm_can_bridge.node import EXIT_FOREIGN_PUBLISHER
+    from rgiwm_launch import policy
+    assert EXIT_FOREIGN_PUBLISHER == policy.EXIT_FOREIGN_PUBLISHER
+    log = tmp_path / 'can_bridge.log'
+    log.write_text('[ERROR] ... FOREIGN PUBLISHER ...\nerror: can_bridge: a foreign publisher was '
+                   'seen on the torque commands of rear_left (...); exit code 5\n')
+    for f in (policy.stop_failure('can_bridge', 5, str(log), killed=False),
+              policy.foreign_exit_failure('can_bridge', str(log))):
+        assert f.code == 5 and f.process == 'can_bridge'
+        assert f.line.startswith('can_bridge saw a foreign publisher: can_bridge: a foreign '
+                                 'publisher was seen on the torque commands of rear_left')
+    assert policy.stop_failure('can_bridge', 5, str(log), killed=True).code == 4
 
 
 def test_a_refusal_is_exit_2_with_the_process_own_line(tmp_path):

@@ -416,6 +416,44 @@ def test_interrupt_stops_in_order(tmp_path):
     assert order.read_text().split() == ['sim', 'reference', 'controller_rear_left', 'recorder']
 
 
+def _foreign_at_stop(order: Path, graph: Graph) -> Graph:
+    """``graph`` with a reference that, asked to stop, says it saw a foreign publisher and
+    exits 5 (as the CAN bridge does)."""
+    name = 'reference'
+    script = ('import signal, sys, time\n'
+              'def stop(*_):\n'
+              f'    open({str(order)!r}, "a").write({name!r} + "\\n")\n'
+              '    print("error: can_bridge: a foreign publisher was seen on the torque '
+              'commands of rear_left", flush=True)\n'
+              '    sys.exit(5)\n'
+              'signal.signal(signal.SIGINT, stop)\n'
+              f'open({str(order) + ".reference.up"!r}, "w").close()\n'
+              'time.sleep(120)')
+    spec = ProcessSpec(name, (sys.executable, '-c', script), '/rgiwm_reference', 1,
+                       stop_timeout_s=10.0)
+    return Graph('test', (graph.processes[0], spec, *graph.processes[2:]), EXPECTED,
+                 RECORDER_NODE, ('/clock',))
+
+
+def test_a_foreign_publisher_reported_at_the_stop_outranks_the_interrupt(tmp_path):
+    order = tmp_path / 'order'
+    runner, _ = _runner(tmp_path, _foreign_at_stop(order, _graph(order, 'time.sleep(120)')))
+    _when_all_up(order, runner.stop_event.set)
+    failure = runner.run()
+    assert failure.code == policy.EXIT_FOREIGN_PUBLISHER and failure.process == 'reference'
+    assert failure.line.startswith('reference saw a foreign publisher: can_bridge: a foreign '
+                                   'publisher was seen on the torque commands of rear_left')
+    assert [f.code for f in runner.later] == [130]
+    assert order.read_text().split() == ['sim', 'reference', 'controller_rear_left', 'recorder']
+
+
+def test_a_foreign_publisher_reported_at_the_stop_fails_a_normal_end(tmp_path):
+    order = tmp_path / 'order'
+    runner, _ = _runner(tmp_path, _foreign_at_stop(order, _graph(order, 'time.sleep(0.5)')))
+    failure = runner.run()
+    assert failure.code == policy.EXIT_FOREIGN_PUBLISHER and runner.later == []
+
+
 def test_a_process_that_ignores_sigint_is_killed_and_reported(tmp_path):
     order = tmp_path / 'order'
     graph = _graph(order, 'time.sleep(0.3)')
