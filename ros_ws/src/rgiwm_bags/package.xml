@@ -11,6 +11,7 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>rgiwm_interfaces</exec_depend>
   <exec_depend>rgiwm_common</exec_depend>
+  <exec_depend>rgiwm_sim</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>

@@ -35,7 +35,8 @@ from rosbags.highlevel import AnyReader
 
 from rgiwm_common.contract import CAN_BRIDGE_DIAGNOSTICS, ENCODERS, FAKE_CAR_DIAGNOSTICS
 
-__all__ = ['read_can_diagnostics', 'summarize', 'check_can_path', 'written_counts', 'main',
+__all__ = ['read_can_diagnostics', 'can_diagnostics_of', 'summarize', 'check_can_path',
+           'written_counts', 'main',
            'LOOP_AGE_P99_MAX_MS', 'MISSES_MAX_SHARE', 'EXIT_NOT_HELD']
 
 LOOP_AGE_P99_MAX_MS = 5.0
@@ -64,13 +65,34 @@ def read_can_diagnostics(bag: str | Path) -> dict[str, dict[str, dict[str, str]]
             return out
         for conn, _, raw in reader.messages(connections=conns):
             m = reader.deserialize(raw, conn.msgtype)
-            out[conn.topic] = {st.name: {kv.key: kv.value for kv in st.values}
-                               | {'_level': str(int.from_bytes(bytes(st.level), 'little')
-                                                if isinstance(st.level, (bytes, bytearray))
-                                                else int(st.level)),
-                                  '_message': st.message}
-                               for st in m.status}
+            out[conn.topic] = _statuses({st.name: (st.level, st.message,
+                                                   {kv.key: kv.value for kv in st.values})
+                                         for st in m.status})
     return out
+
+
+def can_diagnostics_of(run: Any) -> dict[str, dict[str, dict[str, str]]]:
+    """:func:`read_can_diagnostics` of a RunData: from the diagnostics read with the run
+    (rgiwm_bags.bagdata), else (a RunData built in memory) from its bag."""
+    if getattr(run, 'diagnostics', None) is None:
+        return read_can_diagnostics(run.path)
+    out: dict[str, dict[str, dict[str, str]]] = {}
+    for topic in (CAN_BRIDGE_DIAGNOSTICS.name(), FAKE_CAR_DIAGNOSTICS.name()):
+        messages = run.diagnostics.get(topic)
+        if messages:
+            out[topic] = _statuses({st.name: (st.level, st.message, st.values)
+                                    for st in messages[-1]})
+    return out
+
+
+def _statuses(by_name: dict[str, tuple[Any, str, dict[str, str]]]
+              ) -> dict[str, dict[str, str]]:
+    """{status name: its values with '_level' and '_message'} of (level, message, values)."""
+    return {name: values | {'_level': str(int.from_bytes(bytes(level), 'little')
+                                          if isinstance(level, (bytes, bytearray))
+                                          else int(level)),
+                            '_message': message}
+            for name, (level, message, values) in by_name.items()}
 
 
 def _int(values: dict[str, str], key: str) -> int:

@@ -12,10 +12,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from collections.abc import Iterable
+from typing import Any
 
 from rosbags.highlevel import AnyReader
 
-__all__ = ['NodeComputeTime', 'read_compute_times', 'compute_time_lines']
+__all__ = ['NodeComputeTime', 'read_compute_times', 'compute_times_of', 'compute_times_from',
+           'compute_time_lines']
 
 
 @dataclass(frozen=True)
@@ -36,36 +39,53 @@ class NodeComputeTime:
 def read_compute_times(bag: str | Path) -> dict[str, NodeComputeTime]:
     """{status name: NodeComputeTime} of every diagnostics status in ``bag`` that carries
     ``compute_worst_us`` (the newest worst wins: it only grows)."""
-    out: dict[str, NodeComputeTime] = {}
     with AnyReader([Path(bag)]) as reader:
         conns = [c for c in reader.connections
                  if c.msgtype == 'diagnostic_msgs/msg/DiagnosticArray']
-        for conn, _, raw in reader.messages(connections=conns):
-            for st in reader.deserialize(raw, conn.msgtype).status:
-                values = {kv.key: kv.value for kv in st.values}
-                if 'compute_worst_us' not in values:
-                    continue
-                try:
-                    worst = float(values['compute_worst_us'])
-                    stamp = float(values['compute_worst_stamp_s'])
-                    n = int(values['compute_samples'])
-                    p99 = float(values['compute_p99_us'])
-                except (KeyError, ValueError):
-                    continue
-                old = out.get(st.name)
-                if old is not None:
-                    n += old.samples
-                    p99 = max(p99, old.p99_max_us)
-                    if old.worst_us > worst:
-                        worst, stamp = old.worst_us, old.worst_stamp_s
-                out[st.name] = NodeComputeTime(st.name, n, worst, stamp, p99)
+        return compute_times_from(
+            (st.name, {kv.key: kv.value for kv in st.values})
+            for conn, _, raw in reader.messages(connections=conns)
+            for st in reader.deserialize(raw, conn.msgtype).status)
+
+
+def compute_times_of(run: Any) -> dict[str, NodeComputeTime]:
+    """:func:`read_compute_times` of a RunData: from the diagnostics read with the run
+    (rgiwm_bags.bagdata), else (a RunData built in memory) from its bag."""
+    if getattr(run, 'diagnostics', None) is None:
+        return read_compute_times(run.path)
+    return compute_times_from((st.name, st.values) for messages in run.diagnostics.values()
+                              for statuses in messages for st in statuses)
+
+
+def compute_times_from(statuses: Iterable[tuple[str, dict[str, str]]]
+                       ) -> dict[str, NodeComputeTime]:
+    """{status name: NodeComputeTime} of (status name, values) in the order recorded."""
+    out: dict[str, NodeComputeTime] = {}
+    for name, values in statuses:
+        if 'compute_worst_us' not in values:
+            continue
+        try:
+            worst = float(values['compute_worst_us'])
+            stamp = float(values['compute_worst_stamp_s'])
+            n = int(values['compute_samples'])
+            p99 = float(values['compute_p99_us'])
+        except (KeyError, ValueError):
+            continue
+        old = out.get(name)
+        if old is not None:
+            n += old.samples
+            p99 = max(p99, old.p99_max_us)
+            if old.worst_us > worst:
+                worst, stamp = old.worst_us, old.worst_stamp_s
+        out[name] = NodeComputeTime(name, n, worst, stamp, p99)
     return out
 
 
-def compute_time_lines(bag: str | Path) -> list[str]:
+def compute_time_lines(run: Any) -> list[str]:
     """The report's line for one run: the worst sample per node, worst node first (none when
     the bag has no compute-time diagnostics)."""
-    times = read_compute_times(bag)
+    times = (read_compute_times(run) if isinstance(run, (str, Path))
+             else compute_times_of(run))
     if not times:
         return []
     parts = [f'{t.status} {t.worst_us / 1e3:.2f} ms at {t.worst_stamp_s:.3f} s '

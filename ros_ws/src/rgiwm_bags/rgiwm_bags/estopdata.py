@@ -20,12 +20,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 from collections.abc import Iterable, Sequence
+from typing import Any
 
 from rosbags.highlevel import AnyReader
 
 from rgiwm_common.contract import CAN_BRIDGE_DIAGNOSTICS
 
-__all__ = ['Engagement', 'EstopRecord', 'engagements_from_reports', 'load_estop',
+__all__ = ['Engagement', 'EstopRecord', 'engagements_from_reports', 'load_estop', 'estop_of',
            'estop_verdict', 'ESTOP_STATUS']
 
 ESTOP_STATUS = 'can_bridge: emergency_stop'
@@ -139,6 +140,16 @@ def load_estop(bag: str | Path) -> EstopRecord:
                 if st.name == ESTOP_STATUS:
                     reports.append({kv.key: kv.value for kv in st.values})
     return engagements_from_reports(reports)
+
+
+def estop_of(run: Any) -> EstopRecord:
+    """:func:`load_estop` of a RunData: from the diagnostics read with the run
+    (rgiwm_bags.bagdata), else (a RunData built in memory) from its bag."""
+    if getattr(run, 'diagnostics', None) is None:
+        return load_estop(run.path)
+    return engagements_from_reports(
+        st.values for statuses in run.diagnostics.get(CAN_BRIDGE_DIAGNOSTICS.name(), [])
+        for st in statuses if st.name == ESTOP_STATUS)
 
 
 def estop_verdict(bags: Sequence[str | Path], labels: Sequence[str] | None = None

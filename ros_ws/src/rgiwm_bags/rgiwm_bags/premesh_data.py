@@ -8,7 +8,8 @@ runs without pre-meshing (every step phase 0, no detection), have no summary.
 Three small hooks for the report and the rerun export (kept here so that those modules change
 by one call each):
 
-- :func:`load_pre_mesh` (bag -> per-wheel :class:`PreMeshSummary`);
+- :func:`load_pre_mesh` (bag -> per-wheel :class:`PreMeshSummary`; rgiwm_bags.bagdata reads
+  the same fields in its one pass, :func:`pre_mesh_of` takes them from the RunData);
 - :func:`pre_mesh_report_lines` (one line per wheel for the run's table, via
   :func:`format_pre_mesh`): report.py prints them after each run's table;
 - :func:`log_pre_mesh_rerun` (a ``phase`` series per wheel in the rerun recording):
@@ -30,7 +31,7 @@ from rosbags.highlevel import AnyReader
 from rgiwm_common.contract import (CONTROLLER_STATE, WHEELS, header_stamp_ns, samples_of,
                                    topic_by_name)
 
-__all__ = ['PreMeshSummary', 'load_pre_mesh', 'summarise', 'format_pre_mesh',
+__all__ = ['PreMeshSummary', 'load_pre_mesh', 'pre_mesh_of', 'summarise', 'format_pre_mesh',
            'log_pre_mesh_rerun', 'pre_mesh_report_lines', 'PHASE_NAMES']
 
 PHASE_REFERENCE, PHASE_PRE_MESH, PHASE_HOLD, PHASE_FAULT = 0, 1, 2, 3
@@ -161,16 +162,23 @@ def format_pre_mesh(summaries: Mapping[str, PreMeshSummary],
     return out
 
 
+def pre_mesh_of(run: Any) -> dict[str, PreMeshSummary]:
+    """A RunData's pre-meshing summaries: those read with the run (rgiwm_bags.bagdata), else
+    (a RunData built in memory) its bag's."""
+    found = getattr(run, 'pre_mesh', None)
+    return load_pre_mesh(run.path) if found is None else found
+
+
 def pre_mesh_report_lines(run: Any) -> list[str]:
     """The report's pre-meshing block for a RunData ([] without pre-meshing)."""
-    lines = format_pre_mesh(load_pre_mesh(run.path), run.wheels)
+    lines = format_pre_mesh(pre_mesh_of(run), run.wheels)
     return ['  pre-meshing start'] + lines if lines else []
 
 
 def log_pre_mesh_rerun(rec: Any, run: Any, root: str, timeline: str) -> None:
     """The phase per stamp as a series ``/<root>/<wheel>/phase`` (0 reference, 1 pre_mesh,
     2 hold, 3 fault) of the rerun recording ``rec``, for a RunData with pre-meshing."""
-    for wheel, summary in load_pre_mesh(run.path).items():
+    for wheel, summary in pre_mesh_of(run).items():
         _log_phase(rec, f'/{root}/{wheel}', summary, root, timeline)
 
 

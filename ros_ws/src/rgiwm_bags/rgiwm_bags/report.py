@@ -531,7 +531,7 @@ def _main(argv: Sequence[str] | None = None) -> int:
         print(format_run(r, m), file=text_out)
         for line in pre_mesh_report_lines(r):   # the pre-meshing start (rgiwm_bags.premesh_data)
             print(line, file=text_out)
-        for line in compute_time_lines(r.path):   # rgiwm_bags.computetime
+        for line in compute_time_lines(r):   # rgiwm_bags.computetime
             print(line, file=text_out)
         print(file=text_out)
     cmp = None

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from rgiwm_bags.bagdata import RunData
-from rgiwm_bags.cansummary import check_can_path, read_can_diagnostics, written_counts
-from rgiwm_bags.estopdata import load_estop
+from rgiwm_bags.cansummary import can_diagnostics_of, check_can_path, written_counts
+from rgiwm_bags.estopdata import estop_of
 
 __all__ = ['REASONS', 'Verdict', 'can_path_failed', 'can_reasons', 'commands_rejected',
            'emergency_stop_engaged', 'reason', 'verdict_of']
@@ -79,7 +79,7 @@ def emergency_stop_engaged(run: RunData) -> list[str]:
     """The operator's emergency stop was engaged during the run (the bridge's emergency-stop
     status in the bag, rgiwm_bags.estopdata): zero torque from then on, whatever the results
     show. Bags without the bridge (the simulator's) never had one."""
-    record = load_estop(run.path)
+    record = estop_of(run)
     return [f'{run.label}: EMERGENCY STOP {record.describe()}'] if record.engaged else []
 
 
@@ -99,7 +99,7 @@ def can_path_failed(run: RunData) -> list[str]:
     """A run through the CAN path (lab, car) that failed its verdict (rgiwm_bags.cansummary):
     a real-time loop that did not hold its rate, a safety check tripped in lockstep, samples
     lost. Bags without the bridge's diagnostics (the simulator's) have no CAN path."""
-    return can_reasons(run.label, read_can_diagnostics(run.path), written_counts(run.run_info))
+    return can_reasons(run.label, can_diagnostics_of(run), written_counts(run.run_info))
 
 
 def can_reasons(label: str, diags: dict[str, dict[str, dict[str, str]]],

@@ -57,8 +57,8 @@ def test_the_verdict_names_an_engaged_stop_first(monkeypatch):
         run_info = {}
 
     records = {'bag': engagements_from_reports([_report(1, 0, engaged_at=250, last=1000)])}
-    monkeypatch.setattr(verdict_mod, 'load_estop', lambda path: records[path])
-    monkeypatch.setattr(verdict_mod, 'read_can_diagnostics', lambda path: {})
+    monkeypatch.setattr(verdict_mod, 'estop_of', lambda run: records[run.path])
+    monkeypatch.setattr(verdict_mod, 'can_diagnostics_of', lambda run: {})
     v = verdict_mod.verdict_of([Run()])
     assert v.lines()[0].startswith('RUN FAILED (EMERGENCY STOP; commands rejected): ')
     assert v.reasons[0].startswith('proposed: EMERGENCY STOP engaged 1 time: at 0.250 s')

@@ -61,6 +61,8 @@ from rgiwm_common.contract import (CLOCK, ENCODERS, MOTOR_TORQUE_COMMAND, SIM_DI
                                    motor_joint, seconds_to_ns)
 from rgiwm_common.contract_ros import qos_profile, to_time_msg
 from rgiwm_common.noderun import SubscriptionWaiter, drain_publishers, run_node
+from rgiwm_sim.diagnostics import (COMPUTE_STATUS, REJECTED_TOTAL_KEY, rejected_key,
+                                  wheel_status_name)
 from rgiwm_sim.lockstep import REASONS, REJECTED_EXIT_CODE, CommandGate
 from rgiwm_sim.plant import Plant, warm_up
 from rgiwm_sim.settings import SimSettings, load_sim_config
@@ -217,7 +219,7 @@ class SimNode(Node):
         arr.header.stamp = to_time_msg(k * self.period_ns)
         for i, w in enumerate(self.wheels):
             st = DiagnosticStatus()
-            st.name = f'rgiwm_sim/{w}'
+            st.name = wheel_status_name(w)
             st.hardware_id = w
             reader = self._readers[i]
             rejected = gate.rejected_total(i)
@@ -227,14 +229,14 @@ class SimNode(Node):
             st.values = [KeyValue(key=key, value=str(value)) for key, value in (
                 ('steps', k), ('nonfinite_commands', gate.rejected[i]['nonfinite']),
                 ('late_commands', gate.late[i]), ('stale_commands', gate.stale[i]),
-                ('rejected_commands', rejected),
-                *((f'rejected_{r}', n) for r, n in gate.rejected[i].items()),
+                (REJECTED_TOTAL_KEY, rejected),
+                *((rejected_key(r), n) for r, n in gate.rejected[i].items()),
                 ('unreadable_commands', gate.unreadable[i]),
                 ('commands_read_fast', reader.fast), ('commands_read_general', reader.general),
                 ('gear_collisions', self.truth.collisions[i]), ('wall_time_s', f'{wall_s:.3f}'))]
             arr.status.append(st)
         arr.status.append(DiagnosticStatus(
-            name='rgiwm_sim/compute', hardware_id='rgiwm_sim', message='per step',
+            name=COMPUTE_STATUS, hardware_id='rgiwm_sim', message='per step',
             values=[KeyValue(key=key, value=value)
                     for key, value in (('steps', str(k)), *compute.window_values())]))
         return arr
