@@ -230,6 +230,46 @@ def _slip_ratio_dvehicle(wheel_speed_mps: float, vehicle_speed_mps: float, eps_m
     return -1.0 / eps_mps
 
 
+@njit(cache=True, inline='always')
+def _resistance_and_start(p, v0, st, force):
+    """The rolling and aerodynamic resistance [N] at V, and the forces to start from (the
+    previous step's; zero for a wheel without tyre)."""
+    resist = 0.0
+    sgn = 1.0 if v0 > 0 else (-1.0 if v0 < 0 else 0.0)
+    for w in range(p.shape[0]):
+        resist += p[w, P_CRR] * p[w, P_N] * sgn + p[w, P_AERO] * v0 * abs(v0)
+        force[w] = st[w, S_FD] if p[w, P_TIRE] > 0.5 else 0.0
+    return resist
+
+
+@njit(cache=True, inline='always')
+def _body_speed(p, v0, h, mass, resist, force):
+    """V' [m/s] of the body under the forces ``force`` (one per wheel of ``p``)."""
+    total = 0.0
+    for w in range(p.shape[0]):
+        total += force[w]
+    return v0 + h * (total - resist) / mass
+
+
+@njit(cache=True, inline='always')
+def _nested_tyres(p, eps, wl_star, v0, mass, h, resist, st, force):
+    """The robust nested scheme: each wheel's force by bracketed Newton for a given V', V' by
+    fixed-point iteration; returns V'."""
+    v_new = v0
+    for _it in range(200):
+        v_next = _body_speed(p, v0, h, mass, resist, force)
+        for w in range(p.shape[0]):
+            if p[w, P_TIRE] > 0.5:
+                f, slip, mu = _solve_wheel_force(p[w], wl_star[w], v_next, h, eps, force[w])
+                force[w] = f
+                st[w, S_SLIP] = slip
+                st[w, S_MU] = mu
+        v_new = _body_speed(p, v0, h, mass, resist, force)
+        if abs(v_new - v_next) <= 1e-14 * (1.0 + abs(v_new)):
+            break
+    return v_new
+
+
 @njit(cache=True)
 def _solve_tyres(p, eps, wl_star, v0, mass, h, st, force, res, diag, cross):
     """Backward-Euler step of the tyres and the body: the forces F_w [N] and V' [m/s].
@@ -245,11 +285,7 @@ def _solve_tyres(p, eps, wl_star, v0, mass, h, st, force, res, diag, cross):
     ``diag`` and ``cross`` are scratch arrays of n_wheels (no allocation in the hot loop).
     """
     n_wheels = p.shape[0]
-    resist = 0.0
-    sgn = 1.0 if v0 > 0 else (-1.0 if v0 < 0 else 0.0)
-    for w in range(n_wheels):
-        resist += p[w, P_CRR] * p[w, P_N] * sgn + p[w, P_AERO] * v0 * abs(v0)
-        force[w] = st[w, S_FD] if p[w, P_TIRE] > 0.5 else 0.0
+    resist = _resistance_and_start(p, v0, st, force)
     h_over_m = h / mass
     converged = False
     v_new = v0
@@ -297,24 +333,7 @@ def _solve_tyres(p, eps, wl_star, v0, mass, h, st, force, res, diag, cross):
     if converged:
         return v_new
     # Fallback: nested robust scheme.
-    for _it in range(200):
-        total = 0.0
-        for w in range(n_wheels):
-            total += force[w]
-        v_next = v0 + h * (total - resist) / mass
-        for w in range(n_wheels):
-            if p[w, P_TIRE] > 0.5:
-                f, slip, mu = _solve_wheel_force(p[w], wl_star[w], v_next, h, eps, force[w])
-                force[w] = f
-                st[w, S_SLIP] = slip
-                st[w, S_MU] = mu
-        total = 0.0
-        for w in range(n_wheels):
-            total += force[w]
-        v_new = v0 + h * (total - resist) / mass
-        if abs(v_new - v_next) <= 1e-14 * (1.0 + abs(v_new)):
-            break
-    return v_new
+    return _nested_tyres(p, eps, wl_star, v0, mass, h, resist, st, force)
 
 
 @njit(cache=True, inline='always')
