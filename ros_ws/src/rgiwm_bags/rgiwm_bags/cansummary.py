@@ -121,118 +121,32 @@ def check_can_path(label: str, diags: dict[str, dict[str, dict[str, str]]],
                    written: dict[str, int] | None = None
                    ) -> tuple[list[str], bool, list[str], str]:
     """:func:`summarize`, with the problems found (one short text each) and the mode
-    ('lockstep' or 'realtime'; '' without bridge diagnostics)."""
+    ('lockstep' or 'realtime'; '' without bridge diagnostics). The run passed when no problem
+    was found."""
     bridge = diags.get(CAN_BRIDGE_DIAGNOSTICS.name())
     car = diags.get(FAKE_CAR_DIAGNOSTICS.name(), {})
     if not bridge:
         return ([f'CAN path, {label}: no /can_bridge/diagnostics in the bag'], False,
                 ['no /can_bridge/diagnostics in the bag'], '')
     loop = car.get('fake_car: loop', {})
-    mode = loop.get('mode') or ('lockstep' if 'lockstep' in
-                                bridge.get('can_bridge: bus', {}).get('time_source', '')
-                                else 'realtime')
     bus = bridge.get('can_bridge: bus', {})
-    errors = {k: _int(bus, k) for k in _FRAME_ERRORS if _int(bus, k)}
-    lines = [f'CAN path, {label} ({mode}; {bus.get("time_source", "?")}):',
-             f'  bus: {_int(bus, "rx")} frames received, {_int(bus, "accepted")} accepted, '
-             f'{sum(errors.values())} dropped'
-             + (f' ({", ".join(f"{k} {v}" for k, v in errors.items())})' if errors else '')
-             + f', {_int(bus, "lost_frames")} lost; sample clock: '
-             f'{_int(bus, "sample_clock_samples")} samples, '
-             f'{_int(bus, "sample_clock_skipped")} skipped, '
-             f'{_int(bus, "sample_clock_resyncs")} resyncs']
-    ok = not errors
-    problems: list[str] = [f'{sum(errors.values())} corrupt frames'] if errors else []
+    mode = loop.get('mode') or ('lockstep' if 'lockstep' in bus.get('time_source', '')
+                                else 'realtime')
+    problems: list[str] = []
+    lines = _bus_lines(label, mode, bus, problems)
     worst_p99 = None
-    samples: dict[str, tuple[int, int, int]] = {}
+    samples: dict[str, tuple[int, int]] = {}
     for name, v in sorted(bridge.items()):
         if not name.startswith('can_bridge: ') or name in ('can_bridge: bus',
                                                             'can_bridge: emergency_stop'):
             continue
         wheel = name[len('can_bridge: '):]
-        trips = {k: _int(v, f'command_{k}') for k in _TRIPS}
-        # A NO_ENCODER trip no sample followed is the end of the stream (the car stopped
-        # sending, as it does first in an ordered stop), not a gap in the loop; bags without
-        # the counter count every trip.
-        at_end = (0 if 'command_NO_ENCODER_resumed' not in v else
-                  max(0, trips['NO_ENCODER'] - _int(v, 'command_NO_ENCODER_resumed')))
-        faults = {k: _int(v, f'command_{k}') for k in _ANSWER_FAULTS}
-        p50, p99, mx = (_float(v, f'loop_age_run_{q}_ms') for q in ('p50', 'p99', 'max'))
+        p99, samples[wheel] = _wheel_lines(wheel, v, mode, written, lines, problems)
         if p99 is not None:
             worst_p99 = p99 if worst_p99 is None else max(worst_p99, p99)
-        age = (f'loop age p50/p99/max {p50:.2f}/{p99:.2f}/{mx:.2f} ms '
-               f'({_int(v, "loop_age_run_n")} answers)' if p99 is not None else 'loop age: n/a')
-        lines.append(
-            f'  {wheel}: {_int(v, "torque_frames")} torque frames, {_int(v, "zero_frames")} '
-            f'zero-torque; watchdog trips {sum(trips.values())} '
-            f'(TIMEOUT {trips["TIMEOUT"]}, NO_ENCODER {trips["NO_ENCODER"]}'
-            + (f', {at_end} of them at the end of the sample stream' if at_end else '') + '); '
-            + ', '.join(f'{k} {n}' for k, n in faults.items())
-            + f'; latches {_int(v, "command_latches")}, stopped {_int(v, "command_STOPPED")}; '
-            + age)
-        published = _int(v, 'encoder_samples')
-        stale = _int(v, 'encoder_stale')
-        lines.append(f'    encoder samples: {published} published, {stale} stale'
-                     + ('' if written is None else
-                        f', {written.get(ENCODERS.name(wheel), 0)} in the bag'))
-        if written is not None and written.get(ENCODERS.name(wheel), 0) < published:
-            ok = False
-            problems.append(f'{wheel}: {published - written.get(ENCODERS.name(wheel), 0)} '
-                            'published encoder samples are not in the bag')
-        samples[wheel] = (published, stale)
-        # lockstep: the safety clock is virtual, so even the stream's end trips nothing
-        in_stream = sum(trips.values()) - (at_end if mode == 'realtime' else 0)
-        if in_stream + sum(faults.values()):
-            ok = False
-            parts = [f'{in_stream} watchdog trips'] if in_stream else []
-            parts += [f'{n} {k}' for k, n in faults.items() if n]
-            problems.append(f'{wheel}: ' + ', '.join(parts))
     if loop:
-        steps = _int(loop, 'steps')
-        inv = []
-        for name, v in sorted(car.items()):
-            if name.endswith(' inverter'):
-                trips = sum(_int(v, k) for k in v if k.startswith('fault_'))
-                inv.append(f'{name[len("fake_car: "):-len(" inverter")]} {v.get("_message", "")}'
-                           f' ({trips} faults, {_int(v, "corrupt")} corrupt frames)')
-                if trips:
-                    ok = False
-                    problems.append(f'inverter {name}: {trips} faults')
-                # a torque frame that failed the inverter's checks (CRC, alive counter: a
-                # frame lost on the way is a counter jump) is a frame the loop did not deliver
-                if _int(v, 'corrupt'):
-                    ok = False
-                    problems.append(f'{name[len("fake_car: "):]}: {_int(v, "corrupt")} corrupt '
-                                    'or lost torque frames')
-        if mode == 'lockstep':
-            timing = (f'lockstep, {loop.get("timing_wall_s", "?")} s wall, real-time factor '
-                      f'{loop.get("timing_real_time_factor", "?")}, answer wait p50/p99/max '
-                      f'{loop.get("timing_answer_wait_p50_us", "?")}/'
-                      f'{loop.get("timing_answer_wait_p99_us", "?")}/'
-                      f'{loop.get("timing_answer_wait_max_us", "?")} us')
-        else:
-            misses = _int(loop, 'timing_misses')
-            timing = (f'{misses} of {steps} deadlines missed '
-                      f'({100.0 * misses / max(steps, 1):.1f} %), {_int(loop, "timing_resyncs")} '
-                      f'resyncs, period p50/p99/max {loop.get("timing_period_p50_us", "?")}/'
-                      f'{loop.get("timing_period_p99_us", "?")}/'
-                      f'{loop.get("timing_period_max_us", "?")} us')
-            if misses > MISSES_MAX_SHARE * max(steps, 1):
-                ok = False
-                problems.append(f'{misses} deadlines missed ({100.0 * misses / max(steps, 1):.1f}'
-                                f' % > {100 * MISSES_MAX_SHARE:g} %)')
-            for wheel, (published, stale) in samples.items():
-                # the fake car sends step 0 .. steps (steps + 1 samples); the first few may
-                # precede the bridge's opening, hence the margin of the start-up
-                if published + SAMPLES_START_MARGIN < steps:
-                    ok = False
-                    problems.append(f'{wheel}: {steps - published} of {steps} samples never '
-                                    f'reached the controllers ({stale} stale at the '
-                                    'bridge)')
-        lines.append(f'  fake car: {steps} steps, {_int(loop, "tx_frames")} frames sent; '
-                     f'{timing}; inverters: {"; ".join(inv)}')
+        lines.append(_fake_car_line(car, loop, mode, samples, problems))
     if mode == 'realtime' and (worst_p99 is None or worst_p99 > LOOP_AGE_P99_MAX_MS):
-        ok = False
         problems.append('loop age p99 ' + ('unknown' if worst_p99 is None else
                                            f'{worst_p99:.2f} ms') +
                         f' > {LOOP_AGE_P99_MAX_MS:g} ms')
@@ -240,23 +154,142 @@ def check_can_path(label: str, diags: dict[str, dict[str, dict[str, str]]],
     if _int(estop, 'engaged'):
         # every wheel held at zero torque for part of the run: the safety checks did not trip,
         # but the run is no valid run of the controller (rgiwm_bags.estopdata says when)
-        ok = False
         n = _int(estop, 'engaged')
         problems.insert(0, f'the EMERGENCY STOP was engaged ({n} time{"s" if n != 1 else ""}'
                            + (', from the start: a persisted stop'
                               if _int(estop, 'engaged_at_start') else '') + ')')
-    if ok:
-        lines.append('  verdict: ' + ('lockstep, no safety check tripped' if mode == 'lockstep'
-                                      else f'the loop held its rate (0 watchdog trips, 0 LATE, '
-                                      f'loop age p99 {worst_p99:.2f} ms <= '
-                                      f'{LOOP_AGE_P99_MAX_MS:g} ms)'))
-    elif mode == 'lockstep':
-        lines.append('  verdict: FAILED: ' + ('' if _int(estop, 'engaged') else
-                                              'safety checks tripped in a lockstep run: ')
-                     + '; '.join(problems))
-    else:
-        lines.append('  verdict: THE LOOP DID NOT HOLD ITS RATE: ' + '; '.join(problems))
+    ok = not problems
+    lines.append(_verdict_line(ok, mode, worst_p99, bool(_int(estop, 'engaged')), problems))
     return lines, ok, problems, mode
+
+
+def _bus_lines(label: str, mode: str, bus: dict[str, str], problems: list[str]) -> list[str]:
+    """The run's heading and the bus line; corrupt frames are a problem."""
+    errors = {k: _int(bus, k) for k in _FRAME_ERRORS if _int(bus, k)}
+    if errors:
+        problems.append(f'{sum(errors.values())} corrupt frames')
+    return [f'CAN path, {label} ({mode}; {bus.get("time_source", "?")}):',
+            f'  bus: {_int(bus, "rx")} frames received, {_int(bus, "accepted")} accepted, '
+            f'{sum(errors.values())} dropped'
+            + (f' ({", ".join(f"{k} {v}" for k, v in errors.items())})' if errors else '')
+            + f', {_int(bus, "lost_frames")} lost; sample clock: '
+            f'{_int(bus, "sample_clock_samples")} samples, '
+            f'{_int(bus, "sample_clock_skipped")} skipped, '
+            f'{_int(bus, "sample_clock_resyncs")} resyncs']
+
+
+def _wheel_lines(wheel: str, v: dict[str, str], mode: str, written: dict[str, int] | None,
+                 lines: list[str], problems: list[str]
+                 ) -> tuple[float | None, tuple[int, int]]:
+    """A wheel's two lines (commands and safety counters; encoder samples) and its problems;
+    returns its loop-age p99 [ms] (None: unknown) and (published, stale) encoder samples."""
+    trips = {k: _int(v, f'command_{k}') for k in _TRIPS}
+    # A NO_ENCODER trip no sample followed is the end of the stream (the car stopped
+    # sending, as it does first in an ordered stop), not a gap in the loop; bags without
+    # the counter count every trip.
+    at_end = (0 if 'command_NO_ENCODER_resumed' not in v else
+              max(0, trips['NO_ENCODER'] - _int(v, 'command_NO_ENCODER_resumed')))
+    faults = {k: _int(v, f'command_{k}') for k in _ANSWER_FAULTS}
+    p50, p99, mx = (_float(v, f'loop_age_run_{q}_ms') for q in ('p50', 'p99', 'max'))
+    age = (f'loop age p50/p99/max {p50:.2f}/{p99:.2f}/{mx:.2f} ms '
+           f'({_int(v, "loop_age_run_n")} answers)' if p99 is not None else 'loop age: n/a')
+    lines.append(
+        f'  {wheel}: {_int(v, "torque_frames")} torque frames, {_int(v, "zero_frames")} '
+        f'zero-torque; watchdog trips {sum(trips.values())} '
+        f'(TIMEOUT {trips["TIMEOUT"]}, NO_ENCODER {trips["NO_ENCODER"]}'
+        + (f', {at_end} of them at the end of the sample stream' if at_end else '') + '); '
+        + ', '.join(f'{k} {n}' for k, n in faults.items())
+        + f'; latches {_int(v, "command_latches")}, stopped {_int(v, "command_STOPPED")}; '
+        + age)
+    published = _int(v, 'encoder_samples')
+    stale = _int(v, 'encoder_stale')
+    in_bag = None if written is None else written.get(ENCODERS.name(wheel), 0)
+    lines.append(f'    encoder samples: {published} published, {stale} stale'
+                 + ('' if in_bag is None else f', {in_bag} in the bag'))
+    if in_bag is not None and in_bag < published:
+        problems.append(f'{wheel}: {published - in_bag} '
+                        'published encoder samples are not in the bag')
+    # lockstep: the safety clock is virtual, so even the stream's end trips nothing
+    in_stream = sum(trips.values()) - (at_end if mode == 'realtime' else 0)
+    if in_stream + sum(faults.values()):
+        parts = [f'{in_stream} watchdog trips'] if in_stream else []
+        parts += [f'{n} {k}' for k, n in faults.items() if n]
+        problems.append(f'{wheel}: ' + ', '.join(parts))
+    return p99, (published, stale)
+
+
+def _fake_car_line(car: dict[str, dict[str, str]], loop: dict[str, str], mode: str,
+                   samples: dict[str, tuple[int, int]], problems: list[str]) -> str:
+    """The fake car's line (steps, timing, inverters) and its problems."""
+    steps = _int(loop, 'steps')
+    inv = _inverter_parts(car, problems)
+    if mode == 'lockstep':
+        timing = (f'lockstep, {loop.get("timing_wall_s", "?")} s wall, real-time factor '
+                  f'{loop.get("timing_real_time_factor", "?")}, answer wait p50/p99/max '
+                  f'{loop.get("timing_answer_wait_p50_us", "?")}/'
+                  f'{loop.get("timing_answer_wait_p99_us", "?")}/'
+                  f'{loop.get("timing_answer_wait_max_us", "?")} us')
+    else:
+        timing = _realtime_timing(loop, steps, samples, problems)
+    return (f'  fake car: {steps} steps, {_int(loop, "tx_frames")} frames sent; '
+            f'{timing}; inverters: {"; ".join(inv)}')
+
+
+def _inverter_parts(car: dict[str, dict[str, str]], problems: list[str]) -> list[str]:
+    """One part per fake inverter (state, faults, corrupt frames) and their problems."""
+    inv = []
+    for name, v in sorted(car.items()):
+        if not name.endswith(' inverter'):
+            continue
+        trips = sum(_int(v, k) for k in v if k.startswith('fault_'))
+        inv.append(f'{name[len("fake_car: "):-len(" inverter")]} {v.get("_message", "")}'
+                   f' ({trips} faults, {_int(v, "corrupt")} corrupt frames)')
+        if trips:
+            problems.append(f'inverter {name}: {trips} faults')
+        # a torque frame that failed the inverter's checks (CRC, alive counter: a
+        # frame lost on the way is a counter jump) is a frame the loop did not deliver
+        if _int(v, 'corrupt'):
+            problems.append(f'{name[len("fake_car: "):]}: {_int(v, "corrupt")} corrupt '
+                            'or lost torque frames')
+    return inv
+
+
+def _realtime_timing(loop: dict[str, str], steps: int, samples: dict[str, tuple[int, int]],
+                     problems: list[str]) -> str:
+    """A real-time run's timing (deadlines, period) and its problems: deadlines missed,
+    samples that never reached the controllers."""
+    misses = _int(loop, 'timing_misses')
+    timing = (f'{misses} of {steps} deadlines missed '
+              f'({100.0 * misses / max(steps, 1):.1f} %), {_int(loop, "timing_resyncs")} '
+              f'resyncs, period p50/p99/max {loop.get("timing_period_p50_us", "?")}/'
+              f'{loop.get("timing_period_p99_us", "?")}/'
+              f'{loop.get("timing_period_max_us", "?")} us')
+    if misses > MISSES_MAX_SHARE * max(steps, 1):
+        problems.append(f'{misses} deadlines missed ({100.0 * misses / max(steps, 1):.1f}'
+                        f' % > {100 * MISSES_MAX_SHARE:g} %)')
+    for wheel, (published, stale) in samples.items():
+        # the fake car sends step 0 .. steps (steps + 1 samples); the first few may
+        # precede the bridge's opening, hence the margin of the start-up
+        if published + SAMPLES_START_MARGIN < steps:
+            problems.append(f'{wheel}: {steps - published} of {steps} samples never '
+                            f'reached the controllers ({stale} stale at the '
+                            'bridge)')
+    return timing
+
+
+def _verdict_line(ok: bool, mode: str, worst_p99: float | None, estop_engaged: bool,
+                  problems: list[str]) -> str:
+    """The run's verdict line."""
+    if ok:
+        return '  verdict: ' + ('lockstep, no safety check tripped' if mode == 'lockstep'
+                                else f'the loop held its rate (0 watchdog trips, 0 LATE, '
+                                f'loop age p99 {worst_p99:.2f} ms <= '
+                                f'{LOOP_AGE_P99_MAX_MS:g} ms)')
+    if mode == 'lockstep':
+        return ('  verdict: FAILED: ' + ('' if estop_engaged else
+                                         'safety checks tripped in a lockstep run: ')
+                + '; '.join(problems))
+    return '  verdict: THE LOOP DID NOT HOLD ITS RATE: ' + '; '.join(problems)
 
 
 def written_counts(run_info: Any) -> dict[str, int] | None:

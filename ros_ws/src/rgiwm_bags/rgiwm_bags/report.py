@@ -19,7 +19,7 @@ import json
 import math
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 from collections.abc import Sequence
 
 import numpy as np
@@ -505,14 +505,7 @@ def _main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     paths = list(args.bags) + (list(args.compare) if args.compare else [])
     if not args.compare:
-        # Car bags (no ground truth) have no figures; an emergency stop engaged in one still
-        # comes first (rgiwm_bags.estopdata). The other runs' stop is in their verdict.
-        failed = estop_verdict([p for p in paths if not has_ground_truth(p)])
-        for line in failed:
-            print(line, file=sys.stderr if str(args.json) == '-' else sys.stdout)
-        if failed:
-            print(file=sys.stderr if str(args.json) == '-' else sys.stdout)
-        paths = _car_runs(paths, args)
+        paths = _car_stops_first(paths, args)
     if not paths:
         return 0
     runs = [load_run(p, args.plant) for p in paths]
@@ -523,6 +516,39 @@ def _main(argv: Sequence[str] | None = None) -> int:
     json_out = None if args.json is None else str(args.json)
     text_out = sys.stderr if json_out == '-' else sys.stdout
     verdict = verdict_of(runs)     # once; shown first, in the JSON, on every figure, in the rrd
+    _print_runs(runs, metrics, verdict, text_out)
+    cmp = None
+    if pair:
+        cmp = compare(metrics[pair[0]], metrics[pair[1]])
+        print(format_comparison(cmp, metrics[pair[0]], metrics[pair[1]]), file=text_out)
+    _write_figures(runs, metrics, args, verdict, text_out)
+    if json_out:
+        doc = json.dumps(metrics_to_json(runs, metrics, cmp,
+                                         metrics[pair[1]] if pair else None, verdict), indent=1)
+        if json_out == '-':
+            print(doc)
+        else:
+            Path(json_out).write_text(doc + '\n', encoding='utf-8')
+            print(f'report: metrics {json_out}', file=text_out)
+    return 0
+
+
+def _car_stops_first(paths: list[str], args: argparse.Namespace) -> list[str]:
+    """Car bags (no ground truth) have no figures; an emergency stop engaged in one still
+    comes first (rgiwm_bags.estopdata). The other runs' stop is in their verdict. Returns the
+    runs left for the metrics (_car_runs)."""
+    out = sys.stderr if str(args.json) == '-' else sys.stdout
+    failed = estop_verdict([p for p in paths if not has_ground_truth(p)])
+    for line in failed:
+        print(line, file=out)
+    if failed:
+        print(file=out)
+    return _car_runs(paths, args)
+
+
+def _print_runs(runs: list[RunData], metrics: list[Any], verdict: Verdict, text_out: TextIO
+                ) -> None:
+    """The verdict first, then each run's table with its pre-meshing start and compute time."""
     for line in verdict.lines():
         print(line, file=text_out)
     if not verdict.held:
@@ -534,10 +560,12 @@ def _main(argv: Sequence[str] | None = None) -> int:
         for line in compute_time_lines(r):   # rgiwm_bags.computetime
             print(line, file=text_out)
         print(file=text_out)
-    cmp = None
-    if pair:
-        cmp = compare(metrics[pair[0]], metrics[pair[1]])
-        print(format_comparison(cmp, metrics[pair[0]], metrics[pair[1]]), file=text_out)
+
+
+def _write_figures(runs: list[RunData], metrics: list[Any], args: argparse.Namespace,
+                   verdict: Verdict, text_out: TextIO) -> None:
+    """Fig. 7 (--png), Fig. 8 (--fig8, or next to --png for an experiment) and the rerun
+    recording (--rrd), each named on ``text_out``."""
     fig8 = args.fig8
     if fig8 is None and args.png and is_experiment(r.scenario for r in runs):
         fig8 = Path(args.png).with_name(f'{Path(args.png).stem}_fig8{Path(args.png).suffix}')
@@ -552,15 +580,6 @@ def _main(argv: Sequence[str] | None = None) -> int:
         from rgiwm_bags.rerun_export import export  # noqa: PLC0415
         export(runs, metrics, args.rrd, zoom_s=args.zoom_s, verdict=verdict)
         print(f'report: rerun recording {args.rrd}', file=text_out)
-    if json_out:
-        doc = json.dumps(metrics_to_json(runs, metrics, cmp,
-                                         metrics[pair[1]] if pair else None, verdict), indent=1)
-        if json_out == '-':
-            print(doc)
-        else:
-            Path(json_out).write_text(doc + '\n', encoding='utf-8')
-            print(f'report: metrics {json_out}', file=text_out)
-    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
