@@ -19,7 +19,8 @@ import re
 import signal
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
@@ -113,88 +114,117 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     node = rclpy.create_node('latency_probe')
-    qos = topic_qos(ENCODERS)
-    clock = time.monotonic_ns
     last_enc = [0]
-
-    def stamp_of(data: bytes) -> int:
-        try:
-            return stamp_from_cdr(data)
-        except ValueError:
-            msg = deserialize_message(data, JointState)
-            return header_stamp_ns(msg)
-
-    def subscribe(wheel: str) -> tuple:
-        add_enc, add_cmd = notes.add_encoder, notes.add_command
-
-        def on_encoder(data: bytes, info: dict) -> None:
-            now = clock()
-            last_enc[0] = now
-            add_enc(wheel, stamp_of(data), now, info['received_timestamp'],
-                    info['source_timestamp'])
-
-        def on_command(data: bytes, info: dict) -> None:
-            now = clock()
-            add_cmd(wheel, stamp_of(data), now, info['received_timestamp'])
-
-        return (node.create_subscription(JointState, ENCODERS.name_in(wheel), on_encoder, qos,
-                                         raw=True),
-                node.create_subscription(JointState, MOTOR_TORQUE_COMMAND.name_in(wheel),
-                                         on_command, topic_qos(MOTOR_TORQUE_COMMAND), raw=True))
-
-    subs = [sub for wheel in args.wheels for sub in subscribe(wheel)]
-    diagnostics = []
+    subs = [sub for wheel in args.wheels
+            for sub in _subscribe_wheel(node, notes, wheel, last_enc)]
+    diagnostics: list[dict] = []
     if args.diagnostics:
-        def on_diagnostics(msg: DiagnosticArray, info: dict) -> None:
-            del info
-            diagnostics.append({
-                'stamp_ns': header_stamp_ns(msg),
-                'probe_ns': clock(),
-                'status': {st.name: {kv.key: kv.value for kv in st.values} for st in msg.status}})
-        subs.append(node.create_subscription(DiagnosticArray, args.diagnostics, on_diagnostics,
-                                             100))
+        subs.append(_subscribe_diagnostics(node, args.diagnostics, diagnostics))
     if args.executor == 'single':
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         spin = executor.spin_once
     else:
-        # One wait set over the probe's subscriptions, built once; after each wake-up every
-        # subscription is drained with take (as rclpy's own wait_for_message does). An executor
-        # round costs ~150 us of Python per wake-up here, this ~20 us.
         executor = None
-        wait_set = _rclpy.WaitSet(len(subs), 0, 0, 0, 0, 0, node.context.handle)
-        takers = [(sub.handle, sub.msg_type, sub.raw, sub.callback) for sub in subs]
-
-        def spin(timeout_sec: float) -> None:
-            wait_set.clear_entities()
-            for handle, *_ in takers:
-                wait_set.add_subscription(handle)
-            wait_set.wait(int(timeout_sec * 1e9))
-            for handle, msg_type, raw, callback in takers:
-                while True:
-                    taken = handle.take_message(msg_type, raw)
-                    if taken is None:
-                        break
-                    callback(*taken)
+        spin = _take_all_spin(node, subs)
     print(f'latency_probe: ready ({", ".join(args.wheels)}, T = {args.period_s * 1e3:g} ms)',
           flush=True)
-    first = None
     try:
-        while not stop['flag']:
-            spin(timeout_sec=0.05)
-            if first is None and last_enc[0]:
-                first = last_enc[0]
-            if first is not None:
-                now = clock()
-                if args.duration_s > 0 and now - first >= args.duration_s * 1e9:
-                    break
-                if args.idle_stop_s > 0 and now - last_enc[0] >= args.idle_stop_s * 1e9:
-                    break
+        _spin_until_done(spin, args, stop, last_enc)
     finally:
         if executor is not None:
             executor.remove_node(node)
         node.destroy_node()
         rclpy.try_shutdown()
+    return _report(args, notes, diagnostics)
+
+
+_clock = time.monotonic_ns
+
+
+def _stamp_of(data: bytes) -> int:
+    """The header stamp [ns] of a serialised JointState (read from its bytes, else decoded)."""
+    try:
+        return stamp_from_cdr(data)
+    except ValueError:
+        msg = deserialize_message(data, JointState)
+        return header_stamp_ns(msg)
+
+
+def _subscribe_wheel(node: Any, notes: LatencyRecorder, wheel: str, last_enc: list[int]
+                     ) -> tuple:
+    """A wheel's encoder and motor-torque-command subscriptions (raw), each sample noted with
+    its stamp and arrival times; ``last_enc[0]``: the last encoder sample's arrival [ns]."""
+    add_enc, add_cmd = notes.add_encoder, notes.add_command
+
+    def on_encoder(data: bytes, info: dict) -> None:
+        now = _clock()
+        last_enc[0] = now
+        add_enc(wheel, _stamp_of(data), now, info['received_timestamp'],
+                info['source_timestamp'])
+
+    def on_command(data: bytes, info: dict) -> None:
+        now = _clock()
+        add_cmd(wheel, _stamp_of(data), now, info['received_timestamp'])
+
+    return (node.create_subscription(JointState, ENCODERS.name_in(wheel), on_encoder,
+                                     topic_qos(ENCODERS), raw=True),
+            node.create_subscription(JointState, MOTOR_TORQUE_COMMAND.name_in(wheel),
+                                     on_command, topic_qos(MOTOR_TORQUE_COMMAND), raw=True))
+
+
+def _subscribe_diagnostics(node: Any, topic: str, out: list[dict]) -> Any:
+    """A subscription that keeps every diagnostics message of ``topic`` in ``out``."""
+    def on_diagnostics(msg: DiagnosticArray, info: dict) -> None:
+        del info
+        out.append({
+            'stamp_ns': header_stamp_ns(msg),
+            'probe_ns': _clock(),
+            'status': {st.name: {kv.key: kv.value for kv in st.values} for st in msg.status}})
+    return node.create_subscription(DiagnosticArray, topic, on_diagnostics, 100)
+
+
+def _take_all_spin(node: Any, subs: list[Any]) -> Callable[..., None]:
+    """One wait set over the probe's subscriptions, built once; after each wake-up every
+    subscription is drained with take (as rclpy's own wait_for_message does). An executor
+    round costs ~150 us of Python per wake-up here, this ~20 us."""
+    wait_set = _rclpy.WaitSet(len(subs), 0, 0, 0, 0, 0, node.context.handle)
+    takers = [(sub.handle, sub.msg_type, sub.raw, sub.callback) for sub in subs]
+
+    def spin(timeout_sec: float) -> None:
+        wait_set.clear_entities()
+        for handle, *_ in takers:
+            wait_set.add_subscription(handle)
+        wait_set.wait(int(timeout_sec * 1e9))
+        for handle, msg_type, raw, callback in takers:
+            while True:
+                taken = handle.take_message(msg_type, raw)
+                if taken is None:
+                    break
+                callback(*taken)
+    return spin
+
+
+def _spin_until_done(spin: Callable[..., None], args: argparse.Namespace, stop: dict,
+                     last_enc: list[int]) -> None:
+    """Spin until a signal, --duration-s after the first encoder sample or --idle-stop-s
+    without one."""
+    first = None
+    while not stop['flag']:
+        spin(timeout_sec=0.05)
+        if first is None and last_enc[0]:
+            first = last_enc[0]
+        if first is not None:
+            now = _clock()
+            if args.duration_s > 0 and now - first >= args.duration_s * 1e9:
+                break
+            if args.idle_stop_s > 0 and now - last_enc[0] >= args.idle_stop_s * 1e9:
+                break
+
+
+def _report(args: argparse.Namespace, notes: LatencyRecorder, diagnostics: list[dict]) -> int:
+    """The figures: table on stderr, one JSON line on stdout, --json and --raw written; 0 when
+    every wheel's encoders were measured, else 1."""
     data = notes.to_dict()
     if args.diagnostics:
         data['diagnostics'] = diagnostics

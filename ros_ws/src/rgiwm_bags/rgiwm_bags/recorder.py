@@ -39,6 +39,7 @@ Usage (after ``source scripts/env.sh``, inside the network namespace of the proj
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import math
 import os
@@ -47,7 +48,7 @@ import sys
 import time
 from pathlib import Path
 from typing import Any
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -236,23 +237,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv if argv is None else ['recorder', *argv])
     args = parse_args(remove_ros_args(argv)[1:])
     try:
-        topics = (parse_topic_args(args.topics, args.latched, default_topics(args.wheels))
-                  if args.topics is not None else default_topics(args.wheels))
-        classes = [_message_class(t.msgtype) for t in topics]
-        typestore = make_typestore()
-        root = Path(os.environ.get('RGIWM_ROOT', Path.cwd()))
-        out = args.output or default_output_dir(args.bags_dir or root / 'bags', args.scenario,
-                                                args.method)
-        info = {'scenario': args.scenario, 'method': args.method,
-                'git': git_info(root), 'recorder': {
-                    'argv': argv[1:], 'depth': args.depth, 'flush_period_s': args.flush_period,
-                    'executor': args.executor,
-                    **({'batch_period_s': args.batch_period} if args.executor == 'batch'
-                       else {}),
-                    'log_time': ('take time, wall clock (ns): up to batch_period_s after the '
-                                 'DDS reception' if args.executor == 'batch'
-                                 else 'receive time, wall clock (ns)')}}
-        writer = BagWriter(out, topics, typestore, info, args.attach, args.flush_period)
+        topics, classes, writer = _open_bag(args, argv)
     except (BagWriterError, ParameterError, OSError) as err:
         print(f'recorder: error: {one_line(err)}', file=sys.stderr)
         return 2
@@ -276,77 +261,126 @@ def main(argv: Sequence[str] | None = None) -> int:
             return EventsExecutor()
         return SingleThreadedExecutor()
 
-    def sink(i: int, data: Any) -> None:
-        writer.write(i, time.time_ns(), data)
-
     def record(node: Any, executor: Any, stop: StopFlag) -> int:
         if batch:
-            waiter = SubscriptionWaiter(node, subscriptions)
             pace = BatchPace(args.batch_period)
-
-            def spin() -> None:
-                if waiter.wait(0.05):
-                    pause = pace.sleep_s(time.monotonic())
-                    if pause > 0.0 and not stop:
-                        time.sleep(pause)
-                    waiter.take_batch(sink)
-                    pace.taken(time.monotonic())
+            spin = _batch_spin(SubscriptionWaiter(node, subscriptions), pace, writer, stop)
         else:
-            def spin() -> None:
-                executor.spin_once(timeout_sec=0.05)
-        print(f'recorder: recording {len(topics)} topics into {writer.path}', file=sys.stderr)
-        print('recorder: ready', flush=True)
-        cpu0 = time.process_time()
-        t_start = time.monotonic()
-        drain = Drain(args.drain_idle, args.drain_timeout, t_start)
-        rc = 0
-        announced = False
-        try:
-            while True:
-                spin()
-                now = time.monotonic()
-                drain.poll(sum(writer.received), now)
-                writer.maybe_flush()
-                if stop and not announced:
-                    announced = True
-                    print(f'recorder: {stop.signal_name}: draining and closing the bag',
-                          file=sys.stderr, flush=True)
-                if drain.done(now, stop.signals, stop.at_monotonic_s):
-                    break
-        except Exception as err:  # noqa: BLE001 - close the bag whatever happened
-            print(f'recorder: error: {one_line(err)}', file=sys.stderr, flush=True)
-            rc = 1
-        finally:
-            wall = time.monotonic() - t_start
-            cpu = time.process_time() - cpu0
-            closed = True
-            try:
-                writer.close()
-            except OSError as err:
-                closed = False
-                # disk full: the writer's last flush fails as its writes did; one line, no
-                # traceback (the launcher echoes the recorder's error lines)
-                if rc == 0:
-                    print(f'recorder: error: cannot close the bag {writer.path}: '
-                          f'{one_line(err)}', file=sys.stderr, flush=True)
-                rc = 1
-        if not closed:
-            return rc
-        n = sum(writer.written)
-        print(f'recorder: closed {writer.path}: {n} messages in {wall:.1f} s '
-              f'({cpu:.1f} s CPU, {1e6 * cpu / n if n else 0:.0f} us/message, '
-              f'{args.executor}{f" {pace.takes} takes" if batch else ""})', file=sys.stderr)
-        for name, c in writer.counts().items():
-            if c['received']:
-                print(f'recorder:   {name}: received {c["received"]}, written {c["written"]}'
-                      + (f' ({c["samples"]} samples)' if 'samples' in c else ''),
-                      file=sys.stderr)
-        print(f'recorder: closed {writer.path}', flush=True)
-        return rc
+            pace = None
+            spin = functools.partial(executor.spin_once, timeout_sec=0.05)
+        return _record(spin, writer, args, stop, len(topics), pace)
 
     # A second signal skips the drain (Drain.done) but the bag is still closed: no exit on it.
     return run_node(make_node, main=record, args=argv, executor_factory=make_executor,
                     stop=StopFlag(exit_on_second=False))
+
+
+def _open_bag(args: argparse.Namespace, argv: list[str]
+              ) -> tuple[list[Any], list[Any], BagWriter]:
+    """The topics to record, their message classes and the open bag (with its run.yaml)."""
+    topics = (parse_topic_args(args.topics, args.latched, default_topics(args.wheels))
+              if args.topics is not None else default_topics(args.wheels))
+    classes = [_message_class(t.msgtype) for t in topics]
+    typestore = make_typestore()
+    root = Path(os.environ.get('RGIWM_ROOT', Path.cwd()))
+    out = args.output or default_output_dir(args.bags_dir or root / 'bags', args.scenario,
+                                            args.method)
+    info = {'scenario': args.scenario, 'method': args.method,
+            'git': git_info(root), 'recorder': {
+                'argv': argv[1:], 'depth': args.depth, 'flush_period_s': args.flush_period,
+                'executor': args.executor,
+                **({'batch_period_s': args.batch_period} if args.executor == 'batch'
+                   else {}),
+                'log_time': ('take time, wall clock (ns): up to batch_period_s after the '
+                             'DDS reception' if args.executor == 'batch'
+                             else 'receive time, wall clock (ns)')}}
+    return topics, classes, BagWriter(out, topics, typestore, info, args.attach,
+                                      args.flush_period)
+
+
+def _batch_spin(waiter: Any, pace: BatchPace, writer: BagWriter, stop: StopFlag
+                ) -> Callable[[], None]:
+    """One turn of the batch executor: wait for data, keep the pace, take every ready sample."""
+    def sink(i: int, data: Any) -> None:
+        writer.write(i, time.time_ns(), data)
+
+    def spin() -> None:
+        if waiter.wait(0.05):
+            pause = pace.sleep_s(time.monotonic())
+            if pause > 0.0 and not stop:
+                time.sleep(pause)
+            waiter.take_batch(sink)
+            pace.taken(time.monotonic())
+    return spin
+
+
+def _record(spin: Callable[[], None], writer: BagWriter, args: argparse.Namespace,
+            stop: StopFlag, n_topics: int, pace: BatchPace | None) -> int:
+    """Record until the drain after a stop is done, then close the bag; the exit code."""
+    print(f'recorder: recording {n_topics} topics into {writer.path}', file=sys.stderr)
+    print('recorder: ready', flush=True)
+    cpu0 = time.process_time()
+    t_start = time.monotonic()
+    rc = 0
+    try:
+        _spin_until_drained(spin, writer, Drain(args.drain_idle, args.drain_timeout, t_start),
+                            stop)
+    except Exception as err:  # noqa: BLE001 - close the bag whatever happened
+        print(f'recorder: error: {one_line(err)}', file=sys.stderr, flush=True)
+        rc = 1
+    finally:
+        wall = time.monotonic() - t_start
+        cpu = time.process_time() - cpu0
+        rc, closed = _close_bag(writer, rc)
+    if not closed:
+        return rc
+    _print_closed(writer, args.executor, wall, cpu, pace)
+    return rc
+
+
+def _spin_until_drained(spin: Callable[[], None], writer: BagWriter, drain: Drain,
+                        stop: StopFlag) -> None:
+    announced = False
+    while True:
+        spin()
+        now = time.monotonic()
+        drain.poll(sum(writer.received), now)
+        writer.maybe_flush()
+        if stop and not announced:
+            announced = True
+            print(f'recorder: {stop.signal_name}: draining and closing the bag',
+                  file=sys.stderr, flush=True)
+        if drain.done(now, stop.signals, stop.at_monotonic_s):
+            break
+
+
+def _close_bag(writer: BagWriter, rc: int) -> tuple[int, bool]:
+    """Close the bag: (exit code, whether it closed)."""
+    try:
+        writer.close()
+    except OSError as err:
+        # disk full: the writer's last flush fails as its writes did; one line, no
+        # traceback (the launcher echoes the recorder's error lines)
+        if rc == 0:
+            print(f'recorder: error: cannot close the bag {writer.path}: '
+                  f'{one_line(err)}', file=sys.stderr, flush=True)
+        return 1, False
+    return rc, True
+
+
+def _print_closed(writer: BagWriter, executor: str, wall: float, cpu: float,
+                  pace: BatchPace | None) -> None:
+    """The closing lines: messages, time and CPU, then per topic what was received."""
+    n = sum(writer.written)
+    print(f'recorder: closed {writer.path}: {n} messages in {wall:.1f} s '
+          f'({cpu:.1f} s CPU, {1e6 * cpu / n if n else 0:.0f} us/message, '
+          f'{executor}{f" {pace.takes} takes" if pace is not None else ""})', file=sys.stderr)
+    for name, c in writer.counts().items():
+        if c['received']:
+            print(f'recorder:   {name}: received {c["received"]}, written {c["written"]}'
+                  + (f' ({c["samples"]} samples)' if 'samples' in c else ''),
+                  file=sys.stderr)
+    print(f'recorder: closed {writer.path}', flush=True)
 
 
 if __name__ == '__main__':
