@@ -371,6 +371,7 @@ def _template_named(line: str, written: dict) -> str:
 def _sim(args) -> int:
     from rgiwm_launch import domain
     from rgiwm_launch.graph import BACKENDS, RunConfig
+    from rgiwm_launch.launchsteps import dry_run_lines, read_run_yaml, stop_on_signals
 
     parse_methods(args.method, '--method')
     files, check_run_files = _files(args)
@@ -396,13 +397,7 @@ def _sim(args) -> int:
                                        _can_config(args, run, files.plant.control_period_s))
     log_dir = args.log_dir.resolve()
     if args.dry_run:
-        for p in graph.processes:
-            print(f'{p.name} [{p.node}] stop rank {p.stop_rank}'
-                  f'{" (driver)" if p.driver else ""}'
-                  f'{f" rt rank {p.rt_rank}" if p.rt_rank else ""}'
-                  f'{f" nice {p.nice}" if p.nice else ""}: {" ".join(p.argv)}')
-        for topic, nodes in sorted(graph.publishers.items()):
-            print(f'publishers {topic}: {", ".join(sorted(nodes))}')
+        print('\n'.join(dry_run_lines(graph)))
         return EXIT_OK
 
     lease = (domain.claim(parse_domain_id(args.domain_id)) if args.domain_id is not None
@@ -417,15 +412,7 @@ def _sim(args) -> int:
               f'of them', file=sys.stderr, flush=True)
 
     stop = threading.Event()
-
-    def on_signal(signum, _frame) -> None:
-        if not stop.is_set():
-            print(f'{prefix}[launch] {signal.Signals(signum).name}: stopping the graph in order',
-                  file=sys.stderr, flush=True)
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop_on_signals(stop, prefix)
     env = dict(os.environ, ROS_DOMAIN_ID=str(lease.domain_id))
     os.environ['ROS_DOMAIN_ID'] = str(lease.domain_id)
 
@@ -455,11 +442,7 @@ def _sim(args) -> int:
             print(f'{prefix}[launch] Fast DDS shared memory: {cleaned} segment(s) of ended or '
                   'killed participants removed (fastdds shm clean)', file=sys.stderr, flush=True)
     if failure is None:
-        import yaml
-        run_yaml = bag / 'run.yaml'
-        info = None
-        if run_yaml.is_file():
-            info = yaml.safe_load(run_yaml.read_text(encoding='utf-8'))
+        info = read_run_yaml(bag)
         # one message per step and topic only in virtual time (sim, lab --mode lockstep); in
         # real time (lab --mode realtime, the car) the report's CAN section compares the bag
         # with what the bridge published and the car sent (rgiwm_bags.cansummary)
