@@ -73,7 +73,7 @@ def _point(item: str) -> tuple[float, float]:
     return float(t), float(v)
 
 
-def main() -> int:
+def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--out', required=True)
     parser.add_argument('--wheel', default=WHEELS[0], choices=WHEELS)
@@ -90,119 +90,154 @@ def main() -> int:
     parser.add_argument('--discovery-timeout-s', type=float, default=20.0)
     parser.add_argument('--pause-at', type=int, default=-1)
     parser.add_argument('--pause-file', default='')
-    args = parser.parse_args()
-    wheel = args.wheel
-    joints = args.joint or [reference_joint(wheel, 'conventional')]
+    return parser.parse_args()
 
-    rclpy.init()
-    node = rclpy.create_node('rgiwm_controller_probe')
-    rec: dict = {'attempts': [], 'sent': {'stamp_ns': [], 'position': [], 'answer_s': []},
-                 'commands': [], 'states': [], 'missing_answer': None, 'garbage_sent': 0}
 
-    def on_command(msg: JointState) -> None:
-        rec['commands'].append({'stamp_ns': header_stamp_ns(msg),
-                                'sec_nanosec': list(stamp_fields(msg)),
-                                'name': list(msg.name), 'effort': list(msg.effort)})
+class Probe:
+    """The stand-in's node, its publishers and what it records (steps 1-4 of the module doc)."""
 
-    def on_state(batch: WheelControllerStateArray) -> None:
+    def __init__(self, args: argparse.Namespace):
+        self.args = args
+        wheel = self.wheel = args.wheel
+        self.node = node = rclpy.create_node('rgiwm_controller_probe')
+        self.rec: dict = {'attempts': [], 'sent': {'stamp_ns': [], 'position': [],
+                                                   'answer_s': []},
+                          'commands': [], 'states': [], 'missing_answer': None,
+                          'garbage_sent': 0}
+        node.create_subscription(JointState, MOTOR_TORQUE_COMMAND.name(wheel), self.on_command,
+                                 topic_qos(MOTOR_TORQUE_COMMAND))
+        node.create_subscription(WheelControllerStateArray, CONTROLLER_STATE.name(wheel),
+                                 self.on_state, topic_qos(CONTROLLER_STATE))
+        self.ref_pub = node.create_publisher(JointTrajectory, TORQUE_REFERENCE.name(wheel),
+                                             topic_qos(TORQUE_REFERENCE))
+        self.enc_pub = node.create_publisher(JointState, ENCODERS.name(wheel),
+                                             topic_qos(ENCODERS))
+
+    def on_command(self, msg: JointState) -> None:
+        self.rec['commands'].append({'stamp_ns': header_stamp_ns(msg),
+                                     'sec_nanosec': list(stamp_fields(msg)),
+                                     'name': list(msg.name), 'effort': list(msg.effort)})
+
+    def on_state(self, batch: WheelControllerStateArray) -> None:
         for msg in batch.samples:   # batches of recorder_batch_steps samples
-            rec['states'].append({'stamp_ns': header_stamp_ns(msg),
-                                  'sec_nanosec': list(stamp_fields(msg)),
-                                  'step': msg.step,
-                                  'method': msg.method, 'frame_id': msg.header.frame_id,
-                                  'reference_nm': msg.reference_nm,
-                                  'motor_torque_command_nm': msg.motor_torque_command_nm})
+            self.rec['states'].append({'stamp_ns': header_stamp_ns(msg),
+                                       'sec_nanosec': list(stamp_fields(msg)),
+                                       'step': msg.step,
+                                       'method': msg.method, 'frame_id': msg.header.frame_id,
+                                       'reference_nm': msg.reference_nm,
+                                       'motor_torque_command_nm': msg.motor_torque_command_nm})
 
-    node.create_subscription(JointState, MOTOR_TORQUE_COMMAND.name(wheel), on_command,
-                             topic_qos(MOTOR_TORQUE_COMMAND))
-    node.create_subscription(WheelControllerStateArray, CONTROLLER_STATE.name(wheel), on_state,
-                             topic_qos(CONTROLLER_STATE))
-    ref_pub = node.create_publisher(JointTrajectory, TORQUE_REFERENCE.name(wheel),
-                                    topic_qos(TORQUE_REFERENCE))
-    enc_pub = node.create_publisher(JointState, ENCODERS.name(wheel), topic_qos(ENCODERS))
-
-    def spin_until(condition, timeout_s: float) -> bool:
+    def spin_until(self, condition, timeout_s: float) -> bool:
         end = time.monotonic() + timeout_s
         while not condition():
             if time.monotonic() > end:
                 return False
-            rclpy.spin_once(node, timeout_sec=0.01)
+            rclpy.spin_once(self.node, timeout_sec=0.01)
         return True
 
-    try:
-        # The controller's reference subscription first: otherwise a reference replaced before
-        # the controller matched would never be seen by it (latched depth 1 keeps the last).
+    def match_reference(self) -> bool:
+        """Step 1: the controller's reference subscription first: otherwise a reference
+        replaced before the controller matched would never be seen by it (latched depth 1
+        keeps the last)."""
         t0 = time.monotonic()
-        rec['reference_matched'] = spin_until(lambda: ref_pub.get_subscription_count() > 0,
-                                              args.discovery_timeout_s)
-        rec['reference_matched_after_s'] = time.monotonic() - t0
-        armed = False
-        for joint in (joints if rec['reference_matched'] else []):
+        self.rec['reference_matched'] = self.spin_until(
+            lambda: self.ref_pub.get_subscription_count() > 0, self.args.discovery_timeout_s)
+        self.rec['reference_matched_after_s'] = time.monotonic() - t0
+        return self.rec['reference_matched']
+
+    def arm(self, joints: list[str]) -> bool:
+        """Step 2: the reference under each joint name in turn until the controller arms."""
+        for joint in joints:
             ref = JointTrajectory()
             ref.header.stamp = to_time_msg(0)
             ref.joint_names = [joint]
-            for t_s, value in args.points:
+            for t_s, value in self.args.points:
                 ref.points.append(JointTrajectoryPoint(
                     time_from_start=to_duration_msg(t_s), effort=[value]))
-            ref_pub.publish(ref)
+            self.ref_pub.publish(ref)
             t0 = time.monotonic()
-            armed = spin_until(lambda: enc_pub.get_subscription_count() > 0, args.arm_timeout_s)
-            rec['attempts'].append({'joint': joint, 'armed': armed,
-                                    'waited_s': time.monotonic() - t0})
+            armed = self.spin_until(lambda: self.enc_pub.get_subscription_count() > 0,
+                                    self.args.arm_timeout_s)
+            self.rec['attempts'].append({'joint': joint, 'armed': armed,
+                                         'waited_s': time.monotonic() - t0})
             if armed:
-                break
-        if armed:
+                return True
+        return False
+
+    def samples(self) -> list[tuple[int, float, float]]:
+        """(stamp_ns, motor angle, wheel angle) of every encoder sample to send (step 3)."""
+        args = self.args
+        out = []
+        for k in range(args.steps):
+            t_s = k * PERIOD_NS * 1e-9
+            thm = QUANTUM_RAD * math.floor(2.0 * t_s / QUANTUM_RAD)
+            thl = QUANTUM_RAD * math.floor(0.4 * t_s / QUANTUM_RAD)
+            if k == args.nan_at:
+                thm = math.nan
+            out.append((k * PERIOD_NS, thm, thl))
+            if k == args.bogus_at:
+                out.append((BOGUS_STAMP_NS, thm, thl))
+        return out
+
+    def encoder_message(self, k: int, stamp_ns: int, thm: float, thl: float) -> JointState:
+        """Sample k as sent: the fixed layout, or the foreign one, or an odd stamp."""
+        msg = JointState()
+        msg.header.stamp = to_time_msg(stamp_ns)
+        msg.name = list(encoder_joints(self.wheel))
+        msg.position = [thm, thl]
+        if k == self.args.foreign_at:
+            msg.header.frame_id = 'foreign_probe'
+            msg.name = msg.name[::-1]
+            msg.position = [thl, thm]
+        if k == self.args.odd_stamp_at:
+            sec, nanosec = stamp_fields(msg)
+            msg.header.stamp = time_msg_as_written(sec - 1, nanosec + 1_000_000_000)
+        return msg
+
+    def send_encoders(self) -> None:
+        """Step 3: each sample after the answer to the previous one (lockstep)."""
+        args, rec = self.args, self.rec
+        for k, (stamp_ns, thm, thl) in enumerate(self.samples()):
+            if k == args.garbage_at:
+                self.enc_pub.publish(GARBAGE)    # a typed publisher sends bytes as they are
+                rec['garbage_sent'] += 1
+            self.enc_pub.publish(self.encoder_message(k, stamp_ns, thm, thl))
+            rec['sent']['stamp_ns'].append(stamp_ns)
+            rec['sent']['position'].append([thm, thl])
+            t_sent = time.monotonic()
+            if not self.spin_until(lambda stamp_ns=stamp_ns: any(
+                    c['stamp_ns'] == stamp_ns for c in rec['commands'][-3:]),
+                    args.answer_timeout_s):
+                rec['missing_answer'] = stamp_ns
+                return
+            rec['sent']['answer_s'].append(time.monotonic() - t_sent)
+            if k == args.pause_at:
+                with open(args.pause_file, 'w', encoding='utf-8') as f:
+                    f.write(f'{stamp_ns}\n')
+                self.spin_until(lambda: False, 1e9)   # until SIGINT
+
+
+def main() -> int:
+    args = parse_args()
+    joints = args.joint or [reference_joint(args.wheel, 'conventional')]
+
+    rclpy.init()
+    probe = Probe(args)
+    try:
+        if probe.match_reference() and probe.arm(joints):
             # Our writer has matched the controller's reader; give the reader side a moment
             # (a sample that reaches a reader before it matched us waits for the writer's next
             # heartbeat, up to 3 s in Fast DDS's defaults).
-            spin_until(lambda: False, 0.5)
-            samples = []
-            for k in range(args.steps):
-                t_s = k * PERIOD_NS * 1e-9
-                thm = QUANTUM_RAD * math.floor(2.0 * t_s / QUANTUM_RAD)
-                thl = QUANTUM_RAD * math.floor(0.4 * t_s / QUANTUM_RAD)
-                if k == args.nan_at:
-                    thm = math.nan
-                samples.append((k * PERIOD_NS, thm, thl))
-                if k == args.bogus_at:
-                    samples.append((BOGUS_STAMP_NS, thm, thl))
-            for k, (stamp_ns, thm, thl) in enumerate(samples):
-                if k == args.garbage_at:
-                    enc_pub.publish(GARBAGE)    # a typed publisher sends bytes as they are
-                    rec['garbage_sent'] += 1
-                msg = JointState()
-                msg.header.stamp = to_time_msg(stamp_ns)
-                msg.name = list(encoder_joints(wheel))
-                msg.position = [thm, thl]
-                if k == args.foreign_at:
-                    msg.header.frame_id = 'foreign_probe'
-                    msg.name = msg.name[::-1]
-                    msg.position = [thl, thm]
-                if k == args.odd_stamp_at:
-                    sec, nanosec = stamp_fields(msg)
-                    msg.header.stamp = time_msg_as_written(sec - 1, nanosec + 1_000_000_000)
-                enc_pub.publish(msg)
-                rec['sent']['stamp_ns'].append(stamp_ns)
-                rec['sent']['position'].append([thm, thl])
-                t_sent = time.monotonic()
-                if not spin_until(lambda stamp_ns=stamp_ns: any(c['stamp_ns'] == stamp_ns
-                                                                for c in rec['commands'][-3:]),
-                                  args.answer_timeout_s):
-                    rec['missing_answer'] = stamp_ns
-                    break
-                rec['sent']['answer_s'].append(time.monotonic() - t_sent)
-                if k == args.pause_at:
-                    with open(args.pause_file, 'w', encoding='utf-8') as f:
-                        f.write(f'{stamp_ns}\n')
-                    spin_until(lambda: False, 1e9)   # until SIGINT
-            spin_until(lambda: False, 0.5)
+            probe.spin_until(lambda: False, 0.5)
+            probe.send_encoders()
+            probe.spin_until(lambda: False, 0.5)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        node.destroy_node()
+        probe.node.destroy_node()
         rclpy.try_shutdown()
         with open(args.out, 'w', encoding='utf-8') as f:
-            json.dump(rec, f)
+            json.dump(probe.rec, f)
         print(f'probe: wrote {args.out}', flush=True)
     return 0
 

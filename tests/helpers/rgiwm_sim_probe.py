@@ -73,7 +73,7 @@ def _wheel_steps(items: list[str], what: str) -> dict[str, set[int]]:
     return out
 
 
-def main() -> int:
+def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--out', required=True, help='JSON file written on exit')
     parser.add_argument('--respond', choices=['ramp', 'none'], default='ramp')
@@ -92,28 +92,31 @@ def main() -> int:
                              'clock,collisions (diagnostics always): fewer callbacks on a busy '
                              'machine')
     parser.add_argument('--ready-file', help='created (empty) once every endpoint exists')
-    args = parser.parse_args()
-    stop_at = {w: min(s) if s else None for w, s in _wheel_steps(args.stop_at, '--stop-at').items()}
-    nan_at = _wheel_steps(args.nan_at, '--nan-at')
-    foreign_at = _wheel_steps(args.foreign_at, '--foreign-at')
-    bad_joint_at = _wheel_steps(args.bad_joint_at, '--bad-joint-at')
-    garbage_at = _wheel_steps(args.garbage_at, '--garbage-at')
+    return parser.parse_args()
+
+
+def _extra_commands(items: list[str]) -> dict[tuple[str, int], list[tuple[int, float]]]:
+    """--extra: per (wheel, step), the stray commands (stamp ns, effort N m) sent before."""
     extra: dict[tuple[str, int], list[tuple[int, float]]] = {}
-    for item in args.extra:
+    for item in items:
         wheel, step, stamp_s, effort = item.split(':')
         if wheel not in WHEELS:
             raise SystemExit(f'--extra: WHEEL must be one of {WHEELS}, got {item!r}')
         extra.setdefault((wheel, int(step)), []).append((seconds_to_ns(float(stamp_s)),
                                                           float(effort)))
+    return extra
 
+
+def _recorded_groups(text: str) -> set[str]:
     groups = {'truth', 'commands', 'states', 'vehicle', 'encoders', 'clock', 'collisions'}
-    record = groups if args.record == 'all' else set(args.record.split(','))
+    record = groups if text == 'all' else set(text.split(','))
     if not record <= groups:
         raise SystemExit(f'--record: unknown group(s) {sorted(record - groups)}')
+    return record
 
-    rclpy.init()
-    node = rclpy.create_node('rgiwm_sim_probe')
-    rec: dict = {
+
+def _new_record() -> dict:
+    return {
         'collisions': [], 'clock_ns': [], 'diagnostics': [],
         'vehicle': {'stamp_ns': [], 'speed_mps': []},
         'truth': {w: {k: [] for k in ('stamp_ns', 'contact', 'motor_torque_nm', 'joint_torque_nm',
@@ -127,8 +130,11 @@ def main() -> int:
         'sent': {w: 0 for w in WHEELS}, 'extra_sent': 0, 'foreign_sent': 0,
         'bad_joint_sent': 0, 'garbage_sent': 0,
     }
-    done = {'diag': False}
 
+
+def _subscribe_global(node, rec: dict, record: set[str], until_steps: int, done: dict) -> None:
+    """The global topics: collisions, clock, vehicle (as --record says), diagnostics always
+    (``done['diag']`` once every status reached --until-steps)."""
     def on_collision(msg: GearCollision) -> None:
         rec['collisions'].append({'wheel': msg.wheel, 'frame_id': msg.header.frame_id,
                                   'stamp_ns': time_ns(msg.header.stamp), 'index': msg.index,
@@ -138,9 +144,13 @@ def main() -> int:
     def on_diag(msg: DiagnosticArray) -> None:
         entry = {st.name: {kv.key: kv.value for kv in st.values} for st in msg.status}
         rec['diagnostics'].append(entry)
-        if args.until_steps and all(int(v.get('steps', -1)) >= args.until_steps
-                                    for v in entry.values()):
+        if until_steps and all(int(v.get('steps', -1)) >= until_steps
+                               for v in entry.values()):
             done['diag'] = True
+
+    def on_vehicle(msg: TwistStamped) -> None:
+        rec['vehicle']['stamp_ns'].append(time_ns(msg.header.stamp))
+        rec['vehicle']['speed_mps'].append(msg.twist.linear.x)
 
     if 'collisions' in record:
         node.create_subscription(GearCollision, GEAR_COLLISIONS.name(), on_collision,
@@ -151,123 +161,162 @@ def main() -> int:
                                  topic_qos(CLOCK))
     node.create_subscription(DiagnosticArray, SIM_DIAGNOSTICS.name(), on_diag,
                              topic_qos(SIM_DIAGNOSTICS))
-
-    def on_vehicle(msg: TwistStamped) -> None:
-        rec['vehicle']['stamp_ns'].append(time_ns(msg.header.stamp))
-        rec['vehicle']['speed_mps'].append(msg.twist.linear.x)
-
     if 'vehicle' in record:
         node.create_subscription(TwistStamped, VEHICLE_VELOCITY.name(), on_vehicle,
                                  topic_qos(VEHICLE_VELOCITY))
 
+
+def _subscribe_wheel(node, rec: dict, record: set[str], wheel: str) -> None:
+    """A wheel's ground truth, commands, controller states and encoders (as --record says)."""
+    truth, enc, cmds = rec['truth'][wheel], rec['encoders'][wheel], rec['commands'][wheel]
+    states = rec['states'][wheel]
+
+    def on_truth(batch: WheelGroundTruthArray) -> None:
+        truth.setdefault('messages', 0)
+        truth['messages'] += 1
+        for msg in batch.samples:
+            truth['stamp_ns'].append(time_ns(msg.header.stamp))
+            truth['contact'].append(msg.contact)
+            truth['motor_torque_nm'].append(msg.motor_torque_nm)
+            truth['joint_torque_nm'].append(msg.joint_torque_nm)
+            truth['torsion_angle_rad'].append(msg.torsion_angle_rad)
+            truth['backlash_width_rad'].append(msg.backlash_width_rad)
+            truth['motor_angle_rad'].append(msg.motor_angle_rad)
+            truth['load_angle_rad'].append(msg.load_angle_rad)
+
+    def on_command(msg: JointState) -> None:
+        cmds['stamp_ns'].append(time_ns(msg.header.stamp))
+        cmds['effort'].append(list(msg.effort))
+
+    def on_state(batch: WheelControllerStateArray) -> None:
+        for msg in batch.samples:
+            states['stamp_ns'].append(time_ns(msg.header.stamp))
+            states['step'].append(msg.step)
+            states['method'].append(msg.method)
+            states['motor_torque_command_nm'].append(msg.motor_torque_command_nm)
+            states['joint_torque_estimate_nm'].append(msg.joint_torque_estimate_nm)
+
+    def on_encoders(msg: JointState) -> None:
+        enc['arrival_s'].append(time.monotonic())
+        enc['stamp_ns'].append(time_ns(msg.header.stamp))
+        enc['name'] = list(msg.name)
+        enc['position'].append(list(msg.position))
+        enc['velocity_len'] = max(enc['velocity_len'], len(msg.velocity))
+        enc['effort_len'] = max(enc['effort_len'], len(msg.effort))
+
+    if 'truth' in record:
+        node.create_subscription(WheelGroundTruthArray, GROUND_TRUTH.name(wheel), on_truth,
+                                 topic_qos(GROUND_TRUTH))
+    if 'commands' in record:
+        node.create_subscription(JointState, MOTOR_TORQUE_COMMAND.name(wheel), on_command,
+                                 topic_qos(MOTOR_TORQUE_COMMAND))
+    if 'states' in record:
+        node.create_subscription(WheelControllerStateArray, CONTROLLER_STATE.name(wheel),
+                                 on_state, topic_qos(CONTROLLER_STATE))
+    if 'encoders' in record:
+        node.create_subscription(JointState, ENCODERS.name(wheel), on_encoders,
+                                 topic_qos(ENCODERS))
+
+
+class Responder:
+    """The stand-in controller of one wheel (--respond ramp): a command per encoder sample,
+    slope * t N m, with the faults the arguments ask for at their steps."""
+
+    def __init__(self, node, rec: dict, args: argparse.Namespace, wheel: str,
+                 extra: dict[tuple[str, int], list[tuple[int, float]]]):
+        self.rec, self.args, self.wheel, self.extra = rec, args, wheel, extra
+        stop_at = _wheel_steps(args.stop_at, '--stop-at')[wheel]
+        self.stop_at = min(stop_at) if stop_at else None
+        self.nan_at = _wheel_steps(args.nan_at, '--nan-at')[wheel]
+        self.foreign_at = _wheel_steps(args.foreign_at, '--foreign-at')[wheel]
+        self.bad_joint_at = _wheel_steps(args.bad_joint_at, '--bad-joint-at')[wheel]
+        self.garbage_at = _wheel_steps(args.garbage_at, '--garbage-at')[wheel]
+        self.pub = node.create_publisher(JointState, MOTOR_TORQUE_COMMAND.name(wheel),
+                                         topic_qos(MOTOR_TORQUE_COMMAND))
+
+    def __call__(self, msg: JointState) -> None:
+        stamp_ns = time_ns(msg.header.stamp)
+        step = stamp_ns // PERIOD_NS
+        if self.stop_at is not None and step >= self.stop_at:
+            return
+        self.send_faults(msg, step)
+        wheel, rec = self.wheel, self.rec
+        cmd = JointState()
+        cmd.header.stamp = msg.header.stamp
+        cmd.name = [motor_joint(wheel)]
+        cmd.effort = [math.nan if step in self.nan_at
+                      else self.args.slope_nm_per_s * stamp_ns * 1e-9]
+        if step in self.foreign_at:
+            cmd.header.frame_id = 'foreign_probe'
+            cmd.velocity = [0.0]
+            rec['foreign_sent'] += 1
+        self.pub.publish(cmd)
+        rec['sent'][wheel] += 1
+
+    def send_faults(self, msg: JointState, step: int) -> None:
+        """Before step's command: the stray commands, a bad-joint command, garbage bytes."""
+        wheel, rec, pub = self.wheel, self.rec, self.pub
+        for stray_ns, effort in self.extra.get((wheel, step), []):
+            stray = JointState()
+            to_time_msg(stray_ns, out=stray.header.stamp)
+            stray.name = [motor_joint(wheel)]
+            stray.effort = [effort]
+            pub.publish(stray)
+            rec['extra_sent'] += 1
+        if step in self.bad_joint_at:
+            bad = JointState()
+            bad.header.stamp = msg.header.stamp
+            bad.name = [motor_joint(wheel), f'{wheel}_wheel']
+            bad.effort = [99.0, 99.0]
+            pub.publish(bad)
+            rec['bad_joint_sent'] += 1
+        if step in self.garbage_at:
+            pub.publish(GARBAGE)      # a typed publisher sends bytes as they are
+            rec['garbage_sent'] += 1
+
+
+def _spin(node, rec: dict, args: argparse.Namespace, done: dict) -> None:
+    """Until --until-steps were reached everywhere (then 0.3 s more) or --max-wall-s."""
+    deadline = time.monotonic() + args.max_wall_s
+    want_ns = args.until_steps * PERIOD_NS
+    while time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.05)
+        if done['diag'] and all(rec['truth'][w]['stamp_ns'] and
+                                rec['truth'][w]['stamp_ns'][-1] >= want_ns for w in WHEELS):
+            end = time.monotonic() + 0.3
+            while time.monotonic() < end:
+                rclpy.spin_once(node, timeout_sec=0.05)
+            return
+    rec['timed_out'] = True
+
+
+def main() -> int:
+    args = parse_args()
+    for what, items in (('--stop-at', args.stop_at), ('--nan-at', args.nan_at),
+                        ('--foreign-at', args.foreign_at), ('--bad-joint-at', args.bad_joint_at),
+                        ('--garbage-at', args.garbage_at)):
+        _wheel_steps(items, what)      # a bad argument exits before rclpy
+    extra = _extra_commands(args.extra)
+    record = _recorded_groups(args.record)
+
+    rclpy.init()
+    node = rclpy.create_node('rgiwm_sim_probe')
+    rec = _new_record()
+    done = {'diag': False}
+    _subscribe_global(node, rec, record, args.until_steps, done)
     for wheel in WHEELS:
-        truth, enc, cmds = rec['truth'][wheel], rec['encoders'][wheel], rec['commands'][wheel]
-        states = rec['states'][wheel]
-
-        def on_truth(batch: WheelGroundTruthArray, truth=truth) -> None:
-            truth.setdefault('messages', 0)
-            truth['messages'] += 1
-            for msg in batch.samples:
-                truth['stamp_ns'].append(time_ns(msg.header.stamp))
-                truth['contact'].append(msg.contact)
-                truth['motor_torque_nm'].append(msg.motor_torque_nm)
-                truth['joint_torque_nm'].append(msg.joint_torque_nm)
-                truth['torsion_angle_rad'].append(msg.torsion_angle_rad)
-                truth['backlash_width_rad'].append(msg.backlash_width_rad)
-                truth['motor_angle_rad'].append(msg.motor_angle_rad)
-                truth['load_angle_rad'].append(msg.load_angle_rad)
-
-        def on_command(msg: JointState, cmds=cmds) -> None:
-            cmds['stamp_ns'].append(time_ns(msg.header.stamp))
-            cmds['effort'].append(list(msg.effort))
-
-        def on_state(batch: WheelControllerStateArray, states=states) -> None:
-            for msg in batch.samples:
-                states['stamp_ns'].append(time_ns(msg.header.stamp))
-                states['step'].append(msg.step)
-                states['method'].append(msg.method)
-                states['motor_torque_command_nm'].append(msg.motor_torque_command_nm)
-                states['joint_torque_estimate_nm'].append(msg.joint_torque_estimate_nm)
-
-        def on_encoders(msg: JointState, enc=enc) -> None:
-            enc['arrival_s'].append(time.monotonic())
-            enc['stamp_ns'].append(time_ns(msg.header.stamp))
-            enc['name'] = list(msg.name)
-            enc['position'].append(list(msg.position))
-            enc['velocity_len'] = max(enc['velocity_len'], len(msg.velocity))
-            enc['effort_len'] = max(enc['effort_len'], len(msg.effort))
-
-        if 'truth' in record:
-            node.create_subscription(WheelGroundTruthArray, GROUND_TRUTH.name(wheel), on_truth,
-                                     topic_qos(GROUND_TRUTH))
-        if 'commands' in record:
-            node.create_subscription(JointState, MOTOR_TORQUE_COMMAND.name(wheel), on_command,
-                                     topic_qos(MOTOR_TORQUE_COMMAND))
-        if 'states' in record:
-            node.create_subscription(WheelControllerStateArray, CONTROLLER_STATE.name(wheel),
-                                     on_state, topic_qos(CONTROLLER_STATE))
-        if 'encoders' in record:
-            node.create_subscription(JointState, ENCODERS.name(wheel), on_encoders,
-                                     topic_qos(ENCODERS))
-
+        _subscribe_wheel(node, rec, record, wheel)
     if args.respond == 'ramp':
         for wheel in WHEELS:
-            pub = node.create_publisher(JointState, MOTOR_TORQUE_COMMAND.name(wheel),
-                                        topic_qos(MOTOR_TORQUE_COMMAND))
-
-            def respond(msg: JointState, wheel=wheel, pub=pub) -> None:
-                stamp_ns = time_ns(msg.header.stamp)
-                step = stamp_ns // PERIOD_NS
-                if stop_at[wheel] is not None and step >= stop_at[wheel]:
-                    return
-                for stray_ns, effort in extra.get((wheel, step), []):
-                    stray = JointState()
-                    to_time_msg(stray_ns, out=stray.header.stamp)
-                    stray.name = [motor_joint(wheel)]
-                    stray.effort = [effort]
-                    pub.publish(stray)
-                    rec['extra_sent'] += 1
-                if step in bad_joint_at[wheel]:
-                    bad = JointState()
-                    bad.header.stamp = msg.header.stamp
-                    bad.name = [motor_joint(wheel), f'{wheel}_wheel']
-                    bad.effort = [99.0, 99.0]
-                    pub.publish(bad)
-                    rec['bad_joint_sent'] += 1
-                if step in garbage_at[wheel]:
-                    pub.publish(GARBAGE)      # a typed publisher sends bytes as they are
-                    rec['garbage_sent'] += 1
-                cmd = JointState()
-                cmd.header.stamp = msg.header.stamp
-                cmd.name = [motor_joint(wheel)]
-                cmd.effort = [math.nan if step in nan_at[wheel]
-                              else args.slope_nm_per_s * stamp_ns * 1e-9]
-                if step in foreign_at[wheel]:
-                    cmd.header.frame_id = 'foreign_probe'
-                    cmd.velocity = [0.0]
-                    rec['foreign_sent'] += 1
-                pub.publish(cmd)
-                rec['sent'][wheel] += 1
-
-            node.create_subscription(JointState, ENCODERS.name(wheel), respond,
+            node.create_subscription(JointState, ENCODERS.name(wheel),
+                                     Responder(node, rec, args, wheel, extra),
                                      topic_qos(ENCODERS))
 
     print('probe: ready', flush=True)
     if args.ready_file:
         open(args.ready_file, 'w', encoding='utf-8').close()
-    deadline = time.monotonic() + args.max_wall_s
-    want_ns = args.until_steps * PERIOD_NS
     try:
-        while time.monotonic() < deadline:
-            rclpy.spin_once(node, timeout_sec=0.05)
-            if done['diag'] and all(rec['truth'][w]['stamp_ns'] and
-                                    rec['truth'][w]['stamp_ns'][-1] >= want_ns for w in WHEELS):
-                end = time.monotonic() + 0.3
-                while time.monotonic() < end:
-                    rclpy.spin_once(node, timeout_sec=0.05)
-                break
-        else:
-            rec['timed_out'] = True
+        _spin(node, rec, args, done)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

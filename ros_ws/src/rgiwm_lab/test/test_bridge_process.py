@@ -223,6 +223,28 @@ def assert_last_frames_zero(ear, wheels, since_s, n):
         assert only_zero(frames[-n:]), frames[-n:]
 
 
+def assert_encoder_message(ev, wheel):
+    """An encoder message as the contract says: the wheel's two joints, two 20-bit quantised
+    positions, no velocity nor effort, stamped by the car's clock."""
+    assert ev['name'] == [f'{wheel}_motor', f'{wheel}_wheel']
+    assert len(ev['position']) == 2 and ev['velocity'] == [] and ev['effort'] == []
+    for theta in ev['position']:
+        counts = theta / RAD_PER_COUNT
+        assert abs(counts - round(counts)) < 1e-6      # 20-bit quantised
+    assert abs(ev['stamp_ns'] / 1e9 - time.time()) < 60  # the car's clock
+
+
+def assert_in_flight_then_zero(ear, wheel, since_s, until_s=float('inf')):
+    """Between since_s and until_s, at most IN_FLIGHT_N frames of the wheel with torque (the
+    answers already in flight), then zero torque only (and some); returns how many passed."""
+    window = ear.after(since_s, until_s, wheel)
+    enabled = [ts for ts, f in window if f.enable or f.torque_nm != 0.0]
+    assert len(enabled) <= IN_FLIGHT_N, len(enabled)
+    held = [(ts, f) for ts, f in window if ts > max(enabled, default=since_s)]
+    assert held and only_zero(held)
+    return len(enabled)
+
+
 @pytest.mark.parametrize('plant', [
     pytest.param('rgiwm_lab.fake_car:table3_plant', id='sim_plant',
                  marks=pytest.mark.skipif(importlib.util.find_spec('rgiwm_sim') is None,
@@ -246,14 +268,8 @@ def test_bridge_between_fake_car_and_controller(tmp_path, procs, plant):
         ctl_out.wait(lambda e: {x['wheel'] for x in ctl_out.all if x.get('event') == 'encoder'}
                      >= set(WHEELS), 60, 'both wheels\' encoders')
         for wheel in WHEELS:
-            ev = next(e for e in ctl_out.all if e.get('event') == 'encoder'
-                      and e['wheel'] == wheel)
-            assert ev['name'] == [f'{wheel}_motor', f'{wheel}_wheel']
-            assert len(ev['position']) == 2 and ev['velocity'] == [] and ev['effort'] == []
-            for theta in ev['position']:
-                counts = theta / RAD_PER_COUNT
-                assert abs(counts - round(counts)) < 1e-6      # 20-bit quantised
-            assert abs(ev['stamp_ns'] / 1e9 - time.time()) < 60  # the car's clock
+            assert_encoder_message(next(e for e in ctl_out.all if e.get('event') == 'encoder'
+                                        and e['wheel'] == wheel), wheel)
 
         # 2. the controller's torque reaches the bus once the watchdog is satisfied
         for wheel in WHEELS:
@@ -277,15 +293,11 @@ def test_bridge_between_fake_car_and_controller(tmp_path, procs, plant):
         time.sleep(2 * COMMAND_MAX_AGE_S)
         t_cont = time.time()
         for wheel in WHEELS:
-            window = ear.after(t_stop, t_cont, wheel)
-            enabled = [ts for ts, f in window if f.enable or f.torque_nm != 0.0]
             # the answers already in flight when it froze may still pass, also after a zero
             # frame of a transient fault (a loaded machine); at most IN_FLIGHT_N of them, then
             # only zero torque while it is frozen (how many keep-alive frames that is depends
             # on the load: not asserted here, the idle-bus test checks their rate limit)
-            assert len(enabled) <= IN_FLIGHT_N, len(enabled)
-            held = [(ts, f) for ts, f in window if ts > max(enabled, default=t_stop)]
-            assert held and only_zero(held)
+            assert_in_flight_then_zero(ear, wheel, t_stop, t_cont)
         os.kill(ctl.pid, signal.SIGCONT)
         for wheel in WHEELS:
             ear.wait(lambda f, w=wheel: f.wheel == w and f.enable, 60,
@@ -328,12 +340,8 @@ def test_bridge_between_fake_car_and_controller(tmp_path, procs, plant):
         for wheel in WHEELS:
             # the answers in flight may pass (also after a transient fault's zero frame on a
             # loaded machine), at most IN_FLIGHT_N; after the last of them only zero torque
-            window = ear.after(t_nan, t_ok, wheel)
-            enabled = [ts for ts, f in window if f.enable or f.torque_nm != 0.0]
-            print(f'{wheel}: {len(enabled)} answers in flight passed after NaN began')
-            assert len(enabled) <= IN_FLIGHT_N
-            held = [(ts, f) for ts, f in window if ts > max(enabled, default=t_nan)]
-            assert held and only_zero(held)
+            n = assert_in_flight_then_zero(ear, wheel, t_nan, t_ok)
+            print(f'{wheel}: {n} answers in flight passed after NaN began')
             ear.wait(lambda f, w=wheel: f.wheel == w and f.enable, 60,
                      f'{wheel} torque back after NaN', since_s=t_ok)
 
@@ -348,11 +356,8 @@ def test_bridge_between_fake_car_and_controller(tmp_path, procs, plant):
                                            since_s=t_kill)
         time.sleep(0.5)
         for wheel in WHEELS:
-            window = ear.after(t_kill, wheel=wheel)
-            enabled = [ts for ts, f in window if f.enable or f.torque_nm != 0.0]
-            assert len(enabled) <= IN_FLIGHT_N        # answers in flight, then zero for good
-            held = [(ts, f) for ts, f in window if ts > max(enabled, default=t_kill)]
-            assert held and only_zero(held)
+            # answers in flight, then zero for good
+            assert_in_flight_then_zero(ear, wheel, t_kill)
 
         # 7. a new controller brings the torque back; the bridge stops (SIGINT) while torque
         #    is enabled: its last frames are zero torque, and it exits 0
