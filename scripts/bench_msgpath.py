@@ -303,146 +303,185 @@ def _wait_matched(pub, n: int, timeout_s: float = 30.0) -> None:
 def role_worker(count: int, period_us: float, pingpong: int) -> int:
     """One publication mode (the environment's): the publish phases with 0, 1, 2 subscribers,
     then the lockstep ping-pong. Prints one JSON line."""
-    from rgiwm_common.contract import header_stamp_ns
-    from rgiwm_common.contract_ros import to_time_msg
-    from rclpy.duration import Duration
-    from rgiwm_common import cdr
-    from sensor_msgs.msg import JointState
-
-    stop = _stop_flag()
     rclpy, node = _init(f'bench_msgpath_worker_{os.getpid()}')
-    qos = _qos()
-    pub = node.create_publisher(JointState, _enc_topic(), qos)
-    enc = cdr.encoder_codec(WHEEL)
-    msg = JointState(name=[f'{WHEEL}_motor', f'{WHEEL}_wheel'])
-    buf = enc.new_buffer()
-    raw_publish = pub.handle.publish_raw
-    clock = time.perf_counter_ns
-    period_s = period_us * 1e-6
-    out = {'publish': [], 'pingpong': []}
-    phases = [('0', []), ('1 message', ['message']), ('1 raw', ['raw']),
-              ('2 message + raw', ['message', 'raw'])]
     try:
-        for label, takes in phases:
-            children = [Child('--role', 'sub', '--take', t, '--topics', _enc_topic())
-                        for t in takes]
-            for c in children:
-                c.wait_ready()
-            _wait_matched(pub, len(children))
-            row = {'subscribers': label, 'variants': {}}
-            # The variants take turns publish by publish (a change of the machine's load
-            # hits all three alike); a subscriber tells them apart by the stamp's seconds.
-            prep = {v: [] for v in VARIANTS}
-            publ = {v: [] for v in VARIANTS}
-            cpu = {v: 0.0 for v in VARIANTS}
-            deadline = time.monotonic()
-            for k in range(count * len(VARIANTS)):
-                if stop['flag']:
-                    raise RuntimeError('interrupted')
-                vi = k % len(VARIANTS)
-                variant = VARIANTS[vi]
-                stamp = (vi + 1) * 1_000_000_000 + k * 1000
-                x, y = k * 1e-6, -k * 1e-6
-                c0 = time.process_time()
-                t0 = clock()
-                if variant == 'message':
-                    to_time_msg(stamp, msg.header.stamp)
-                    msg.position = [x, y]
-                    t1 = clock()
-                    pub.publish(msg)
-                elif variant == 'bytes':
-                    data = enc.pack(stamp, x, y)
-                    t1 = clock()
-                    pub.publish(data)
-                else:
-                    enc.pack_into(buf, stamp, x, y)
-                    t1 = clock()
-                    raw_publish(buf)
-                t2 = clock()
-                prep[variant].append(t1 - t0)
-                publ[variant].append(t2 - t1)
-                deadline += period_s
-                pause = deadline - time.monotonic()
-                if pause > 0:
-                    time.sleep(pause)
-                # CPU of the whole process (asynchronous mode: the Fast DDS thread that sends
-                # this sample works during the pause) until the next publish.
-                cpu[variant] += time.process_time() - c0
-            pub.wait_for_all_acked(Duration(seconds=5.0))
-            for variant in VARIANTS:
-                row['variants'][variant] = {
-                    'prepare_us': stats_us(prep[variant]), 'publish_us': stats_us(publ[variant]),
-                    'cpu_us_per_publish': 1e6 * cpu[variant] / count}
-            time.sleep(0.3)
-            row['subscriber_figures'] = [c.stop() for c in children]
-            out['publish'].append(row)
-        # Lockstep ping-pong: the message path and the serialized path take turns, exchange
-        # by exchange, through one pong process; then again with a recorder-like raw reader on
-        # all four topics.
-        pubs = {p: node.create_publisher(JointState, f'{_enc_topic()}_{p}', qos) for p in PATHS}
-        subs = {p: node.create_subscription(JointState, f'{_cmd_topic()}_{p}', lambda _m: None,
-                                            qos, raw=p == 'serialized') for p in PATHS}
-        wait = _wait_set(node, list(subs.values()))
-        cmd_codec = cdr.command_codec(WHEEL)
-        every = ','.join(f'{t}_{p}' for p in PATHS for t in (_enc_topic(), _cmd_topic()))
-        for recorder in (False, True):
-            children = [Child('--role', 'pong')]
-            if recorder:
-                children.append(Child('--role', 'sub', '--take', 'raw', '--topics', every))
-            for c in children:
-                c.wait_ready()
-            for p in PATHS:
-                _wait_matched(pubs[p], len(children))
-            rtt = {p: [] for p in PATHS}
-            cpu = {p: 0.0 for p in PATHS}
-            for k in range(pingpong * len(PATHS)):
-                path = PATHS[k % len(PATHS)]
-                serialized = path == 'serialized'
-                sub = subs[path]
-                stamp = 5 * 1_000_000_000 + k * 1_000_000
-                c0 = time.process_time()
-                t0 = clock()
-                if serialized:
-                    pubs[path].publish(enc.pack(stamp, k * 1e-6, 0.0))
-                else:
-                    to_time_msg(stamp, msg.header.stamp)
-                    msg.position = [k * 1e-6, 0.0]
-                    pubs[path].publish(msg)
-                answered = False
-                while not answered:
-                    if stop['flag']:
-                        raise RuntimeError('interrupted')
-                    if sub.handle.pointer not in wait(5.0):
-                        continue
-                    taken = sub.handle.take_message(JointState, serialized)
-                    if taken is None:
-                        continue
-                    if serialized:
-                        got = cmd_codec.unpack(taken[0])
-                        answered = got is not None and got[0] == stamp
-                    else:
-                        m = taken[0]
-                        answered = header_stamp_ns(m) == stamp
-                    if not answered:
-                        raise RuntimeError(f'ping-pong: unexpected answer on {path}')
-                rtt[path].append(clock() - t0)
-                cpu[path] += time.process_time() - c0
-            for p in PATHS:
-                pubs[p].wait_for_all_acked(Duration(seconds=5.0))
-            time.sleep(0.3)
-            figures = [c.stop() for c in children]
-            pong = figures[0] or {}
-            for p in PATHS:
-                out['pingpong'].append({
-                    'path': p, 'recorder': recorder, 'round_trip_us': stats_us(rtt[p]),
-                    'exchanges_per_s': 1e9 / (sum(rtt[p]) / len(rtt[p])),
-                    'ping_cpu_us_per_exchange': 1e6 * cpu[p] / pingpong,
-                    'pong_us': pong.get(p)})
+        worker = _Worker(node)
+        out = {'publish': [worker.publish_phase(label, takes, count, period_us * 1e-6)
+                           for label, takes in (('0', []), ('1 message', ['message']),
+                                                ('1 raw', ['raw']),
+                                                ('2 message + raw', ['message', 'raw']))],
+               'pingpong': worker.pingpong(pingpong)}
         print(json.dumps(out), flush=True)
         return 0
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+class _Worker:
+    """The worker's publisher of encoder samples and its three ways to publish one."""
+
+    def __init__(self, node) -> None:
+        from rgiwm_common import cdr
+        from rgiwm_common.contract import header_stamp_ns
+        from rgiwm_common.contract_ros import to_time_msg
+        from sensor_msgs.msg import JointState
+
+        # what the timed loops call, looked up once
+        self.to_time_msg, self.header_stamp_ns, self.joint_state = (to_time_msg, header_stamp_ns,
+                                                                    JointState)
+        self.cmd_codec = cdr.command_codec(WHEEL)
+        self.node = node
+        self.stop = _stop_flag()
+        self.qos = _qos()
+        self.pub = node.create_publisher(JointState, _enc_topic(), self.qos)
+        self.enc = cdr.encoder_codec(WHEEL)
+        self.msg = JointState(name=[f'{WHEEL}_motor', f'{WHEEL}_wheel'])
+        self.buf = self.enc.new_buffer()
+        self.raw_publish = self.pub.handle.publish_raw
+
+    def publish_phase(self, label: str, takes: list[str], count: int, period_s: float) -> dict:
+        """``count`` publishes per variant at ``period_s`` with one subscriber per ``takes``."""
+        from rclpy.duration import Duration
+
+        children = [Child('--role', 'sub', '--take', t, '--topics', _enc_topic())
+                    for t in takes]
+        for c in children:
+            c.wait_ready()
+        _wait_matched(self.pub, len(children))
+        row = {'subscribers': label, 'variants': {}}
+        # The variants take turns publish by publish (a change of the machine's load
+        # hits all three alike); a subscriber tells them apart by the stamp's seconds.
+        prep = {v: [] for v in VARIANTS}
+        publ = {v: [] for v in VARIANTS}
+        cpu = {v: 0.0 for v in VARIANTS}
+        deadline = time.monotonic()
+        for k in range(count * len(VARIANTS)):
+            if self.stop['flag']:
+                raise RuntimeError('interrupted')
+            vi = k % len(VARIANTS)
+            variant = VARIANTS[vi]
+            c0 = time.process_time()
+            prepare_ns, publish_ns = self.publish_one(variant,
+                                                      (vi + 1) * 1_000_000_000 + k * 1000, k)
+            prep[variant].append(prepare_ns)
+            publ[variant].append(publish_ns)
+            deadline += period_s
+            pause = deadline - time.monotonic()
+            if pause > 0:
+                time.sleep(pause)
+            # CPU of the whole process (asynchronous mode: the Fast DDS thread that sends
+            # this sample works during the pause) until the next publish.
+            cpu[variant] += time.process_time() - c0
+        self.pub.wait_for_all_acked(Duration(seconds=5.0))
+        for variant in VARIANTS:
+            row['variants'][variant] = {
+                'prepare_us': stats_us(prep[variant]), 'publish_us': stats_us(publ[variant]),
+                'cpu_us_per_publish': 1e6 * cpu[variant] / count}
+        time.sleep(0.3)
+        row['subscriber_figures'] = [c.stop() for c in children]
+        return row
+
+    def publish_one(self, variant: str, stamp: int, k: int) -> tuple[int, int]:
+        """Publish sample k one way; (prepare, publish) [ns]."""
+        to_time_msg = self.to_time_msg
+        clock = time.perf_counter_ns
+        x, y = k * 1e-6, -k * 1e-6
+        t0 = clock()
+        if variant == 'message':
+            to_time_msg(stamp, self.msg.header.stamp)
+            self.msg.position = [x, y]
+            t1 = clock()
+            self.pub.publish(self.msg)
+        elif variant == 'bytes':
+            data = self.enc.pack(stamp, x, y)
+            t1 = clock()
+            self.pub.publish(data)
+        else:
+            self.enc.pack_into(self.buf, stamp, x, y)
+            t1 = clock()
+            self.raw_publish(self.buf)
+        t2 = clock()
+        return t1 - t0, t2 - t1
+
+    def pingpong(self, pingpong: int) -> list[dict]:
+        """Lockstep ping-pong: the message path and the serialized path take turns, exchange
+        by exchange, through one pong process; then again with a recorder-like raw reader on
+        all four topics."""
+        JointState = self.joint_state
+        node = self.node
+        pubs = {p: node.create_publisher(JointState, f'{_enc_topic()}_{p}', self.qos)
+                for p in PATHS}
+        subs = {p: node.create_subscription(JointState, f'{_cmd_topic()}_{p}', lambda _m: None,
+                                            self.qos, raw=p == 'serialized') for p in PATHS}
+        wait = _wait_set(node, list(subs.values()))
+        every = ','.join(f'{t}_{p}' for p in PATHS for t in (_enc_topic(), _cmd_topic()))
+        rows = []
+        for recorder in (False, True):
+            children = [Child('--role', 'pong')]
+            if recorder:
+                children.append(Child('--role', 'sub', '--take', 'raw', '--topics', every))
+            rows += self.pingpong_run(recorder, children, pingpong, pubs, subs, wait)
+        return rows
+
+    def pingpong_run(self, recorder: bool, children: list, pingpong: int, pubs: dict,
+                     subs: dict, wait) -> list[dict]:
+        """``pingpong`` exchanges per path with ``children`` running; a row per path."""
+        from rclpy.duration import Duration
+
+        for c in children:
+            c.wait_ready()
+        for p in PATHS:
+            _wait_matched(pubs[p], len(children))
+        rtt = {p: [] for p in PATHS}
+        cpu = {p: 0.0 for p in PATHS}
+        for k in range(pingpong * len(PATHS)):
+            path = PATHS[k % len(PATHS)]
+            stamp = 5 * 1_000_000_000 + k * 1_000_000
+            c0 = time.process_time()
+            t0 = time.perf_counter_ns()
+            self.ping(pubs[path], path == 'serialized', stamp, k)
+            self.await_answer(subs[path], path, stamp, wait)
+            rtt[path].append(time.perf_counter_ns() - t0)
+            cpu[path] += time.process_time() - c0
+        for p in PATHS:
+            pubs[p].wait_for_all_acked(Duration(seconds=5.0))
+        time.sleep(0.3)
+        figures = [c.stop() for c in children]
+        pong = figures[0] or {}
+        return [{'path': p, 'recorder': recorder, 'round_trip_us': stats_us(rtt[p]),
+                 'exchanges_per_s': 1e9 / (sum(rtt[p]) / len(rtt[p])),
+                 'ping_cpu_us_per_exchange': 1e6 * cpu[p] / pingpong,
+                 'pong_us': pong.get(p)} for p in PATHS]
+
+    def ping(self, pub, serialized: bool, stamp: int, k: int) -> None:
+        if serialized:
+            pub.publish(self.enc.pack(stamp, k * 1e-6, 0.0))
+        else:
+            self.to_time_msg(stamp, self.msg.header.stamp)
+            self.msg.position = [k * 1e-6, 0.0]
+            pub.publish(self.msg)
+
+    def await_answer(self, sub, path: str, stamp: int, wait) -> None:
+        """Until the pong's command stamped ``stamp`` arrives on ``path``."""
+        serialized = path == 'serialized'
+        cmd_codec, joint_state = self.cmd_codec, self.joint_state
+        answered = False
+        while not answered:
+            if self.stop['flag']:
+                raise RuntimeError('interrupted')
+            if sub.handle.pointer not in wait(5.0):
+                continue
+            taken = sub.handle.take_message(joint_state, serialized)
+            if taken is None:
+                continue
+            if serialized:
+                got = cmd_codec.unpack(taken[0])
+                answered = got is not None and got[0] == stamp
+            else:
+                answered = self.header_stamp_ns(taken[0]) == stamp
+            if not answered:
+                raise RuntimeError(f'ping-pong: unexpected answer on {path}')
 
 
 # -- the codec in-process ----------------------------------------------------------------------
