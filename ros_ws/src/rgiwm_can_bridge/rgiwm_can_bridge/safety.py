@@ -665,57 +665,70 @@ class PublisherGuard:
 
     def _decide(self, matched: int, total: int | None, pubs: tuple[Endpoint, ...],
                 now_ns: int) -> None:
+        if self.armed is not None and not self.gone and self._decide_armed(matched, total,
+                                                                          pubs, now_ns):
+            return
+        self._decide_unarmed(matched, total, pubs, now_ns)
+
+    def _decide_armed(self, matched: int, total: int | None, pubs: tuple[Endpoint, ...],
+                      now_ns: int) -> bool:
+        """The rules while armed; False when the armed publisher was replaced between two
+        checks (it is gone now: the rules of :meth:`_decide_unarmed` decide)."""
         armed = self.armed
-        if armed is not None and not self.gone:
-            others = tuple(p for p in pubs if p.gid != armed.gid)
-            listed = len(others) < len(pubs)
-            if listed and not armed.node:          # its name has come: record it, say so
-                named = next(p for p in pubs if p.gid == armed.gid)
-                if named.node:
-                    self.armed = armed = named
-                    self._say('info', f'the armed publisher is {armed}')
-            if matched == 0:
-                self.gone = True
-                self.counts['gone'] += 1
-                self._reason = FaultReason.PUBLISHER_GONE
-                self._no_foreign()
-                self._say('warning', f'the armed publisher {armed} left {self.topic}: zero '
-                                     'torque; only a new publisher of its node may arm, through '
-                                     'a fresh stream of valid commands')
-                return
-            if matched == 1 and not others and listed:
-                new_match = (total is not None and self._armed_total is not None
-                             and total > self._armed_total)
-                if self._reason is FaultReason.FOREIGN_PUBLISHER:
-                    self._say('info', f'foreign publisher gone from {self.topic}: only '
-                                      f'{armed} again; torque after a fresh stream of valid '
-                                      'commands')
-                elif new_match:
-                    # matched and left between two checks: it may have sent a command; latched
-                    # once (this command), then the armed one's fresh stream recovers
-                    self.counts['foreign_seen'] += 1
-                    self._once = FaultReason.FOREIGN_PUBLISHER
-                    self._say_foreign('a publisher that matched and left before it could be '
-                                      'identified', '', matched)
-                self._armed_total = total
-                self._reason = None
-                self._no_foreign()
-                if not armed.node:
-                    self._retry(now_ns)
-                return
-            if matched == 1 and not listed and len(others) == 1:
-                # replaced between two checks (gone and a new one): the restart rules below
-                self.gone = True
-                self.counts['gone'] += 1
-                self._say('warning', f'the armed publisher {armed} left {self.topic}: zero '
-                                     'torque')
-            elif matched == 1 and not pubs:
-                self._retry(now_ns)                # not listed (yet): decide when it is
-                return
-            else:
-                self._set_foreign(others, matched, now_ns)
-                return
-        # not armed: never yet, or the armed one left
+        others = tuple(p for p in pubs if p.gid != armed.gid)
+        listed = len(others) < len(pubs)
+        if listed and not armed.node:          # its name has come: record it, say so
+            named = next(p for p in pubs if p.gid == armed.gid)
+            if named.node:
+                self.armed = armed = named
+                self._say('info', f'the armed publisher is {armed}')
+        if matched == 0:
+            self.gone = True
+            self.counts['gone'] += 1
+            self._reason = FaultReason.PUBLISHER_GONE
+            self._no_foreign()
+            self._say('warning', f'the armed publisher {armed} left {self.topic}: zero '
+                                 'torque; only a new publisher of its node may arm, through '
+                                 'a fresh stream of valid commands')
+            return True
+        if matched == 1 and not others and listed:
+            new_match = (total is not None and self._armed_total is not None
+                         and total > self._armed_total)
+            if self._reason is FaultReason.FOREIGN_PUBLISHER:
+                self._say('info', f'foreign publisher gone from {self.topic}: only '
+                                  f'{armed} again; torque after a fresh stream of valid '
+                                  'commands')
+            elif new_match:
+                # matched and left between two checks: it may have sent a command; latched
+                # once (this command), then the armed one's fresh stream recovers
+                self.counts['foreign_seen'] += 1
+                self._once = FaultReason.FOREIGN_PUBLISHER
+                self._say_foreign('a publisher that matched and left before it could be '
+                                  'identified', '', matched)
+            self._armed_total = total
+            self._reason = None
+            self._no_foreign()
+            if not armed.node:
+                self._retry(now_ns)
+            return True
+        if matched == 1 and not listed and len(others) == 1:
+            # replaced between two checks (gone and a new one): the restart rules below
+            self.gone = True
+            self.counts['gone'] += 1
+            self._say('warning', f'the armed publisher {armed} left {self.topic}: zero '
+                                 'torque')
+        elif matched == 1 and not pubs:
+            self._retry(now_ns)                # not listed (yet): decide when it is
+            return True
+        else:
+            self._set_foreign(others, matched, now_ns)
+            return True
+        return False
+
+    def _decide_unarmed(self, matched: int, total: int | None, pubs: tuple[Endpoint, ...],
+                        now_ns: int) -> None:
+        """The rules while not armed: never yet, or the armed one left."""
+        armed = self.armed
         if matched == 0:
             self._reason = (FaultReason.PUBLISHER_GONE if self.gone
                             else FaultReason.NO_COMMAND)
