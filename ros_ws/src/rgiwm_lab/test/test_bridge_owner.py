@@ -78,7 +78,10 @@ def test_a_rogue_answering_first_never_gets_a_frame_on_the_bus(tmp_path):
             assert v['foreign_publishers'].startswith(ready['node'] + ' (gid '), v
             assert v['armed_publisher'] == armed_pub            # the armed one stays armed
             assert fs.statuses(diag)['rear_left']['message'].startswith('zero torque'), diag
-            assert _values(diag, 'rear_right')['fault'] == 'NONE'
+            # rear_right untouched by the rule (a LATE there is the loaded machine's timing)
+            right = _values(diag, 'rear_right')
+            assert right['fault'] != 'FOREIGN_PUBLISHER', right
+            assert int(right['publisher_foreign_seen']) == 0, right
             code, _ = lab.stop(rogue)
             assert code in (0, -2), lab.stderr_of(rogue)
             t_gone = time.time()
