@@ -46,17 +46,14 @@ def disable_ipv6(name: str) -> None:
         path.write_text('1\n')
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--without-localhost', action='store_true')
-    parser.add_argument('--duration-s', type=float, default=3.0, help='ping-pong time [s]')
-    args = parser.parse_args()
-
+def add_veth(prog: str) -> bool:
+    """In a fresh network namespace (only lo, else one line and False): lo up and a veth pair
+    d0/d1 with a default route through d0, so that any packet leaving loopback is counted."""
     names = interface_names()
     if names != ['lo']:
-        print(f'confinement_probe: expected a fresh network namespace (only lo), found {names}',
+        print(f'{prog}: expected a fresh network namespace (only lo), found {names}',
               file=sys.stderr)
-        return 2
+        return False
     ip('link', 'set', 'lo', 'up')
     ip('link', 'add', 'd0', 'type', 'veth', 'peer', 'name', 'd1')
     disable_ipv6('d0')
@@ -66,6 +63,17 @@ def main() -> int:
     ip('link', 'set', 'd1', 'up')
     ip('route', 'add', 'default', 'dev', 'd0')
     time.sleep(0.5)  # let the links settle before the first reading
+    return True
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--without-localhost', action='store_true')
+    parser.add_argument('--duration-s', type=float, default=3.0, help='ping-pong time [s]')
+    args = parser.parse_args()
+
+    if not add_veth('confinement_probe'):
+        return 2
 
     unset = ['ROS_AUTOMATIC_DISCOVERY_RANGE'] if args.without_localhost else []
     tx_before = link_stats('d0')['tx']['packets']

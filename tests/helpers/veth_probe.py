@@ -20,10 +20,8 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
-from confinement_probe import disable_ipv6, ip, link_stats
-from rgiwm_common.loopback import interface_names
+from confinement_probe import add_veth, link_stats
 from rgiwm_testproc import ROOT
 
 TIMEOUT_S = 600.0   # only against a hang: a refusal takes a second or two
@@ -36,20 +34,8 @@ def main() -> int:
     if not argv:
         print('veth_probe: usage: unshare -n python veth_probe.py -- COMMAND...', file=sys.stderr)
         return 2
-    names = interface_names()
-    if names != ['lo']:
-        print(f'veth_probe: expected a fresh network namespace (only lo), found {names}',
-              file=sys.stderr)
+    if not add_veth('veth_probe'):
         return 2
-    ip('link', 'set', 'lo', 'up')
-    ip('link', 'add', 'd0', 'type', 'veth', 'peer', 'name', 'd1')
-    disable_ipv6('d0')
-    disable_ipv6('d1')
-    ip('addr', 'add', '198.51.100.1/24', 'dev', 'd0')
-    ip('link', 'set', 'd0', 'up')
-    ip('link', 'set', 'd1', 'up')
-    ip('route', 'add', 'default', 'dev', 'd0')
-    time.sleep(0.5)  # let the links settle before the first reading
     tx_before = link_stats('d0')['tx']['packets']
     rx_before = link_stats('d1')['rx']['packets']
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
